@@ -1,0 +1,217 @@
+"""ANNEFTCS: sliding mode control with an on-line RBF estimator of the fault change rate.
+
+Continuous-time law of the paper (eqs. 2, 3, 4, 9, 10, A6, 24)::
+
+    s    = c1 x1' + x2' + fhat + c2 x1                      (2)
+    fhat = W^T phi(z)                                        (3), (9)
+    u    = Q(x)^-1 (u1 + u2)                                 (10)
+    u1   = -G(x) - c1 x2 - fhat - c2 x1
+    u2'  = -c1 W^T phi(z) - k sgn(s)
+    W'   = (1/gamma) s phi(z)                                (A6), (13)
+    sgn(s) ~ s / (|s| + delta)                               (24)
+
+Discretisation at the fixed sample period Ts (the paper leaves it open). At sample k
+the controller knows only x1(k), x2(k), its own past values and the nominal G, Q:
+
+* **Derivatives** are backward differences of consecutive samples,
+  ``x1'(k) = (x1(k) - x1(k-1)) / Ts`` and likewise for x2. Under the zero-order hold
+  these are the exact means of the derivatives over the last period, so s is a
+  *measured* surface: a mismatch between plant and nominal model shows up in s and
+  is fought by the sliding term instead of being assumed away.
+* **Fault estimate** d_hat is the residual of the first state equation,
+  ``d_hat(k) = (x1(k) - x1(k-1)) / Ts - (x2(k) + x2(k-1)) / 2``: the trapezoidal mean
+  of x2 over the period makes it second-order accurate for a smooth fault. It is the
+  third network input, delayed one sample as in eq. (23): ``z(k) = [x1, x2, d_hat(k-1)]``.
+* **No consecutive previous sample** (after ``reset()`` or ``restart_history()``,
+  e.g. when the bridge leaves its safe state) there is nothing to difference. The
+  surface is then taken from its closed-loop identity (A3), ``s = c1 f + u2``, with
+  the last fault estimate for f; this is what s would measure under the law, and it
+  avoids the derivative kick a stale difference would give.
+* **Integration** of u2 and W is forward Euler: the update uses only sample-k
+  quantities and takes effect from sample k+1, so u(k) is not delayed by a solve.
+* Optional **projection** of W onto ``||W|| <= M`` (the set Omega_f of eq. 6) and
+  optional **saturation** ``|u| <= u_max``; both are off by default, as in the paper.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+from firmware_model.params import Field, ParamError, non_negative, positive, read_table
+from firmware_model.plant_models import NominalModel
+from firmware_model.rbf import RbfLayout, initial_weights
+from firmware_model.sign import SIGN_FUNCTIONS
+
+_FIELDS: dict[str, Field] = {
+    "c1": Field("float", positive, "a number > 0"),
+    "c2": Field("float", positive, "a number > 0"),
+    "k": Field("float", positive, "a number > 0"),
+    "learning_rate": Field("float", positive, "a number > 0 (1/gamma)"),
+    "delta": Field("float", positive, "a number > 0", default=0.05),
+    "sign": Field("str", lambda v: v in SIGN_FUNCTIONS, "'smooth' or 'true'", default="smooth"),
+    "centres": Field("int", lambda v: v >= 1, "a whole number >= 1"),
+    "z_min": Field("vector", None, "a list of 3 numbers", length=3),
+    "z_max": Field("vector", None, "a list of 3 numbers, each above z_min", length=3),
+    "sigma": Field("float", positive, "a number > 0"),
+    "seed": Field("int", lambda v: v >= 0, "a whole number >= 0", default=0),
+    "weight_init_max": Field("float", non_negative, "a number >= 0", default=0.001),
+    "weight_bound": Field("optional_float", positive, "a number > 0 (omit for none)", default=None),
+    "u_max": Field("optional_float", positive, "a number > 0 (omit for none)", default=None),
+}
+
+
+@dataclass(frozen=True)
+class AnneftcsParams:
+    """Design parameters; nothing here changes while the controller runs."""
+
+    ts: float
+    model: NominalModel
+    c1: float
+    c2: float
+    k: float
+    learning_rate: float
+    delta: float
+    sign: str
+    rbf: RbfLayout
+    seed: int
+    weight_init_max: float
+    weight_bound: float | None
+    u_max: float | None
+
+    @classmethod
+    def from_table(cls, table: Mapping[str, Any], ts: float, model: NominalModel) -> AnneftcsParams:
+        """Build from a ``[controller.anneftcs]`` table; raises ``ParamError`` naming the key."""
+        v = read_table(table, _FIELDS)
+        if not ts > 0.0:
+            raise ParamError("ts", "a number > 0", ts)
+        try:
+            rbf = RbfLayout.evenly_spaced(v["z_min"], v["z_max"], v["centres"], v["sigma"])
+        except ValueError as exc:
+            raise ParamError("z_max", "a list of 3 numbers, each above z_min", v["z_max"]) from exc
+        return cls(
+            ts=ts,
+            model=model,
+            c1=v["c1"],
+            c2=v["c2"],
+            k=v["k"],
+            learning_rate=v["learning_rate"],
+            delta=v["delta"],
+            sign=v["sign"],
+            rbf=rbf,
+            seed=v["seed"],
+            weight_init_max=v["weight_init_max"],
+            weight_bound=v["weight_bound"],
+            u_max=v["u_max"],
+        )
+
+
+@dataclass(frozen=True)
+class AnneftcsState:
+    """Everything that carries over from one sample to the next. Immutable: copy freely."""
+
+    weights: tuple[float, ...]
+    u2: float
+    d_hat: float
+    prev_x1: float | None
+    prev_x2: float | None
+
+
+@dataclass(frozen=True)
+class AnneftcsDiagnostics:
+    """Internal signals of the last step, for logs and tests."""
+
+    s: float = 0.0
+    fhat: float = 0.0
+    fault_estimate: float = 0.0
+    u1: float = 0.0
+    u2: float = 0.0
+    u: float = 0.0
+    saturated: bool = False
+
+
+class Anneftcs:
+    """The ANNEFTCS controller: call ``step(x1, x2)`` once per sample period Ts."""
+
+    def __init__(self, params: AnneftcsParams):
+        self.params = params
+        self._sgn = SIGN_FUNCTIONS[params.sign]
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the initial state: seeded initial weights, zero integrator, no history."""
+        p = self.params
+        self._state = AnneftcsState(
+            weights=initial_weights(p.rbf.size, p.seed, p.weight_init_max),
+            u2=0.0,
+            d_hat=0.0,
+            prev_x1=None,
+            prev_x2=None,
+        )
+        self.diagnostics = AnneftcsDiagnostics()
+
+    @property
+    def state(self) -> AnneftcsState:
+        return self._state
+
+    @state.setter
+    def state(self, value: AnneftcsState) -> None:
+        if len(value.weights) != self.params.rbf.size:
+            raise ValueError(
+                f"state has {len(value.weights)} weights, controller has {self.params.rbf.size} centres"
+            )
+        self._state = value
+
+    def restart_history(self) -> None:
+        """Forget the previous sample (the next one is not consecutive); keep what was learnt."""
+        self._state = replace(self._state, prev_x1=None, prev_x2=None)
+
+    def step(self, x1: float, x2: float, adapt: bool = True) -> float:
+        """One sample period: return the command u(k) for the sampled state.
+
+        With ``adapt=False`` the command is computed but neither W nor u2 is updated
+        (the safe state freezes learning on data it does not trust).
+        """
+        p = self.params
+        st = self._state
+        ts = p.ts
+        z = (x1, x2, st.d_hat)
+        phi = p.rbf.basis(z)
+        weights = st.weights
+        fhat = 0.0
+        for w, ph in zip(weights, phi):
+            fhat += w * ph
+
+        if st.prev_x1 is None or st.prev_x2 is None:
+            d_hat = st.d_hat
+            s = p.c1 * d_hat + st.u2
+        else:
+            dx1 = (x1 - st.prev_x1) / ts
+            dx2 = (x2 - st.prev_x2) / ts
+            d_hat = dx1 - 0.5 * (x2 + st.prev_x2)
+            s = p.c1 * dx1 + dx2 + fhat + p.c2 * x1
+
+        u1 = -p.model.G(x1, x2) - p.c1 * x2 - fhat - p.c2 * x1
+        u = (u1 + st.u2) / p.model.Q(x1, x2)
+        saturated = False
+        if p.u_max is not None and abs(u) > p.u_max:
+            u = math.copysign(p.u_max, u)
+            saturated = True
+
+        if adapt:
+            gain = ts * p.learning_rate * s
+            new_w = [w + gain * ph for w, ph in zip(weights, phi)]
+            if p.weight_bound is not None:
+                norm = math.sqrt(sum(w * w for w in new_w))
+                if norm > p.weight_bound:
+                    factor = p.weight_bound / norm
+                    new_w = [w * factor for w in new_w]
+            u2_next = st.u2 + ts * (-p.c1 * fhat - p.k * self._sgn(s, p.delta))
+            self._state = AnneftcsState(tuple(new_w), u2_next, d_hat, x1, x2)
+        else:
+            self._state = AnneftcsState(weights, st.u2, d_hat, x1, x2)
+
+        self.diagnostics = AnneftcsDiagnostics(s, fhat, d_hat, u1, st.u2, u, saturated)
+        return u

@@ -1,0 +1,225 @@
+"""Scenario files (TOML): load, validate, and turn into plant, fault and controllers.
+
+Every user mistake becomes one ``ConfigError`` line naming the file, the key and what
+was expected; nothing half-valid gets through to a run.
+"""
+
+from __future__ import annotations
+
+import importlib
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from firmware_model import BUILTIN_MODELS, CONTROLLERS, Controller, NominalModel, make_controller
+from firmware_model.params import Field, ParamError, positive, read_table
+from hil.errors import ConfigError
+from hil.faults import FaultProfile, profile_from_table
+
+METRICS = (
+    "max_abs_y",
+    "rms_y",
+    "max_abs_x2",
+    "max_abs_fault_error",
+    "rms_fault_error",
+    "total_variation_u",
+)
+
+_RUN_FIELDS = {
+    "duration": Field("float", positive, "a duration in s > 0"),
+    "ts": Field("float", positive, "a sample period in s > 0"),
+    "substeps": Field("int", lambda v: 1 <= v <= 10000, "a whole number from 1 to 10000", default=10),
+    "x0": Field("vector", None, "a list of 2 numbers [x1, x2]", length=2),
+    "controller": Field("str", lambda v: v in CONTROLLERS, f"one of {', '.join(CONTROLLERS)}"),
+}
+_PLANT_FIELDS = {
+    "model": Field("str", None, "a built-in model name or 'module:attribute'", default=""),
+    "g": Field("str", None, "'module:function' computing G(x1, x2)", default=""),
+    "q": Field("str", None, "'module:function' computing Q(x1, x2)", default=""),
+}
+_CRITERION_FIELDS = {
+    "metric": Field("str", lambda v: v in METRICS, f"one of {', '.join(METRICS)}"),
+    "start": Field("float", lambda v: v >= 0, "a time in s >= 0"),
+    "end": Field("float", positive, "a time in s > start"),
+    "max": Field("optional_float", None, "a number", default=None),
+    "min": Field("optional_float", None, "a number", default=None),
+    "controller": Field("str", lambda v: v in CONTROLLERS, f"one of {', '.join(CONTROLLERS)}", default=""),
+}
+_SECTIONS = ("run", "plant", "fault", "controller", "criteria")
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """A pass criterion: ``metric`` over ``[start, end)`` must be <= max and/or >= min."""
+
+    metric: str
+    start: float
+    end: float
+    max: float | None = None
+    min: float | None = None
+    controller: str = ""
+
+    def describe(self) -> str:
+        bounds = []
+        if self.max is not None:
+            bounds.append(f"<= {self.max:g}")
+        if self.min is not None:
+            bounds.append(f">= {self.min:g}")
+        return f"{self.metric} over [{self.start:g}, {self.end:g}) s {' and '.join(bounds)}"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: what plant, which fault, which controllers, what counts as a pass."""
+
+    path: Path
+    text: bytes
+    duration: float
+    ts: float
+    substeps: int
+    x0: tuple[float, float]
+    controller: str
+    model_spec: str
+    model: NominalModel
+    fault: FaultProfile
+    controller_tables: Mapping[str, Mapping[str, Any]]
+    criteria: tuple[Criterion, ...] = field(default_factory=tuple)
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.duration / self.ts))
+
+    def build_controller(self, name: str | None = None) -> Controller:
+        name = name or self.controller
+        if name not in self.controller_tables:
+            raise ConfigError(
+                self.path, f"[controller.{name}]", f"no parameters for controller '{name}' in this file"
+            )
+        return make_controller(name, self.controller_tables[name], self.ts, self.model)
+
+    def criteria_for(self, controller: str) -> tuple[Criterion, ...]:
+        return tuple(c for c in self.criteria if c.controller in ("", controller))
+
+
+def _section(path: Path, doc: Mapping[str, Any], name: str) -> Mapping[str, Any]:
+    value = doc.get(name)
+    if value is None:
+        raise ConfigError(path, f"[{name}]", "missing section")
+    if not isinstance(value, Mapping):
+        raise ConfigError(path, f"[{name}]", f"expected a table, got {value!r}")
+    return value
+
+
+def _checked(path: Path, where: str, fn: Callable[[], Any]) -> Any:
+    try:
+        return fn()
+    except ParamError as exc:
+        raise ConfigError(path, where, str(exc)) from None
+
+
+def resolve_object(spec: str) -> Any:
+    """Import ``'package.module:attribute'``; raise ``ValueError`` with the reason."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"expected 'module:attribute', got {spec!r}")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"cannot import module '{module_name}' ({exc})") from None
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise ValueError(f"module '{module_name}' has no attribute '{attr}'") from None
+
+
+def _resolve_model(path: Path, plant: Mapping[str, Any]) -> tuple[str, NominalModel]:
+    v = _checked(path, "[plant]", lambda: read_table(plant, _PLANT_FIELDS))
+    model, g, q = v["model"], v["g"], v["q"]
+    if model and (g or q):
+        raise ConfigError(path, "[plant]", "give either 'model' or both 'g' and 'q', not both")
+    try:
+        if model:
+            if model in BUILTIN_MODELS:
+                return model, BUILTIN_MODELS[model]
+            if ":" not in model:
+                raise ValueError(f"unknown model {model!r}; built-in models: {', '.join(BUILTIN_MODELS)}")
+            obj = resolve_object(model)
+            if not isinstance(obj, NominalModel) and callable(obj):
+                obj = obj()
+            if not isinstance(obj, NominalModel):
+                raise ValueError(f"{model!r} is not a firmware_model.NominalModel nor a factory of one")
+            return model, obj
+        if g and q:
+            G, Q = resolve_object(g), resolve_object(q)
+            if not (callable(G) and callable(Q)):
+                raise ValueError("'g' and 'q' must name callables taking (x1, x2)")
+            return f"g={g};q={q}", NominalModel("custom", G, Q)
+    except ValueError as exc:
+        raise ConfigError(path, "[plant] model", str(exc)) from None
+    raise ConfigError(path, "[plant]", "missing value: expected 'model' or both 'g' and 'q'")
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raise ``ConfigError`` on any problem."""
+    path = Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from None
+    try:
+        doc = tomllib.loads(text.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(path, "", f"not valid TOML ({exc})") from None
+    return scenario_from_dict(path, doc, text)
+
+
+def scenario_from_dict(path: Path, doc: Mapping[str, Any], text: bytes = b"") -> Scenario:
+    for name in doc:
+        if name not in _SECTIONS:
+            raise ConfigError(path, f"[{name}]", f"unknown section; expected one of {', '.join(_SECTIONS)}")
+    run = _checked(path, "[run]", lambda: read_table(_section(path, doc, "run"), _RUN_FIELDS))
+    if run["ts"] > run["duration"]:
+        raise ConfigError(path, "[run] ts", f"sample period {run['ts']} exceeds duration {run['duration']}")
+    model_spec, model = _resolve_model(path, _section(path, doc, "plant"))
+    fault = _checked(path, "[fault]", lambda: profile_from_table(_section(path, doc, "fault")))
+    tables = _section(path, doc, "controller")
+    for name, table in tables.items():
+        if name not in CONTROLLERS:
+            raise ConfigError(path, f"[controller.{name}]", f"unknown controller; expected {CONTROLLERS}")
+        if not isinstance(table, Mapping):
+            raise ConfigError(path, f"[controller.{name}]", f"expected a table, got {table!r}")
+        _checked(path, f"[controller.{name}]", lambda n=name, t=table: make_controller(n, t, run["ts"], model))
+    if run["controller"] not in tables:
+        raise ConfigError(
+            path, "[run] controller", f"'{run['controller']}' has no [controller.{run['controller']}] table"
+        )
+    raw_criteria = doc.get("criteria", [])
+    if not isinstance(raw_criteria, list):
+        raise ConfigError(path, "[[criteria]]", "expected an array of tables [[criteria]]")
+    criteria = []
+    for i, item in enumerate(raw_criteria):
+        where = f"[[criteria]] #{i + 1}"
+        if not isinstance(item, Mapping):
+            raise ConfigError(path, where, f"expected a table, got {item!r}")
+        c = _checked(path, where, lambda item=item: read_table(item, _CRITERION_FIELDS))
+        if c["max"] is None and c["min"] is None:
+            raise ConfigError(path, where, "missing value: give 'max' and/or 'min'")
+        if c["end"] <= c["start"]:
+            raise ConfigError(path, f"{where} end", f"expected a time > start ({c['start']}), got {c['end']}")
+        criteria.append(Criterion(**c))
+    return Scenario(
+        path=path,
+        text=text,
+        duration=run["duration"],
+        ts=run["ts"],
+        substeps=run["substeps"],
+        x0=run["x0"],
+        controller=run["controller"],
+        model_spec=model_spec,
+        model=model,
+        fault=fault,
+        controller_tables=dict(tables),
+        criteria=tuple(criteria),
+    )

@@ -1,0 +1,78 @@
+"""The continuous plant of class (1), integrated with fixed-step RK4 under zero-order hold.
+
+    x1' = x2 + f(t)
+    x2' = G(x) + Q(x) u
+
+The command is held constant over each sample period; the period is split into
+``substeps`` RK4 steps (default 10, i.e. Ts/10). Times are computed from integer
+indices so that a run is reproducible to the bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from firmware_model import NominalModel
+
+
+class PlantSimulator:
+    """The plant and its fault, advanced one sample period at a time."""
+
+    def __init__(
+        self,
+        model: NominalModel,
+        fault: Callable[[float], float],
+        x0: tuple[float, float],
+        ts: float,
+        substeps: int = 10,
+    ):
+        if ts <= 0.0:
+            raise ValueError(f"ts must be > 0, got {ts}")
+        if substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        self.model = model
+        self.fault = fault
+        self.ts = ts
+        self.substeps = substeps
+        self.x0 = (float(x0[0]), float(x0[1]))
+        self.reset()
+
+    def reset(self) -> None:
+        self.k = 0
+        self.x1, self.x2 = self.x0
+
+    @property
+    def t(self) -> float:
+        return self.k * self.ts
+
+    def fault_now(self) -> float:
+        return self.fault(self.t)
+
+    def advance(self, u: float) -> None:
+        """Integrate from sample k to k+1 holding the command ``u``."""
+        G, Q, f = self.model.G, self.model.Q, self.fault
+        n = self.substeps
+        h = self.ts / n
+        half = 0.5 * h
+        x1, x2 = self.x1, self.x2
+        base = self.k * n
+        for j in range(n):
+            t0 = (base + j) * h
+            tm = t0 + half
+            t1 = (base + j + 1) * h
+            fm = f(tm)
+            a1 = x2 + f(t0)
+            b1 = G(x1, x2) + Q(x1, x2) * u
+            y1, y2 = x1 + half * a1, x2 + half * b1
+            a2 = y2 + fm
+            b2 = G(y1, y2) + Q(y1, y2) * u
+            y1, y2 = x1 + half * a2, x2 + half * b2
+            a3 = y2 + fm
+            b3 = G(y1, y2) + Q(y1, y2) * u
+            y1, y2 = x1 + h * a3, x2 + h * b3
+            a4 = y2 + f(t1)
+            b4 = G(y1, y2) + Q(y1, y2) * u
+            x1 += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            x2 += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        self.x1, self.x2 = x1, x2
+        self.k += 1

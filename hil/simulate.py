@@ -1,0 +1,58 @@
+"""The offline closed loop: plant simulator and firmware controller, no bus.
+
+With ``codec=True`` states and commands pass through the CAN frame encoder and
+decoder on their way, exactly as on the bus, so that a HIL run can be compared to
+the bit with a simulation that leaves out only the transport.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from hil.config import Scenario
+from hil.plant import PlantSimulator
+from hil.trace import Trace
+
+
+def _codec_channels() -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
+    from hil.codec import ActuatorCommand, Decoder, Encoder, PlantState
+
+    enc, dec = Encoder(), Decoder()
+
+    def state_channel(x1: float, x2: float) -> tuple[float, float]:
+        frame = enc.encode(PlantState(x1, x2))
+        value = dec.decode(frame.arbitration_id, frame.data).value
+        return value.x1, value.x2
+
+    def command_channel(u: float) -> float:
+        frame = enc.encode(ActuatorCommand(u, 0, 0))
+        return dec.decode(frame.arbitration_id, frame.data).value.u
+
+    return state_channel, command_channel
+
+
+def simulate(
+    scenario: Scenario,
+    controller: str | None = None,
+    codec: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> Trace:
+    """Run the scenario's closed loop for its duration; one trace row per sample."""
+    name = controller or scenario.controller
+    ctrl = scenario.build_controller(name)
+    plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
+    state_channel, command_channel = _codec_channels() if codec else (None, None)
+    n = scenario.n_samples
+    rows = []
+    for k in range(n):
+        x1, x2 = plant.x1, plant.x2
+        if state_channel is not None:
+            x1, x2 = state_channel(x1, x2)
+        u = ctrl.step(x1, x2)
+        d = ctrl.diagnostics
+        rows.append((plant.t, plant.fault_now(), x1, x2, u, d.s, d.fhat, d.fault_estimate, d.u1, d.u2))
+        plant.advance(command_channel(u) if command_channel is not None else u)
+        if progress is not None and (k + 1) % 500 == 0:
+            progress(k + 1, n)
+    label = f"{name} ({scenario.path.stem}{', codec' if codec else ''})"
+    return Trace.from_rows(label, rows, {"controller": name, "scenario": str(scenario.path)})

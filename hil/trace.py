@@ -1,0 +1,47 @@
+"""A run's samples as columns: what simulations, HIL runs and logs all produce."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+#: Column order of every trace and of the CSV export.
+COLUMNS = ("t", "f", "x1", "x2", "u", "s", "fhat", "fault_estimate", "u1", "u2")
+
+
+@dataclass
+class Trace:
+    """Equal-length float arrays, one per column in ``COLUMNS``, plus a label for plots."""
+
+    label: str
+    data: Mapping[str, np.ndarray]
+    meta: dict[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        lengths = {len(v) for v in self.data.values()}
+        if len(lengths) > 1:
+            raise ValueError(f"trace columns differ in length: {sorted(lengths)}")
+
+    def __len__(self) -> int:
+        return len(self.data["t"])
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+    @classmethod
+    def from_rows(cls, label: str, rows: Iterable[tuple[float, ...]], meta: dict | None = None) -> Trace:
+        arr = np.asarray(list(rows), dtype=float).reshape(-1, len(COLUMNS))
+        return cls(label, {name: arr[:, i].copy() for i, name in enumerate(COLUMNS)}, dict(meta or {}))
+
+    def write_csv(self, path: str | Path) -> None:
+        """Every sample, full double precision (repr round-trips exactly)."""
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(COLUMNS)
+            cols = [self.data[c] for c in COLUMNS]
+            for i in range(len(self)):
+                w.writerow([repr(float(c[i])) for c in cols])
