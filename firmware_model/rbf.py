@@ -39,10 +39,7 @@ class RbfLayout:
         if not sigma > 0.0:
             raise ValueError(f"sigma must be > 0, got {sigma}")
         q = len(z_min)
-        if n_centres == 1:
-            levels = [0.5]
-        else:
-            levels = [i / (n_centres - 1) for i in range(n_centres)]
+        levels = [0.5] if n_centres == 1 else [i / (n_centres - 1) for i in range(n_centres)]
         centres = tuple(tuple(level for _ in range(q)) for level in levels)
         return cls(
             tuple(float(v) for v in z_min),

@@ -89,7 +89,7 @@ class Scenario:
 
     @property
     def n_samples(self) -> int:
-        return int(round(self.duration / self.ts))
+        return round(self.duration / self.ts)
 
     def build_controller(self, name: str | None = None) -> Controller:
         name = name or self.controller
@@ -190,7 +190,8 @@ def scenario_from_dict(path: Path, doc: Mapping[str, Any], text: bytes = b"") ->
             raise ConfigError(path, f"[controller.{name}]", f"unknown controller; expected {CONTROLLERS}")
         if not isinstance(table, Mapping):
             raise ConfigError(path, f"[controller.{name}]", f"expected a table, got {table!r}")
-        _checked(path, f"[controller.{name}]", lambda n=name, t=table: make_controller(n, t, run["ts"], model))
+        build = lambda n=name, t=table: make_controller(n, t, run["ts"], model)  # noqa: E731
+        _checked(path, f"[controller.{name}]", build)
     if run["controller"] not in tables:
         raise ConfigError(
             path, "[run] controller", f"'{run['controller']}' has no [controller.{run['controller']}] table"

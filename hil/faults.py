@@ -7,6 +7,7 @@ so there is one evaluation path for every profile.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -69,7 +70,7 @@ class FaultProfile:
                 if 0.0 < e < duration:
                     edges.add(e)
         ordered = sorted(edges)
-        return list(zip(ordered[:-1], ordered[1:]))
+        return list(itertools.pairwise(ordered))
 
 
 def paper_eq18() -> FaultProfile:

@@ -10,9 +10,15 @@ indices so that a run is reproducible to the bit.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from firmware_model import NominalModel
+from hil.errors import UserError
+
+
+class PlantDiverged(UserError):
+    """The plant state left the floating-point range: the loop is unstable."""
 
 
 class PlantSimulator:
@@ -54,6 +60,15 @@ class PlantSimulator:
         n = self.substeps
         h = self.ts / n
         half = 0.5 * h
+        try:
+            self.x1, self.x2 = self._rk4(u, G, Q, f, n, h, half)
+        except (OverflowError, ValueError):
+            self.x1 = self.x2 = math.nan
+        if not (math.isfinite(self.x1) and math.isfinite(self.x2)):
+            raise PlantDiverged(f"plant state diverged at t = {self.t:.2f} s (command u = {u:.4g})")
+        self.k += 1
+
+    def _rk4(self, u, G, Q, f, n, h, half) -> tuple[float, float]:
         x1, x2 = self.x1, self.x2
         base = self.k * n
         for j in range(n):
@@ -74,5 +89,4 @@ class PlantSimulator:
             b4 = G(y1, y2) + Q(y1, y2) * u
             x1 += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
             x2 += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        self.x1, self.x2 = x1, x2
-        self.k += 1
+        return x1, x2

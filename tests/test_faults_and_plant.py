@@ -1,0 +1,81 @@
+"""Fault profiles, RK4 plant and zero-order hold."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from firmware_model import SYSTEM_17, NominalModel
+from hil.faults import paper_eq18, paper_eq22, profile_from_table
+from hil.plant import PlantSimulator
+
+
+def test_paper_eq22_profile_values_and_phases():
+    f = paper_eq22()
+    assert [f(t) for t in (0.0, 9.99, 10.0, 19.99)] == [0.0, 0.0, 2.0, 2.0]
+    assert f(22.5) == pytest.approx(1.0)
+    assert f(27.5) == pytest.approx(-1.0)
+    assert f.phases(30.0) == [(0.0, 10.0), (10.0, 20.0), (20.0, 30.0)]
+
+
+def test_paper_eq18_profile_values_and_phases():
+    f = paper_eq18()
+    assert f(5.9) == 0.0 and f(6.0) == 0.5 and f(14.0) == pytest.approx(1.0)
+    assert f.phases(20.0) == [(0.0, 6.0), (6.0, 12.0), (12.0, 20.0)]
+
+
+def test_composed_pieces_sum_over_their_windows():
+    f = profile_from_table(
+        {
+            "pieces": [
+                {"kind": "step", "start": 1.0, "value": 0.5},
+                {"kind": "ramp", "start": 2.0, "end": 4.0, "slope": 1.0, "offset": 0.1},
+                {"kind": "sine", "start": 3.0, "end": 5.0, "amplitude": 2.0, "period": 4.0},
+            ]
+        }
+    )
+    assert f(0.5) == 0.0
+    assert f(1.5) == 0.5
+    assert f(2.5) == pytest.approx(0.5 + 0.1 + 0.5)
+    assert f(4.0) == pytest.approx(0.5 + 2.0 * math.sin(math.pi / 2))
+    assert f(100.0) == 0.5
+    assert f.phases(6.0) == [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (5, 6)]
+
+
+def test_rk4_matches_closed_form_of_a_linear_plant():
+    # x1' = x2, x2' = -x1 + u with u = 0: harmonic oscillator, x1 = cos t
+    model = NominalModel("osc", lambda a, b: -a, lambda a, b: 1.0)
+    plant = PlantSimulator(model, lambda t: 0.0, (1.0, 0.0), 0.01, substeps=10)
+    for _ in range(314):
+        plant.advance(0.0)
+    assert plant.x1 == pytest.approx(math.cos(3.14), abs=1e-10)
+    assert plant.x2 == pytest.approx(-math.sin(3.14), abs=1e-10)
+
+
+def test_command_is_held_and_fault_enters_first_equation():
+    model = NominalModel("int", lambda a, b: 0.0, lambda a, b: 2.0)
+    plant = PlantSimulator(model, lambda t: 3.0, (0.0, 0.0), 0.1, substeps=4)
+    plant.advance(1.0)  # x2' = 2, x1' = x2 + 3
+    assert plant.x2 == pytest.approx(0.2)
+    assert plant.x1 == pytest.approx(0.5 * 2.0 * 0.01 + 0.3)
+    assert plant.k == 1 and plant.t == pytest.approx(0.1)
+
+
+def test_system17_plant_is_deterministic_to_the_bit():
+    def go():
+        p = PlantSimulator(SYSTEM_17, paper_eq18(), (1.0, -1.0), 0.01)
+        for k in range(300):
+            p.advance(-p.x1 - math.exp(p.x1) + math.sin(k * 0.01))
+        return p.x1, p.x2
+
+    assert go() == go()
+
+
+def test_diverging_plant_raises_clear_error_with_time():
+    from hil.plant import PlantDiverged
+
+    p = PlantSimulator(SYSTEM_17, paper_eq18(), (1.0, -1.0), 0.01)
+    with pytest.raises(PlantDiverged, match=r"diverged at t = \d"):
+        for _ in range(5000):
+            p.advance(50.0)
