@@ -19,14 +19,19 @@ def _codec_channels() -> tuple[Callable[[float, float], tuple[float, float]], Ca
 
     enc, dec = Encoder(), Decoder()
 
+    def through(value):
+        frame = enc.encode(value)
+        result = dec.decode(frame.arbitration_id, frame.data)
+        if not result.ok:  # only a non-finite value can be refused here, and the plant catches those
+            raise RuntimeError(f"codec refused {value}: {result.reject}")
+        return result.value
+
     def state_channel(x1: float, x2: float) -> tuple[float, float]:
-        frame = enc.encode(PlantState(x1, x2))
-        value = dec.decode(frame.arbitration_id, frame.data).value
+        value = through(PlantState(x1, x2))
         return value.x1, value.x2
 
     def command_channel(u: float) -> float:
-        frame = enc.encode(ActuatorCommand(u, 0, 0))
-        return dec.decode(frame.arbitration_id, frame.data).value.u
+        return through(ActuatorCommand(u, 0, 0)).u
 
     return state_channel, command_channel
 

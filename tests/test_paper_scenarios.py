@@ -74,3 +74,12 @@ def test_ismc_with_smooth_sign_chatters_far_less_than_with_true_sign(sec51):
     tv_smooth = metric(simulate(smooth, "ismc"), "total_variation_u", 0.0, 20.0)
     tv_true = metric(simulate(sec51, "ismc"), "total_variation_u", 0.0, 20.0)
     assert tv_smooth * 10.0 <= tv_true
+
+
+def test_sec52_with_codec_in_the_loop_stays_within_1e3_of_plain_simulation(anneftcs_52, sec52):
+    import numpy as np
+
+    coded = simulate(sec52, "anneftcs", codec=True)
+    assert np.max(np.abs(coded["x1"] - anneftcs_52["x1"])) <= 1e-3
+    assert evaluate(coded, sec52.criteria_for("anneftcs"))[0].passed
+    assert not np.array_equal(coded["u"], anneftcs_52["u"])  # quantisation is really applied

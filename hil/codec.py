@@ -1,0 +1,519 @@
+"""CAN frame contract of the HIL bridge: E2E-protected encoding and checked decoding.
+
+The signal layout lives only in ``configs/hil.dbc``; every signal is packed and unpacked
+by cantools from that file. This module adds what a DBC cannot express:
+
+* **E2E protection** in the manner of AUTOSAR E2E profile 1. Byte 0 (``CRC``) is the
+  CRC-8 SAE J1850 over the 2-byte data id (CAN id low byte, then high byte) followed
+  by payload bytes 1..7; it is filled in after cantools has packed the rest. ``Alive``
+  is a 4-bit counter per frame kind, incremented mod 16 on every ``Encoder.encode``.
+* **Saturation, not wrap-around.** Values are rounded to the signal resolution and
+  clamped to the representable range ``+-(2^(n-1)-1) * scale``; a clamped value sets
+  ``Flags`` bit0 (``ControllerStatus`` has no ``Flags`` field: its saturation is only
+  reported in ``EncodedFrame.saturated``). Counters wrap on purpose (``Cycle`` mod 2^16,
+  ``Step`` mod 2^24); ``Overruns`` sticks at 65535.
+* **Not-a-number marker.** The most negative raw value of each signed value signal
+  (-2^23, -2^15) is reserved: NaN and +-inf are sent as that marker and the decoder
+  rejects the frame as ``"non_finite"``.
+* **Receiver checks** (``Decoder.decode``), in this order: unknown or extended id,
+  wrong length, bad CRC, stale alive counter, non-finite value, mode outside the DBC
+  value table. Skipped counters are accepted and counted as lost frames.
+
+A re-send is sending the same ``EncodedFrame`` again (no new counter). The receiver
+rejects the copy as ``"stale"`` once the original has been accepted; that is the point
+of the counter. A fresh ``encode`` is needed to deliver new information.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from functools import lru_cache
+from pathlib import Path
+from typing import Final
+
+import can
+import cantools
+from cantools.database.can import Message as DbcMessage
+from cantools.database.can import Signal as DbcSignal
+
+__all__ = [
+    "DEFAULT_DBC",
+    "FAULT_ESTIMATE_RANGE",
+    "FAULT_ESTIMATE_RESOLUTION",
+    "KINDS",
+    "MODES",
+    "REJECT_REASONS",
+    "S_RANGE",
+    "S_RESOLUTION",
+    "U_RANGE",
+    "U_RESOLUTION",
+    "X_RANGE",
+    "X_RESOLUTION",
+    "ActuatorCommand",
+    "ControllerStatus",
+    "DecodeResult",
+    "Decoder",
+    "EncodedFrame",
+    "Encoder",
+    "FaultTruth",
+    "FrameIds",
+    "PlantState",
+    "crc8_j1850",
+    "e2e_crc",
+]
+
+DEFAULT_DBC: Final[Path] = Path(__file__).resolve().parent.parent / "configs" / "hil.dbc"
+
+KINDS: Final = ("plant_state", "actuator_command", "fault_truth", "controller_status")
+"""Frame kinds; also the field names of ``FrameIds`` and the keys of ``DecodeResult.kind``."""
+
+_MESSAGE_NAMES: Final = {
+    "plant_state": "PlantState",
+    "actuator_command": "ActuatorCommand",
+    "fault_truth": "FaultTruth",
+    "controller_status": "ControllerStatus",
+}
+
+REJECT_REASONS: Final = ("unknown_id", "wrong_length", "bad_crc", "stale", "non_finite", "invalid_value")
+"""Values of ``DecodeResult.reject``, in the order the decoder checks them."""
+
+_FRAME_LENGTH: Final = 8
+_FLAG_SATURATED: Final = 0x1
+_FLAG_SAFE: Final = 0x2
+
+
+# --------------------------------------------------------------------------- CRC / E2E
+
+
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_TABLE: Final = _crc8_table(0x1D)
+
+
+def crc8_j1850(data: bytes, init: int = 0xFF) -> int:
+    """CRC-8 SAE J1850: poly 0x1D, register start ``init``, final xor 0xFF, no reflection.
+
+    ``crc8_j1850(b"123456789") == 0x4B``.
+    """
+    crc = init
+    table = _CRC8_TABLE
+    for byte in data:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
+
+
+def e2e_crc(data_id: int, data: bytes) -> int:
+    """E2E CRC of a frame: over the data id (low byte, high byte), then ``data[1:8]``.
+
+    The data id of a frame kind is its CAN id in the DBC file and stays the same when
+    a configuration moves the frame to another CAN id: two peers that disagree on which
+    id carries which frame then see CRC errors instead of misread values.
+    """
+    return crc8_j1850(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(data[1:8]))
+
+
+# --------------------------------------------------------------------------- DBC access
+
+
+class _Scaled:
+    """Raw <-> physical conversion of one signed value signal of the DBC."""
+
+    __slots__ = ("_to_physical", "limit", "name", "nan_raw", "raw_max", "raw_min", "scale")
+
+    def __init__(self, signal: DbcSignal) -> None:
+        if not signal.is_signed or signal.offset != 0 or signal.conversion.is_float:
+            raise ValueError(f"signal {signal.name}: expected a signed integer signal with offset 0")
+        self.name = signal.name
+        self.scale = float(signal.scale)
+        self.nan_raw = -(1 << (signal.length - 1))
+        self.raw_max = (1 << (signal.length - 1)) - 1
+        self.raw_min = -self.raw_max
+        self.limit = self.raw_max * self.scale
+        self._to_physical = signal.conversion.raw_to_scaled
+
+    def to_raw(self, value: float) -> tuple[int, bool]:
+        """Raw value and whether it saturated; NaN/inf give the reserved marker."""
+        if not math.isfinite(value):
+            return self.nan_raw, False
+        q = value / self.scale  # may overflow to +-inf for huge values: handled below
+        if q >= self.raw_max + 0.5:
+            return self.raw_max, True
+        if q <= self.raw_min - 0.5:
+            return self.raw_min, True
+        return round(q), False
+
+    def to_physical(self, raw: int) -> float:
+        return float(self._to_physical(raw, False))
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Cached cantools messages and value-signal converters of one DBC file."""
+
+    messages: dict[str, DbcMessage]
+    x1: _Scaled
+    x2: _Scaled
+    u: _Scaled
+    f: _Scaled
+    fault_estimate: _Scaled
+    s: _Scaled
+    mode_raw: dict[str, int]
+    mode_name: dict[int, str]
+
+
+def _check_header(message: DbcMessage) -> None:
+    if message.length != _FRAME_LENGTH:
+        raise ValueError(f"DBC message {message.name}: length {message.length}, expected 8")
+    for name, start, length in (("CRC", 0, 8), ("Alive", 8, 4)):
+        sig = message.get_signal_by_name(name)
+        if (sig.start, sig.length, sig.byte_order, sig.is_signed) != (start, length, "little_endian", False):
+            raise ValueError(f"DBC message {message.name}: {name} must be unsigned Intel bits {start}..")
+
+
+@lru_cache(maxsize=8)
+def _load_layout(path: Path) -> _Layout:
+    db = cantools.database.load_file(str(path), strict=True)
+    messages = {kind: db.get_message_by_name(name) for kind, name in _MESSAGE_NAMES.items()}
+    for message in messages.values():
+        _check_header(message)
+
+    def scaled(kind: str, name: str) -> _Scaled:
+        return _Scaled(messages[kind].get_signal_by_name(name))
+
+    status = messages["controller_status"]
+    choices = status.get_signal_by_name("Mode").choices or {}
+    return _Layout(
+        messages=messages,
+        x1=scaled("plant_state", "X1"),
+        x2=scaled("plant_state", "X2"),
+        u=scaled("actuator_command", "U"),
+        f=scaled("fault_truth", "F"),
+        fault_estimate=scaled("controller_status", "FaultEstimate"),
+        s=scaled("controller_status", "S"),
+        mode_raw={str(name): int(raw) for raw, name in choices.items()},
+        mode_name={int(raw): str(name) for raw, name in choices.items()},
+    )
+
+
+def _layout(dbc_path: Path | str) -> _Layout:
+    return _load_layout(Path(dbc_path).resolve())
+
+
+_DEFAULT: Final = _layout(DEFAULT_DBC)
+
+X_RANGE: Final[float] = _DEFAULT.x1.limit
+"""Largest |x1|, |x2| (and |f|) representable: (2^23 - 1) * 1e-5."""
+X_RESOLUTION: Final[float] = _DEFAULT.x1.scale
+U_RANGE: Final[float] = _DEFAULT.u.limit
+"""Largest |u| representable: (2^23 - 1) * 1e-4."""
+U_RESOLUTION: Final[float] = _DEFAULT.u.scale
+FAULT_ESTIMATE_RANGE: Final[float] = _DEFAULT.fault_estimate.limit
+FAULT_ESTIMATE_RESOLUTION: Final[float] = _DEFAULT.fault_estimate.scale
+S_RANGE: Final[float] = _DEFAULT.s.limit
+S_RESOLUTION: Final[float] = _DEFAULT.s.scale
+MODES: Final[tuple[str, ...]] = tuple(_DEFAULT.mode_raw)
+"""Controller modes of the ``ControllerStatus.Mode`` value table: INIT, RUN, SAFE, STOPPED."""
+
+
+# --------------------------------------------------------------------------- values
+
+
+@dataclass(frozen=True)
+class FrameIds:
+    """Standard 11-bit CAN ids of the four frames; distinct, each 0..0x7FF."""
+
+    plant_state: int = 0x120
+    actuator_command: int = 0x121
+    fault_truth: int = 0x122
+    controller_status: int = 0x123
+
+    def __post_init__(self) -> None:
+        seen: dict[int, str] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 0x7FF:
+                shown = f"0x{value:X}" if isinstance(value, int) else repr(value)
+                raise ValueError(f"FrameIds.{f.name} = {shown} is not a standard 11-bit CAN id (0..0x7FF)")
+            if value in seen:
+                raise ValueError(
+                    f"FrameIds.{f.name} = 0x{value:X} is already used by {seen[value]}; ids must be distinct"
+                )
+            seen[value] = f.name
+
+    def by_kind(self) -> dict[str, int]:
+        """Map frame kind -> CAN id."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True, slots=True)
+class PlantState:
+    """Sampled plant state; ``safe`` = the plant is applying its safe command."""
+
+    x1: float
+    x2: float
+    safe: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand:
+    """Control input answering the PlantState with Alive ``ack_alive`` (0..15)."""
+
+    u: float
+    ack_alive: int
+    cycle: int
+    safe: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.ack_alive <= 15:
+            raise ValueError(f"ack_alive = {self.ack_alive} is not a 4-bit alive counter (0..15)")
+        if self.cycle < 0:
+            raise ValueError(f"cycle = {self.cycle} must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class FaultTruth:
+    """True fault value at plant sample ``step`` (for logs and evaluation only)."""
+
+    f: float
+    step: int
+
+    def __post_init__(self) -> None:
+        if self.step < 0:
+            raise ValueError(f"step = {self.step} must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerStatus:
+    """Controller mode (one of ``MODES``), fault estimate, surface value and overrun count."""
+
+    mode: str
+    fault_estimate: float
+    s: float
+    overruns: int
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode = {self.mode!r} is not one of {', '.join(MODES)}")
+        if self.overruns < 0:
+            raise ValueError(f"overruns = {self.overruns} must be >= 0")
+
+
+FrameValue = PlantState | ActuatorCommand | FaultTruth | ControllerStatus
+
+
+# --------------------------------------------------------------------------- encoder
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    """One encoded frame. Sending it twice is a re-send (same counter, rejected as stale)."""
+
+    arbitration_id: int
+    data: bytes
+    saturated: bool
+    alive: int
+    kind: str
+
+    def to_message(self, timestamp: float = 0.0) -> can.Message:
+        """The frame as a python-can classic-CAN message (standard id, dlc 8)."""
+        return can.Message(
+            timestamp=timestamp,
+            arbitration_id=self.arbitration_id,
+            is_extended_id=False,
+            dlc=_FRAME_LENGTH,
+            data=self.data,
+        )
+
+
+class Encoder:
+    """Encodes value dataclasses into E2E-protected frames; one alive counter per kind."""
+
+    def __init__(self, ids: FrameIds = FrameIds(), dbc_path: Path | str = DEFAULT_DBC) -> None:
+        self.ids = ids
+        self._layout = _layout(dbc_path)
+        self._id = ids.by_kind()
+        self._alive = dict.fromkeys(KINDS, 0)
+        self._encoders = {
+            PlantState: self._plant_state,
+            ActuatorCommand: self._actuator_command,
+            FaultTruth: self._fault_truth,
+            ControllerStatus: self._controller_status,
+        }
+
+    def encode(self, value: FrameValue) -> EncodedFrame:
+        """Encode ``value``; advances that kind's alive counter. Raises TypeError for other types."""
+        try:
+            method = self._encoders[type(value)]
+        except KeyError:
+            raise TypeError(f"cannot encode {type(value).__name__}") from None
+        return method(value)  # type: ignore[operator]
+
+    def _pack(self, kind: str, signals: dict[str, int], saturated: bool) -> EncodedFrame:
+        alive = self._alive[kind]
+        self._alive[kind] = (alive + 1) & 0xF
+        signals["CRC"] = 0
+        signals["Alive"] = alive
+        payload = self._layout.messages[kind].encode(signals, scaling=False, strict=False)
+        arbitration_id = self._id[kind]
+        data = bytes((e2e_crc(self._layout.messages[kind].frame_id, payload),)) + payload[1:]
+        return EncodedFrame(arbitration_id, data, saturated, alive, kind)
+
+    def _plant_state(self, v: PlantState) -> EncodedFrame:
+        x1, sat1 = self._layout.x1.to_raw(v.x1)
+        x2, sat2 = self._layout.x2.to_raw(v.x2)
+        sat = sat1 or sat2
+        flags = (_FLAG_SATURATED if sat else 0) | (_FLAG_SAFE if v.safe else 0)
+        return self._pack("plant_state", {"Flags": flags, "X1": x1, "X2": x2}, sat)
+
+    def _actuator_command(self, v: ActuatorCommand) -> EncodedFrame:
+        u, sat = self._layout.u.to_raw(v.u)
+        flags = (_FLAG_SATURATED if sat else 0) | (_FLAG_SAFE if v.safe else 0)
+        signals = {"Flags": flags, "U": u, "AckAlive": v.ack_alive, "Cycle": v.cycle & 0xFFFF}
+        return self._pack("actuator_command", signals, sat)
+
+    def _fault_truth(self, v: FaultTruth) -> EncodedFrame:
+        f, sat = self._layout.f.to_raw(v.f)
+        signals = {"Flags": _FLAG_SATURATED if sat else 0, "F": f, "Step": v.step & 0xFFFFFF}
+        return self._pack("fault_truth", signals, sat)
+
+    def _controller_status(self, v: ControllerStatus) -> EncodedFrame:
+        try:
+            mode = self._layout.mode_raw[v.mode]
+        except KeyError:
+            raise ValueError(f"mode {v.mode!r} is not in the DBC value table of Mode") from None
+        fault_estimate, sat1 = self._layout.fault_estimate.to_raw(v.fault_estimate)
+        s, sat2 = self._layout.s.to_raw(v.s)
+        signals = {"Mode": mode, "FaultEstimate": fault_estimate, "S": s, "Overruns": min(v.overruns, 0xFFFF)}
+        return self._pack("controller_status", signals, sat1 or sat2)
+
+
+# --------------------------------------------------------------------------- decoder
+
+
+@dataclass(frozen=True)
+class DecodeResult:
+    """Outcome of one ``Decoder.decode``; ``value`` is None unless the frame was accepted."""
+
+    kind: str | None
+    value: FrameValue | None = None
+    alive: int | None = None
+    flags: int = 0
+    saturated: bool = False
+    lost: int = 0
+    reject: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True when the frame was accepted."""
+        return self.reject is None
+
+
+class _RejectError(Exception):
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+
+class Decoder:
+    """Checks and decodes received frames, keeping per-kind alive state and counts.
+
+    ``stats`` counts ``accepted``, each reason of ``REJECT_REASONS`` and ``lost`` (frames
+    whose counters were skipped, including frames that arrived but were rejected).
+    """
+
+    def __init__(self, ids: FrameIds = FrameIds(), dbc_path: Path | str = DEFAULT_DBC) -> None:
+        self.ids = ids
+        self._layout = _layout(dbc_path)
+        self._kind_by_id = {can_id: kind for kind, can_id in ids.by_kind().items()}
+        self._last_alive: dict[str, int | None] = dict.fromkeys(KINDS)
+        self.stats: dict[str, int] = dict.fromkeys(("accepted", *REJECT_REASONS, "lost"), 0)
+        self._builders = {
+            "plant_state": self._plant_state,
+            "actuator_command": self._actuator_command,
+            "fault_truth": self._fault_truth,
+            "controller_status": self._controller_status,
+        }
+
+    @property
+    def rejected_total(self) -> int:
+        """Number of frames rejected for any reason."""
+        return sum(self.stats[reason] for reason in REJECT_REASONS)
+
+    def reset_counter(self, kind: str) -> None:
+        """Forget the last accepted alive counter of ``kind`` (e.g. after a peer restart)."""
+        if kind not in self._last_alive:
+            raise ValueError(f"unknown frame kind {kind!r}; expected one of {', '.join(KINDS)}")
+        self._last_alive[kind] = None
+
+    def decode_message(self, msg: can.Message) -> DecodeResult:
+        """``decode`` for a python-can message."""
+        return self.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+
+    def decode(self, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> DecodeResult:
+        """Check and decode one frame (see the module docstring for the checks and their order)."""
+        kind = None if is_extended_id else self._kind_by_id.get(arbitration_id)
+        if kind is None:
+            return self._reject(None, "unknown_id")
+        if len(data) != _FRAME_LENGTH:
+            return self._reject(kind, "wrong_length")
+        data = bytes(data)
+        if data[0] != e2e_crc(self._layout.messages[kind].frame_id, data):
+            return self._reject(kind, "bad_crc")
+        raw = self._layout.messages[kind].decode(data, decode_choices=False, scaling=False)
+        alive = int(raw["Alive"])
+        last = self._last_alive[kind]
+        lost = 0
+        if last is not None:
+            delta = (alive - last) & 0xF
+            if delta == 0:
+                return self._reject(kind, "stale", alive)
+            lost = delta - 1
+        try:
+            value, flags = self._builders[kind](raw)
+        except _RejectError as exc:
+            return self._reject(kind, exc.reason, alive)
+        self._last_alive[kind] = alive
+        self.stats["accepted"] += 1
+        self.stats["lost"] += lost
+        return DecodeResult(kind, value, alive, flags, bool(flags & _FLAG_SATURATED), lost)
+
+    def _reject(self, kind: str | None, reason: str, alive: int | None = None) -> DecodeResult:
+        self.stats[reason] += 1
+        return DecodeResult(kind, alive=alive, reject=reason)
+
+    @staticmethod
+    def _physical(conv: _Scaled, raw: int) -> float:
+        if raw == conv.nan_raw:
+            raise _RejectError("non_finite")
+        return conv.to_physical(raw)
+
+    def _plant_state(self, raw: dict) -> tuple[PlantState, int]:
+        flags = raw["Flags"]
+        x1 = self._physical(self._layout.x1, raw["X1"])
+        x2 = self._physical(self._layout.x2, raw["X2"])
+        return PlantState(x1, x2, bool(flags & _FLAG_SAFE)), flags
+
+    def _actuator_command(self, raw: dict) -> tuple[ActuatorCommand, int]:
+        flags = raw["Flags"]
+        u = self._physical(self._layout.u, raw["U"])
+        return ActuatorCommand(u, raw["AckAlive"], raw["Cycle"], bool(flags & _FLAG_SAFE)), flags
+
+    def _fault_truth(self, raw: dict) -> tuple[FaultTruth, int]:
+        flags = raw["Flags"]
+        return FaultTruth(self._physical(self._layout.f, raw["F"]), raw["Step"]), flags
+
+    def _controller_status(self, raw: dict) -> tuple[ControllerStatus, int]:
+        fault_estimate = self._physical(self._layout.fault_estimate, raw["FaultEstimate"])
+        s = self._physical(self._layout.s, raw["S"])
+        mode = self._layout.mode_name.get(raw["Mode"])
+        if mode is None:
+            raise _RejectError("invalid_value")
+        return ControllerStatus(mode, fault_estimate, s, raw["Overruns"]), 0
