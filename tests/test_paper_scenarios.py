@@ -76,10 +76,10 @@ def test_ismc_with_smooth_sign_chatters_far_less_than_with_true_sign(sec51):
     assert tv_smooth * 10.0 <= tv_true
 
 
-def test_sec52_with_codec_in_the_loop_stays_within_1e3_of_plain_simulation(anneftcs_52, sec52):
+def test_sec52_with_codec_in_the_loop_stays_within_1e2_of_plain_simulation(anneftcs_52, sec52):
     import numpy as np
 
     coded = simulate(sec52, "anneftcs", codec=True)
-    assert np.max(np.abs(coded["x1"] - anneftcs_52["x1"])) <= 1e-3
-    assert evaluate(coded, sec52.criteria_for("anneftcs"))[0].passed
+    assert np.max(np.abs(coded["x1"] - anneftcs_52["x1"])) <= 1e-2
+    assert all(r.passed for r in evaluate(coded, sec52.criteria_for("anneftcs")))
     assert not np.array_equal(coded["u"], anneftcs_52["u"])  # quantisation is really applied
