@@ -56,6 +56,97 @@ def _sim(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _bus(args: argparse.Namespace):
+    from hil.bus import parse_bus_spec
+
+    spec = parse_bus_spec(args.bus)
+    if spec.notice:
+        print(spec.notice, file=sys.stderr)
+    return spec
+
+
+def _duration(args: argparse.Namespace) -> float | None:
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration must be > 0 s, got {args.duration}")
+    return args.duration
+
+
+def _plant(args: argparse.Namespace) -> int:
+    from hil.config import load_scenario
+    from hil.runner import run_plant_process
+
+    sc = load_scenario(args.config)
+    return run_plant_process(sc, _bus(args), args.lockstep, _duration(args), args.parent_pid)
+
+
+def _finish(sc, outcome) -> int:
+    from hil.runner import summarize
+
+    text, passed, _ = summarize(sc, outcome)
+    print(text)
+    if outcome.interrupted:
+        return 130
+    return 0 if passed else 1
+
+
+def _control(args: argparse.Namespace) -> int:
+    import threading
+
+    from hil.bus import open_bus
+    from hil.config import load_scenario
+    from hil.runner import control, install_stop_signals, steps_for
+
+    sc = load_scenario(args.config)
+    spec = _bus(args)
+    duration = _duration(args)
+    stop = threading.Event()
+    install_stop_signals(stop)
+    bus = open_bus(spec)
+    try:
+        cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
+        outcome = control(sc, bus, args.lockstep, cycles, stop, args.realtime, args.cpu)
+    finally:
+        bus.shutdown()
+    return _finish(sc, outcome)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from hil.config import load_scenario
+    from hil.runner import run_hil
+
+    sc = load_scenario(args.config)
+    spec = _bus(args)
+    outcome, plant_code = run_hil(sc, spec, args.lockstep, _duration(args), args.realtime, args.cpu)
+    code = _finish(sc, outcome)
+    if plant_code not in (0, -15) and code == 0:
+        print(f"hil: the plant emulator exited with code {plant_code}", file=sys.stderr)
+        return 1
+    return code
+
+
+def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument("config", help="scenario TOML file")
+    p.add_argument(
+        "--bus",
+        default=default,
+        help="auto (vcan0 if present, else in-process virtual), socketcan:IFACE (vcan0, can0), "
+        f"udp[:GROUP] (private network namespace only) or virtual[:NAME]; default {default}",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="plant waits for the command answering each state (deterministic, for CI)",
+    )
+    p.add_argument("--duration", type=float, metavar="S", help="run length in s (default: the scenario's)")
+
+
+def _add_rt_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--realtime", action="store_true", help="ask for SCHED_FIFO, mlockall (warns where not permitted)"
+    )
+    p.add_argument("--cpu", type=int, metavar="N", help="with --realtime: pin the loop to CPU N")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hil",
@@ -82,6 +173,40 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", metavar="FILE.csv", help="write every sample to CSV")
     sim.add_argument("--plot", metavar="FILE.png", help="draw fault, y, x2, u, s over time (paper Fig. 3)")
     sim.set_defaults(func=_sim)
+
+    run = sub.add_parser(
+        "run",
+        help="closed-loop HIL run: plant emulator process + controller over a CAN bus",
+        description="Start the plant emulator as a child process (a thread on the virtual bus), run "
+        "the controller against it over the bus, stop both, print the per-phase error table, timing "
+        "and frame statistics. Exit 0 when the scenario's pass criteria hold, 1 when one fails, "
+        "2 on a usage, configuration or bus error, 130 when interrupted (after the safe command).",
+    )
+    _add_bus_args(run, "auto")
+    _add_rt_args(run)
+    run.set_defaults(func=_run)
+
+    control = sub.add_parser(
+        "control",
+        help="the controller node alone, attached to a bus (vcan0, can0, ...)",
+        description="Read PlantState, run the firmware controller, send ActuatorCommand and "
+        "ControllerStatus every Ts. Without --duration it runs until SIGINT/SIGTERM, then sends the "
+        "safe command. A stale state (older than [hil] max_state_age, default 3 Ts) puts it in SAFE.",
+    )
+    _add_bus_args(control, "auto")
+    _add_rt_args(control)
+    control.set_defaults(func=_control)
+
+    plant = sub.add_parser(
+        "plant",
+        help="the plant emulator alone, publishing PlantState and FaultTruth every Ts",
+        description="Integrate the scenario's plant and fault, publish state every Ts, apply the newest "
+        "valid ActuatorCommand (zero-order hold); without a valid command for [hil] command_timeout "
+        "(default 3 Ts) apply the safe command and flag it.",
+    )
+    _add_bus_args(plant, "auto")
+    plant.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
+    plant.set_defaults(func=_plant)
     return parser
 
 

@@ -47,7 +47,34 @@ _CRITERION_FIELDS = {
     "min": Field("optional_float", None, "a number", default=None),
     "controller": Field("str", lambda v: v in CONTROLLERS, f"one of {', '.join(CONTROLLERS)}", default=""),
 }
-_SECTIONS = ("run", "plant", "fault", "controller", "criteria")
+_HIL_FIELDS = {
+    "max_state_age": Field("optional_float", positive, "a time in s > 0 (default 3 Ts)", default=None),
+    "recover_cycles": Field("int", lambda v: v >= 1, "a whole number >= 1", default=5),
+    "command_timeout": Field("optional_float", positive, "a time in s > 0 (default 3 Ts)", default=None),
+    "safe_command": Field("float", None, "a number", default=0.0),
+    "start_timeout": Field("float", positive, "a time in s > 0", default=10.0),
+    "peer_timeout": Field("float", positive, "a time in s > 0", default=5.0),
+    "resend_interval": Field("float", positive, "a time in s > 0", default=0.05),
+    "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=40),
+    "ids": Field("table", None, "a table of CAN ids", default=None),
+}
+_ID_KEYS = ("plant_state", "actuator_command", "fault_truth", "controller_status")
+_SECTIONS = ("run", "plant", "fault", "controller", "criteria", "hil")
+
+
+@dataclass(frozen=True)
+class HilSettings:
+    """The ``[hil]`` table: watchdogs, lockstep recovery and CAN ids of the bridge."""
+
+    max_state_age: float | None = None
+    recover_cycles: int = 5
+    command_timeout: float | None = None
+    safe_command: float = 0.0
+    start_timeout: float = 10.0
+    peer_timeout: float = 5.0
+    resend_interval: float = 0.05
+    max_resends: int = 40
+    ids: Mapping[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -86,6 +113,7 @@ class Scenario:
     fault: FaultProfile
     controller_tables: Mapping[str, Mapping[str, Any]]
     criteria: tuple[Criterion, ...] = field(default_factory=tuple)
+    hil: HilSettings = field(default_factory=HilSettings)
 
     @property
     def n_samples(self) -> int:
@@ -161,6 +189,27 @@ def _resolve_model(path: Path, plant: Mapping[str, Any]) -> tuple[str, NominalMo
     raise ConfigError(path, "[plant]", "missing value: expected 'model' or both 'g' and 'q'")
 
 
+def _hil_settings(path: Path, table: Any) -> HilSettings:
+    if not isinstance(table, Mapping):
+        raise ConfigError(path, "[hil]", f"expected a table, got {table!r}")
+    v = _checked(path, "[hil]", lambda: read_table(table, _HIL_FIELDS))
+    ids = v.pop("ids") or {}
+    for key, value in ids.items():
+        if key not in _ID_KEYS:
+            raise ConfigError(
+                path, f"[hil.ids] {key}", f"unknown frame; expected one of {', '.join(_ID_KEYS)}"
+            )
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 0x7FF:
+            raise ConfigError(path, f"[hil.ids] {key}", f"expected a standard CAN id 0..0x7FF, got {value!r}")
+    try:
+        from hil.codec import FrameIds
+
+        FrameIds(**ids)
+    except ValueError as exc:
+        raise ConfigError(path, "[hil.ids]", str(exc)) from None
+    return HilSettings(ids=dict(ids), **v)
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file; raise ``ConfigError`` on any problem."""
     path = Path(path)
@@ -211,6 +260,7 @@ def scenario_from_dict(path: Path, doc: Mapping[str, Any], text: bytes = b"") ->
             raise ConfigError(path, f"{where} end", f"expected a time > start ({c['start']}), got {c['end']}")
         criteria.append(Criterion(**c))
     return Scenario(
+        hil=_hil_settings(path, doc.get("hil", {})),
         path=path,
         text=text,
         duration=run["duration"],

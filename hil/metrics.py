@@ -82,11 +82,18 @@ class CriterionResult:
     criterion: Criterion
     value: float
     passed: bool
+    skipped: bool = False  # the window lies beyond the end of the run
 
 
-def evaluate(trace: Trace, criteria: Sequence[Criterion]) -> list[CriterionResult]:
+def evaluate(
+    trace: Trace, criteria: Sequence[Criterion], run_end: float | None = None
+) -> list[CriterionResult]:
+    """Check each criterion; with ``run_end``, those whose window the run did not cover are skipped."""
     out = []
     for c in criteria:
+        if run_end is not None and c.end > run_end + 1e-9:
+            out.append(CriterionResult(c, float("nan"), True, skipped=True))
+            continue
         v = metric(trace, c.metric, c.start, c.end)
         ok = bool(np.isfinite(v))
         if c.max is not None:
@@ -100,6 +107,9 @@ def evaluate(trace: Trace, criteria: Sequence[Criterion]) -> list[CriterionResul
 def format_criteria(results: Sequence[CriterionResult]) -> str:
     lines = []
     for r in results:
+        if r.skipped:
+            lines.append(f"  SKIP  {r.criterion.describe():<52} window beyond the end of the run")
+            continue
         mark = "PASS" if r.passed else "FAIL"
         lines.append(f"  {mark}  {r.criterion.describe():<52} measured {r.value:.5g}")
     return "\n".join(lines)

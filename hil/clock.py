@@ -1,0 +1,71 @@
+"""Time for the real-time loops: a monotonic clock with precise waits, and opt-in RT settings."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+import time
+
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+class MonotonicClock:
+    """``time.monotonic`` with ``sleep_until``: a coarse sleep, then a short spin.
+
+    The OS wakes a sleeper late by tens to hundreds of microseconds; sleeping until
+    ``spin`` before the deadline and busy-waiting the rest trades a little CPU for a
+    wake-up within a few microseconds of the deadline.
+    """
+
+    def __init__(self, spin: float = 0.0005):
+        self.spin = spin
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, deadline: float) -> float:
+        """Return the wake time (>= deadline unless the deadline was already past)."""
+        remaining = deadline - time.monotonic() - self.spin
+        if remaining > 0:
+            time.sleep(remaining)
+        now = time.monotonic()
+        while now < deadline:
+            now = time.monotonic()
+        return now
+
+
+def enable_realtime(cpu: int | None = None, priority: int = 50) -> list[str]:
+    """Ask for SCHED_FIFO, mlockall and a CPU; return a warning per request refused."""
+    warnings = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        warnings.append(f"SCHED_FIFO priority {priority} not permitted ({exc}); running SCHED_OTHER")
+    libc_name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(libc_name, use_errno=True)
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+            err = ctypes.get_errno()
+            warnings.append(f"mlockall refused ({os.strerror(err)}); pages may be swapped out")
+    except (OSError, AttributeError) as exc:
+        warnings.append(f"mlockall unavailable ({exc})")
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (OSError, ValueError) as exc:
+            warnings.append(f"cannot pin to CPU {cpu} ({exc})")
+    return warnings
+
+
+def die_with_parent() -> None:
+    """Linux: have the kernel send SIGTERM to this process when its parent dies."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        pr_set_pdeathsig, sigterm = 1, 15
+        libc.prctl(pr_set_pdeathsig, sigterm, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass  # the parent-pid poll in the node loops still catches it

@@ -1,0 +1,289 @@
+"""The controller node: read -> update -> write, once per sample period, and nothing else.
+
+* **read**: take every value the port has delivered; keep the newest valid
+  ``PlantState`` (and ``FaultTruth``, which is logged, never used for control).
+* **update**: the supervisor decides the mode (INIT, RUN, SAFE) from the age of the
+  newest state; the firmware controller is stepped on fresh states only.
+* **write**: ``ActuatorCommand`` and ``ControllerStatus``.
+
+Real-time mode runs on absolute deadlines ``t0 + k Ts`` of a monotonic clock, ``t0``
+placed a fraction of a period after the first state so that each cycle finds a fresh
+state; an overrun skips whole periods and counts them (no catch-up burst). Lockstep
+mode runs one cycle per fresh state and re-sends the last command when the plant
+re-sends a state whose answer was lost.
+
+Watchdog: when the newest valid state is older than ``max_state_age`` the node enters
+SAFE: it sends the safe command (0) and freezes adaptation. Fresh states then step the
+controller with ``adapt=False`` (restarting its derivative history on the first), so
+that after ``recover_cycles`` fresh cycles it returns to RUN without a derivative kick.
+"""
+
+from __future__ import annotations
+
+import gc
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_model import Controller
+from hil.clock import MonotonicClock
+from hil.codec import ActuatorCommand, ControllerStatus, EncodedFrame
+from hil.errors import UserError
+from hil.port import Port, Received
+
+Hook = Callable[[dict[str, Any]], None]
+
+
+class PeerLost(UserError):
+    """The other node stopped answering."""
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    ts: float
+    cycles: int | None = None  # None: run until stopped
+    lockstep: bool = False
+    max_state_age: float | None = None  # default 3 Ts
+    recover_cycles: int = 5
+    start_timeout: float = 10.0  # s to wait for the first state
+    peer_timeout: float = 5.0  # s without a state before a lockstep run gives up
+    phase: float = 0.25  # real time: cycles run this fraction of Ts after the plant's
+    safe_command: float = 0.0
+
+    @property
+    def state_age_limit(self) -> float:
+        return self.max_state_age if self.max_state_age is not None else 3.0 * self.ts
+
+
+@dataclass
+class ControllerStats:
+    cycles: int = 0
+    stepped: int = 0
+    overruns: int = 0
+    safe_cycles: int = 0
+    mode_changes: int = 0
+    resent_commands: int = 0
+    lateness: list[float] = field(default_factory=list)
+    compute: list[float] = field(default_factory=list)
+    state_age: list[float] = field(default_factory=list)
+
+
+class ControllerNode:
+    def __init__(
+        self,
+        controller: Controller,
+        port: Port,
+        options: ControllerOptions,
+        clock: MonotonicClock | None = None,
+        on_cycle: Hook | None = None,
+        on_event: Hook | None = None,
+        on_fault_truth: Hook | None = None,
+        stop: threading.Event | None = None,
+    ):
+        self.ctrl = controller
+        self.port = port
+        self.opt = options
+        self.clock = clock or MonotonicClock()
+        self.on_cycle = on_cycle
+        self.on_event = on_event
+        self.on_fault_truth = on_fault_truth
+        self.stop = stop or threading.Event()
+        self.stats = ControllerStats()
+        self.mode = "INIT"
+        self._latest: Received | None = None
+        self._latest_new = False
+        self._fault: Received | None = None
+        self._used_alive: int | None = None
+        self._fresh_count = 0
+        self._last_u = options.safe_command
+        self._last_cmd: EncodedFrame | None = None
+
+    # ------------------------------------------------------------------ helpers
+    def _event(self, kind: str, message: str) -> None:
+        if self.on_event is not None:
+            self.on_event({"time": self.clock.now(), "kind": kind, "message": message})
+
+    def _set_mode(self, mode: str, why: str) -> None:
+        if mode != self.mode:
+            self._event("mode", f"{self.mode} -> {mode}: {why}")
+            self.mode = mode
+            self.stats.mode_changes += 1
+
+    def _absorb(self, r: Received) -> bool:
+        """Take one received value; return True for a fresh plant state."""
+        if r.kind == "plant_state":
+            if r.duplicate:
+                if self.opt.lockstep and self._last_cmd is not None:
+                    self.port.resend(self._last_cmd)
+                    self.stats.resent_commands += 1
+                return False
+            self._latest, self._latest_new = r, True
+            return True
+        if r.kind == "fault_truth":
+            self._fault = r
+            if self.on_fault_truth is not None:
+                self.on_fault_truth({"step": r.value.step, "f": r.value.f, "timestamp": r.time})
+        return False
+
+    def _wait_state(self, timeout: float, what: str) -> None:
+        end = self.clock.now() + timeout
+        while not self.stop.is_set():
+            remaining = end - self.clock.now()
+            if remaining <= 0:
+                break
+            r = self.port.receive(min(remaining, 0.1))
+            if r is not None and self._absorb(r):
+                return
+        if not self.stop.is_set():
+            raise PeerLost(
+                f"no PlantState received for {timeout:g} s ({what}); is the plant running on this bus?"
+            )
+
+    # ------------------------------------------------------------------ one cycle
+    def cycle(self, k: int, deadline: float, wake: float) -> dict[str, Any]:
+        """update -> write for cycle ``k`` (the read already happened)."""
+        opt = self.opt
+        state = self._latest
+        fresh, self._latest_new = self._latest_new, False
+        age = self.clock.now() - state.time if state is not None else None
+        stale = age is None or age > opt.state_age_limit
+
+        if self.mode == "INIT" and fresh:
+            self._set_mode("RUN", "first plant state")
+        elif self.mode == "RUN" and stale:
+            self._set_mode(
+                "SAFE", f"watchdog: newest state is {age if age is not None else float('inf'):.4f} s old"
+            )
+            self._fresh_count = 0
+        elif self.mode == "SAFE":
+            self._fresh_count = self._fresh_count + 1 if (fresh and not stale) else 0
+            if self._fresh_count >= opt.recover_cycles:
+                self._set_mode("RUN", f"{self._fresh_count} fresh cycles")
+
+        stepped = restart = adapt = False
+        x1 = x2 = None
+        if fresh and state is not None and self.mode in ("RUN", "SAFE"):
+            x1, x2 = state.value.x1, state.value.x2
+            consecutive = self._used_alive is not None and (state.alive - self._used_alive) & 0xF == 1
+            if not consecutive:
+                self.ctrl.restart_history()
+                restart = True
+            adapt = self.mode == "RUN"
+            u_ctrl = self.ctrl.step(x1, x2, adapt)
+            stepped = True
+            self._used_alive = state.alive
+            self.stats.stepped += 1
+            if adapt:
+                self._last_u = u_ctrl
+        if self.mode == "SAFE":
+            u = opt.safe_command
+            self.stats.safe_cycles += 1
+        else:
+            u = self._last_u
+        d = self.ctrl.diagnostics
+
+        if self.mode != "INIT":
+            self._last_cmd = self.port.send(
+                ActuatorCommand(u, self._used_alive or 0, k & 0xFFFF, safe=self.mode == "SAFE")
+            )
+            self.port.send(
+                ControllerStatus(self.mode, d.fault_estimate, d.s, min(self.stats.overruns, 0xFFFF))
+            )
+        done = self.clock.now()
+
+        fault = self._fault.value if self._fault is not None else None
+        rec = {
+            "cycle": k,
+            "t": fault.step * opt.ts if fault is not None else k * opt.ts,
+            "plant_step": fault.step if fault is not None else None,
+            "deadline": deadline,
+            "wake": wake,
+            "lateness": wake - deadline,
+            "compute": done - wake,
+            "state_age": age,
+            "x1": x1,
+            "x2": x2,
+            "f": fault.f if fault is not None else None,
+            "u": u,
+            "u1": d.u1,
+            "u2": d.u2,
+            "s": d.s,
+            "fhat": d.fhat,
+            "fault_estimate": d.fault_estimate,
+            "mode": self.mode,
+            "stepped": stepped,
+            "adapt": adapt,
+            "restart": restart,
+        }
+        st = self.stats
+        st.cycles += 1
+        st.lateness.append(wake - deadline)
+        st.compute.append(done - wake)
+        if age is not None:
+            st.state_age.append(age)
+        if self.on_cycle is not None:
+            self.on_cycle(rec)
+        return rec
+
+    # ------------------------------------------------------------------ loops
+    def run(self) -> ControllerStats:
+        """Run until ``cycles`` are done or ``stop`` is set; always ends with the safe command."""
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.disable()  # a collection inside a cycle would cost milliseconds
+        try:
+            if self.opt.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+            self._shutdown()
+        return self.stats
+
+    def _shutdown(self) -> None:
+        self._set_mode("STOPPED", "run ended")
+        try:
+            self.port.send(ActuatorCommand(self.opt.safe_command, self._used_alive or 0, 0, safe=True))
+            self.port.send(ControllerStatus("STOPPED", 0.0, 0.0, min(self.stats.overruns, 0xFFFF)))
+        except UserError:
+            pass  # the bus is gone; nothing more can be sent
+
+    def _run_lockstep(self) -> None:
+        opt = self.opt
+        k = 0
+        while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
+            if not self._latest_new:
+                self._wait_state(opt.start_timeout if k == 0 else opt.peer_timeout, f"lockstep cycle {k}")
+                if self.stop.is_set():
+                    break
+            now = self.clock.now()
+            self.cycle(k, now, now)
+            k += 1
+
+    def _run_realtime(self) -> None:
+        opt = self.opt
+        ts = opt.ts
+        self._wait_state(opt.start_timeout, "start of the real-time run")
+        if self.stop.is_set():
+            return
+        t0 = self._latest.time + opt.phase * ts  # type: ignore[union-attr]
+        k = 0
+        while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
+            deadline = t0 + k * ts
+            wake = self.clock.sleep_until(deadline)
+            late = wake - deadline
+            if late >= ts:
+                missed = int(late / ts)
+                self.stats.overruns += missed
+                self._event("overrun", f"cycle {k} woke {late * 1e3:.2f} ms late: skipped {missed} cycle(s)")
+                k += missed
+                if opt.cycles is not None and k >= opt.cycles:
+                    break
+                deadline = t0 + k * ts
+            while (r := self.port.receive(0.0)) is not None:
+                self._absorb(r)
+            self.cycle(k, deadline, wake)
+            k += 1

@@ -1,0 +1,255 @@
+"""Reading a recorder log back, including one whose writer was killed.
+
+The file is read front to back with mcap's streaming reader, chunk by chunk (each chunk
+CRC-checked), so an unfinished file (no summary section, no footer, maybe a torn last
+chunk) yields everything up to the damage plus a warning saying where reading stopped.
+Only files that are missing, not MCAP, or too short to hold anything are errors.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+
+from hil.recorder import (
+    SCHEMA_NAMES,
+    TOPIC_CYCLE,
+    TOPIC_EVENTS,
+    TOPIC_FAULT_TRUTH,
+    TOPIC_FRAMES,
+    TOPIC_SUMMARY,
+    LogError,
+)
+from hil.trace import COLUMNS, Trace
+
+__all__ = ["LogContents", "LogError", "cycles_to_trace", "read_log"]
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class LogContents:
+    """Everything read from one log. ``complete`` is False when the file has no footer."""
+
+    path: str
+    cycles: list[dict] = field(default_factory=list)
+    frames: list[dict] = field(default_factory=list)
+    fault_truth: list[dict] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)
+    summary: dict | None = None
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    metadata: dict[str, str] = field(default_factory=dict)
+    complete: bool = False
+    warning: str | None = None
+    """All problems in one line ("; "-separated), None for a clean, complete file."""
+    warnings: list[str] = field(default_factory=list)
+    """The same problems one by one: where reading stopped, skipped topics/schemas."""
+
+
+_LISTS = {
+    TOPIC_CYCLE: "cycles",
+    TOPIC_FRAMES: "frames",
+    TOPIC_FAULT_TRUTH: "fault_truth",
+    TOPIC_EVENTS: "events",
+}
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, CRCValidationError):
+        return "chunk fails its CRC check"
+    if isinstance(exc, RecordLengthLimitExceeded):
+        return f"implausible record length ({exc})"
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def read_log(path: str | Path) -> LogContents:
+    """Read a recorder log; tolerate an unfinished or damaged tail (see ``LogContents``).
+
+    Raises ``LogError`` (one line) if the file is missing, unreadable, not MCAP, or too
+    short or damaged to hold even the MCAP header.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        fh = open(path, "rb")  # noqa: SIM115 - closed below
+    except FileNotFoundError:
+        raise LogError(f"log {path}: no such file") from None
+    except IsADirectoryError:
+        raise LogError(f"log {path}: is a directory, not a log file") from None
+    except OSError as exc:
+        raise LogError(f"log {path}: cannot open: {exc.strerror or exc}") from None
+    with fh:
+        if os.path.isdir(path):  # pragma: no cover - open() already refuses on Linux
+            raise LogError(f"log {path}: is a directory, not a log file")
+        head = fh.read(len(MCAP_MAGIC))
+        if size == 0:
+            raise LogError(f"log {path}: file is empty")
+        if head != MCAP_MAGIC[: len(head)]:
+            raise LogError(f"log {path}: not an MCAP file (bad magic {head[:8]!r})")
+        if len(head) < len(MCAP_MAGIC):
+            raise LogError(f"log {path}: too short to be an MCAP file ({size} bytes)")
+        fh.seek(0)
+        return _read_stream(fh, path, size)
+
+
+def _read_stream(fh: Any, path: Path, size: int) -> LogContents:
+    out = LogContents(path=str(path))
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    skipped_topics: Counter[str] = Counter()
+    skipped_schema: Counter[tuple[str, str]] = Counter()
+    skipped_encoding: Counter[tuple[str, str]] = Counter()
+    undecodable: Counter[str] = Counter()
+    unknown_channel = 0
+    header_seen = footer_seen = data_end_seen = False
+    good = len(MCAP_MAGIC)  # end of the last record read completely
+    stop_reason: str | None = None
+
+    def on_message(msg: Message) -> None:
+        nonlocal unknown_channel
+        channel = channels.get(msg.channel_id)
+        if channel is None:
+            unknown_channel += 1
+            return
+        topic = channel.topic
+        expected = SCHEMA_NAMES.get(topic)
+        if expected is None:
+            skipped_topics[topic] += 1
+            return
+        schema = schemas.get(channel.schema_id)
+        name = schema.name if schema is not None else "<none>"
+        if name != expected:
+            skipped_schema[(topic, name)] += 1
+            return
+        if channel.message_encoding != "json":
+            skipped_encoding[(topic, channel.message_encoding)] += 1
+            return
+        try:
+            rec = json.loads(msg.data)
+        except (ValueError, UnicodeDecodeError):
+            undecodable[topic] += 1
+            return
+        if not isinstance(rec, dict):
+            undecodable[topic] += 1
+            return
+        if topic == TOPIC_SUMMARY:
+            out.summary = rec
+        else:
+            getattr(out, _LISTS[topic]).append(rec)
+
+    def on_record(record: Any) -> None:
+        if isinstance(record, Message):
+            on_message(record)
+        elif isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+
+    reader = StreamReader(fh, emit_chunks=True, validate_crcs=False, record_size_limit=max(size, 1))
+    records = reader.records
+    cut_off = f"the record at byte {{good}} is cut off at the end of the file ({size} bytes)"
+    unfinished = False  # stopped because the file simply ends (writer killed), not damage
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            break
+        except EndOfFile:
+            unfinished = True
+            if footer_seen:
+                stop_reason = "the footer is not followed by the closing MCAP magic"
+            elif good >= size:
+                stop_reason = "the file ends after the last complete record, without summary or footer"
+            else:
+                stop_reason = cut_off.format(good=good)
+            break
+        except Exception as exc:
+            if fh.tell() >= size:
+                unfinished = True
+                stop_reason = cut_off.format(good=good)
+            else:
+                stop_reason = f"damaged record at byte {good}: {_describe(exc)}"
+            break
+        if isinstance(record, Chunk):
+            # Decode the whole chunk before using any of it: a damaged chunk adds nothing.
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except Exception as exc:
+                stop_reason = f"chunk at byte {good} is damaged: {_describe(exc)}"
+                break
+            for r in inner:
+                on_record(r)
+        elif isinstance(record, Header):
+            header_seen = True
+        elif isinstance(record, Attachment):
+            out.attachments[record.name] = bytes(record.data)
+        elif isinstance(record, Metadata):
+            if record.name == "hil":
+                out.metadata.update(record.metadata)
+            else:
+                out.metadata.update({f"{record.name}.{k}": v for k, v in record.metadata.items()})
+        elif isinstance(record, DataEnd):
+            data_end_seen = True
+        elif isinstance(record, Footer):
+            footer_seen = True
+        else:
+            on_record(record)
+        good = fh.tell()
+
+    if not header_seen:
+        why = stop_reason or "no header record"
+        raise LogError(f"log {path}: damaged MCAP file, nothing readable after the magic: {why}")
+
+    out.complete = footer_seen and stop_reason is None
+    warnings: list[str] = []
+    if not out.complete:
+        if data_end_seen and not footer_seen and unfinished:
+            stop_reason = f"the data section is complete but the summary/footer is missing ({stop_reason})"
+        state = "unfinished (writer stopped early?)" if unfinished else "damaged"
+        warnings.append(
+            f"log {path} is {state}: read {len(out.cycles)} cycles, {len(out.frames)} frames, "
+            f"stopped at byte {good} of {size}: {stop_reason}"
+        )
+    for topic, n in sorted(skipped_topics.items()):
+        warnings.append(f"skipped {n} messages on unknown topic {topic}")
+    for (topic, name), n in sorted(skipped_schema.items()):
+        warnings.append(
+            f"skipped {n} messages on {topic} with unknown schema {name!r} (expected {SCHEMA_NAMES[topic]!r})"
+        )
+    for (topic, enc), n in sorted(skipped_encoding.items()):
+        warnings.append(f"skipped {n} messages on {topic} with message encoding {enc!r} (expected 'json')")
+    for topic, n in sorted(undecodable.items()):
+        warnings.append(f"skipped {n} undecodable messages on {topic}")
+    if unknown_channel:
+        warnings.append(f"skipped {unknown_channel} messages on channels never defined in the file")
+    out.warnings = warnings
+    out.warning = "; ".join(warnings) if warnings else None
+    return out
+
+
+def _float(v: Any) -> float:
+    if v is None:
+        return math.nan
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def cycles_to_trace(contents: LogContents, label: str) -> Trace:
+    """The cycle records as a ``Trace`` (columns ``hil.trace.COLUMNS``; null -> NaN)."""
+    data = {c: np.array([_float(r.get(c)) for r in contents.cycles], dtype=float) for c in COLUMNS}
+    meta: dict[str, object] = {"log": contents.path, "log_complete": contents.complete}
+    meta.update(contents.metadata)
+    return Trace(label, data, meta)

@@ -1,0 +1,148 @@
+"""The plant emulator node: integrates the plant and its fault, publishes state every Ts.
+
+At sample k it publishes ``FaultTruth(k)`` then ``PlantState(k)``; the newest valid
+``ActuatorCommand`` received by the next sample is held over [t_k, t_k+1) (zero-order
+hold) and integrated. Without a valid command for ``command_timeout`` (default 3 Ts)
+it applies the safe command and says so in the state frames' safe flag.
+
+Lockstep (for CI): after publishing state k it waits for the command that answers it
+(``AckAlive`` = the state's alive counter) before integrating to k+1. A lost frame is
+recovered by re-sending the same state frame, same counter, every ``resend_interval``,
+at most ``max_resends`` times (waiting ``start_timeout`` for the very first answer);
+then the run ends with ``PeerLost``, never a hang.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass
+
+from hil.clock import MonotonicClock
+from hil.codec import ActuatorCommand, EncodedFrame, FaultTruth, PlantState
+from hil.controller_node import PeerLost
+from hil.plant import PlantSimulator
+from hil.port import Port
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    ts: float
+    steps: int
+    lockstep: bool = False
+    command_timeout: float | None = None  # default 3 Ts
+    safe_command: float = 0.0
+    resend_interval: float = 0.05
+    max_resends: int = 40
+    start_timeout: float = 10.0
+    parent_pid: int | None = None  # stop when this process is gone
+
+    @property
+    def command_age_limit(self) -> float:
+        return self.command_timeout if self.command_timeout is not None else 3.0 * self.ts
+
+
+@dataclass
+class PlantStats:
+    steps: int = 0
+    safe_steps: int = 0
+    resends: int = 0
+    commands: int = 0
+
+
+class PlantNode:
+    def __init__(
+        self,
+        plant: PlantSimulator,
+        port: Port,
+        options: PlantOptions,
+        clock: MonotonicClock | None = None,
+        stop: threading.Event | None = None,
+    ):
+        self.plant = plant
+        self.port = port
+        self.opt = options
+        self.clock = clock or MonotonicClock()
+        self.stop = stop or threading.Event()
+        self.stats = PlantStats()
+        self._cmd: ActuatorCommand | None = None
+        self._cmd_time = -1e300
+        self._safe = False
+        self.applied: list[float] = []
+
+    def _parent_gone(self) -> bool:
+        return self.opt.parent_pid is not None and os.getppid() != self.opt.parent_pid
+
+    def _publish(self) -> EncodedFrame:
+        p = self.plant
+        self.port.send(FaultTruth(p.fault_now(), p.k & 0xFFFFFF))
+        return self.port.send(PlantState(p.x1, p.x2, safe=self._safe))
+
+    def _take(self, timeout: float) -> ActuatorCommand | None:
+        r = self.port.receive(timeout)
+        if r is not None and r.kind == "actuator_command" and not r.duplicate:
+            self._cmd, self._cmd_time = r.value, r.time
+            self.stats.commands += 1
+            return r.value
+        return None
+
+    def _apply(self, u: float) -> None:
+        self.applied.append(u)
+        self.plant.advance(u)
+        self.stats.steps += 1
+
+    def run(self) -> PlantStats:
+        try:
+            if self.opt.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        finally:
+            self._safe = True
+        return self.stats
+
+    def _run_lockstep(self) -> None:
+        opt = self.opt
+        for k in range(opt.steps):
+            frame = self._publish()
+            patience = opt.start_timeout if k == 0 else opt.resend_interval * opt.max_resends
+            waited = 0.0
+            while True:
+                if self.stop.is_set() or self._parent_gone():
+                    return
+                start = self.clock.now()
+                cmd = self._take(opt.resend_interval)
+                waited += self.clock.now() - start
+                if cmd is not None and cmd.ack_alive == frame.alive:
+                    break
+                if cmd is None:
+                    if waited >= patience:
+                        raise PeerLost(
+                            f"plant: no command answering state {k} after {waited:.1f} s "
+                            f"({self.stats.resends} re-sends); is the controller running on this bus?"
+                        )
+                    self.port.resend(frame)
+                    self.stats.resends += 1
+            self._apply(cmd.u)
+
+    def _run_realtime(self) -> None:
+        opt = self.opt
+        t0 = self.clock.now()
+        for k in range(opt.steps + 1):
+            if k > 0:
+                deadline = t0 + k * opt.ts
+                while not self.stop.is_set():
+                    remaining = deadline - self.clock.now()
+                    if remaining <= 0:
+                        break
+                    self._take(remaining)
+                if self.stop.is_set() or self._parent_gone():
+                    return
+                fresh = self._cmd is not None and self.clock.now() - self._cmd_time <= opt.command_age_limit
+                self._safe = not fresh or (self._cmd is not None and self._cmd.safe)
+                u = self._cmd.u if fresh and self._cmd is not None else opt.safe_command
+                if self._safe:
+                    self.stats.safe_steps += 1
+                self._apply(u)
+            if k < opt.steps:
+                self._publish()

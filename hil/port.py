@@ -1,0 +1,137 @@
+"""The transport seen by the plant and controller nodes: typed values in, typed values out.
+
+A node never touches frames: it sends ``PlantState``/``ActuatorCommand``/... values and
+receives validated ones. ``CanPort`` does that over python-can with the frame codec;
+another transport (MAVLink) implements the same ``Port`` protocol.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import can
+
+from hil.bus import BusError
+from hil.codec import Decoder, EncodedFrame, Encoder, FrameIds
+
+FrameHook = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class Received:
+    """A value that passed every check, with its alive counter and arrival time."""
+
+    kind: str
+    value: Any
+    alive: int
+    lost: int
+    time: float  # monotonic arrival time, s
+    duplicate: bool = False  # a re-sent copy of the last accepted frame (value is None)
+
+
+class Port(Protocol):
+    def _arrival(self, msg: can.Message) -> float:
+        """Monotonic arrival time: the bus timestamp (kernel receive time on SocketCAN) when sane."""
+        now = self.clock()
+        delay = time.time() - msg.timestamp
+        return now - delay if 0.0 <= delay < 1.0 else now
+
+    def receive(self, timeout: float) -> Received | None: ...
+    def send(self, value: Any) -> EncodedFrame: ...
+    def resend(self, frame: EncodedFrame) -> None: ...
+    def close(self) -> None: ...
+
+
+class CanPort:
+    """Values over a python-can bus, through the E2E frame codec.
+
+    ``accepts`` lists the frame kinds this node consumes; its own kinds (which a
+    multicast bus echoes back) are dropped silently. Duplicates of the last accepted
+    frame (a peer re-sending after a loss) come back with ``duplicate=True`` so that a
+    lockstep node can answer them again; every other rejection is counted in
+    ``decoder.stats`` and reported to ``on_frame``.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        accepts: Iterable[str],
+        ids: FrameIds | None = None,
+        on_frame: FrameHook | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        ids = ids or FrameIds()
+        self.bus = bus
+        self.encoder = Encoder(ids)
+        self.decoder = Decoder(ids)
+        self.accepts = frozenset(accepts)
+        self._own_ids = {i for k, i in ids.by_kind().items() if k not in self.accepts}
+        self.on_frame = on_frame
+        self.clock = clock
+        self.sent = 0
+        self.received = 0
+
+    def _log(self, msg: can.Message, direction: str, kind: str | None, reject: str | None) -> None:
+        if self.on_frame is not None:
+            self.on_frame(
+                {
+                    "timestamp": float(msg.timestamp),
+                    "id": msg.arbitration_id,
+                    "dlc": msg.dlc,
+                    "data": bytes(msg.data).hex(),
+                    "direction": direction,
+                    "kind": kind,
+                    "reject": reject,
+                }
+            )
+
+    def _arrival(self, msg: can.Message) -> float:
+        """Monotonic arrival time: the bus timestamp (kernel receive time on SocketCAN) when sane."""
+        now = self.clock()
+        delay = time.time() - msg.timestamp
+        return now - delay if 0.0 <= delay < 1.0 else now
+
+    def receive(self, timeout: float) -> Received | None:
+        """Next accepted value (or duplicate) within ``timeout`` s; None when none came."""
+        deadline = self.clock() + timeout
+        while True:
+            remaining = max(0.0, deadline - self.clock())
+            try:
+                msg = self.bus.recv(remaining)
+            except can.CanError as exc:
+                raise BusError(f"bus error while receiving: {exc}") from None
+            if msg is None:
+                return None
+            now = self._arrival(msg)
+            if msg.is_error_frame:
+                self._log(msg, "rx", None, "error_frame")
+                continue
+            if not msg.is_extended_id and msg.arbitration_id in self._own_ids:
+                continue
+            self.received += 1
+            res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+            self._log(msg, "rx", res.kind, res.reject)
+            if res.ok and res.kind in self.accepts:
+                return Received(res.kind, res.value, res.alive, res.lost, now)
+            if res.reject == "stale" and res.kind in self.accepts:
+                return Received(res.kind, None, res.alive, 0, now, duplicate=True)
+
+    def send(self, value: Any) -> EncodedFrame:
+        frame = self.encoder.encode(value)
+        self.resend(frame)
+        return frame
+
+    def resend(self, frame: EncodedFrame) -> None:
+        msg = frame.to_message(time.time())
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            raise BusError(f"bus error while sending 0x{frame.arbitration_id:X}: {exc}") from None
+        self.sent += 1
+        self._log(msg, "tx", frame.kind, None)
+
+    def close(self) -> None:
+        self.bus.shutdown()

@@ -1,0 +1,505 @@
+"""MCAP flight recorder: one file per run, every frame, cycle, fault sample and event.
+
+Channels are JSON encoded with JSON-schema schemas, so Foxglove (and Lichtblick) open and
+plot them without a plugin. Topics and the keys of their records:
+
+* ``/can/frames`` (``hil.CanFrame``): ``timestamp, id, dlc, data, direction, kind, reject``
+* ``/hil/cycle`` (``hil.Cycle``): see ``CYCLE_FIELDS``
+* ``/hil/fault_truth`` (``hil.FaultTruth``): ``step, f, timestamp``
+* ``/hil/events`` (``hil.Event``): ``time, kind, message``
+* ``/hil/summary`` (``hil.Summary``): one free-form object, written by ``close``
+
+The real-time loop only appends ``(topic, time.time_ns(), record)`` to a bounded deque
+(well under a microsecond); one writer thread JSON-encodes, writes, and ends the MCAP
+chunk at least every ``chunk_seconds``, flushing the file to the OS each time, so a
+killed process loses at most the last chunk. ``hil.logfile.read_log`` reads such an
+unfinished file back.
+
+JSON has no NaN or infinity (Foxglove's ``JSON.parse`` rejects the whole message), so
+non-finite floats are written as ``null``, like the values that are not known at all.
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import contextlib
+import json
+import math
+import platform
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from importlib import metadata as _importlib_metadata
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Final
+
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+import hil
+from hil.errors import UserError
+
+__all__ = [
+    "CAN_FRAME_FIELDS",
+    "CYCLE_FIELDS",
+    "EVENT_FIELDS",
+    "FAULT_TRUTH_FIELDS",
+    "SCHEMA_NAMES",
+    "TOPICS",
+    "TOPIC_CYCLE",
+    "TOPIC_EVENTS",
+    "TOPIC_FAULT_TRUTH",
+    "TOPIC_FRAMES",
+    "TOPIC_SUMMARY",
+    "LogError",
+    "Recorder",
+    "run_metadata",
+]
+
+
+class LogError(UserError):
+    """A log file cannot be written or read; the message is one line naming the file."""
+
+
+TOPIC_FRAMES: Final = "/can/frames"
+TOPIC_CYCLE: Final = "/hil/cycle"
+TOPIC_FAULT_TRUTH: Final = "/hil/fault_truth"
+TOPIC_EVENTS: Final = "/hil/events"
+TOPIC_SUMMARY: Final = "/hil/summary"
+TOPICS: Final = (TOPIC_FRAMES, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY)
+
+SCHEMA_NAMES: Final = {
+    TOPIC_FRAMES: "hil.CanFrame",
+    TOPIC_CYCLE: "hil.Cycle",
+    TOPIC_FAULT_TRUTH: "hil.FaultTruth",
+    TOPIC_EVENTS: "hil.Event",
+    TOPIC_SUMMARY: "hil.Summary",
+}
+"""Schema name of each topic; the reader skips messages whose schema name differs."""
+
+# Field name -> (JSON type, description). Foxglove's JSON-schema parser accepts only a
+# single type string per field (a ["number", "null"] union makes it reject the schema),
+# so a field that may be null says so in its description instead.
+CAN_FRAME_FIELDS: Final = {
+    "timestamp": ("number", "bus timestamp of the frame, s"),
+    "id": ("integer", "11-bit CAN identifier"),
+    "dlc": ("integer", "data length code"),
+    "data": ("string", "payload as lowercase hex"),
+    "direction": ("string", "rx (seen on the bus) or tx (sent by the bridge)"),
+    "kind": ("string", "frame kind (plant_state, actuator_command, ...); null if unknown"),
+    "reject": ("string", "why the decoder rejected the frame; null if accepted or sent"),
+}
+CYCLE_FIELDS: Final = {
+    "cycle": ("integer", "control cycle number"),
+    "t": ("number", "controller time, s"),
+    "plant_step": ("integer", "plant step of the state used; null if none yet"),
+    "deadline": ("number", "scheduled wake-up, s"),
+    "wake": ("number", "actual wake-up, s"),
+    "lateness": ("number", "wake - deadline, s"),
+    "compute": ("number", "time spent computing the control, s"),
+    "state_age": ("number", "age of the plant state used, s; null if none"),
+    "x1": ("number", "plant state x1 used by the controller; null if none"),
+    "x2": ("number", "plant state x2 used by the controller; null if none"),
+    "f": ("number", "true fault of the plant step, if known; null otherwise"),
+    "u": ("number", "actuator command sent"),
+    "u1": ("number", "nominal control part"),
+    "u2": ("number", "compensating control part"),
+    "s": ("number", "sliding variable"),
+    "fhat": ("number", "fault estimate of the observer/network"),
+    "fault_estimate": ("number", "fault estimate reported in the status frame"),
+    "mode": ("string", "controller mode"),
+    "stepped": ("boolean", "the controller stepped this cycle"),
+    "adapt": ("boolean", "adaptation was enabled this cycle"),
+    "restart": ("boolean", "the controller was restarted this cycle"),
+}
+FAULT_TRUTH_FIELDS: Final = {
+    "step": ("integer", "plant step"),
+    "f": ("number", "true actuator fault"),
+    "timestamp": ("number", "bus timestamp, s"),
+}
+EVENT_FIELDS: Final = {
+    "time": ("number", "time of the event, s"),
+    "kind": ("string", "event kind: mode, watchdog, bus_error, overrun, queue_overflow, ..."),
+    "message": ("string", "human-readable description"),
+}
+_FIELDS: Final = {
+    TOPIC_FRAMES: CAN_FRAME_FIELDS,
+    TOPIC_CYCLE: CYCLE_FIELDS,
+    TOPIC_FAULT_TRUTH: FAULT_TRUTH_FIELDS,
+    TOPIC_EVENTS: EVENT_FIELDS,
+    TOPIC_SUMMARY: {
+        "log_dropped": ("integer", "records the recorder dropped because its queue was full"),
+    },
+}
+
+
+def _schema(topic: str) -> bytes:
+    props = {name: {"type": typ, "description": desc} for name, (typ, desc) in _FIELDS[topic].items()}
+    doc: dict[str, Any] = {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": SCHEMA_NAMES[topic],
+        "type": "object",
+        "properties": props,
+    }
+    if topic == TOPIC_SUMMARY:
+        doc["additionalProperties"] = True
+    return json.dumps(doc, indent=1).encode()
+
+
+# ---------------------------------------------------------------------------------------
+# JSON encoding (writer thread only)
+
+
+def _jsonable(o: Any) -> Any:
+    """``default`` hook of the encoder: numpy values, bytes, sets, paths, anything else."""
+    for attr in ("tolist", "item"):  # numpy arrays and scalars
+        fn = getattr(o, attr, None)
+        if callable(fn):
+            try:
+                return fn()
+            except Exception:
+                pass
+    if isinstance(o, bytes | bytearray | memoryview):
+        return bytes(o).hex()
+    if isinstance(o, set | frozenset | tuple):
+        return list(o)
+    return str(o)
+
+
+def _finite(o: Any, depth: int = 0) -> Any:
+    """Copy of ``o`` with NaN/inf replaced by None (JSON has no such numbers)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if o is None or isinstance(o, str | int):
+        return o
+    if depth > 50:
+        return str(o)
+    if isinstance(o, Mapping):
+        return {str(k): _finite(v, depth + 1) for k, v in o.items()}
+    if isinstance(o, list | tuple | set | frozenset):
+        return [_finite(v, depth + 1) for v in o]
+    converted = _jsonable(o)
+    return converted if isinstance(converted, str) else _finite(converted, depth + 1)
+
+
+_fast_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=_jsonable).encode
+_safe_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=str).encode
+
+
+def _encode(rec: Any) -> bytes:
+    try:
+        return _fast_encode(rec).encode()
+    except (ValueError, TypeError, RecursionError):  # NaN/inf somewhere, or odd objects
+        return _safe_encode(_finite(rec)).encode()
+
+
+def _end_chunk(writer: Writer) -> None:
+    """End the MCAP chunk in progress and flush the file object to the OS (no fsync).
+
+    ``mcap.writer.Writer.flush()`` (mcap 1.6) does exactly that. Versions without it only
+    have the name-mangled private ``__finalize_chunk``; fall back to it there (the caller
+    flushes the file object itself after every pass).
+    """
+    flush = getattr(writer, "flush", None)
+    if flush is not None:
+        flush()
+    else:  # pragma: no cover - older mcap
+        writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+
+# ---------------------------------------------------------------------------------------
+# run metadata
+
+
+def _version(dist: str) -> str:
+    try:
+        return _importlib_metadata.version(dist)
+    except Exception:
+        return "unknown"
+
+
+def _git_commit() -> str:
+    """HEAD of the source tree the ``hil`` package was imported from, else "unknown"."""
+    pkg = Path(hil.__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel", "HEAD"],
+            cwd=pkg,
+            capture_output=True,
+            text=True,
+            timeout=2,
+            check=True,
+        ).stdout.split()
+        top, commit = Path(out[0]), out[1]
+        # An installed package may sit inside some unrelated repository: only trust a
+        # repository whose hil/ is this very package.
+        if (top / "hil" / "__init__.py").resolve() != Path(hil.__file__).resolve():
+            return "unknown"
+        return commit
+    except Exception:
+        return "unknown"
+
+
+def run_metadata(extra: Mapping[str, object] | None = None) -> dict[str, str]:
+    """Versions and origin of this run, for the recorder's ``metadata``; ``extra`` wins.
+
+    Keys: ``hil_version, git_commit, python, numpy, python_can, mcap, host`` plus ``extra``
+    (the caller adds seed, bus, controller ...). Every value is a string.
+    """
+    meta = {
+        "hil_version": hil.__version__,
+        "git_commit": _git_commit(),
+        "python": platform.python_version(),
+        "numpy": _version("numpy"),
+        "python_can": _version("python-can"),
+        "mcap": _version("mcap"),
+        "host": socket.gethostname(),
+    }
+    meta.update({str(k): str(v) for k, v in (extra or {}).items()})
+    return meta
+
+
+# ---------------------------------------------------------------------------------------
+# the recorder
+
+_STOP: Final = object()
+
+
+class Recorder:
+    """Writes one MCAP log; ``frame``/``cycle``/``fault_truth``/``event`` never block or raise.
+
+    ``Recorder(path, attachments={"config.toml": b"..."}, metadata=run_metadata({...}))``
+    creates the parent directories and the file, writes the attachments and the metadata
+    record ``"hil"`` at once (they survive a crash) and starts the writer thread.
+
+    Records are plain dicts with the keys listed in the module doc; the writer encodes
+    them later, so **do not mutate a dict after passing it**. When the queue holds
+    ``queue_size`` records, new ones are dropped and counted in ``dropped`` and a warning
+    goes to stderr (the first time, then at most once a second). Records passed after
+    ``close`` are ignored.
+
+    ``close(summary)`` drains the queue, writes ``summary`` plus ``log_dropped`` and
+    ``log_counts`` on ``/hil/summary`` and finishes the file. ``counts`` holds the number
+    of records written per topic.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        attachments: Mapping[str, bytes] | None = None,
+        metadata: Mapping[str, str] | None = None,
+        queue_size: int = 65536,
+        chunk_seconds: float = 0.5,
+        chunk_size: int = 64 * 1024,
+    ):
+        if queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        if not chunk_seconds > 0:
+            raise ValueError("chunk_seconds must be > 0")
+        self.path = Path(path)
+        self.dropped = 0
+        self.counts: dict[str, int] = dict.fromkeys(TOPICS, 0)
+        self.encode_errors = 0
+        self._queue: collections.deque = collections.deque()
+        self._capacity = queue_size
+        self._chunk_seconds = chunk_seconds
+        self._poll = min(0.05, chunk_seconds / 5)
+        self._last_warning = -math.inf
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._summary: dict[str, Any] | None = None
+
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in _run
+        except OSError as exc:
+            raise LogError(f"cannot create log {self.path}: {exc.strerror or exc}") from None
+        try:
+            self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=f"hil/{hil.__version__}")
+            self._channels: dict[str, int] = {}
+            for topic in TOPICS:
+                schema_id = self._writer.register_schema(
+                    name=SCHEMA_NAMES[topic], encoding=SchemaEncoding.JSONSchema, data=_schema(topic)
+                )
+                self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
+                )
+            now = time.time_ns()
+            for name, data in (attachments or {}).items():
+                data = bytes(data)
+                try:
+                    data.decode("utf-8")
+                    media_type = "text/plain"
+                except UnicodeDecodeError:
+                    media_type = "application/octet-stream"
+                self._writer.add_attachment(
+                    create_time=now, log_time=now, name=str(name), media_type=media_type, data=data
+                )
+            self._writer.add_metadata("hil", {str(k): str(v) for k, v in (metadata or {}).items()})
+            self._fh.flush()
+        except OSError as exc:
+            self._fh.close()
+            raise LogError(f"cannot write log {self.path}: {exc.strerror or exc}") from None
+
+        self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)
+        self._thread.start()
+        atexit.register(self._close_at_exit)
+
+    # --- hot path (caller's thread) ----------------------------------------------------
+
+    def frame(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/can/frames`` record (every frame seen or sent)."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_FRAMES, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def cycle(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/cycle`` record."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_CYCLE, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def fault_truth(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/fault_truth`` record."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_FAULT_TRUTH, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def event(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/events`` record."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_EVENTS, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def _overflow(self) -> None:
+        if self._closed:
+            return
+        self.dropped += 1
+        now = time.monotonic()
+        if now - self._last_warning >= 1.0:
+            self._last_warning = now
+            try:
+                why = f"log writer failed ({self._error!r})" if self._error is not None else "log queue full"
+                print(f"hil: WARNING: {why}, {self.dropped} records dropped", file=sys.stderr, flush=True)
+            except Exception:
+                pass
+
+    # --- writer thread -----------------------------------------------------------------
+
+    def _write(self, item: tuple[str, int, Any]) -> None:
+        topic, log_time, rec = item
+        try:
+            data = _encode(rec)
+        except Exception:
+            self.encode_errors += 1
+            return
+        self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
+        self.counts[topic] += 1
+
+    def _run(self) -> None:
+        queue, chunk_seconds = self._queue, self._chunk_seconds
+        chunk_started: float | None = None  # monotonic time of the first message in the chunk
+        try:
+            while True:
+                n = 0
+                while queue:
+                    item = queue.popleft()
+                    if item is _STOP:
+                        self._finish()
+                        return
+                    self._write(item)
+                    if chunk_started is None:
+                        chunk_started = time.monotonic()
+                    n += 1
+                    if n % 32 == 0:
+                        time.sleep(0)  # let the real-time thread have the GIL
+                    if chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds:
+                        _end_chunk(self._writer)
+                        chunk_started = None
+                self._fh.flush()  # chunks ended on size inside add_message reach the OS too
+                if chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds:
+                    _end_chunk(self._writer)
+                    chunk_started = None
+                self._stop.wait(self._poll)
+        except BaseException as exc:
+            self._error = exc
+            self._capacity = -1  # the hot path now drops (and warns) instead of queueing
+            queue.clear()
+            with contextlib.suppress(Exception):
+                print(
+                    f"hil: WARNING: log writer failed, {self.path} stops here: {exc!r}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            with contextlib.suppress(Exception):
+                self._fh.close()
+
+    def _finish(self) -> None:
+        summary = dict(self._summary or {})
+        summary["log_dropped"] = self.dropped
+        summary["log_counts"] = {t: n for t, n in self.counts.items() if t != TOPIC_SUMMARY}
+        if self.encode_errors:
+            summary["log_encode_errors"] = self.encode_errors
+        self._write((TOPIC_SUMMARY, time.time_ns(), summary))
+        self._writer.finish()
+        self._fh.close()
+
+    # --- closing -----------------------------------------------------------------------
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        """Drain the queue, write the summary and finish the file. Idempotent.
+
+        Raises ``LogError`` if the writer thread failed (e.g. disk full); the file then
+        holds what was written before the failure and reads back as unfinished.
+        """
+        with self._close_lock:
+            if self._closed:
+                return
+            self._summary = dict(summary or {})
+            self._closed = True
+            self._capacity = -1  # later records are ignored
+            self._queue.append(_STOP)
+            self._stop.set()
+            self._thread.join()
+            atexit.unregister(self._close_at_exit)
+        if self._error is not None:
+            raise LogError(f"writing log {self.path} failed: {self._error}") from None
+
+    def _close_at_exit(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close({"log_closed_at_exit": True})
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # Do not let a log problem hide the exception that is already propagating.
+        try:
+            self.close({"log_error": f"{exc_type.__name__}: {exc}"})
+        except LogError as log_exc:
+            print(f"hil: WARNING: {log_exc}", file=sys.stderr, flush=True)

@@ -1,0 +1,379 @@
+"""Wiring for ``hil plant``, ``hil control`` and ``hil run``: buses, nodes, processes, summary."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil.bus import BusSpec, open_bus
+from hil.clock import MonotonicClock, die_with_parent, enable_realtime
+from hil.codec import FrameIds
+from hil.config import Scenario
+from hil.controller_node import ControllerNode, ControllerOptions, ControllerStats
+from hil.errors import UserError
+from hil.metrics import evaluate, format_criteria, format_phase_table, phase_table
+from hil.plant import PlantSimulator
+from hil.plant_node import PlantNode, PlantOptions
+from hil.port import CanPort
+from hil.trace import COLUMNS, Trace
+
+Hook = Callable[[dict[str, Any]], None]
+
+
+def frame_ids(scenario: Scenario) -> FrameIds:
+    return FrameIds(**scenario.hil.ids)
+
+
+def steps_for(scenario: Scenario, duration: float | None) -> int:
+    return round((duration if duration is not None else scenario.duration) / scenario.ts)
+
+
+def plant_node(
+    scenario: Scenario,
+    bus,
+    lockstep: bool,
+    steps: int,
+    parent_pid: int | None = None,
+    stop: threading.Event | None = None,
+) -> PlantNode:
+    h = scenario.hil
+    plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
+    port = CanPort(bus, accepts=("actuator_command",), ids=frame_ids(scenario))
+    opts = PlantOptions(
+        ts=scenario.ts,
+        steps=steps,
+        lockstep=lockstep,
+        command_timeout=h.command_timeout,
+        safe_command=h.safe_command,
+        resend_interval=h.resend_interval,
+        max_resends=h.max_resends,
+        start_timeout=h.start_timeout,
+        parent_pid=parent_pid,
+    )
+    return PlantNode(plant, port, opts, stop=stop)
+
+
+def install_stop_signals(stop: threading.Event) -> dict[int, Any]:
+    """SIGINT/SIGTERM end the loop at the next cycle (the loop then sends the safe command).
+
+    Returns the previous handlers (for ``restore_signals``); does nothing off the main thread.
+    """
+
+    def handler(signum, frame):
+        stop.set()
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def restore_signals(previous: dict[int, Any]) -> None:
+    for sig, h in previous.items():
+        signal.signal(sig, h)
+
+
+def run_plant_process(
+    scenario: Scenario, spec: BusSpec, lockstep: bool, duration: float | None, parent_pid: int | None
+) -> int:
+    """``hil plant``: the plant emulator as a standalone process."""
+    if parent_pid is not None:
+        die_with_parent()
+    stop = threading.Event()
+    install_stop_signals(stop)
+    bus = open_bus(spec)
+    try:
+        node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), parent_pid, stop)
+        stats = node.run()
+    finally:
+        bus.shutdown()
+    print(
+        f"plant: {stats.steps} steps, {stats.commands} commands, {stats.safe_steps} safe steps, "
+        f"{stats.resends} re-sends",
+        file=sys.stderr,
+    )
+    return 0
+
+
+@dataclass
+class ControlOutcome:
+    stats: ControllerStats
+    records: list[dict[str, Any]]
+    port: CanPort
+    trace: Trace
+    interrupted: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+
+def records_to_trace(records: list[dict[str, Any]], label: str) -> Trace:
+    """Cycles in which the controller used a state, as a trace (y = the state it used)."""
+    nan = float("nan")
+    rows = []
+    for r in records:
+        if not r["stepped"]:
+            continue
+        rows.append(tuple(nan if r.get(c) is None else r[c] for c in COLUMNS))
+    return Trace.from_rows(label, rows)
+
+
+def control(
+    scenario: Scenario,
+    bus,
+    lockstep: bool,
+    cycles: int | None,
+    stop: threading.Event,
+    realtime: bool = False,
+    cpu: int | None = None,
+    on_cycle: Hook | None = None,
+    on_event: Hook | None = None,
+    on_frame: Hook | None = None,
+    on_fault_truth: Hook | None = None,
+) -> ControlOutcome:
+    """Run the controller node on ``bus`` and collect what the summary needs."""
+    warnings = enable_realtime(cpu) if realtime else []
+    for w in warnings:
+        print(f"hil: warning: {w}", file=sys.stderr)
+    h = scenario.hil
+    port = CanPort(bus, accepts=("plant_state", "fault_truth"), ids=frame_ids(scenario), on_frame=on_frame)
+    opts = ControllerOptions(
+        ts=scenario.ts,
+        cycles=cycles,
+        lockstep=lockstep,
+        max_state_age=h.max_state_age,
+        recover_cycles=h.recover_cycles,
+        start_timeout=h.start_timeout,
+        peer_timeout=h.peer_timeout,
+        safe_command=h.safe_command,
+    )
+    records: list[dict[str, Any]] = []
+
+    def keep(rec: dict[str, Any]) -> None:
+        records.append(rec)
+        if on_cycle is not None:
+            on_cycle(rec)
+
+    node = ControllerNode(
+        scenario.build_controller(),
+        port,
+        opts,
+        clock=MonotonicClock(spin=min(0.0005, scenario.ts / 5)),
+        on_cycle=keep,
+        on_event=on_event,
+        on_fault_truth=on_fault_truth,
+        stop=stop,
+    )
+    stats = node.run()
+    trace = records_to_trace(
+        records, f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
+    )
+    return ControlOutcome(stats, records, port, trace, interrupted=stop.is_set(), warnings=warnings)
+
+
+def _pct(values: list[float]) -> str:
+    if not values:
+        return "n/a"
+    a = np.asarray(values) * 1e3
+    return f"p50 {np.percentile(a, 50):.3f}  p99 {np.percentile(a, 99):.3f}  max {a.max():.3f} ms"
+
+
+def timing_summary(stats: ControllerStats) -> dict[str, Any]:
+    def figures(values: list[float]) -> dict[str, float] | None:
+        if not values:
+            return None
+        a = np.asarray(values)
+        return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+    return {
+        "cycles": stats.cycles,
+        "stepped": stats.stepped,
+        "overruns": stats.overruns,
+        "safe_cycles": stats.safe_cycles,
+        "resent_commands": stats.resent_commands,
+        "lateness_s": figures(stats.lateness),
+        "compute_s": figures(stats.compute),
+        "state_age_s": figures(stats.state_age),
+    }
+
+
+def summarize(scenario: Scenario, outcome: ControlOutcome) -> tuple[str, bool, dict[str, Any]]:
+    """The printed summary, whether the pass criteria hold, and the same as data."""
+    tr = outcome.trace
+    st = outcome.stats
+    lines = [format_phase_table(phase_table(tr, scenario.fault.phases(scenario.duration)), f"== {tr.label}")]
+    run_end = (st.cycles + st.overruns) * scenario.ts
+    results = evaluate(tr, scenario.criteria_for(scenario.controller), run_end=run_end)
+    passed = all(r.passed for r in results) and len(tr) > 0
+    if results:
+        lines += ["criteria:", format_criteria(results)]
+    lines += [
+        f"cycles: {st.cycles} run, {st.stepped} with a fresh state, {st.overruns} overrun (skipped), "
+        f"{st.safe_cycles} in SAFE, {st.resent_commands} commands re-sent",
+        f"wake lateness: {_pct(st.lateness)}",
+        f"compute time:  {_pct(st.compute)}",
+        f"state age:     {_pct(st.state_age)}",
+    ]
+    dec = outcome.port.decoder.stats
+    rejected = {k: v for k, v in dec.items() if k not in ("accepted", "lost") and v}
+    lines.append(
+        f"frames: sent {outcome.port.sent}, received {outcome.port.received} "
+        f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
+        + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
+        + ")"
+    )
+    if outcome.interrupted:
+        lines.append("run interrupted: safe command sent")
+    data = {
+        "criteria": [
+            {"criterion": r.criterion.describe(), "value": r.value, "passed": r.passed, "skipped": r.skipped}
+            for r in results
+        ],
+        "passed": passed,
+        "timing": timing_summary(st),
+        "frames": {"sent": outcome.port.sent, "received": outcome.port.received, **dec},
+        "phases": [row.__dict__ for row in phase_table(tr, scenario.fault.phases(scenario.duration))],
+        "interrupted": outcome.interrupted,
+    }
+    return "\n".join(lines), passed, data
+
+
+class PlantProcess:
+    """The plant emulator as a child process (a thread for the in-process virtual bus)."""
+
+    def __init__(self, scenario: Scenario, spec: BusSpec, lockstep: bool, duration: float | None):
+        self.spec = spec
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._proc: subprocess.Popen | None = None
+        if spec.in_process:
+            bus = open_bus(spec)
+            node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), stop=self._stop)
+
+            def target() -> None:
+                try:
+                    node.run()
+                except BaseException as exc:  # reported by the parent after the run
+                    self.error = exc
+                finally:
+                    bus.shutdown()
+
+            self._thread = threading.Thread(target=target, name="hil-plant", daemon=True)
+        else:
+            cmd = [
+                sys.executable,
+                "-m",
+                "hil",
+                "plant",
+                str(scenario.path),
+                "--bus",
+                str(spec),
+                "--parent-pid",
+                str(os.getpid()),
+            ]
+            if lockstep:
+                cmd.append("--lockstep")
+            if duration is not None:
+                cmd += ["--duration", repr(duration)]
+            self._cmd = cmd
+
+    def start(self) -> None:
+        if self._thread is not None:
+            self._thread.start()
+        else:
+            # Own session: a terminal's Ctrl-C reaches only the parent, which stops the loop
+            # with a safe command first and then ends the plant.
+            self._proc = subprocess.Popen(self._cmd, start_new_session=True, stdin=subprocess.DEVNULL)
+
+    def exited_early(self) -> int | None:
+        if self._proc is not None:
+            return self._proc.poll()
+        return None
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """Stop (or wait for) the plant; return its exit code."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                self._stop.set()
+                self._thread.join(timeout)
+            return 1 if self.error is not None else 0
+        assert self._proc is not None
+        try:
+            return self._proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self._proc.send_signal(signal.SIGTERM)
+            try:
+                return self._proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                return self._proc.wait()
+
+    def terminate(self) -> None:
+        if self._thread is not None:
+            self._stop.set()
+        elif self._proc is not None and self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGTERM)
+
+
+def watch_plant(plant: PlantProcess, stop: threading.Event, done: threading.Event) -> None:
+    """Stop the controller when the plant process dies before the run is over."""
+    while not done.wait(0.2):
+        if plant.exited_early() is not None:
+            stop.set()
+            return
+
+
+def run_hil(
+    scenario: Scenario,
+    spec: BusSpec,
+    lockstep: bool,
+    duration: float | None,
+    realtime: bool = False,
+    cpu: int | None = None,
+    hooks: dict[str, Hook] | None = None,
+) -> tuple[ControlOutcome, int]:
+    """``hil run``: plant emulator alongside, controller here; returns outcome and plant exit code."""
+    stop = threading.Event()
+    bus = open_bus(spec)  # listen before the plant starts talking
+    plant = PlantProcess(scenario, spec, lockstep, duration)
+    done = threading.Event()
+    previous = install_stop_signals(stop)
+    try:
+        plant.start()
+        threading.Thread(target=watch_plant, args=(plant, stop, done), daemon=True).start()
+        try:
+            outcome = control(
+                scenario, bus, lockstep, steps_for(scenario, duration), stop, realtime, cpu, **(hooks or {})
+            )
+        except UserError:
+            early = plant.exited_early()
+            if early is not None:
+                raise UserError(f"the plant emulator exited with code {early} before the run ended") from None
+            raise
+        done.set()
+        early = plant.exited_early()
+        if outcome.interrupted and early is not None and early != 0:
+            raise UserError(f"the plant emulator exited with code {early} before the run ended")
+        if outcome.interrupted:
+            plant.terminate()
+        code = plant.stop()
+    finally:
+        restore_signals(previous)
+        done.set()
+        plant.terminate()
+        bus.shutdown()
+    if plant.error is not None:
+        raise plant.error
+    return outcome, code
+
+
+def now_stamp() -> str:
+    return time.strftime("%Y%m%d-%H%M%S")
