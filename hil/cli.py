@@ -75,8 +75,9 @@ def _plant(args: argparse.Namespace) -> int:
     from hil.config import load_scenario
     from hil.runner import run_plant_process
 
+    duration = _duration(args)
     sc = load_scenario(args.config)
-    return run_plant_process(sc, _bus(args), args.lockstep, _duration(args), args.parent_pid)
+    return run_plant_process(sc, _bus(args), args.lockstep, duration, args.parent_pid)
 
 
 def _finish(sc, outcome) -> int:
@@ -96,9 +97,9 @@ def _control(args: argparse.Namespace) -> int:
     from hil.config import load_scenario
     from hil.runner import control, install_stop_signals, steps_for
 
+    duration = _duration(args)
     sc = load_scenario(args.config)
     spec = _bus(args)
-    duration = _duration(args)
     stop = threading.Event()
     install_stop_signals(stop)
     bus = open_bus(spec)
@@ -114,9 +115,10 @@ def _run(args: argparse.Namespace) -> int:
     from hil.config import load_scenario
     from hil.runner import run_hil
 
+    duration = _duration(args)
     sc = load_scenario(args.config)
     spec = _bus(args)
-    outcome, plant_code = run_hil(sc, spec, args.lockstep, _duration(args), args.realtime, args.cpu)
+    outcome, plant_code = run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu)
     code = _finish(sc, outcome)
     if plant_code not in (0, -15) and code == 0:
         print(f"hil: the plant emulator exited with code {plant_code}", file=sys.stderr)

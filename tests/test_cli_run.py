@@ -1,0 +1,137 @@
+"""`hil run` / `hil control` / `hil plant` from the command line: errors, signals, orphans."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from hil.cli import main
+from tests.conftest import CONFIGS
+from tests.netns_guard import require_private_netns
+
+SEC52 = str(CONFIGS / "paper_sec5_2.toml")
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["run", SEC52, "--bus", "socketcan:vcan7"], "no network interface 'vcan7'"),
+        (["control", SEC52, "--bus", "socketcan:vcan7"], "modprobe vcan"),
+        (["plant", SEC52, "--bus", "socketcan:vcan7"], "vcan7"),
+        (["run", SEC52, "--bus", "carrier-pigeon"], "unknown bus 'carrier-pigeon'"),
+        (["run", SEC52, "--bus", "udp:10.0.0.1"], "not an IPv4 multicast group"),
+        (["run", SEC52, "--bus", "socketcan"], "name the interface"),
+        (["run", SEC52, "--duration", "-1"], "--duration must be > 0"),
+        (["run", "/nonexistent/x.toml"], "cannot read file"),
+    ],
+)
+def test_bad_bus_or_input_gives_one_line_error_and_exit_2(capsys, argv, needle):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and err[0].startswith("hil: error:")
+
+
+def test_bad_config_for_run_gives_one_line_error_and_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(Path(SEC52).read_text().replace("[hil]", "").replace("centres = 10", "centres = -1"))
+    assert main(["run", str(bad), "--bus", "virtual"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "centres" in err[0] and str(bad) in err[0]
+
+
+def test_udp_bus_is_refused_outside_a_private_namespace(monkeypatch, capsys):
+    import hil.bus
+
+    monkeypatch.setattr(hil.bus, "in_private_netns", lambda: False)
+    assert main(["control", SEC52, "--bus", "udp", "--duration", "1"]) == 2
+    assert "private network namespace" in capsys.readouterr().err
+
+
+def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
+    assert main(["run", SEC52, "--bus", "virtual:cli-test", "--lockstep"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("PASS") == 6 and "frames: sent 6002, received 6000" in out
+
+
+def test_auto_bus_without_vcan0_says_why_and_how_to_create_it(capsys):
+    if Path("/sys/class/net/vcan0").exists():
+        pytest.skip("vcan0 exists here: auto picks it")
+    assert main(["run", SEC52, "--lockstep", "--duration", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "no vcan0" in err and "ip link add dev vcan0 type vcan" in err
+
+
+def _plant_children(parent: int) -> list[int]:
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"plant" in cmd and b"--parent-pid" in cmd and str(parent).encode() in cmd:
+            found.append(int(d.name))
+    return found
+
+
+def _start_run(extra: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "hil", "run", SEC52, "--bus", "udp", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for_child(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        kids = _plant_children(proc.pid)
+        if kids:
+            return kids[0]
+        time.sleep(0.05)
+    proc.kill()
+    raise AssertionError("plant child never started")
+
+
+def _gone(pid: int, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            os.kill(pid, 0)
+            state = Path(f"/proc/{pid}/stat").read_text().split()[2]
+            if state == "Z":
+                return True
+        except (ProcessLookupError, FileNotFoundError):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_sigint_sends_safe_command_stops_both_processes_and_exits_130():
+    require_private_netns()
+    proc = _start_run([])
+    child = _wait_for_child(proc)
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=15)
+    assert proc.returncode == 130, err
+    assert "run interrupted: safe command sent" in out
+    assert _gone(child, 5.0)
+
+
+def test_plant_child_stops_by_itself_when_its_parent_is_killed():
+    require_private_netns()
+    proc = _start_run([])
+    child = _wait_for_child(proc)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(5)
+    assert _gone(child, 5.0)

@@ -1,0 +1,159 @@
+"""Watchdogs: the controller goes SAFE on stale states and recovers; the plant applies its
+safe command when commands stop."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from hil.codec import ActuatorCommand, PlantState
+from hil.controller_node import ControllerNode, ControllerOptions, PeerLost
+from hil.plant import PlantSimulator
+from hil.plant_node import PlantNode, PlantOptions
+from hil.port import Received
+from tests.fakes import FakeClock, ScriptedPlantPort
+
+TS = 0.01
+
+
+def trajectory(k: int) -> tuple[float, float]:
+    t = k * TS
+    return 0.5 * math.exp(-t), -0.5 * math.exp(-t)
+
+
+def run_node(sec52, script, cycles=200, **opts):
+    clock = FakeClock()
+    port = ScriptedPlantPort(clock, TS, script)
+    records = []
+    node = ControllerNode(
+        sec52.build_controller(),
+        port,
+        ControllerOptions(ts=TS, cycles=cycles, **opts),
+        clock=clock,
+        on_cycle=records.append,
+    )
+    node.run()
+    return node, port, records
+
+
+def test_controller_sends_safe_command_within_3_cycles_of_states_stopping_and_freezes_adaptation(sec52):
+    gap = range(100, 140)
+    node, port, records = run_node(sec52, lambda k: None if k in gap else trajectory(k))
+    first_safe = next(r["cycle"] for r in records if r["mode"] == "SAFE")
+    assert 100 < first_safe <= 103
+    cmds = {r["cycle"]: r for r in records}
+    assert all(cmds[c]["u"] == 0.0 for c in range(first_safe, 140))
+    safe_cmds = [v for t, v in port.commands() if v.safe]
+    assert len(safe_cmds) >= 37 and all(v.u == 0.0 for v in safe_cmds)
+    assert any(v.mode == "SAFE" for _, v in port.statuses())
+    # adaptation frozen: no learning while SAFE
+    assert not any(r["adapt"] for r in records if r["mode"] == "SAFE")
+
+
+def test_weights_and_integrator_do_not_change_while_safe(sec52):
+    snapshots = {}
+    clock = FakeClock()
+    port = ScriptedPlantPort(clock, TS, lambda k: None if 100 <= k < 140 else trajectory(k))
+    ctrl = sec52.build_controller()
+
+    def spy(rec):
+        snapshots[rec["cycle"]] = (rec["mode"], ctrl.state.weights, ctrl.state.u2)
+
+    ControllerNode(ctrl, port, ControllerOptions(ts=TS, cycles=150), clock=clock, on_cycle=spy).run()
+    safe = [c for c, (m, _, _) in snapshots.items() if m == "SAFE"]
+    assert len(safe) >= 40
+    w0, u20 = snapshots[safe[0]][1:]
+    assert all(snapshots[c][1] == w0 and snapshots[c][2] == u20 for c in safe)
+
+
+def test_states_resuming_bring_run_back_after_recover_cycles_without_derivative_kick(sec52):
+    node, port, records = run_node(
+        sec52, lambda k: None if 100 <= k < 140 else trajectory(k), recover_cycles=5
+    )
+    back = next(r["cycle"] for r in records if r["cycle"] > 140 and r["mode"] == "RUN")
+    assert back == 144  # states 140..144 fresh: the 5th fresh cycle is RUN again
+    by = {r["cycle"]: r for r in records}
+    assert by[140]["restart"] and not by[140]["adapt"] and by[140]["u"] == 0.0
+    # no kick: the first RUN cycle differences consecutive samples, s and u continue smoothly
+    assert not by[back]["restart"] and by[back]["adapt"]
+    assert abs(by[back]["s"] - by[back - 1]["s"]) <= 0.05 * abs(by[back - 1]["s"]) + 0.01
+    assert abs(by[back]["u"] - by[99]["u"]) <= 0.1 * abs(by[99]["u"])
+    assert node.stats.mode_changes >= 3
+
+
+def test_a_lost_state_restarts_the_derivative_instead_of_differencing_over_2_periods(sec52):
+    node, port, records = run_node(sec52, lambda k: None if k == 50 else trajectory(k), cycles=80)
+    r51 = next(r for r in records if r["cycle"] == 51)
+    assert r51["restart"] and r51["mode"] == "RUN"
+    assert all(not r["restart"] for r in records if 1 <= r["cycle"] < 50)
+
+
+def test_lockstep_controller_gives_up_with_clear_error_when_plant_is_lost(sec52):
+    with pytest.raises(PeerLost, match="no PlantState received for 0.5 s"):
+        run_node(sec52, lambda k: trajectory(k) if k < 10 else None, lockstep=True, peer_timeout=0.5)
+
+
+class CommandPort:
+    """Plant-side fake: commands answer each state until ``stop_after`` states."""
+
+    def __init__(self, clock: FakeClock, stop_after: int):
+        self.clock = clock
+        self.stop_after = stop_after
+        self.states: list[tuple[float, PlantState]] = []
+        self._pending: list[Received] = []
+        self._alive = 0
+
+    def send(self, value):
+        from hil.codec import Encoder
+
+        frame = Encoder().encode(value)
+        if isinstance(value, PlantState):
+            self.states.append((self.clock.t, value))
+            if len(self.states) <= self.stop_after:
+                cmd = ActuatorCommand(1.5, frame.alive, len(self.states))
+                self._pending.append(Received("actuator_command", cmd, self._alive, 0, self.clock.t + 0.002))
+                self._alive = (self._alive + 1) & 0xF
+        return frame
+
+    def resend(self, frame):
+        pass
+
+    def receive(self, timeout):
+        due = [r for r in self._pending if r.time <= self.clock.t + timeout]
+        if due:
+            r = due[0]
+            self._pending.remove(r)
+            self.clock.t = max(self.clock.t, r.time)
+            return r
+        self.clock.t += timeout
+        return None
+
+    def close(self):
+        pass
+
+
+def test_plant_applies_safe_command_and_flags_it_when_commands_stop(sec52):
+    clock = FakeClock()
+    port = CommandPort(clock, stop_after=50)
+    plant = PlantSimulator(sec52.model, sec52.fault, sec52.x0, TS)
+    node = PlantNode(plant, port, PlantOptions(ts=TS, steps=100), clock=clock)
+    node.run()
+    applied = node.applied
+    assert applied[:50] == [1.5] * 50
+    # the last command is held for at most command_timeout = 3 Ts, then the safe command
+    assert all(u == 1.5 for u in applied[50:52])
+    assert all(u == 0.0 for u in applied[53:])
+    assert node.stats.safe_steps >= 47
+    flagged = [s.safe for _, s in port.states]
+    assert not any(flagged[:51]) and all(flagged[54:])
+
+
+def test_plant_lockstep_gives_up_after_bounded_resends(sec52):
+    clock = FakeClock()
+    port = CommandPort(clock, stop_after=3)
+    plant = PlantSimulator(sec52.model, sec52.fault, sec52.x0, TS)
+    opts = PlantOptions(ts=TS, steps=10, lockstep=True, resend_interval=0.01, max_resends=5)
+    with pytest.raises(PeerLost, match="no command answering state 3"):
+        PlantNode(plant, port, opts, clock=clock).run()
+    assert plant.k == 3
