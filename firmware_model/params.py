@@ -36,7 +36,7 @@ class ParamError(ValueError):
 class Field:
     """One accepted key: how to convert it, what range is allowed, and its default."""
 
-    kind: str  # "float", "int", "bool", "str", "vector", "optional_float"
+    kind: str  # "float", "int", "bool", "str", "vector", "optional_float", "table"
     check: Callable[[Any], bool] | None = None
     expected: str = ""
     default: Any = ...  # Ellipsis means required
@@ -73,6 +73,10 @@ def _convert(key: str, f: Field, value: Any) -> Any:
         if not isinstance(value, str):
             raise ParamError(key, desc, value)
         out = value
+    elif f.kind == "table":
+        if not isinstance(value, Mapping):
+            raise ParamError(key, desc, value)
+        return dict(value)
     elif f.kind == "vector":
         if not isinstance(value, (list, tuple)) or (f.length is not None and len(value) != f.length):
             raise ParamError(key, desc, value)

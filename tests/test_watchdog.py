@@ -39,7 +39,7 @@ def run_node(sec52, script, cycles=200, **opts):
 
 def test_controller_sends_safe_command_within_3_cycles_of_states_stopping_and_freezes_adaptation(sec52):
     gap = range(100, 140)
-    node, port, records = run_node(sec52, lambda k: None if k in gap else trajectory(k))
+    _node, port, records = run_node(sec52, lambda k: None if k in gap else trajectory(k))
     first_safe = next(r["cycle"] for r in records if r["mode"] == "SAFE")
     assert 100 < first_safe <= 103
     cmds = {r["cycle"]: r for r in records}
@@ -68,7 +68,7 @@ def test_weights_and_integrator_do_not_change_while_safe(sec52):
 
 
 def test_states_resuming_bring_run_back_after_recover_cycles_without_derivative_kick(sec52):
-    node, port, records = run_node(
+    node, _port, records = run_node(
         sec52, lambda k: None if 100 <= k < 140 else trajectory(k), recover_cycles=5
     )
     back = next(r["cycle"] for r in records if r["cycle"] > 140 and r["mode"] == "RUN")
@@ -83,14 +83,14 @@ def test_states_resuming_bring_run_back_after_recover_cycles_without_derivative_
 
 
 def test_a_lost_state_restarts_the_derivative_instead_of_differencing_over_2_periods(sec52):
-    node, port, records = run_node(sec52, lambda k: None if k == 50 else trajectory(k), cycles=80)
+    _node, _port, records = run_node(sec52, lambda k: None if k == 50 else trajectory(k), cycles=80)
     r51 = next(r for r in records if r["cycle"] == 51)
     assert r51["restart"] and r51["mode"] == "RUN"
     assert all(not r["restart"] for r in records if 1 <= r["cycle"] < 50)
 
 
 def test_lockstep_controller_gives_up_with_clear_error_when_plant_is_lost(sec52):
-    with pytest.raises(PeerLost, match="no PlantState received for 0.5 s"):
+    with pytest.raises(PeerLost, match=r"no PlantState received for 0\.5 s"):
         run_node(sec52, lambda k: trajectory(k) if k < 10 else None, lockstep=True, peer_timeout=0.5)
 
 
