@@ -1,0 +1,91 @@
+"""HIL bridge timing. Run inside the private namespace (udp needs it):
+
+    tests/netns.sh python3 benchmarks/bench_bus.py [--quick]
+
+(a) lockstep real-time factor of the 30 s Sec. 5.2 scenario over udp and virtual;
+(b) a 30 s real-time run at Ts = 0.01 s over udp: wake lateness, compute time, state age,
+    overruns and drift, next to a plain ``time.sleep(Ts)`` loop measured in the same run;
+(c) the same at Ts = 0.001 s for 10 s.
+Figures are medians / percentiles of one run each; goals in brackets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hil.bus import in_private_netns, parse_bus_spec
+from hil.config import load_scenario
+from hil.runner import run_hil
+
+ROOT = Path(__file__).resolve().parent.parent
+SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
+
+
+def ms(a) -> str:
+    a = np.asarray(a) * 1e3
+    return f"p50 {np.percentile(a, 50):7.3f}  p99 {np.percentile(a, 99):7.3f}  max {a.max():7.3f} ms"
+
+
+def sleep_loop(ts: float, n: int) -> tuple[list[float], float]:
+    late = []
+    start = time.monotonic()
+    for k in range(1, n + 1):
+        time.sleep(ts)
+        late.append(time.monotonic() - (start + k * ts))
+    return late, time.monotonic() - start - n * ts
+
+
+def lockstep_rtf(bus: str, repeats: int) -> float:
+    sc = load_scenario(SEC52)
+    rtf = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run_hil(sc, parse_bus_spec(bus), lockstep=True, duration=None)
+        rtf.append(sc.duration / (time.perf_counter() - t0))
+    return statistics.median(rtf)
+
+
+def realtime(ts: float, duration: float) -> None:
+    text = SEC52.read_text().replace("ts = 0.01 ", f"ts = {ts!r} ")
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"rt_{ts}.toml"
+        path.write_text(text)
+        sc = load_scenario(path)
+        n = round(duration / ts)
+        outcome, _ = run_hil(sc, parse_bus_spec("udp"), lockstep=False, duration=duration)
+    st = outcome.stats
+    rec = outcome.records
+    drift = (rec[-1]["wake"] - rec[0]["wake"]) - (rec[-1]["cycle"] - rec[0]["cycle"]) * ts
+    late, sleep_drift = sleep_loop(ts, n)
+    print(f"-- real time, Ts = {ts * 1e3:g} ms, {duration:g} s over udp ({n} cycles)")
+    print(f"   hil loop lateness   : {ms(st.lateness)}   [p99 <= {0.02 * ts * 1e3:.3f} ms]")
+    print(f"   sleep(Ts) loop      : {ms(late)}")
+    print(f"   compute time        : {ms(st.compute)}")
+    print(f"   state age           : {ms(st.state_age)}")
+    print(
+        f"   overruns            : {st.overruns} ({100 * st.overruns / n:.3f} %)   cycles run {st.cycles}, "
+        f"with fresh state {st.stepped}"
+    )
+    print(f"   drift hil / sleep   : {drift * 1e6:.3f} us / {sleep_drift * 1e3:.1f} ms over the run")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="shorter real-time runs (5 s and 2 s)")
+    args = ap.parse_args()
+    if not in_private_netns():
+        raise SystemExit("run me under tests/netns.sh (udp multicast needs the private namespace)")
+    print(f"(a) lockstep 30 s Sec. 5.2, real-time factor: udp {lockstep_rtf('udp', 3):.0f}x, "
+          f"virtual {lockstep_rtf('virtual:bench', 3):.0f}x   [>= 20x]")
+    realtime(0.01, 5.0 if args.quick else 30.0)
+    realtime(0.001, 2.0 if args.quick else 10.0)
+
+
+if __name__ == "__main__":
+    main()
