@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +63,29 @@ _LISTS = {
 }
 
 
+class _BoundedReader:
+    """File wrapper whose reads never ask for more than what is left of the file.
+
+    A damaged length field (a string or data length inside a record) would otherwise make
+    the reader allocate up to 4 GiB or 16 EiB before finding out the file is shorter.
+    """
+
+    def __init__(self, fh: Any, size: int):
+        self._fh = fh
+        self._size = size
+
+    def read(self, n: int = -1) -> bytes:
+        left = self._size - self._fh.tell()
+        return self._fh.read(left if n < 0 else max(0, min(n, left)))
+
+    def tell(self) -> int:
+        return self._fh.tell()
+
+
+#: A chunk claiming to inflate to more than this is treated as damaged.
+MAX_CHUNK_BYTES = 1 << 30
+
+
 def _describe(exc: BaseException) -> str:
     if isinstance(exc, CRCValidationError):
         return "chunk fails its CRC check"
@@ -90,8 +112,6 @@ def read_log(path: str | Path) -> LogContents:
     except OSError as exc:
         raise LogError(f"log {path}: cannot open: {exc.strerror or exc}") from None
     with fh:
-        if os.path.isdir(path):  # pragma: no cover - open() already refuses on Linux
-            raise LogError(f"log {path}: is a directory, not a log file")
         head = fh.read(len(MCAP_MAGIC))
         if size == 0:
             raise LogError(f"log {path}: file is empty")
@@ -156,6 +176,7 @@ def _read_stream(fh: Any, path: Path, size: int) -> LogContents:
         elif isinstance(record, Channel):
             channels[record.id] = record
 
+    fh = _BoundedReader(fh, size)
     reader = StreamReader(fh, emit_chunks=True, validate_crcs=False, record_size_limit=max(size, 1))
     records = reader.records
     cut_off = f"the record at byte {{good}} is cut off at the end of the file ({size} bytes)"
@@ -184,6 +205,8 @@ def _read_stream(fh: Any, path: Path, size: int) -> LogContents:
         if isinstance(record, Chunk):
             # Decode the whole chunk before using any of it: a damaged chunk adds nothing.
             try:
+                if record.uncompressed_size > MAX_CHUNK_BYTES:
+                    raise ValueError(f"implausible uncompressed size {record.uncompressed_size}")
                 inner = breakup_chunk(record, validate_crc=True)
             except Exception as exc:
                 stop_reason = f"chunk at byte {good} is damaged: {_describe(exc)}"

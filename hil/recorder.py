@@ -500,6 +500,6 @@ class Recorder:
             return
         # Do not let a log problem hide the exception that is already propagating.
         try:
-            self.close({"log_error": f"{exc_type.__name__}: {exc}"})
+            self.close({"log_aborted_by": f"{exc_type.__name__}: {exc}"})
         except LogError as log_exc:
             print(f"hil: WARNING: {log_exc}", file=sys.stderr, flush=True)

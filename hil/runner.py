@@ -24,7 +24,7 @@ from hil.metrics import evaluate, format_criteria, format_phase_table, phase_tab
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
 from hil.port import CanPort
-from hil.trace import COLUMNS, Trace
+from hil.trace import Trace
 
 Hook = Callable[[dict[str, Any]], None]
 
@@ -113,17 +113,6 @@ class ControlOutcome:
     warnings: list[str] = field(default_factory=list)
 
 
-def records_to_trace(records: list[dict[str, Any]], label: str) -> Trace:
-    """Cycles in which the controller used a state, as a trace (y = the state it used)."""
-    nan = float("nan")
-    rows = []
-    for r in records:
-        if not r["stepped"]:
-            continue
-        rows.append(tuple(nan if r.get(c) is None else r[c] for c in COLUMNS))
-    return Trace.from_rows(label, rows)
-
-
 def control(
     scenario: Scenario,
     bus,
@@ -171,7 +160,7 @@ def control(
         stop=stop,
     )
     stats = node.run()
-    trace = records_to_trace(
+    trace = Trace.from_cycle_records(
         records, f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
     )
     return ControlOutcome(stats, records, port, trace, interrupted=stop.is_set(), warnings=warnings)

@@ -37,6 +37,17 @@ class Trace:
         arr = np.asarray(list(rows), dtype=float).reshape(-1, len(COLUMNS))
         return cls(label, {name: arr[:, i].copy() for i, name in enumerate(COLUMNS)}, dict(meta or {}))
 
+    @classmethod
+    def from_cycle_records(cls, records: Iterable[Mapping[str, object]], label: str) -> Trace:
+        """The cycles in which the controller used a state (y = the state it used); None -> nan."""
+        nan = float("nan")
+        rows = [
+            tuple(nan if r.get(c) is None else float(r[c]) for c in COLUMNS)  # type: ignore[arg-type]
+            for r in records
+            if r["stepped"]
+        ]
+        return cls.from_rows(label, rows)
+
     def write_csv(self, path: str | Path) -> None:
         """Every sample, full double precision (repr round-trips exactly)."""
         with open(path, "w", newline="") as fh:

@@ -1,0 +1,155 @@
+"""Bit-exact replay: rebuild the controller from a log's attached config, feed it the
+recorded inputs cycle by cycle, and compare with what was recorded.
+
+A cycle's inputs are the state the controller used (x1, x2) and what the node asked of
+the firmware model (restart the derivative history? adapt?). Its outputs are the
+firmware diagnostics (u1, u2, s, fhat, fault estimate) and the command sent, which
+the node derives from the mode: the firmware command in RUN, the held last command on a
+RUN cycle without a fresh state, the safe command in SAFE. Equal to the bit on every
+cycle means the run is explained by the firmware model alone.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.config import Scenario, scenario_from_dict
+from hil.errors import UserError
+
+CONFIG_ATTACHMENT = "config.toml"
+COMPARED = ("u1", "u2", "s", "fhat", "fault_estimate")
+
+
+@dataclass(frozen=True)
+class Divergence:
+    cycle: int
+    field: str
+    recorded: float
+    replayed: float
+    inputs: dict[str, Any]
+
+    def describe(self) -> str:
+        ins = ", ".join(f"{k}={v!r}" for k, v in self.inputs.items())
+        return (
+            f"first divergence at cycle {self.cycle}: {self.field} recorded {self.recorded!r}, "
+            f"replayed {self.replayed!r} (inputs: {ins})"
+        )
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    cycles: int
+    identical: int
+    divergence: Divergence | None
+
+    @property
+    def ok(self) -> bool:
+        return self.divergence is None and self.cycles > 0
+
+
+def _set(doc: dict[str, Any], assignment: str) -> None:
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key:
+        raise UserError(f"--set '{assignment}': expected KEY=VALUE, e.g. controller.anneftcs.k=14")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    parts = key.split(".")
+    node = doc
+    for p in parts[:-1]:
+        nxt = node.get(p)
+        if not isinstance(nxt, dict):
+            raise UserError(f"--set '{assignment}': the log's config has no table '{p}'")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def scenario_from_log(
+    attachments: Mapping[str, bytes], log_path: Path, overrides: Sequence[str] = ()
+) -> Scenario:
+    """The scenario attached to a log, with ``--set KEY=VALUE`` overrides applied."""
+    text = attachments.get(CONFIG_ATTACHMENT)
+    if text is None:
+        raise UserError(
+            f"{log_path}: the log has no '{CONFIG_ATTACHMENT}' attachment; cannot rebuild the controller"
+        )
+    try:
+        doc = tomllib.loads(text.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise UserError(f"{log_path}: attached config is not valid TOML ({exc})") from None
+    for o in overrides:
+        _set(doc, o)
+    return scenario_from_dict(Path(f"{log_path}:{CONFIG_ATTACHMENT}"), doc, text)
+
+
+def _same(a: float, b: float) -> bool:
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def replay(
+    scenario: Scenario,
+    cycles: Sequence[Mapping[str, Any]],
+    controller: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReplayResult:
+    ctrl = scenario.build_controller(controller)
+    safe = scenario.hil.safe_command
+    last_u = safe
+    n = len(cycles)
+    for i, rec in enumerate(cycles):
+        inputs = {
+            "x1": rec.get("x1"),
+            "x2": rec.get("x2"),
+            "mode": rec["mode"],
+            "adapt": rec["adapt"],
+            "restart": rec["restart"],
+        }
+        if rec["stepped"]:
+            if rec["restart"]:
+                ctrl.restart_history()
+            u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"])
+            d = ctrl.diagnostics
+            for name in COMPARED:
+                if not _same(float(rec[name]), float(getattr(d, name))):
+                    return ReplayResult(
+                        n, i, Divergence(rec["cycle"], name, rec[name], getattr(d, name), inputs)
+                    )
+            if rec["adapt"]:
+                last_u = u_ctrl
+        expected = safe if rec["mode"] in ("SAFE", "STOPPED") else last_u
+        if not _same(float(rec["u"]), expected):
+            return ReplayResult(n, i, Divergence(rec["cycle"], "u", rec["u"], expected, inputs))
+        if progress is not None:
+            progress(i + 1, n)
+    return ReplayResult(n, n, None)
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr, redrawn at most every 1 % (only on a terminal)."""
+
+    def __init__(self, label: str, stream=sys.stderr):
+        self.label = label
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.tty or total <= 0:
+            return
+        pct = done * 100 // total
+        if pct == self._last and done != total:
+            return
+        self._last = pct
+        width = 30
+        filled = width * done // total
+        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+        if done == total:
+            self.stream.write("\n")
+        self.stream.flush()

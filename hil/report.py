@@ -1,0 +1,145 @@
+"""Diagnosis report of one or more logs: figures, a per-phase metrics table, frame and timing statistics."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.errors import UserError
+from hil.metrics import phase_table
+from hil.plotting import plot_fig3, plt
+from hil.trace import Trace
+
+MODE_LEVELS = {"INIT": 0, "RUN": 1, "SAFE": 2, "STOPPED": 3}
+
+
+def _percentiles(values: Sequence[float]) -> dict[str, float] | None:
+    a = np.asarray([v for v in values if v is not None], dtype=float)
+    if a.size == 0:
+        return None
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    rx = [f for f in frames if f["direction"] == "rx"]
+    rejected = Counter(f["reject"] for f in rx if f.get("reject"))
+    return {
+        "received": len(rx),
+        "sent": sum(1 for f in frames if f["direction"] == "tx"),
+        "accepted": len(rx) - sum(rejected.values()),
+        "rejected": dict(sorted(rejected.items())),
+    }
+
+
+def timing_stats(cycles: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    return {
+        "cycles": len(cycles),
+        "stepped": sum(1 for c in cycles if c["stepped"]),
+        "safe_cycles": sum(1 for c in cycles if c["mode"] == "SAFE"),
+        "lateness_s": _percentiles([c["lateness"] for c in cycles]),
+        "compute_s": _percentiles([c["compute"] for c in cycles]),
+        "state_age_s": _percentiles([c["state_age"] for c in cycles]),
+    }
+
+
+def log_metrics(
+    label: str, cycles: Sequence[Mapping[str, Any]], frames: Sequence[Mapping[str, Any]],
+    phases: Sequence[tuple[float, float]],
+) -> dict[str, Any]:
+    trace = Trace.from_cycle_records(cycles, label)
+    return {
+        "label": label,
+        "phases": [row.__dict__ for row in phase_table(trace, phases)],
+        "frames": frame_stats(frames),
+        "timing": timing_stats(cycles),
+    }
+
+
+def _fmt(v: float | None, spec: str = ".5f") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and np.isnan(v)) else format(v, spec)
+
+
+def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
+    out = ["# Run report", ""]
+    for m in metrics:
+        out += [f"## {m['label']}", "", "| phase [s] | max abs y | RMS y | RMS fault-estimate error | TV(u) |",
+                "|---|---|---|---|---|"]
+        for p in m["phases"]:
+            out.append(
+                f"| {p['start']:g}-{p['end']:g} | {_fmt(p['max_abs_y'])} | {_fmt(p['rms_y'])} | "
+                f"{_fmt(p['rms_fault_error'])} | {_fmt(p['total_variation_u'], '.2f')} |"
+            )
+        f = m["frames"]
+        rej = ", ".join(f"{k} {v}" for k, v in f["rejected"].items()) or "none"
+        out += ["", f"Frames: received {f['received']}, sent {f['sent']}, accepted {f['accepted']}, "
+                f"rejected: {rej}.", ""]
+        t = m["timing"]
+        out += [f"Cycles: {t['cycles']} ({t['stepped']} with a fresh state, {t['safe_cycles']} in SAFE).", "",
+                "| timing | p50 [ms] | p99 [ms] | max [ms] |", "|---|---|---|---|"]
+        for key, name in (("lateness_s", "wake lateness"), ("compute_s", "compute"), ("state_age_s", "state age")):
+            v = t[key]
+            if v is None:
+                out.append(f"| {name} | n/a | n/a | n/a |")
+            else:
+                out.append(f"| {name} | {v['p50'] * 1e3:.3f} | {v['p99'] * 1e3:.3f} | {v['max'] * 1e3:.3f} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def plot_lateness(logs: Sequence[tuple[str, Sequence[Mapping[str, Any]]]], path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
+    for label, cycles in logs:
+        late = np.asarray([c["lateness"] for c in cycles], dtype=float) * 1e3
+        if late.size:
+            ax.hist(late, bins=60, alpha=0.6, label=label, log=True)
+    ax.set_xlabel("wake lateness [ms]")
+    ax.set_ylabel("cycles")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_modes(logs: Sequence[tuple[str, Sequence[Mapping[str, Any]]]], path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(8, 3), constrained_layout=True)
+    for label, cycles in logs:
+        t = [c["t"] for c in cycles]
+        level = [MODE_LEVELS.get(c["mode"], -1) for c in cycles]
+        ax.step(t, level, where="post", label=label)
+    ax.set_yticks(list(MODE_LEVELS.values()), list(MODE_LEVELS))
+    ax.set_xlabel("t [s]")
+    ax.set_title("controller mode")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(
+    logs: Sequence[tuple[str, Sequence[Mapping[str, Any]], Sequence[Mapping[str, Any]], Sequence[tuple[float, float]]]],
+    out_dir: Path,
+) -> dict[str, Path]:
+    """``logs``: (label, cycles, frames, phases) per log. Writes figures, Markdown and JSON."""
+    if not any(cycles for _, cycles, _, _ in logs):
+        raise UserError("no cycle records in the log(s): nothing to report")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    metrics = [log_metrics(label, cycles, frames, phases) for label, cycles, frames, phases in logs]
+    traces = [Trace.from_cycle_records(cycles, label) for label, cycles, _, _ in logs]
+    files = {
+        "fig3": plot_fig3(traces, out_dir / "fig3.png", title="fault, y, x2, u, s"),
+        "lateness": plot_lateness([(lbl, c) for lbl, c, _, _ in logs], out_dir / "lateness.png"),
+        "modes": plot_modes([(lbl, c) for lbl, c, _, _ in logs], out_dir / "modes.png"),
+    }
+    md = out_dir / "metrics.md"
+    md.write_text(markdown(metrics))
+    js = out_dir / "metrics.json"
+    js.write_text(json.dumps(metrics, indent=2, default=float))
+    files.update(markdown=md, json=js)
+    return files
