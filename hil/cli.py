@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from firmware_model import CONTROLLERS, ParamError
 from hil import __version__
@@ -26,7 +27,29 @@ def _sim(args: argparse.Namespace) -> int:
             missing = [n for n in names if n not in sc.controller_tables]
             if missing:
                 raise UserError(f"{sc.path}: --compare needs a [controller.{missing[0]}] table")
-        runs += [(sc, name, simulate(sc, name, codec=args.codec)) for name in names]
+        for name in names:
+            if args.log:
+                from hil.runlog import open_run_log
+
+                if len(scenarios) > 1 or len(names) > 1:
+                    raise UserError("--log takes one config and one controller (no --compare)")
+                rec = open_run_log(
+                    sc, Path(args.log), controller=name, bus="none (simulation)", codec=str(args.codec)
+                )
+                try:
+                    trace = simulate(
+                        sc,
+                        name,
+                        codec=args.codec,
+                        on_cycle=rec.cycle,
+                        on_frame=rec.frame if args.codec else None,
+                    )
+                finally:
+                    rec.close({"simulation": True, "controller": name})
+                print(f"wrote {args.log}")
+            else:
+                trace = simulate(sc, name, codec=args.codec)
+            runs.append((sc, name, trace))
     failed = False
     for sc, name, trace in runs:
         print(format_phase_table(phase_table(trace, sc.fault.phases(sc.duration)), title=f"== {trace.label}"))
@@ -41,8 +64,6 @@ def _sim(args: argparse.Namespace) -> int:
             runs[0][2].write_csv(args.out)
             print(f"wrote {args.out}")
         else:
-            from pathlib import Path
-
             base = Path(args.out)
             for sc, name, trace in runs:
                 out = base.with_name(f"{base.stem}_{sc.path.stem}_{name}{base.suffix}")
@@ -80,11 +101,40 @@ def _plant(args: argparse.Namespace) -> int:
     return run_plant_process(sc, _bus(args), args.lockstep, duration, args.parent_pid)
 
 
-def _finish(sc, outcome) -> int:
+def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
+    if args.no_log:
+        return None
+    from hil.runlog import default_log_path, open_run_log
+
+    path = Path(args.log) if args.log else default_log_path(sc, kind)
+    return open_run_log(sc, path, **extra)
+
+
+def _logged(rec, work):
+    """Run ``work(hooks)``; always close the log, with the summary or the error."""
+    from hil.runlog import recorder_hooks
+
+    if rec is None:
+        return work({})
+    try:
+        result = work(recorder_hooks(rec))
+    except BaseException as exc:
+        rec.close({"error": f"{type(exc).__name__}: {exc}"})
+        print(f"log: {rec.path} (run failed)", file=sys.stderr)
+        raise
+    return result
+
+
+def _finish(sc, outcome, rec=None) -> int:
     from hil.runner import summarize
 
-    text, passed, _ = summarize(sc, outcome)
+    text, passed, data = summarize(sc, outcome)
     print(text)
+    if rec is not None:
+        rec.close(data)
+        if rec.dropped:
+            print(f"hil: WARNING: {rec.dropped} log records were dropped (queue full)", file=sys.stderr)
+        print(f"log: {rec.path}")
     if outcome.interrupted:
         return 130
     return 0 if passed else 1
@@ -103,12 +153,15 @@ def _control(args: argparse.Namespace) -> int:
     stop = threading.Event()
     install_stop_signals(stop)
     bus = open_bus(spec)
+    rec = _open_log(args, sc, "control", bus=str(spec), lockstep=str(args.lockstep))
     try:
         cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
-        outcome = control(sc, bus, args.lockstep, cycles, stop, args.realtime, args.cpu)
+        outcome = _logged(
+            rec, lambda hooks: control(sc, bus, args.lockstep, cycles, stop, args.realtime, args.cpu, **hooks)
+        )
     finally:
         bus.shutdown()
-    return _finish(sc, outcome)
+    return _finish(sc, outcome, rec)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -118,8 +171,11 @@ def _run(args: argparse.Namespace) -> int:
     duration = _duration(args)
     sc = load_scenario(args.config)
     spec = _bus(args)
-    outcome, plant_code = run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu)
-    code = _finish(sc, outcome)
+    rec = _open_log(args, sc, "run", bus=str(spec), lockstep=str(args.lockstep))
+    outcome, plant_code = _logged(
+        rec, lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks)
+    )
+    code = _finish(sc, outcome, rec)
     if plant_code not in (0, -15) and code == 0:
         print(f"hil: the plant emulator exited with code {plant_code}", file=sys.stderr)
         return 1
@@ -140,6 +196,75 @@ def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
         help="plant waits for the command answering each state (deterministic, for CI)",
     )
     p.add_argument("--duration", type=float, metavar="S", help="run length in s (default: the scenario's)")
+
+
+def _read_log(path: str):
+    from hil.logfile import read_log
+
+    contents = read_log(path)
+    if contents.warning:
+        print(f"hil: warning: {contents.warning}", file=sys.stderr)
+    return contents
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from hil.replay import ProgressBar, replay, scenario_from_log
+
+    contents = _read_log(args.log)
+    sc = scenario_from_log(contents.attachments, Path(args.log), args.set or ())
+    controller = contents.metadata.get("controller") or None
+    result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))
+    unfinished = "" if contents.complete else " (log unfinished: replayed the cycles it holds)"
+    if result.ok:
+        print(f"{result.identical}/{result.cycles} cycles bit-identical{unfinished}")
+        return 0
+    if result.cycles == 0:
+        print(f"0/0 cycles: the log holds no cycle records{unfinished}")
+        return 1
+    print(
+        f"{result.identical}/{result.cycles} cycles bit-identical, then {result.divergence.describe()}{unfinished}"
+    )
+    return 1
+
+
+def _report(args: argparse.Namespace) -> int:
+    from hil.replay import scenario_from_log
+    from hil.report import write_report
+
+    logs = []
+    for path in args.logs:
+        contents = _read_log(path)
+        phases = [(0.0, contents.cycles[-1]["t"] + 1e-9)] if contents.cycles else []
+        try:
+            sc = scenario_from_log(contents.attachments, Path(path))
+            phases = sc.fault.phases(sc.duration)
+        except UserError as exc:
+            print(f"hil: warning: {exc}; reporting the whole run as one phase", file=sys.stderr)
+        label = Path(path).stem + ("" if contents.complete else " (unfinished)")
+        logs.append((label, contents.cycles, contents.frames, phases))
+    files = write_report(logs, Path(args.out))
+    for name, f in files.items():
+        print(f"wrote {f}  ({name})")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from hil.export import export_log
+
+    contents = _read_log(args.log)
+    suffix = {"csv": ".csv", "asc": ".asc", "blf": ".blf", "log": ".log"}.get(args.format, "")
+    out = Path(args.out) if args.out else Path(args.log).with_suffix(suffix)
+    export_log(contents, args.format, out)
+    n = len(contents.cycles) if args.format == "csv" else len(contents.frames)
+    print(f"wrote {out} ({n} {'cycles' if args.format == 'csv' else 'frames'})")
+    return 0
+
+
+def _add_log_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--log", metavar="FILE.mcap", help="MCAP log of the run (default runs/<time>-<config>.mcap)"
+    )
+    p.add_argument("--no-log", action="store_true", help="do not write a log")
 
 
 def _add_rt_args(p: argparse.ArgumentParser) -> None:
@@ -174,6 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--codec", action="store_true", help="pass states and commands through the CAN codec")
     sim.add_argument("--out", metavar="FILE.csv", help="write every sample to CSV")
     sim.add_argument("--plot", metavar="FILE.png", help="draw fault, y, x2, u, s over time (paper Fig. 3)")
+    sim.add_argument("--log", metavar="FILE.mcap", help="write an MCAP log in the layout of a HIL run")
     sim.set_defaults(func=_sim)
 
     run = sub.add_parser(
@@ -186,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bus_args(run, "auto")
     _add_rt_args(run)
+    _add_log_args(run)
     run.set_defaults(func=_run)
 
     control = sub.add_parser(
@@ -197,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bus_args(control, "auto")
     _add_rt_args(control)
+    _add_log_args(control)
     control.set_defaults(func=_control)
 
     plant = sub.add_parser(
@@ -209,6 +337,47 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bus_args(plant, "auto")
     plant.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     plant.set_defaults(func=_plant)
+
+    rp = sub.add_parser(
+        "replay",
+        help="prove a log is explained by the firmware model: replay it bit for bit",
+        description="Rebuild the controller from the log's attached config, feed it the recorded inputs "
+        "cycle by cycle (SAFE cycles included) and compare with the recorded outputs and commands. "
+        "Prints 'N/N cycles bit-identical' (exit 0) or the first divergent cycle with both values and "
+        "its inputs (exit 1).",
+    )
+    rp.add_argument("log", help="MCAP log of hil run / control / sim --log")
+    rp.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a config value before replaying, e.g. controller.anneftcs.k=14 (repeatable)",
+    )
+    rp.set_defaults(func=_replay)
+
+    rep = sub.add_parser(
+        "report",
+        help="figures and metrics of one or more logs",
+        description="Write to DIR: fig3.png (fault, y, x2, u, s; several logs overlaid), lateness.png "
+        "(wake-lateness histogram), modes.png (mode timeline), metrics.md and metrics.json (per fault "
+        "phase: max |y|, RMS y, RMS fault-estimate error, total variation of u; frame and timing "
+        "statistics).",
+    )
+    rep.add_argument("logs", nargs="+", metavar="LOG.mcap")
+    rep.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
+    rep.set_defaults(func=_report)
+
+    ex = sub.add_parser(
+        "export",
+        help="cycle records to CSV, raw frames to ASC / BLF / candump log",
+        description="Export a log for other tools: 'csv' writes the cycle records; 'asc' (Vector ASC), "
+        "'blf' (Vector BLF) and 'log' (can-utils candump) write every raw frame through python-can's "
+        "own writers, in recorded order.",
+    )
+    ex.add_argument("log", metavar="LOG.mcap")
+    ex.add_argument("--format", required=True, choices=("csv", "asc", "blf", "log"))
+    ex.add_argument("-o", "--out", metavar="FILE", help="output file (default: next to the log)")
+    ex.set_defaults(func=_export)
     return parser
 
 

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
@@ -29,7 +28,7 @@ from hil.recorder import (
     TOPIC_SUMMARY,
     LogError,
 )
-from hil.trace import COLUMNS, Trace
+from hil.trace import Trace
 
 __all__ = ["LogContents", "LogError", "cycles_to_trace", "read_log"]
 
@@ -271,8 +270,7 @@ def _float(v: Any) -> float:
 
 
 def cycles_to_trace(contents: LogContents, label: str) -> Trace:
-    """The cycle records as a ``Trace`` (columns ``hil.trace.COLUMNS``; null -> NaN)."""
-    data = {c: np.array([_float(r.get(c)) for r in contents.cycles], dtype=float) for c in COLUMNS}
-    meta: dict[str, object] = {"log": contents.path, "log_complete": contents.complete}
-    meta.update(contents.metadata)
-    return Trace(label, data, meta)
+    """The cycles that used a state, as a ``Trace`` (columns ``hil.trace.COLUMNS``; null -> NaN)."""
+    trace = Trace.from_cycle_records(contents.cycles, label)
+    trace.meta.update({"log": contents.path, "log_complete": contents.complete, **contents.metadata})
+    return trace

@@ -48,7 +48,9 @@ def timing_stats(cycles: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def log_metrics(
-    label: str, cycles: Sequence[Mapping[str, Any]], frames: Sequence[Mapping[str, Any]],
+    label: str,
+    cycles: Sequence[Mapping[str, Any]],
+    frames: Sequence[Mapping[str, Any]],
     phases: Sequence[tuple[float, float]],
 ) -> dict[str, Any]:
     trace = Trace.from_cycle_records(cycles, label)
@@ -67,8 +69,12 @@ def _fmt(v: float | None, spec: str = ".5f") -> str:
 def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
     out = ["# Run report", ""]
     for m in metrics:
-        out += [f"## {m['label']}", "", "| phase [s] | max abs y | RMS y | RMS fault-estimate error | TV(u) |",
-                "|---|---|---|---|---|"]
+        out += [
+            f"## {m['label']}",
+            "",
+            "| phase [s] | max abs y | RMS y | RMS fault-estimate error | TV(u) |",
+            "|---|---|---|---|---|",
+        ]
         for p in m["phases"]:
             out.append(
                 f"| {p['start']:g}-{p['end']:g} | {_fmt(p['max_abs_y'])} | {_fmt(p['rms_y'])} | "
@@ -76,12 +82,23 @@ def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
             )
         f = m["frames"]
         rej = ", ".join(f"{k} {v}" for k, v in f["rejected"].items()) or "none"
-        out += ["", f"Frames: received {f['received']}, sent {f['sent']}, accepted {f['accepted']}, "
-                f"rejected: {rej}.", ""]
+        out += [
+            "",
+            f"Frames: received {f['received']}, sent {f['sent']}, accepted {f['accepted']}, rejected: {rej}.",
+            "",
+        ]
         t = m["timing"]
-        out += [f"Cycles: {t['cycles']} ({t['stepped']} with a fresh state, {t['safe_cycles']} in SAFE).", "",
-                "| timing | p50 [ms] | p99 [ms] | max [ms] |", "|---|---|---|---|"]
-        for key, name in (("lateness_s", "wake lateness"), ("compute_s", "compute"), ("state_age_s", "state age")):
+        out += [
+            f"Cycles: {t['cycles']} ({t['stepped']} with a fresh state, {t['safe_cycles']} in SAFE).",
+            "",
+            "| timing | p50 [ms] | p99 [ms] | max [ms] |",
+            "|---|---|---|---|",
+        ]
+        for key, name in (
+            ("lateness_s", "wake lateness"),
+            ("compute_s", "compute"),
+            ("state_age_s", "state age"),
+        ):
             v = t[key]
             if v is None:
                 out.append(f"| {name} | n/a | n/a | n/a |")
@@ -123,7 +140,9 @@ def plot_modes(logs: Sequence[tuple[str, Sequence[Mapping[str, Any]]]], path: Pa
 
 
 def write_report(
-    logs: Sequence[tuple[str, Sequence[Mapping[str, Any]], Sequence[Mapping[str, Any]], Sequence[tuple[float, float]]]],
+    logs: Sequence[
+        tuple[str, Sequence[Mapping[str, Any]], Sequence[Mapping[str, Any]], Sequence[tuple[float, float]]]
+    ],
     out_dir: Path,
 ) -> dict[str, Path]:
     """``logs``: (label, cycles, frames, phases) per log. Writes figures, Markdown and JSON."""

@@ -8,19 +8,36 @@ the bit with a simulation that leaves out only the transport.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from hil.config import Scenario
 from hil.plant import PlantSimulator
 from hil.trace import Trace
 
+Hook = Callable[[dict[str, Any]], None]
 
-def _codec_channels() -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
+
+def _codec_channels(
+    clock: Callable[[], float], on_frame: Hook | None
+) -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
     from hil.codec import ActuatorCommand, Decoder, Encoder, PlantState
 
     enc, dec = Encoder(), Decoder()
 
     def through(value):
         frame = enc.encode(value)
+        if on_frame is not None:
+            on_frame(
+                {
+                    "timestamp": clock(),
+                    "id": frame.arbitration_id,
+                    "dlc": len(frame.data),
+                    "data": frame.data.hex(),
+                    "direction": "tx",
+                    "kind": frame.kind,
+                    "reject": None,
+                }
+            )
         result = dec.decode(frame.arbitration_id, frame.data)
         if not result.ok:  # only a non-finite value can be refused here, and the plant catches those
             raise RuntimeError(f"codec refused {value}: {result.reject}")
@@ -41,12 +58,18 @@ def simulate(
     controller: str | None = None,
     codec: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    on_cycle: Hook | None = None,
+    on_frame: Hook | None = None,
 ) -> Trace:
-    """Run the scenario's closed loop for its duration; one trace row per sample."""
+    """Run the scenario's closed loop for its duration; one trace row per sample.
+
+    ``on_cycle`` receives cycle records in the layout of the HIL loop's (so logs of
+    simulations replay and report alike); ``on_frame`` the frames of the codec, if any.
+    """
     name = controller or scenario.controller
     ctrl = scenario.build_controller(name)
     plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
-    state_channel, command_channel = _codec_channels() if codec else (None, None)
+    state_channel, command_channel = _codec_channels(lambda: plant.t, on_frame) if codec else (None, None)
     n = scenario.n_samples
     rows = []
     for k in range(n):
@@ -55,7 +78,34 @@ def simulate(
             x1, x2 = state_channel(x1, x2)
         u = ctrl.step(x1, x2)
         d = ctrl.diagnostics
-        rows.append((plant.t, plant.fault_now(), x1, x2, u, d.s, d.fhat, d.fault_estimate, d.u1, d.u2))
+        t, f = plant.t, plant.fault_now()
+        rows.append((t, f, x1, x2, u, d.s, d.fhat, d.fault_estimate, d.u1, d.u2))
+        if on_cycle is not None:
+            on_cycle(
+                {
+                    "cycle": k,
+                    "t": t,
+                    "plant_step": k,
+                    "deadline": t,
+                    "wake": t,
+                    "lateness": 0.0,
+                    "compute": 0.0,
+                    "state_age": 0.0,
+                    "x1": x1,
+                    "x2": x2,
+                    "f": f,
+                    "u": u,
+                    "u1": d.u1,
+                    "u2": d.u2,
+                    "s": d.s,
+                    "fhat": d.fhat,
+                    "fault_estimate": d.fault_estimate,
+                    "mode": "RUN",
+                    "stepped": True,
+                    "adapt": True,
+                    "restart": k == 0,
+                }
+            )
         plant.advance(command_channel(u) if command_channel is not None else u)
         if progress is not None and (k + 1) % 500 == 0:
             progress(k + 1, n)

@@ -44,7 +44,7 @@ class Trace:
         rows = [
             tuple(nan if r.get(c) is None else float(r[c]) for c in COLUMNS)  # type: ignore[arg-type]
             for r in records
-            if r["stepped"]
+            if r.get("stepped", True)
         ]
         return cls.from_rows(label, rows)
 

@@ -235,12 +235,13 @@ def test_non_finite_and_numpy_values_are_written_as_valid_json(tmp_path):
     assert np.isnan(trace["x1"]).all() and trace["s"][0] == 0.25 and np.isnan(trace["s"][1])
 
 
-def test_cycles_to_trace_maps_every_column_and_none_to_nan(sample_log):
+def test_cycles_to_trace_maps_every_column_of_stepped_cycles_and_none_to_nan(sample_log):
     path, w = sample_log
     trace = cycles_to_trace(read_log(path), "log")
-    assert len(trace) == 500 and set(trace.data) == set(COLUMNS)
+    stepped = [c for c in w["cycles"] if c["stepped"]]
+    assert len(trace) == 250 == len(stepped) and set(trace.data) == set(COLUMNS)
     for col in COLUMNS:
-        expected = np.array([math.nan if c[col] is None else c[col] for c in w["cycles"]])
+        expected = np.array([math.nan if c[col] is None else c[col] for c in stepped])
         np.testing.assert_array_equal(trace[col], expected)
     assert trace.meta["log_complete"] is True and trace.meta["seed"] == "7"
 
