@@ -81,8 +81,10 @@ def main() -> None:
     args = ap.parse_args()
     if not in_private_netns():
         raise SystemExit("run me under tests/netns.sh (udp multicast needs the private namespace)")
-    print(f"(a) lockstep 30 s Sec. 5.2, real-time factor: udp {lockstep_rtf('udp', 3):.0f}x, "
-          f"virtual {lockstep_rtf('virtual:bench', 3):.0f}x   [>= 20x]")
+    print(
+        f"(a) lockstep 30 s Sec. 5.2, real-time factor: udp {lockstep_rtf('udp', 3):.0f}x, "
+        f"virtual {lockstep_rtf('virtual:bench', 3):.0f}x   [>= 20x]"
+    )
     realtime(0.01, 5.0 if args.quick else 30.0)
     realtime(0.001, 2.0 if args.quick else 10.0)
 

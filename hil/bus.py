@@ -85,22 +85,27 @@ def in_private_netns() -> bool:
         return False
 
 
+def preflight(spec: BusSpec) -> None:
+    """Refuse, without opening anything, a bus that cannot or must not be opened here."""
+    if spec.interface == "socketcan" and not (SYS_NET / spec.channel).exists():
+        extra = f"; {VCAN_HELP}" if spec.channel.startswith("vcan") else ""
+        raise BusError(f"bus '{spec}': no network interface '{spec.channel}'{extra}")
+    if spec.interface == "udp_multicast" and not in_private_netns():
+        raise BusError(
+            f"bus '{spec}': udp multicast is only allowed in a private network namespace with "
+            "nothing but loopback (run under tests/netns.sh)"
+        )
+
+
 def open_bus(spec: BusSpec) -> can.BusABC:
     """Open the bus; every failure becomes one ``BusError`` line saying what to do."""
+    preflight(spec)
     if spec.interface == "socketcan":
-        if not (SYS_NET / spec.channel).exists():
-            extra = f"; {VCAN_HELP}" if spec.channel.startswith("vcan") else ""
-            raise BusError(f"bus '{spec}': no network interface '{spec.channel}'{extra}")
         try:
             return can.Bus(interface="socketcan", channel=spec.channel, fd=False)
         except (OSError, can.CanError) as exc:
             raise BusError(f"bus '{spec}': cannot open SocketCAN interface ({exc})") from None
     if spec.interface == "udp_multicast":
-        if not in_private_netns():
-            raise BusError(
-                f"bus '{spec}': udp multicast is only allowed in a private network namespace with "
-                "nothing but loopback (run under tests/netns.sh)"
-            )
         try:
             return can.Bus(
                 interface="udp_multicast", channel=spec.channel, port=UDP_PORT, hop_limit=0, fd=False

@@ -165,12 +165,14 @@ def _control(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from hil.bus import preflight
     from hil.config import load_scenario
     from hil.runner import run_hil
 
     duration = _duration(args)
     sc = load_scenario(args.config)
     spec = _bus(args)
+    preflight(spec)
     rec = _open_log(args, sc, "run", bus=str(spec), lockstep=str(args.lockstep))
     outcome, plant_code = _logged(
         rec, lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks)

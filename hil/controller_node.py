@@ -21,6 +21,7 @@ that after ``recover_cycles`` fresh cycles it returns to RUN without a derivativ
 from __future__ import annotations
 
 import gc
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -269,7 +270,13 @@ class ControllerNode:
         self._wait_state(opt.start_timeout, "start of the real-time run")
         if self.stop.is_set():
             return
+        while (r := self.port.receive(0.0)) is not None:  # states queued while starting up
+            self._absorb(r)
+        # Cycles run a fixed phase after the plant's ticks; the first one not in the past.
         t0 = self._latest.time + opt.phase * ts  # type: ignore[union-attr]
+        now = self.clock.now()
+        if t0 < now:
+            t0 += math.ceil((now - t0) / ts) * ts
         k = 0
         while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
             deadline = t0 + k * ts

@@ -115,6 +115,7 @@ def plot_lateness(logs: Sequence[tuple[str, Sequence[Mapping[str, Any]]]], path:
         if late.size:
             ax.hist(late, bins=60, alpha=0.6, label=label, log=True)
     ax.set_xlabel("wake lateness [ms]")
+    ax.set_title("wake lateness (lockstep and simulated runs wake on arrival: 0)")
     ax.set_ylabel("cycles")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)

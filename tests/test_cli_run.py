@@ -49,12 +49,12 @@ def test_udp_bus_is_refused_outside_a_private_namespace(monkeypatch, capsys):
     import hil.bus
 
     monkeypatch.setattr(hil.bus, "in_private_netns", lambda: False)
-    assert main(["control", SEC52, "--bus", "udp", "--duration", "1"]) == 2
+    assert main(["control", SEC52, "--bus", "udp", "--duration", "1", "--no-log"]) == 2
     assert "private network namespace" in capsys.readouterr().err
 
 
 def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
-    assert main(["run", SEC52, "--bus", "virtual:cli-test", "--lockstep"]) == 0
+    assert main(["run", SEC52, "--bus", "virtual:cli-test", "--lockstep", "--no-log"]) == 0
     out = capsys.readouterr().out
     assert out.count("PASS") == 6 and "frames: sent 6002, received 6000" in out
 
@@ -62,7 +62,7 @@ def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
 def test_auto_bus_without_vcan0_says_why_and_how_to_create_it(capsys):
     if Path("/sys/class/net/vcan0").exists():
         pytest.skip("vcan0 exists here: auto picks it")
-    assert main(["run", SEC52, "--lockstep", "--duration", "1"]) == 0
+    assert main(["run", SEC52, "--lockstep", "--duration", "1", "--no-log"]) == 0
     err = capsys.readouterr().err
     assert "no vcan0" in err and "ip link add dev vcan0 type vcan" in err
 
@@ -83,7 +83,7 @@ def _plant_children(parent: int) -> list[int]:
 
 def _start_run(extra: list[str]) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "hil", "run", SEC52, "--bus", "udp", *extra],
+        [sys.executable, "-m", "hil", "run", SEC52, "--bus", "udp", "--no-log", *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

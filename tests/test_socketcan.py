@@ -1,0 +1,162 @@
+"""The real SocketCAN path over vcan0: frame codec, lockstep closed loop, ``hil run`` CLI.
+
+These tests need a ``vcan0`` interface. Where there is none they are skipped, except under
+``tests/vm/run-in-vm.sh`` (``HIL_IN_VM=1``), which boots a kernel that has one: there a
+missing vcan0 is a failure. Run them with::
+
+    tests/vm/run-in-vm.sh python3 -m pytest -q tests/test_socketcan.py
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.bus import parse_bus_spec
+from hil.codec import (
+    FAULT_ESTIMATE_RESOLUTION,
+    MODES,
+    S_RESOLUTION,
+    U_RESOLUTION,
+    X_RESOLUTION,
+    ActuatorCommand,
+    ControllerStatus,
+    Decoder,
+    Encoder,
+    FaultTruth,
+    FrameIds,
+    PlantState,
+)
+from hil.config import load_scenario
+from hil.runner import run_hil
+from hil.simulate import simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
+VCAN0 = Path("/sys/class/net/vcan0")
+IN_VM = os.environ.get("HIL_IN_VM") == "1"
+RECV_TIMEOUT = 10.0  # s; generous: under emulation the guest is slow
+
+
+@pytest.fixture(autouse=True)
+def require_vcan0() -> None:
+    if VCAN0.exists():
+        return
+    if IN_VM:
+        pytest.fail("HIL_IN_VM=1 but there is no vcan0 interface: the VM's vcan setup failed")
+    pytest.skip("no vcan0 interface; run under tests/vm/run-in-vm.sh (or create vcan0 as root)")
+
+
+def hil_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "hil", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def half(resolution: float) -> float:
+    """Largest rounding error of a value sent at ``resolution`` (plus float noise)."""
+    return resolution / 2 * (1 + 1e-9)
+
+
+def frames_to_send() -> list[PlantState | ActuatorCommand | FaultTruth | ControllerStatus]:
+    """20 frames of each kind (alive counters wrap), interleaved, with varied values."""
+    values: list[PlantState | ActuatorCommand | FaultTruth | ControllerStatus] = []
+    for i in range(20):
+        sign = -1.0 if i % 2 else 1.0
+        values.append(PlantState(sign * (0.123456789 + i), -sign * 1e-3 * i, safe=i % 5 == 0))
+        values.append(ActuatorCommand(sign * 12.345678 * i, ack_alive=i % 16, cycle=i * 3500, safe=i == 7))
+        values.append(FaultTruth(sign * 0.0314159 * i, step=i * 900_000))
+        values.append(ControllerStatus(MODES[i % len(MODES)], sign * 0.271828 * i, -sign * 0.5 * i, i * 4000))
+    return values
+
+
+def check_value(sent, got) -> None:
+    assert type(got) is type(sent)
+    if isinstance(sent, PlantState):
+        assert abs(got.x1 - sent.x1) <= half(X_RESOLUTION)
+        assert abs(got.x2 - sent.x2) <= half(X_RESOLUTION)
+        assert got.safe == sent.safe
+    elif isinstance(sent, ActuatorCommand):
+        assert abs(got.u - sent.u) <= half(U_RESOLUTION)
+        assert (got.ack_alive, got.cycle, got.safe) == (sent.ack_alive, sent.cycle & 0xFFFF, sent.safe)
+    elif isinstance(sent, FaultTruth):
+        assert abs(got.f - sent.f) <= half(X_RESOLUTION)
+        assert got.step == sent.step & 0xFFFFFF
+    else:
+        assert got.mode == sent.mode
+        assert abs(got.fault_estimate - sent.fault_estimate) <= half(FAULT_ESTIMATE_RESOLUTION)
+        assert abs(got.s - sent.s) <= half(S_RESOLUTION)
+        assert got.overruns == min(sent.overruns, 0xFFFF)
+
+
+def test_every_frame_kind_survives_socketcan_between_two_sockets() -> None:
+    ids = FrameIds()
+    encoder, decoder = Encoder(ids), Decoder(ids)
+    values = frames_to_send()
+    tx = can.Bus(interface="socketcan", channel="vcan0", fd=False)
+    rx = can.Bus(interface="socketcan", channel="vcan0", fd=False)
+    try:
+        for value in values:
+            frame = encoder.encode(value)
+            tx.send(frame.to_message())
+            msg = rx.recv(timeout=RECV_TIMEOUT)
+            assert msg is not None, f"no frame on vcan0 within {RECV_TIMEOUT} s"
+            assert msg.arbitration_id == frame.arbitration_id and not msg.is_extended_id
+            assert msg.dlc == 8 and bytes(msg.data) == frame.data
+            assert msg.channel == "vcan0"
+            result = decoder.decode_message(msg)
+            assert result.ok, result.reject
+            assert result.kind == frame.kind and result.alive == frame.alive and result.lost == 0
+            check_value(value, result.value)
+        assert rx.recv(timeout=0.2) is None  # nothing extra (tx does not receive its own either)
+        assert tx.recv(timeout=0.0) is None
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert len(values) == 80
+    assert decoder.stats["accepted"] == 80
+    assert decoder.rejected_total == 0 and decoder.stats["lost"] == 0
+
+
+def test_lockstep_over_vcan0_is_bit_identical_to_the_codec_simulation() -> None:
+    scenario = load_scenario(SEC52)
+    outcome, code = run_hil(scenario, parse_bus_spec("socketcan:vcan0"), lockstep=True, duration=5.0)
+    assert code == 0
+    assert outcome.stats.cycles == 500 and outcome.stats.stepped == 500
+    assert outcome.stats.safe_cycles == 0 and not outcome.interrupted
+    tr = outcome.trace
+    assert len(tr) == 500
+    sim = simulate(scenario, codec=True)
+    assert len(sim) == 3000
+    assert tr["u"].tobytes() == sim["u"][:500].tobytes()
+    assert tr["x1"].tobytes() == sim["x1"][:500].tobytes()
+    assert tr["t"].tobytes() == sim["t"][:500].tobytes()
+    dec = outcome.port.decoder.stats
+    assert dec["accepted"] == 1000  # PlantState + FaultTruth per cycle
+    assert outcome.port.decoder.rejected_total == 0 and dec["lost"] == 0
+
+
+def test_cli_run_with_auto_bus_picks_vcan0(tmp_path: Path) -> None:
+    proc = hil_cli("run", str(SEC52), "--bus", "auto", "--lockstep", "--duration", "2", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "no vcan0" not in proc.stderr
+    assert "cycles: 200 run, 200 with a fresh state, 0 overrun (skipped), 0 in SAFE" in proc.stdout
+    assert "frames: sent 402, received 400 (accepted 400, lost 0, rejected 0)" in proc.stdout
+    assert proc.stdout.count("SKIP") == 6  # every criterion window lies beyond 2 s
+
+
+def test_cli_run_on_a_missing_interface_gives_one_line_error_and_exit_2(tmp_path: Path) -> None:
+    proc = hil_cli("run", str(SEC52), "--bus", "socketcan:vcan9", cwd=tmp_path)
+    assert proc.returncode == 2
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1, proc.stderr
+    assert err[0].startswith("hil: error:") and "no network interface 'vcan9'" in err[0]
