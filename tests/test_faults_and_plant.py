@@ -79,3 +79,28 @@ def test_diverging_plant_raises_clear_error_with_time():
     with pytest.raises(PlantDiverged, match=r"diverged at t = \d"):
         for _ in range(5000):
             p.advance(50.0)
+
+
+@pytest.mark.parametrize(
+    "plant_table",
+    [
+        'model = "tests.custom_plant:MODEL"',
+        'model = "tests.custom_plant:make_model"',
+        'g = "tests.custom_plant:G"\nq = "tests.custom_plant:Q"',
+    ],
+)
+def test_user_model_named_by_import_path_drives_plant_and_controller(tmp_path, plant_table):
+    from hil.config import load_scenario
+    from hil.metrics import metric
+    from hil.simulate import simulate
+    from tests.conftest import CONFIGS
+
+    text = (CONFIGS / "paper_sec5_2.toml").read_text().replace('model = "system21"', plant_table)
+    path = tmp_path / "custom.toml"
+    path.write_text(text)
+    sc = load_scenario(path)
+    assert sc.model.G(1.0, 1.0) == -6.0 and sc.model.Q(0.0, 0.0) == 2.0
+    tr = simulate(sc)
+    assert metric(tr, "max_abs_y", 28.0, 30.0) <= 0.05
+    # Q = 2 halves the command needed: u is the system-21-like law divided by Q
+    assert abs(tr["u"][0]) < 30.0

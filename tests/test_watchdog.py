@@ -157,3 +157,24 @@ def test_plant_lockstep_gives_up_after_bounded_resends(sec52):
     with pytest.raises(PeerLost, match="no command answering state 3"):
         PlantNode(plant, port, opts, clock=clock).run()
     assert plant.k == 3
+
+
+def test_bus_error_mid_run_ends_with_one_line_error_after_trying_the_safe_command(sec52):
+    from hil.bus import BusError
+
+    class FailingPort(ScriptedPlantPort):
+        def send(self, value):
+            if len(self.sent) >= 40:
+                self.sent.append((self.clock.t, "FAILED " + type(value).__name__))
+                raise BusError("bus error while sending 0x121: Transmit buffer full")
+            return super().send(value)
+
+    clock = FakeClock()
+    port = FailingPort(clock, TS, trajectory)
+    node = ControllerNode(sec52.build_controller(), port, ControllerOptions(ts=TS, cycles=100), clock=clock)
+    with pytest.raises(BusError, match="Transmit buffer full") as exc:
+        node.run()
+    assert "\n" not in str(exc.value)
+    assert node.mode == "STOPPED"
+    # the failing cycle, then the shutdown's attempt at the safe command
+    assert [v for _, v in port.sent[40:]] == ["FAILED ActuatorCommand", "FAILED ActuatorCommand"]
