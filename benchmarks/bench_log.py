@@ -29,8 +29,13 @@ SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
 def one_run(sc, log: Path | None) -> float:
     rec = open_run_log(sc, log, bus="virtual") if log else None
     t0 = time.perf_counter()
-    outcome, _ = run_hil(sc, parse_bus_spec("virtual:bench-log"), lockstep=True, duration=None,
-                         hooks=recorder_hooks(rec) if rec else None)
+    outcome, _ = run_hil(
+        sc,
+        parse_bus_spec("virtual:bench-log"),
+        lockstep=True,
+        duration=None,
+        hooks=recorder_hooks(rec) if rec else None,
+    )
     elapsed = time.perf_counter() - t0
     if rec:
         rec.close(summarize(sc, outcome)[2])
@@ -57,12 +62,18 @@ def main() -> None:
             speeds.append(sc.duration / (time.perf_counter() - t0))
             assert result.ok
     extra = statistics.median(on) - statistics.median(off)
-    print(f"per cycle, logging off / on (median of {args.repeats}): "
-          f"{statistics.median(off) * 1e6:.1f} / {statistics.median(on) * 1e6:.1f} us")
-    print(f"extra cost of logging per cycle: {extra * 1e6:.1f} us = {100 * extra / sc.ts:.2f} % of Ts   [<= 1 %]")
+    print(
+        f"per cycle, logging off / on (median of {args.repeats}): "
+        f"{statistics.median(off) * 1e6:.1f} / {statistics.median(on) * 1e6:.1f} us"
+    )
+    print(
+        f"extra cost of logging per cycle: {extra * 1e6:.1f} us = {100 * extra / sc.ts:.2f} % of Ts   [<= 1 %]"
+    )
     print(f"replay (read + re-run) of the 30 s log: {statistics.median(speeds):.0f}x real time   [>= 100x]")
-    print(f"file size: {size / 1e6:.2f} MB for 30 s = {2 * size / 1e6:.2f} MB per minute "
-          f"({len(contents.cycles)} cycles, {len(contents.frames)} frames)")
+    print(
+        f"file size: {size / 1e6:.2f} MB for 30 s = {2 * size / 1e6:.2f} MB per minute "
+        f"({len(contents.cycles)} cycles, {len(contents.frames)} frames)"
+    )
 
 
 if __name__ == "__main__":

@@ -15,8 +15,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from firmware_model.anneftcs import Anneftcs, AnneftcsDiagnostics, AnneftcsParams, AnneftcsState
-from firmware_model.ismc import Ismc, IsmcDiagnostics, IsmcParams, IsmcState
+from firmware_model.anneftcs import Anneftcs, AnneftcsParams, AnneftcsState
+from firmware_model.diagnostics import Diagnostics
+from firmware_model.ismc import Ismc, IsmcParams, IsmcState
 from firmware_model.params import ParamError
 from firmware_model.plant_models import BUILTIN_MODELS, SYSTEM_17, SYSTEM_21, NominalModel
 
@@ -39,12 +40,11 @@ __all__ = [
     "SYSTEM_17",
     "SYSTEM_21",
     "Anneftcs",
-    "AnneftcsDiagnostics",
     "AnneftcsParams",
     "AnneftcsState",
     "Controller",
+    "Diagnostics",
     "Ismc",
-    "IsmcDiagnostics",
     "IsmcParams",
     "IsmcState",
     "NominalModel",

@@ -40,6 +40,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
+from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, non_negative, positive, read_table
 from firmware_model.plant_models import NominalModel
 from firmware_model.rbf import RbfLayout, initial_weights
@@ -119,19 +120,6 @@ class AnneftcsState:
     prev_x2: float | None
 
 
-@dataclass(frozen=True)
-class AnneftcsDiagnostics:
-    """Internal signals of the last step, for logs and tests."""
-
-    s: float = 0.0
-    fhat: float = 0.0
-    fault_estimate: float = 0.0
-    u1: float = 0.0
-    u2: float = 0.0
-    u: float = 0.0
-    saturated: bool = False
-
-
 class Anneftcs:
     """The ANNEFTCS controller: call ``step(x1, x2)`` once per sample period Ts."""
 
@@ -150,7 +138,7 @@ class Anneftcs:
             prev_x1=None,
             prev_x2=None,
         )
-        self.diagnostics = AnneftcsDiagnostics()
+        self.diagnostics = Diagnostics()
 
     @property
     def state(self) -> AnneftcsState:
@@ -213,5 +201,5 @@ class Anneftcs:
         else:
             self._state = AnneftcsState(weights, st.u2, d_hat, x1, x2)
 
-        self.diagnostics = AnneftcsDiagnostics(s, fhat, d_hat, u1, st.u2, u, saturated)
+        self.diagnostics = Diagnostics(s, fhat, d_hat, u1, st.u2, u, saturated)
         return u

@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, positive, read_table
 from firmware_model.plant_models import NominalModel
 from firmware_model.sign import SIGN_FUNCTIONS
@@ -54,22 +55,10 @@ class IsmcState:
     integral_x1: float
 
 
-@dataclass(frozen=True)
-class IsmcDiagnostics:
-    s: float = 0.0
-    fhat: float = 0.0
-    fault_estimate: float = 0.0
-    u1: float = 0.0
-    u2: float = 0.0
-    u: float = 0.0
-    saturated: bool = False
-
-
 class Ismc:
     """The integral SMC baseline: ``step(x1, x2)`` once per sample period Ts.
 
-    It has no fault estimator; ``fhat`` and ``fault_estimate`` read 0 so logs and
-    tables keep one layout for both controllers.
+    It has no fault estimator; ``fhat`` and ``fault_estimate`` read 0.
     """
 
     def __init__(self, params: IsmcParams):
@@ -79,7 +68,7 @@ class Ismc:
 
     def reset(self) -> None:
         self._state = IsmcState(0.0)
-        self.diagnostics = IsmcDiagnostics()
+        self.diagnostics = Diagnostics()
 
     @property
     def state(self) -> IsmcState:
@@ -105,5 +94,5 @@ class Ismc:
             saturated = True
         if adapt:
             self._state = IsmcState(eta + p.ts * x1)
-        self.diagnostics = IsmcDiagnostics(s, 0.0, 0.0, u1, u2, u, saturated)
+        self.diagnostics = Diagnostics(s, 0.0, 0.0, u1, u2, u, saturated)
         return u

@@ -32,6 +32,7 @@ from hil.clock import MonotonicClock
 from hil.codec import ActuatorCommand, ControllerStatus, EncodedFrame
 from hil.errors import UserError
 from hil.port import Port, Received
+from hil.trace import cycle_record
 
 Hook = Callable[[dict[str, Any]], None]
 
@@ -96,6 +97,7 @@ class ControllerNode:
         self._latest_new = False
         self._fault: Received | None = None
         self._used_alive: int | None = None
+        self._step0 = 0
         self._fresh_count = 0
         self._last_u = options.safe_command
         self._last_cmd: EncodedFrame | None = None
@@ -152,6 +154,8 @@ class ControllerNode:
 
         if self.mode == "INIT" and fresh:
             self._set_mode("RUN", "first plant state")
+            # Cycle k answers plant sample step0 + k: FaultTruth comes with the first state, if at all.
+            self._step0 = self._fault.value.step - k if self._fault is not None else 0
         elif self.mode == "RUN" and stale:
             self._set_mode(
                 "SAFE", f"watchdog: newest state is {age if age is not None else float('inf'):.4f} s old"
@@ -194,29 +198,24 @@ class ControllerNode:
         done = self.clock.now()
 
         fault = self._fault.value if self._fault is not None else None
-        rec = {
-            "cycle": k,
-            "t": fault.step * opt.ts if fault is not None else k * opt.ts,
-            "plant_step": fault.step if fault is not None else None,
-            "deadline": deadline,
-            "wake": wake,
-            "lateness": wake - deadline,
-            "compute": done - wake,
-            "state_age": age,
-            "x1": x1,
-            "x2": x2,
-            "f": fault.f if fault is not None else None,
-            "u": u,
-            "u1": d.u1,
-            "u2": d.u2,
-            "s": d.s,
-            "fhat": d.fhat,
-            "fault_estimate": d.fault_estimate,
-            "mode": self.mode,
-            "stepped": stepped,
-            "adapt": adapt,
-            "restart": restart,
-        }
+        rec = cycle_record(
+            cycle=k,
+            t=(self._step0 + k) * opt.ts,
+            plant_step=fault.step if fault is not None else None,
+            deadline=deadline,
+            wake=wake,
+            compute=done - wake,
+            state_age=age,
+            x1=x1,
+            x2=x2,
+            f=fault.f if fault is not None else None,
+            u=u,
+            diagnostics=d,
+            mode=self.mode,
+            stepped=stepped,
+            adapt=adapt,
+            restart=restart,
+        )
         st = self.stats
         st.cycles += 1
         st.lateness.append(wake - deadline)

@@ -78,13 +78,16 @@ class PlantNode:
         self.port.send(FaultTruth(p.fault_now(), p.k & 0xFFFFFF))
         return self.port.send(PlantState(p.x1, p.x2, safe=self._safe))
 
-    def _take(self, timeout: float) -> ActuatorCommand | None:
+    def _take(self, timeout: float) -> tuple[bool, ActuatorCommand | None]:
+        """Wait up to ``timeout`` for one frame: (anything arrived?, the new command if any)."""
         r = self.port.receive(timeout)
-        if r is not None and r.kind == "actuator_command" and not r.duplicate:
+        if r is None:
+            return False, None
+        if r.kind == "actuator_command" and not r.duplicate:
             self._cmd, self._cmd_time = r.value, r.time
             self.stats.commands += 1
-            return r.value
-        return None
+            return True, r.value
+        return True, None
 
     def _apply(self, u: float) -> None:
         self.applied.append(u)
@@ -111,18 +114,21 @@ class PlantNode:
                 if self.stop.is_set() or self._parent_gone():
                     return
                 start = self.clock.now()
-                cmd = self._take(opt.resend_interval)
+                arrived, cmd = self._take(opt.resend_interval)
                 waited += self.clock.now() - start
                 if cmd is not None and cmd.ack_alive == frame.alive:
                     break
-                if cmd is None:
-                    if waited >= patience:
-                        raise PeerLost(
-                            f"plant: no command answering state {k} after {waited:.1f} s "
-                            f"({self.stats.resends} re-sends); is the controller running on this bus?"
-                        )
-                    self.port.resend(frame)
-                    self.stats.resends += 1
+                if waited >= patience:
+                    raise PeerLost(
+                        f"plant: no command answering state {k} after {waited:.1f} s "
+                        f"({self.stats.resends} re-sends); is the controller running on this bus?"
+                    )
+                if arrived:
+                    continue  # a repeat or an old answer: keep waiting for the real one
+                # Nothing for a whole interval: the state or its answer was lost. Send the same
+                # frame again (same counter), so the controller answers it or repeats its answer.
+                self.port.resend(frame)
+                self.stats.resends += 1
             self._apply(cmd.u)
 
     def _run_realtime(self) -> None:
@@ -135,7 +141,7 @@ class PlantNode:
                     remaining = deadline - self.clock.now()
                     if remaining <= 0:
                         break
-                    self._take(remaining)
+                    self._take(remaining)  # keeps the newest valid command
                 if self.stop.is_set() or self._parent_gone():
                     return
                 fresh = self._cmd is not None and self.clock.now() - self._cmd_time <= opt.command_age_limit

@@ -12,7 +12,7 @@ from typing import Any
 
 from hil.config import Scenario
 from hil.plant import PlantSimulator
-from hil.trace import Trace
+from hil.trace import Trace, cycle_record
 
 Hook = Callable[[dict[str, Any]], None]
 
@@ -82,30 +82,12 @@ def simulate(
         rows.append((t, f, x1, x2, u, d.s, d.fhat, d.fault_estimate, d.u1, d.u2))
         if on_cycle is not None:
             on_cycle(
-                {
-                    "cycle": k,
-                    "t": t,
-                    "plant_step": k,
-                    "deadline": t,
-                    "wake": t,
-                    "lateness": 0.0,
-                    "compute": 0.0,
-                    "state_age": 0.0,
-                    "x1": x1,
-                    "x2": x2,
-                    "f": f,
-                    "u": u,
-                    "u1": d.u1,
-                    "u2": d.u2,
-                    "s": d.s,
-                    "fhat": d.fhat,
-                    "fault_estimate": d.fault_estimate,
-                    "mode": "RUN",
-                    "stepped": True,
-                    "adapt": True,
-                    "restart": k == 0,
-                }
-            )
+                cycle_record(
+                    cycle=k, t=t, plant_step=k, deadline=t, wake=t, compute=0.0, state_age=0.0,
+                    x1=x1, x2=x2, f=f, u=u, diagnostics=d, mode="RUN", stepped=True, adapt=True,
+                    restart=k == 0,
+                )
+            )  # fmt: skip
         plant.advance(command_channel(u) if command_channel is not None else u)
         if progress is not None and (k + 1) % 500 == 0:
             progress(k + 1, n)

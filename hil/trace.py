@@ -6,11 +6,42 @@ import csv
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 #: Column order of every trace and of the CSV export.
 COLUMNS = ("t", "f", "x1", "x2", "u", "s", "fhat", "fault_estimate", "u1", "u2")
+
+
+def cycle_record(
+    *,
+    cycle: int,
+    t: float,
+    plant_step: int | None,
+    deadline: float,
+    wake: float,
+    compute: float,
+    state_age: float | None,
+    x1: float | None,
+    x2: float | None,
+    f: float | None,
+    u: float,
+    diagnostics: Any,
+    mode: str,
+    stepped: bool,
+    adapt: bool,
+    restart: bool,
+) -> dict[str, Any]:
+    """One control cycle as logged (``/hil/cycle``) and replayed; the one place its layout is made."""
+    d = diagnostics
+    return {
+        "cycle": cycle, "t": t, "plant_step": plant_step, "deadline": deadline, "wake": wake,
+        "lateness": wake - deadline, "compute": compute, "state_age": state_age, "x1": x1, "x2": x2,
+        "f": f, "u": u, "u1": d.u1, "u2": d.u2, "s": d.s, "fhat": d.fhat,
+        "fault_estimate": d.fault_estimate, "mode": mode, "stepped": stepped, "adapt": adapt,
+        "restart": restart,
+    }  # fmt: skip
 
 
 @dataclass

@@ -110,7 +110,15 @@ def test_sigkilled_controller_leaves_a_log_with_all_cycles_older_than_one_second
     contents = read_log(log)
     assert not contents.complete and "unfinished" in contents.warning
     cycles = contents.cycles
-    assert [c["cycle"] for c in cycles] == list(range(len(cycles)))  # nothing missing in between
+    numbers = [c["cycle"] for c in cycles]
+    assert numbers[0] == 0 and numbers == sorted(set(numbers))
+    # nothing is missing in between but the cycles that overruns skipped (a loaded machine)
+    skipped = sum(
+        int(e["message"].split("skipped ")[1].split()[0])
+        for e in contents.events
+        if e["kind"] == "overrun" and int(e["message"].split()[1]) <= numbers[-1]
+    )
+    assert numbers[-1] + 1 - len(numbers) == skipped
     assert cycles[-1]["wake"] >= killed_at - 1.0  # at most the last second is lost
     assert len(cycles) >= 150
     assert contents.attachments["config.toml"] == SEC52.read_bytes()

@@ -14,7 +14,7 @@
 #
 # Environment: HIL_VM_TIMEOUT (s, default 900), HIL_VM_MEM (MiB, 2048), HIL_VM_SMP (2),
 # HIL_VM_CACHE, HIL_VM_KERNEL (a /boot/vmlinuz-VERSION), HIL_VM_ENV (extra variable
-# names to pass into the guest), HIL_VM_ACCEL (default: kvm if usable, else tcg).
+# names to pass into the guest), HIL_VM_ACCEL (default tcg; kvm where it works).
 set -euo pipefail
 
 prog=run-in-vm.sh
@@ -238,10 +238,8 @@ EOF
 
 # ------------------------------------------------------------------ boot
 
-accel=${HIL_VM_ACCEL:-}
-if [ -z "$accel" ]; then
-    if [ -r /dev/kvm ] && [ -w /dev/kvm ]; then accel=kvm; else accel=tcg; fi
-fi
+# TCG by default: a /dev/kvm that opens is no proof that KVM works (nested, it can hang).
+accel=${HIL_VM_ACCEL:-tcg}
 qemu=(
     qemu-system-x86_64 -accel "$accel" -cpu max -m "$mem" -smp "$smp"
     -nographic -no-reboot -nic none

@@ -1,0 +1,63 @@
+"""Lockstep survives lost frames in both directions and stays bit-identical to the simulation."""
+
+from __future__ import annotations
+
+import threading
+
+import can
+
+from hil.controller_node import ControllerNode, ControllerOptions
+from hil.plant import PlantSimulator
+from hil.plant_node import PlantNode, PlantOptions
+from hil.port import CanPort
+from hil.simulate import simulate
+
+
+def lossy(bus: can.BusABC, every: int) -> can.BusABC:
+    """Drop every ``every``-th frame this bus sends, as a lossy multicast bus might."""
+    send = bus.send
+    count = [0]
+
+    def maybe_send(msg, timeout=None):
+        count[0] += 1
+        if count[0] % every:
+            send(msg, timeout)
+
+    bus.send = maybe_send  # type: ignore[method-assign]
+    return bus
+
+
+def test_lockstep_with_lost_states_and_commands_recovers_and_is_bit_identical(sec52):
+    n = 600
+    ctrl_bus = lossy(can.Bus(interface="virtual", channel="lossy"), every=23)
+    plant_bus = lossy(can.Bus(interface="virtual", channel="lossy"), every=17)
+    try:
+        plant = PlantSimulator(sec52.model, sec52.fault, sec52.x0, sec52.ts, sec52.substeps)
+        plant_node = PlantNode(
+            plant,
+            CanPort(plant_bus, accepts=("actuator_command",)),
+            PlantOptions(ts=sec52.ts, steps=n, lockstep=True, resend_interval=0.01, max_resends=50),
+        )
+        errors = []
+        thread = threading.Thread(target=lambda: errors.append(plant_node.run()), daemon=True)
+        thread.start()
+        records = []
+        node = ControllerNode(
+            sec52.build_controller(),
+            CanPort(ctrl_bus, accepts=("plant_state", "fault_truth")),
+            ControllerOptions(ts=sec52.ts, cycles=n, lockstep=True, peer_timeout=5.0),
+            on_cycle=records.append,
+        )
+        node.run()
+        thread.join(10)
+    finally:
+        ctrl_bus.shutdown()
+        plant_bus.shutdown()
+    sim = simulate(sec52, codec=True)
+    assert len(records) == n and all(r["stepped"] for r in records)
+    assert [r["u"] for r in records] == list(sim["u"][:n])
+    assert [r["x1"] for r in records] == list(sim["x1"][:n])
+    assert plant_node.stats.resends >= 20  # losses really happened and were recovered
+    assert node.stats.resent_commands >= 5
+    # a lost state is re-sent with the same counter: the controller never differenced over a gap
+    assert sum(r["restart"] for r in records) == 1
