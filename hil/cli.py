@@ -173,6 +173,12 @@ def _run(args: argparse.Namespace) -> int:
     sc = load_scenario(args.config)
     spec = _bus(args)
     preflight(spec)
+    if args.realtime and spec.in_process:
+        print(
+            "hil: warning: --realtime with the in-process virtual bus: the plant thread shares the "
+            "interpreter with the prioritised loop and may starve; use vcan0 or udp for real-time runs",
+            file=sys.stderr,
+        )
     rec = _open_log(args, sc, "run", bus=str(spec), lockstep=str(args.lockstep))
     outcome, plant_code = _logged(
         rec, lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks)

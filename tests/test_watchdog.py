@@ -178,3 +178,29 @@ def test_bus_error_mid_run_ends_with_one_line_error_after_trying_the_safe_comman
     assert node.mode == "STOPPED"
     # the failing cycle, then the shutdown's attempt at the safe command
     assert [v for _, v in port.sent[40:]] == ["FAILED ActuatorCommand", "FAILED ActuatorCommand"]
+
+
+def test_realtime_request_refused_gives_warnings_not_errors(monkeypatch):
+    import os
+
+    from hil.clock import enable_realtime
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "sched_setaffinity", refuse)
+    warnings = enable_realtime(cpu=0)
+    assert any("SCHED_FIFO" in w and "not permitted" in w for w in warnings)
+    assert any("cannot pin to CPU 0" in w for w in warnings)
+
+
+def test_monotonic_clock_wakes_at_or_after_the_deadline():
+    import time
+
+    from hil.clock import MonotonicClock
+
+    clock = MonotonicClock(spin=0.0005)
+    for _ in range(20):
+        deadline = time.monotonic() + 0.002
+        assert clock.sleep_until(deadline) >= deadline
