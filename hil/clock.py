@@ -36,7 +36,7 @@ class MonotonicClock:
         return now
 
 
-def enable_realtime(cpu: int | None = None, priority: int = 50) -> list[str]:
+def enable_realtime(cpu: int | None = None, priority: int = 50, lock_memory: bool = True) -> list[str]:
     """Ask for SCHED_FIFO, mlockall and a CPU; return a warning per request refused."""
     warnings = []
     try:
@@ -45,6 +45,8 @@ def enable_realtime(cpu: int | None = None, priority: int = 50) -> list[str]:
         warnings.append(f"SCHED_FIFO priority {priority} not permitted ({exc}); running SCHED_OTHER")
     libc_name = ctypes.util.find_library("c")
     try:
+        if not lock_memory:
+            raise AttributeError("not requested")
         libc = ctypes.CDLL(libc_name, use_errno=True)
         if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
             err = ctypes.get_errno()

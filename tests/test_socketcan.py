@@ -53,9 +53,13 @@ def require_vcan0() -> None:
 
 
 def hil_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    """``python -m hil ARGS`` in ``cwd`` (its run logs land there), importing this checkout's hil."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
     return subprocess.run(
         [sys.executable, "-m", "hil", *args],
         cwd=cwd,
+        env=env,
         capture_output=True,
         text=True,
         timeout=600,

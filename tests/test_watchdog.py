@@ -190,7 +190,7 @@ def test_realtime_request_refused_gives_warnings_not_errors(monkeypatch):
 
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.setattr(os, "sched_setaffinity", refuse)
-    warnings = enable_realtime(cpu=0)
+    warnings = enable_realtime(cpu=0, lock_memory=False)
     assert any("SCHED_FIFO" in w and "not permitted" in w for w in warnings)
     assert any("cannot pin to CPU 0" in w for w in warnings)
 

@@ -225,6 +225,7 @@ if [ "$(cat /run/hil-vm/rootfs 2>/dev/null)" != overlay ]; then
     export HOME=/tmp/home PYTEST_ADDOPTS="${PYTEST_ADDOPTS:+$PYTEST_ADDOPTS }-p no:cacheprovider"
     mkdir -p "$HOME"
 fi
+ip link set lo up 2>/dev/null
 if ! { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0; }; then
     echo "hil-vm: error: could not create vcan0 in the guest" >&2
     exit 125
@@ -250,22 +251,25 @@ qemu=(
 )
 
 # Guest console -> our stdout (boot noise only into the log); markers are parsed, not shown.
+# Before HIL_VM_READY only "hil-vm:" lines are shown; after HIL_VM_EXIT nothing is.
 show_console() {
-    local line shown=
+    local line state=boot
     while IFS= read -r line || [ -n "$line" ]; do
         line=${line//$'\r'/}
         printf '%s\n' "$line" >>"$log"
-        case "$line" in
-        HIL_VM_READY*)
+        case "$state:$line" in
+        boot:*HIL_VM_READY*)
             echo "$EPOCHREALTIME" >"$jobdir/ready"
-            shown=1
-            continue
+            state=run
             ;;
-        HIL_VM_EXIT=*) continue ;;
-        hil-vm:*) ;;
-        *) [ -n "$shown" ] || continue ;;
+        boot:hil-vm:*) printf '%s\n' "$line" ;;
+        *:*HIL_VM_EXIT=*)
+            # the command's last output may lack a newline: show what precedes the marker
+            [ -z "${line%%HIL_VM_EXIT=*}" ] || printf '%s\n' "${line%%HIL_VM_EXIT=*}"
+            state=done
+            ;;
+        run:*) printf '%s\n' "$line" ;;
         esac
-        printf '%s\n' "$line"
     done
 }
 
@@ -277,7 +281,7 @@ rc=${PIPESTATUS[0]}
 set -e
 t_end=$EPOCHREALTIME
 
-code=$(grep -aE '^HIL_VM_EXIT=[0-9]+$' "$log" 2>/dev/null | tail -n 1 | cut -d= -f2 || true)
+code=$(grep -aoE 'HIL_VM_EXIT=[0-9]+$' "$log" 2>/dev/null | tail -n 1 | cut -d= -f2 || true)
 elapsed() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1f", b - a }'; }
 if [ -f "$jobdir/ready" ]; then
     t_ready=$(cat "$jobdir/ready")
