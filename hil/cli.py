@@ -110,14 +110,28 @@ def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
     return open_run_log(sc, path, **extra)
 
 
-def _logged(rec, work):
-    """Run ``work(hooks)``; always close the log, with the summary or the error."""
+def _logged(rec, work, total: int | None = None):
+    """Run ``work(hooks)``; always close the log, with the summary or the error.
+
+    With ``total`` cycles known, a progress bar follows the run on a terminal.
+    """
+    from hil.progress import ProgressBar
     from hil.runlog import recorder_hooks
 
+    hooks = recorder_hooks(rec) if rec is not None else {}
+    if total and sys.stderr.isatty():
+        bar, log_cycle = ProgressBar("cycles"), hooks.get("on_cycle")
+
+        def on_cycle(record):
+            if log_cycle is not None:
+                log_cycle(record)
+            bar(record["cycle"] + 1, total)
+
+        hooks["on_cycle"] = on_cycle
     if rec is None:
-        return work({})
+        return work(hooks)
     try:
-        result = work(recorder_hooks(rec))
+        result = work(hooks)
     except BaseException as exc:
         rec.close({"error": f"{type(exc).__name__}: {exc}"})
         print(f"log: {rec.path} (run failed)", file=sys.stderr)
@@ -157,7 +171,9 @@ def _control(args: argparse.Namespace) -> int:
     try:
         cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
         outcome = _logged(
-            rec, lambda hooks: control(sc, bus, args.lockstep, cycles, stop, args.realtime, args.cpu, **hooks)
+            rec,
+            lambda hooks: control(sc, bus, args.lockstep, cycles, stop, args.realtime, args.cpu, **hooks),
+            cycles,
         )
     finally:
         bus.shutdown()
@@ -167,7 +183,7 @@ def _control(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from hil.bus import preflight
     from hil.config import load_scenario
-    from hil.runner import run_hil
+    from hil.runner import run_hil, steps_for
 
     duration = _duration(args)
     sc = load_scenario(args.config)
@@ -181,7 +197,9 @@ def _run(args: argparse.Namespace) -> int:
         )
     rec = _open_log(args, sc, "run", bus=str(spec), lockstep=str(args.lockstep))
     outcome, plant_code = _logged(
-        rec, lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks)
+        rec,
+        lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
+        steps_for(sc, duration),
     )
     code = _finish(sc, outcome, rec)
     if plant_code not in (0, -15) and code == 0:
@@ -216,7 +234,8 @@ def _read_log(path: str):
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from hil.replay import ProgressBar, replay, scenario_from_log
+    from hil.progress import ProgressBar
+    from hil.replay import replay, scenario_from_log
 
     contents = _read_log(args.log)
     sc = scenario_from_log(contents.attachments, Path(args.log), args.set or ())

@@ -12,7 +12,6 @@ cycle means the run is explained by the firmware model alone.
 from __future__ import annotations
 
 import math
-import sys
 import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -129,27 +128,3 @@ def replay(
         if progress is not None:
             progress(i + 1, n)
     return ReplayResult(n, n, None)
-
-
-class ProgressBar:
-    """A one-line progress bar on stderr, redrawn at most every 1 % (only on a terminal)."""
-
-    def __init__(self, label: str, stream=sys.stderr):
-        self.label = label
-        self.stream = stream
-        self.tty = stream.isatty()
-        self._last = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.tty or total <= 0:
-            return
-        pct = done * 100 // total
-        if pct == self._last and done != total:
-            return
-        self._last = pct
-        width = 30
-        filled = width * done // total
-        self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
-        if done == total:
-            self.stream.write("\n")
-        self.stream.flush()
