@@ -29,7 +29,8 @@ while read -r mod; do
 done </modules.load
 
 job=
-for arg in $(cat /proc/cmdline); do
+read -r cmdline </proc/cmdline
+for arg in $cmdline; do
     case "$arg" in hil.job=*) job=${arg#hil.job=} ;; esac
 done
 [ -n "$job" ] || { say "error: no hil.job=DIR on the kernel command line"; finish 125; }

@@ -69,7 +69,8 @@ pkg_installed() { [ "$(dpkg-query -W -f='${db:Status-Status}' "$1" 2>/dev/null)"
 # Kernel versions (newest first) that have both /boot/vmlinuz-V and vcan in /lib/modules/V.
 usable_kernels() {
     local k v
-    for k in $(ls -1 /boot/vmlinuz-* 2>/dev/null | sort -rV); do
+    compgen -G "/boot/vmlinuz-*" >/dev/null || return 0
+    for k in $(printf '%s\n' /boot/vmlinuz-* | sort -rV); do
         v=${k#/boot/vmlinuz-}
         compgen -G "/lib/modules/$v/kernel/drivers/net/can/vcan.ko*" >/dev/null && echo "$v"
     done
@@ -79,7 +80,7 @@ usable_kernels() {
 missing=()
 command -v qemu-system-x86_64 >/dev/null || missing+=(qemu-system-x86)
 if [ -z "${HIL_VM_KERNEL:-}" ] && [ -z "$(usable_kernels)" ]; then missing+=(linux-image-amd64); fi
-pkg_installed busybox-static || missing+=(busybox-static)
+[ -n "${HIL_VM_BUSYBOX:-}" ] || pkg_installed busybox-static || missing+=(busybox-static)
 command -v modprobe >/dev/null || missing+=(kmod)
 command -v ip >/dev/null || missing+=(iproute2)
 if [ ${#missing[@]} -gt 0 ]; then
@@ -103,7 +104,8 @@ if [ -n "${HIL_VM_KERNEL:-}" ]; then
     kver=${vmlinuz##*/vmlinuz-}
     [ "$kver" != "$vmlinuz" ] || die "HIL_VM_KERNEL must be named vmlinuz-VERSION (to find /lib/modules/VERSION)"
 else
-    kver=$(usable_kernels | head -n 1)
+    kernels=$(usable_kernels)
+    kver=${kernels%%$'\n'*}
     if [ -z "$kver" ]; then
         if compgen -G "/boot/vmlinuz-*" >/dev/null; then
             die "no /boot/vmlinuz-VERSION has the vcan module in /lib/modules/VERSION (apt-get install linux-image-amd64)"
@@ -121,7 +123,7 @@ busybox=${HIL_VM_BUSYBOX:-/bin/busybox}
 [ -x "$busybox" ] || die "no static busybox at $busybox (apt-get install busybox-static)"
 if ldd "$busybox" >/dev/null 2>&1; then die "$busybox is dynamically linked; need busybox-static"; fi
 
-# module (builtin or loadable) -> required?
+# Loaded (with their dependencies, unless built in) by the guest's init before anything else.
 REQUIRED_MODULES="virtio_pci 9pnet_virtio 9p can can_raw vcan"
 OPTIONAL_MODULES="overlay virtio_rng can_bcm"
 BUILD_FORMAT=1
@@ -179,6 +181,8 @@ build_initramfs() {
         die "cannot write the initramfs (busybox cpio)"
     mv -f "$initrd.tmp.$$" "$initrd"
     rm -rf "$root"
+    # initramfs images of older recipes for this kernel
+    find "$cache/$kver" -maxdepth 1 -name 'initramfs-*.cpio' ! -name "${initrd##*/}" -delete
 }
 
 mkdir -p "$cache/$kver" "$cache/runs"
@@ -189,12 +193,19 @@ fi
 
 # ------------------------------------------------------------------ job
 
+# A pyenv shim finds its interpreter through a dozen bash subprocesses, ~5 s under
+# emulation: resolve it here, in the same directory and environment, as it would.
+cmd0=$(command -v -- "$1" 2>/dev/null || true)
+if [[ "$cmd0" == */shims/* ]] && command -v pyenv >/dev/null &&
+    [ "${cmd0%/*}" = "$(pyenv root 2>/dev/null)/shims" ] && real=$(pyenv which "$1" 2>/dev/null); then
+    set -- "$real" "${@:2}"
+fi
+
 jobdir=$(mktemp -d "$cache/runs/job.XXXXXX")
 chmod 755 "$jobdir"
 log=$jobdir/console.log
-qpid=
+# shellcheck disable=SC2317 # called by the EXIT trap
 cleanup() {
-    [ -z "$qpid" ] || kill "$qpid" 2>/dev/null || true
     [ ! -f "$log" ] || cp -f "$log" "$cache/last-console.log" 2>/dev/null || true
     rm -rf "$jobdir"
 }
@@ -241,6 +252,7 @@ EOF
 
 # TCG by default: a /dev/kvm that opens is no proof that KVM works (nested, it can hang).
 accel=${HIL_VM_ACCEL:-tcg}
+# shellcheck disable=SC2054 # the commas belong to -virtfs
 qemu=(
     qemu-system-x86_64 -accel "$accel" -cpu max -m "$mem" -smp "$smp"
     -nographic -no-reboot -nic none
@@ -266,7 +278,7 @@ show_console() {
         *:*HIL_VM_EXIT=*)
             # the command's last output may lack a newline: show what precedes the marker
             [ -z "${line%%HIL_VM_EXIT=*}" ] || printf '%s\n' "${line%%HIL_VM_EXIT=*}"
-            state=done
+            state=end
             ;;
         run:*) printf '%s\n' "$line" ;;
         esac
