@@ -3,7 +3,7 @@
 #
 # Loads the modules listed in /modules.load, mounts the host root (9p tag "hostroot",
 # read-only) under a tmpfs overlay so that everything is writable in the guest, mounts
-# /proc, /sys, /dev, /tmp inside it, then runs the host-generated job script given on the
+# /proc, /sys, /dev inside it (and a tmpfs /tmp without overlay), then runs the host-generated job script given on the
 # kernel command line (hil.job=DIR: DIR/job.sh, read through the share) chrooted into the
 # host root. Prints HIL_VM_EXIT=<code> on the console and powers off.
 export PATH=/bin
@@ -56,7 +56,11 @@ mount -t devtmpfs devtmpfs /newroot/dev
 mkdir -p /newroot/dev/pts /newroot/dev/shm 2>/dev/null
 mount -t devpts devpts /newroot/dev/pts 2>/dev/null
 mount -t tmpfs tmpfs /newroot/dev/shm 2>/dev/null
-mount -t tmpfs -o mode=1777 tmpfs /newroot/tmp
+# With the overlay, the host's /tmp stays visible (a checkout may live there) and writes
+# land in the tmpfs upper layer; without it, /tmp needs a writable tmpfs of its own.
+if [ "$(cat /rw/mode)" = readonly ]; then
+    mount -t tmpfs -o mode=1777 tmpfs /newroot/tmp
+fi
 mount -t tmpfs -o mode=0755 tmpfs /newroot/run 2>/dev/null
 mkdir -p /newroot/run/hil-vm
 cp /rw/mode /newroot/run/hil-vm/rootfs
