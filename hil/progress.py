@@ -8,10 +8,10 @@ import sys
 class ProgressBar:
     """A one-line progress bar on stderr, redrawn at most every 1 % (only on a terminal)."""
 
-    def __init__(self, label: str, stream=sys.stderr):
+    def __init__(self, label: str, stream=None):
         self.label = label
-        self.stream = stream
-        self.tty = stream.isatty()
+        self.stream = stream if stream is not None else sys.stderr  # the current one, not import time's
+        self.tty = self.stream.isatty()
         self._last = -1
 
     def __call__(self, done: int, total: int) -> None:
