@@ -79,7 +79,8 @@ def test_report_metrics_equal_those_computed_from_the_cycle_records(hil_log, tmp
     assert data["frames"]["sent"] == summary["frames"]["sent"]
     assert data["timing"]["cycles"] == 3000
     md = (out / "metrics.md").read_text()
-    assert "| 20-30 |" in md and "Frames: received 6000" in md
+    assert "| 20-30 |" in md and f"Frames: received {data['frames']['received']}, sent" in md
+    assert "accepted 6000" in md
     for name in ("fig3.png", "lateness.png", "modes.png"):
         png = (out / name).read_bytes()
         assert png[:4] == b"\x89PNG" and len(png) > 8_000
