@@ -5,7 +5,8 @@
 (a) lockstep real-time factor of the 30 s Sec. 5.2 scenario over udp and virtual;
 (b) a 30 s real-time run at Ts = 0.01 s over udp: wake lateness, compute time, state age,
     overruns and drift, next to a plain ``time.sleep(Ts)`` loop measured in the same run;
-(c) the same at Ts = 0.001 s for 10 s.
+(c) the same at Ts = 0.001 s for 10 s;
+each real-time run once as is and once with --realtime (SCHED_FIFO, mlockall, pinned CPUs).
 Figures are medians / percentiles of one run each; goals in brackets.
 """
 
@@ -51,19 +52,22 @@ def lockstep_rtf(bus: str, repeats: int) -> float:
     return statistics.median(rtf)
 
 
-def realtime(ts: float, duration: float) -> None:
+def realtime(ts: float, duration: float, rt: bool = False) -> None:
     text = SEC52.read_text().replace("ts = 0.01 ", f"ts = {ts!r} ")
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / f"rt_{ts}.toml"
         path.write_text(text)
         sc = load_scenario(path)
         n = round(duration / ts)
-        outcome, _ = run_hil(sc, parse_bus_spec("udp"), lockstep=False, duration=duration)
+        outcome, _ = run_hil(
+            sc, parse_bus_spec("udp"), lockstep=False, duration=duration, realtime=rt, cpu=0 if rt else None
+        )
     st = outcome.stats
     rec = outcome.records
     drift = (rec[-1]["wake"] - rec[0]["wake"]) - (rec[-1]["cycle"] - rec[0]["cycle"]) * ts
     late, sleep_drift = sleep_loop(ts, n)
-    print(f"-- real time, Ts = {ts * 1e3:g} ms, {duration:g} s over udp ({n} cycles)")
+    mode = "SCHED_FIFO, controller on CPU 0, plant on CPU 1" if rt else "SCHED_OTHER"
+    print(f"-- real time, Ts = {ts * 1e3:g} ms, {duration:g} s over udp ({n} cycles), {mode}")
     print(f"   hil loop lateness   : {ms(st.lateness)}   [p99 <= {0.02 * ts * 1e3:.3f} ms]")
     print(f"   sleep(Ts) loop      : {ms(late)}")
     print(f"   compute time        : {ms(st.compute)}")
@@ -85,8 +89,9 @@ def main() -> None:
         f"(a) lockstep 30 s Sec. 5.2, real-time factor: udp {lockstep_rtf('udp', 3):.0f}x, "
         f"virtual {lockstep_rtf('virtual:bench', 3):.0f}x   [>= 20x]"
     )
-    realtime(0.01, 5.0 if args.quick else 30.0)
-    realtime(0.001, 2.0 if args.quick else 10.0)
+    for rt in (False, True):
+        realtime(0.01, 5.0 if args.quick else 30.0, rt)
+        realtime(0.001, 2.0 if args.quick else 10.0, rt)
 
 
 if __name__ == "__main__":

@@ -98,7 +98,9 @@ def _plant(args: argparse.Namespace) -> int:
 
     duration = _duration(args)
     sc = load_scenario(args.config)
-    return run_plant_process(sc, _bus(args), args.lockstep, duration, args.parent_pid)
+    return run_plant_process(
+        sc, _bus(args), args.lockstep, duration, args.parent_pid, args.realtime, args.cpu
+    )
 
 
 def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
@@ -298,7 +300,12 @@ def _add_rt_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--realtime", action="store_true", help="ask for SCHED_FIFO, mlockall (warns where not permitted)"
     )
-    p.add_argument("--cpu", type=int, metavar="N", help="with --realtime: pin the loop to CPU N")
+    p.add_argument(
+        "--cpu",
+        type=int,
+        metavar="N",
+        help="with --realtime: pin the loop to CPU N (hil run pins the plant emulator to N+1)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -362,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(default 3 Ts) apply the safe command and flag it.",
     )
     _add_bus_args(plant, "auto")
+    _add_rt_args(plant)
     plant.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     plant.set_defaults(func=_plant)
 

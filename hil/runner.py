@@ -82,11 +82,19 @@ def restore_signals(previous: dict[int, Any]) -> None:
 
 
 def run_plant_process(
-    scenario: Scenario, spec: BusSpec, lockstep: bool, duration: float | None, parent_pid: int | None
+    scenario: Scenario,
+    spec: BusSpec,
+    lockstep: bool,
+    duration: float | None,
+    parent_pid: int | None,
+    realtime: bool = False,
+    cpu: int | None = None,
 ) -> int:
     """``hil plant``: the plant emulator as a standalone process."""
     if parent_pid is not None:
         die_with_parent()
+    for w in enable_realtime(cpu) if realtime else []:
+        print(f"hil plant: warning: {w}", file=sys.stderr)
     stop = threading.Event()
     install_stop_signals(stop)
     bus = open_bus(spec)
@@ -236,7 +244,15 @@ def summarize(scenario: Scenario, outcome: ControlOutcome) -> tuple[str, bool, d
 class PlantProcess:
     """The plant emulator as a child process (a thread for the in-process virtual bus)."""
 
-    def __init__(self, scenario: Scenario, spec: BusSpec, lockstep: bool, duration: float | None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        spec: BusSpec,
+        lockstep: bool,
+        duration: float | None,
+        realtime: bool = False,
+        cpu: int | None = None,
+    ):
         self.spec = spec
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -271,6 +287,10 @@ class PlantProcess:
                 cmd.append("--lockstep")
             if duration is not None:
                 cmd += ["--duration", repr(duration)]
+            if realtime:
+                cmd.append("--realtime")
+                if cpu is not None:
+                    cmd += ["--cpu", str(cpu)]
             self._cmd = cmd
 
     def start(self) -> None:
@@ -332,7 +352,9 @@ def run_hil(
     """``hil run``: plant emulator alongside, controller here; returns outcome and plant exit code."""
     stop = threading.Event()
     bus = open_bus(spec)  # listen before the plant starts talking
-    plant = PlantProcess(scenario, spec, lockstep, duration)
+    # With --realtime the plant gets the same treatment, on the next CPU when one is named.
+    plant_cpu = (cpu + 1) % (os.cpu_count() or 1) if cpu is not None else None
+    plant = PlantProcess(scenario, spec, lockstep, duration, realtime and not spec.in_process, plant_cpu)
     done = threading.Event()
     previous = install_stop_signals(stop)
     try:
