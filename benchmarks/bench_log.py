@@ -1,10 +1,13 @@
-"""Flight-recorder costs: the loop's extra time per cycle with logging on vs off, replay
-speed of the 30 s Sec. 5.2 log, and file size per minute of run.
+"""Flight-recorder costs: the real-time loop's extra compute time per cycle with logging on
+vs off (the writer thread works while the loop sleeps), the wall time a lockstep cycle
+gains (where the writer's work has nowhere to hide), replay speed of the 30 s Sec. 5.2 log,
+and file size per minute of run.
 
     python3 benchmarks/bench_log.py [--repeats 5]
 
-The loop cost is measured on lockstep runs over the in-process virtual bus (plant in a
-thread), so it includes the writer thread competing for the interpreter: an upper bound.
+Runs go over udp between two processes when run
+under tests/netns.sh (as a real run is), else over the in-process virtual bus, where the
+plant thread, the loop and the log writer share one interpreter (an upper bound).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.bus import parse_bus_spec
+from hil.bus import in_private_netns, parse_bus_spec
 from hil.config import load_scenario
 from hil.logfile import read_log
 from hil.replay import replay, scenario_from_log
@@ -26,12 +29,15 @@ ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
 
 
+BUS = "udp" if in_private_netns() else "virtual:bench-log"
+
+
 def one_run(sc, log: Path | None) -> float:
-    rec = open_run_log(sc, log, bus="virtual") if log else None
+    rec = open_run_log(sc, log, bus=BUS) if log else None
     t0 = time.perf_counter()
     outcome, _ = run_hil(
         sc,
-        parse_bus_spec("virtual:bench-log"),
+        parse_bus_spec(BUS),
         lockstep=True,
         duration=None,
         hooks=recorder_hooks(rec) if rec else None,
@@ -42,12 +48,27 @@ def one_run(sc, log: Path | None) -> float:
     return elapsed / outcome.stats.cycles
 
 
+def realtime_compute(sc, log: Path | None, duration: float) -> tuple[float, float]:
+    """Median and p99 of the loop's compute time per cycle in a real-time run."""
+    rec = open_run_log(sc, log, bus=BUS) if log else None
+    outcome, _ = run_hil(
+        sc, parse_bus_spec(BUS), lockstep=False, duration=duration, hooks=recorder_hooks(rec) if rec else None
+    )
+    if rec:
+        rec.close(summarize(sc, outcome)[2])
+    c = sorted(outcome.stats.compute)
+    return statistics.median(c), c[int(0.99 * (len(c) - 1))]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--rt-seconds", type=float, default=10.0, help="length of each real-time run")
     args = ap.parse_args()
     sc = load_scenario(SEC52)
     with tempfile.TemporaryDirectory() as d:
+        rt_off = realtime_compute(sc, None, args.rt_seconds)
+        rt_on = realtime_compute(sc, Path(d) / "rt.mcap", args.rt_seconds)
         off, on = [], []
         for i in range(args.repeats):
             off.append(one_run(sc, None))
@@ -62,12 +83,23 @@ def main() -> None:
             speeds.append(sc.duration / (time.perf_counter() - t0))
             assert result.ok
     extra = statistics.median(on) - statistics.median(off)
+    rt_extra = rt_on[0] - rt_off[0]
+    print(f"bus: {BUS}")
     print(
-        f"per cycle, logging off / on (median of {args.repeats}): "
+        f"real time {args.rt_seconds:g} s, loop compute per cycle p50 / p99, logging off: "
+        f"{rt_off[0] * 1e6:.0f} / {rt_off[1] * 1e6:.0f} us, on: {rt_on[0] * 1e6:.0f} / {rt_on[1] * 1e6:.0f} us"
+    )
+    print(
+        f"extra cost of logging in the real-time loop: {rt_extra * 1e6:.1f} us = "
+        f"{100 * rt_extra / sc.ts:.2f} % of Ts   [<= 1 %]"
+    )
+    print(
+        f"lockstep wall time per cycle, logging off / on (median of {args.repeats}): "
         f"{statistics.median(off) * 1e6:.1f} / {statistics.median(on) * 1e6:.1f} us"
     )
     print(
-        f"extra cost of logging per cycle: {extra * 1e6:.1f} us = {100 * extra / sc.ts:.2f} % of Ts   [<= 1 %]"
+        f"lockstep: writer work per cycle (throughput, not loop latency): {extra * 1e6:.1f} us = "
+        f"{100 * extra / sc.ts:.2f} % of Ts"
     )
     print(f"replay (read + re-run) of the 30 s log: {statistics.median(speeds):.0f}x real time   [>= 100x]")
     print(

@@ -82,6 +82,7 @@ class ControllerNode:
         on_event: Hook | None = None,
         on_fault_truth: Hook | None = None,
         stop: threading.Event | None = None,
+        on_busy: Callable[[bool], None] | None = None,
     ):
         self.ctrl = controller
         self.port = port
@@ -90,6 +91,7 @@ class ControllerNode:
         self.on_cycle = on_cycle
         self.on_event = on_event
         self.on_fault_truth = on_fault_truth
+        self._busy = on_busy or (lambda busy: None)  # tells a log writer when to stay away
         self.stop = stop or threading.Event()
         self.stats = ControllerStats()
         self.mode = "INIT"
@@ -256,12 +258,15 @@ class ControllerNode:
         k = 0
         while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
             if not self._latest_new:
+                self._busy(False)
                 self._wait_state(opt.start_timeout if k == 0 else opt.peer_timeout, f"lockstep cycle {k}")
                 if self.stop.is_set():
                     break
+            self._busy(True)
             now = self.clock.now()
             self.cycle(k, now, now)
             k += 1
+        self._busy(False)
 
     def _run_realtime(self) -> None:
         opt = self.opt
@@ -279,7 +284,9 @@ class ControllerNode:
         k = 0
         while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
             deadline = t0 + k * ts
+            self._busy(False)
             wake = self.clock.sleep_until(deadline)
+            self._busy(True)
             late = wake - deadline
             if late >= ts:
                 missed = int(late / ts)
@@ -293,3 +300,4 @@ class ControllerNode:
                 self._absorb(r)
             self.cycle(k, deadline, wake)
             k += 1
+        self._busy(False)

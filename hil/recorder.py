@@ -310,6 +310,9 @@ class Recorder:
         self._capacity = queue_size
         self._chunk_seconds = chunk_seconds
         self._poll = min(0.05, chunk_seconds / 5)
+        self._loop_idle = threading.Event()
+        self._loop_idle.set()  # no loop has said otherwise
+        self._max_hold = 0.005  # s the writer defers to a busy loop before writing anyway
         self._last_warning = -math.inf
         self._closed = False
         self._close_lock = threading.Lock()
@@ -409,6 +412,17 @@ class Recorder:
         self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
         self.counts[topic] += 1
 
+    def loop_busy(self, busy: bool) -> None:
+        """The control loop says it is inside a cycle (True) or about to sleep (False).
+
+        The writer thread then encodes and writes only while the loop sleeps, so that it
+        does not compete with a cycle for the interpreter lock.
+        """
+        if busy:
+            self._loop_idle.clear()
+        else:
+            self._loop_idle.set()
+
     def _run(self) -> None:
         queue, chunk_seconds = self._queue, self._chunk_seconds
         chunk_started: float | None = None  # monotonic time of the first message in the chunk
@@ -420,6 +434,10 @@ class Recorder:
                     if item is _STOP:
                         self._finish()
                         return
+                    if not self._loop_idle.is_set():
+                        # The control loop is inside a cycle: stay off the interpreter until it
+                        # sleeps again, but never longer than _max_hold (progress is guaranteed).
+                        self._loop_idle.wait(self._max_hold)
                     self._write(item)
                     if chunk_started is None:
                         chunk_started = time.monotonic()

@@ -31,7 +31,12 @@ def open_run_log(scenario: Scenario, path: Path, **extra: object) -> Recorder:
 
 
 def recorder_hooks(rec: Recorder, frames: bool = True) -> dict[str, Any]:
-    hooks: dict[str, Any] = {"on_cycle": rec.cycle, "on_event": rec.event, "on_fault_truth": rec.fault_truth}
+    hooks: dict[str, Any] = {
+        "on_cycle": rec.cycle,
+        "on_event": rec.event,
+        "on_fault_truth": rec.fault_truth,
+        "on_busy": rec.loop_busy,
+    }
     if frames:
         hooks["on_frame"] = rec.frame
     return hooks

@@ -133,6 +133,7 @@ def control(
     on_event: Hook | None = None,
     on_frame: Hook | None = None,
     on_fault_truth: Hook | None = None,
+    on_busy: Callable[[bool], None] | None = None,
 ) -> ControlOutcome:
     """Run the controller node on ``bus`` and collect what the summary needs."""
     warnings = enable_realtime(cpu) if realtime else []
@@ -166,8 +167,15 @@ def control(
         on_event=on_event,
         on_fault_truth=on_fault_truth,
         stop=stop,
+        on_busy=on_busy,
     )
-    stats = node.run()
+    # A log writer thread must hand the interpreter back well within the loop's spin margin.
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(min(switch, 0.0002))
+    try:
+        stats = node.run()
+    finally:
+        sys.setswitchinterval(switch)
     trace = Trace.from_cycle_records(
         records, f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
     )

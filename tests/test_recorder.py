@@ -535,3 +535,14 @@ def test_any_truncation_or_byte_flip_is_a_prefix_or_a_log_error(sample_log, tmp_
         assert _bits(log.cycles) == _bits(w["cycles"][:n])
     else:  # a flip may land in a CRC-less part; counts still never exceed what was written
         assert n <= 500 and len(log.frames) <= 2000
+
+
+def test_writer_still_writes_everything_while_the_loop_says_it_is_busy(tmp_path):
+    rng = random.Random(5)
+    path = tmp_path / "busy.mcap"
+    with Recorder(path) as rec:
+        rec.loop_busy(True)  # a loop that never sleeps must not starve the log
+        for i in range(40):
+            rec.cycle(make_cycle(rng, i))
+    assert rec.counts["/hil/cycle"] == 40 and rec.dropped == 0
+    assert [c["cycle"] for c in read_log(path).cycles] == list(range(40))
