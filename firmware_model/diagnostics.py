@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True)
-class Diagnostics:
+class Diagnostics(NamedTuple):
     """Internal signals of the last step, for logs and tests (zeros before the first step).
 
     A controller without a fault estimator (ISMC) reports ``fhat`` and

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, positive, read_table
@@ -50,8 +50,7 @@ class IsmcParams:
         return cls(ts=ts, model=model, **read_table(table, _FIELDS))
 
 
-@dataclass(frozen=True)
-class IsmcState:
+class IsmcState(NamedTuple):
     integral_x1: float
 
 

@@ -58,13 +58,14 @@ class RbfLayout:
     def basis(self, z: tuple[float, ...]) -> list[float]:
         """phi(z) of eq. (4) for an unscaled input ``z``."""
         zs = self.scale(z)
+        exp = math.exp
         out = []
         for centre, inv_s2 in zip(self.centres, self.inv_sigma2):
             d2 = 0.0
             for a, c in zip(zs, centre):
                 d = a - c
                 d2 += d * d
-            out.append(math.exp(-d2 * inv_s2))
+            out.append(exp(-d2 * inv_s2))
         return out
 
 
