@@ -21,6 +21,7 @@ from pathlib import Path
 from hil.bus import in_private_netns, parse_bus_spec
 from hil.config import load_scenario
 from hil.logfile import read_log
+from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
 from hil.replay import replay, scenario_from_log
 from hil.runlog import open_run_log, recorder_hooks
 from hil.runner import run_hil, summarize
@@ -63,22 +64,32 @@ def realtime_compute(sc, log: Path | None, duration: float) -> tuple[float, floa
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--rt-seconds", type=float, default=10.0, help="length of each real-time run")
+    ap.add_argument("--rt-seconds", type=float, default=5.0, help="length of each real-time run")
+    ap.add_argument("--rt-pairs", type=int, default=3, help="real-time runs with logging off then on")
     args = ap.parse_args()
     sc = load_scenario(SEC52)
     with tempfile.TemporaryDirectory() as d:
-        rt_off = realtime_compute(sc, None, args.rt_seconds)
-        rt_on = realtime_compute(sc, Path(d) / "rt.mcap", args.rt_seconds)
+        # Interleaved off/on pairs, so that a change in the machine's load hits both alike.
+        pairs = [
+            (
+                realtime_compute(sc, None, args.rt_seconds),
+                realtime_compute(sc, Path(d) / f"rt{i}.mcap", args.rt_seconds),
+            )
+            for i in range(args.rt_pairs)
+        ]
+        rt_off = tuple(statistics.median(p[0][j] for p in pairs) for j in (0, 1))
+        rt_on = tuple(statistics.median(p[1][j] for p in pairs) for j in (0, 1))
         off, on = [], []
         for i in range(args.repeats):
             off.append(one_run(sc, None))
             on.append(one_run(sc, Path(d) / f"run{i}.mcap"))
         log = Path(d) / "run0.mcap"
         size = log.stat().st_size
+        whole = read_log(log)
         speeds = []
         for _ in range(args.repeats):
             t0 = time.perf_counter()
-            contents = read_log(log)
+            contents = read_log(log, {TOPIC_CYCLE, TOPIC_SUMMARY})
             result = replay(scenario_from_log(contents.attachments, log), contents.cycles)
             speeds.append(sc.duration / (time.perf_counter() - t0))
             assert result.ok
@@ -86,7 +97,7 @@ def main() -> None:
     rt_extra = rt_on[0] - rt_off[0]
     print(f"bus: {BUS}")
     print(
-        f"real time {args.rt_seconds:g} s, loop compute per cycle p50 / p99, logging off: "
+        f"real time {args.rt_pairs} x {args.rt_seconds:g} s, loop compute per cycle p50 / p99, logging off: "
         f"{rt_off[0] * 1e6:.0f} / {rt_off[1] * 1e6:.0f} us, on: {rt_on[0] * 1e6:.0f} / {rt_on[1] * 1e6:.0f} us"
     )
     print(
@@ -104,7 +115,7 @@ def main() -> None:
     print(f"replay (read + re-run) of the 30 s log: {statistics.median(speeds):.0f}x real time   [>= 100x]")
     print(
         f"file size: {size / 1e6:.2f} MB for 30 s = {2 * size / 1e6:.2f} MB per minute "
-        f"({len(contents.cycles)} cycles, {len(contents.frames)} frames)"
+        f"({len(whole.cycles)} cycles, {len(whole.frames)} frames)"
     )
 
 

@@ -59,6 +59,15 @@ class RbfLayout:
         """phi(z) of eq. (4) for an unscaled input ``z``."""
         zs = self.scale(z)
         exp = math.exp
+        if len(zs) == 3:
+            # The network input of eq. (23) is 3-D: unrolled, with the very same operations
+            # in the same order as the general loop below (so the same bits), 2x faster.
+            a0, a1, a2 = zs
+            out = []
+            for (c0, c1, c2), inv_s2 in zip(self.centres, self.inv_sigma2):
+                d0, d1, d2 = a0 - c0, a1 - c1, a2 - c2
+                out.append(exp(-(d0 * d0 + d1 * d1 + d2 * d2) * inv_s2))
+            return out
         out = []
         for centre, inv_s2 in zip(self.centres, self.inv_sigma2):
             d2 = 0.0

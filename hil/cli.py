@@ -226,10 +226,10 @@ def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="run length in s (default: the scenario's)")
 
 
-def _read_log(path: str):
+def _read_log(path: str, topics=None):
     from hil.logfile import read_log
 
-    contents = read_log(path)
+    contents = read_log(path, topics)
     if contents.warning:
         print(f"hil: warning: {contents.warning}", file=sys.stderr)
     return contents
@@ -237,9 +237,10 @@ def _read_log(path: str):
 
 def _replay(args: argparse.Namespace) -> int:
     from hil.progress import ProgressBar
+    from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
     from hil.replay import replay, scenario_from_log
 
-    contents = _read_log(args.log)
+    contents = _read_log(args.log, {TOPIC_CYCLE, TOPIC_SUMMARY})
     sc = scenario_from_log(contents.attachments, Path(args.log), args.set or ())
     controller = contents.metadata.get("controller") or None
     result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,8 +95,11 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def read_log(path: str | Path) -> LogContents:
+def read_log(path: str | Path, topics: Collection[str] | None = None) -> LogContents:
     """Read a recorder log; tolerate an unfinished or damaged tail (see ``LogContents``).
+
+    With ``topics``, messages of other topics are not decoded (attachments and metadata
+    are always read): a replay needs only the cycles and reads several times faster.
 
     Raises ``LogError`` (one line) if the file is missing, unreadable, not MCAP, or too
     short or damaged to hold even the MCAP header.
@@ -119,10 +123,10 @@ def read_log(path: str | Path) -> LogContents:
         if len(head) < len(MCAP_MAGIC):
             raise LogError(f"log {path}: too short to be an MCAP file ({size} bytes)")
         fh.seek(0)
-        return _read_stream(fh, path, size)
+        return _read_stream(fh, path, size, topics)
 
 
-def _read_stream(fh: Any, path: Path, size: int) -> LogContents:
+def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None = None) -> LogContents:
     out = LogContents(path=str(path))
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -142,6 +146,8 @@ def _read_stream(fh: Any, path: Path, size: int) -> LogContents:
             unknown_channel += 1
             return
         topic = channel.topic
+        if topics is not None and topic not in topics:
+            return
         expected = SCHEMA_NAMES.get(topic)
         if expected is None:
             skipped_topics[topic] += 1

@@ -88,8 +88,16 @@ def scenario_from_log(
     return scenario_from_dict(Path(f"{log_path}:{CONFIG_ATTACHMENT}"), doc, text)
 
 
-def _same(a: float, b: float) -> bool:
-    return a == b or (math.isnan(a) and math.isnan(b))
+def _same(a: float | None, b: float) -> bool:
+    """Equal to the bit, with NaN equal to NaN (logged as null)."""
+    if a == b:
+        return True
+    a = math.nan if a is None else float(a)
+    return math.isnan(a) and math.isnan(b)
+
+
+def _inputs(rec: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: rec.get(k) for k in ("x1", "x2", "mode", "adapt", "restart")}
 
 
 def replay(
@@ -103,28 +111,21 @@ def replay(
     last_u = safe
     n = len(cycles)
     for i, rec in enumerate(cycles):
-        inputs = {
-            "x1": rec.get("x1"),
-            "x2": rec.get("x2"),
-            "mode": rec["mode"],
-            "adapt": rec["adapt"],
-            "restart": rec["restart"],
-        }
         if rec["stepped"]:
             if rec["restart"]:
                 ctrl.restart_history()
             u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"])
             d = ctrl.diagnostics
             for name in COMPARED:
-                if not _same(float(rec[name]), float(getattr(d, name))):
+                if not _same(rec[name], getattr(d, name)):
                     return ReplayResult(
-                        n, i, Divergence(rec["cycle"], name, rec[name], getattr(d, name), inputs)
+                        n, i, Divergence(rec["cycle"], name, rec[name], getattr(d, name), _inputs(rec))
                     )
             if rec["adapt"]:
                 last_u = u_ctrl
         expected = safe if rec["mode"] in ("SAFE", "STOPPED") else last_u
-        if not _same(float(rec["u"]), expected):
-            return ReplayResult(n, i, Divergence(rec["cycle"], "u", rec["u"], expected, inputs))
+        if not _same(rec["u"], expected):
+            return ReplayResult(n, i, Divergence(rec["cycle"], "u", rec["u"], expected, _inputs(rec)))
         if progress is not None:
             progress(i + 1, n)
     return ReplayResult(n, n, None)

@@ -8,6 +8,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from firmware_model import SYSTEM_21, Anneftcs, AnneftcsParams, Ismc, IsmcParams, ParamError
 from firmware_model.rbf import RbfLayout, initial_weights
@@ -219,3 +221,17 @@ def test_params_are_separate_from_state():
     run(ctrl, 30)
     assert ctrl.params is params
     assert replace(params) == params
+
+
+@given(st.tuples(*[st.floats(-50, 50, allow_nan=False)] * 3))
+@settings(max_examples=300, deadline=None)
+def test_unrolled_3d_basis_gives_the_same_bits_as_the_general_loop(z):
+    layout = RbfLayout.evenly_spaced((-1, -1, -3), (1, 1, 3), 10, 2.0)
+    zs = layout.scale(z)
+    general = []
+    for centre, inv_s2 in zip(layout.centres, layout.inv_sigma2):
+        d2 = 0.0
+        for a, c in zip(zs, centre):
+            d2 += (a - c) * (a - c)
+        general.append(math.exp(-d2 * inv_s2))
+    assert layout.basis(z) == general
