@@ -268,6 +268,20 @@ class ControllerNode:
             k += 1
         self._busy(False)
 
+    def _receive_until(self, until: float) -> None:
+        """Take frames as they arrive while waiting for the next cycle.
+
+        Reading the bus in the idle part of the period keeps it out of the cycle's compute
+        time; the arrival times (kernel timestamps) are the same either way.
+        """
+        while not self.stop.is_set():
+            remaining = until - self.clock.now()
+            if remaining <= 0:
+                return
+            r = self.port.receive(remaining)
+            if r is not None:
+                self._absorb(r)
+
     def _run_realtime(self) -> None:
         opt = self.opt
         ts = opt.ts
@@ -285,6 +299,7 @@ class ControllerNode:
         while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
             deadline = t0 + k * ts
             self._busy(False)
+            self._receive_until(deadline - getattr(self.clock, "spin", 0.0))
             wake = self.clock.sleep_until(deadline)
             self._busy(True)
             late = wake - deadline
