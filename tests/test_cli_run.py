@@ -135,3 +135,39 @@ def test_plant_child_stops_by_itself_when_its_parent_is_killed():
     proc.send_signal(signal.SIGKILL)
     proc.wait(5)
     assert _gone(child, 5.0)
+
+
+def test_frame_ids_from_the_config_are_used_on_the_bus(tmp_path):
+    from hil.bus import parse_bus_spec
+    from hil.config import load_scenario
+    from hil.runner import run_hil
+
+    cfg = tmp_path / "ids.toml"
+    cfg.write_text(
+        Path(SEC52).read_text()
+        + "\n[hil.ids]\nplant_state = 0x300\nactuator_command = 0x301\nfault_truth = 0x302\ncontroller_status = 0x303\n"
+    )
+    sc = load_scenario(cfg)
+    frames = []
+    outcome, code = run_hil(
+        sc, parse_bus_spec("virtual:ids-test"), True, 0.5, hooks={"on_frame": frames.append}
+    )
+    assert code == 0 and outcome.stats.cycles == 50
+    assert {f["id"] for f in frames if f["direction"] == "rx"} == {0x300, 0x302}
+    assert {f["id"] for f in frames if f["direction"] == "tx"} == {0x301, 0x303}
+
+
+@pytest.mark.parametrize(
+    "ids,needle",
+    [
+        ("plant_state = 0x800", "0..0x7FF"),
+        ("plant_state = 0x121", "already used"),
+        ("foo = 1", "unknown frame"),
+    ],
+)
+def test_bad_frame_ids_in_config_give_one_line_error(tmp_path, capsys, ids, needle):
+    cfg = tmp_path / "badids.toml"
+    cfg.write_text(Path(SEC52).read_text() + f"\n[hil.ids]\n{ids}\n")
+    assert main(["run", str(cfg), "--bus", "virtual", "--no-log"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and "[hil.ids]" in err[0]
