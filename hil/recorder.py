@@ -160,10 +160,8 @@ def _jsonable(o: Any) -> Any:
     for attr in ("tolist", "item"):  # numpy arrays and scalars
         fn = getattr(o, attr, None)
         if callable(fn):
-            try:
+            with contextlib.suppress(Exception):  # not convertible: try the next way
                 return fn()
-            except Exception:
-                pass
     if isinstance(o, bytes | bytearray | memoryview):
         return bytes(o).hex()
     if isinstance(o, set | frozenset | tuple):
@@ -394,11 +392,9 @@ class Recorder:
         now = time.monotonic()
         if now - self._last_warning >= 1.0:
             self._last_warning = now
-            try:
+            with contextlib.suppress(Exception):  # a warning must never break the caller's loop
                 why = f"log writer failed ({self._error!r})" if self._error is not None else "log queue full"
                 print(f"hil: WARNING: {why}, {self.dropped} records dropped", file=sys.stderr, flush=True)
-            except Exception:
-                pass
 
     # --- writer thread -----------------------------------------------------------------
 

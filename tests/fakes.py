@@ -63,7 +63,7 @@ class ScriptedPlantPort:
         self.sent.append((self.clock.t, frame))
 
     def close(self) -> None:
-        pass
+        """Nothing to release."""
 
     def commands(self) -> list[tuple[float, ActuatorCommand]]:
         return [(t, v) for t, v in self.sent if isinstance(v, ActuatorCommand)]

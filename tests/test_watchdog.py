@@ -117,7 +117,7 @@ class CommandPort:
         return frame
 
     def resend(self, frame):
-        pass
+        """Re-sends reach no one on this scripted bus."""
 
     def receive(self, timeout):
         due = [r for r in self._pending if r.time <= self.clock.t + timeout]
@@ -130,7 +130,7 @@ class CommandPort:
         return None
 
     def close(self):
-        pass
+        """Nothing to release."""
 
 
 def test_plant_applies_safe_command_and_flags_it_when_commands_stop(sec52):
