@@ -99,7 +99,7 @@ def _plant(args: argparse.Namespace) -> int:
     duration = _duration(args)
     sc = load_scenario(args.config)
     return run_plant_process(
-        sc, _bus(args), args.lockstep, duration, args.parent_pid, args.realtime, args.cpu
+        sc, _bus(args), args.lockstep, duration, args.parent_pid, args.realtime, args.cpu, args.ready_fd
     )
 
 
@@ -372,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bus_args(plant, "auto")
     _add_rt_args(plant)
     plant.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
+    plant.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)  # hil run's ready pipe
     plant.set_defaults(func=_plant)
 
     rp = sub.add_parser(

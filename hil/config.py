@@ -53,6 +53,7 @@ _HIL_FIELDS = {
     "command_timeout": Field("optional_float", positive, "a time in s > 0 (default 3 Ts)", default=None),
     "safe_command": Field("float", None, "a number", default=0.0),
     "start_timeout": Field("float", positive, "a time in s > 0", default=10.0),
+    "ready_timeout": Field("float", positive, "a time in s > 0", default=120.0),
     "peer_timeout": Field("float", positive, "a time in s > 0", default=5.0),
     "resend_interval": Field("float", positive, "a time in s > 0", default=0.05),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=40),
@@ -71,6 +72,7 @@ class HilSettings:
     command_timeout: float | None = None
     safe_command: float = 0.0
     start_timeout: float = 10.0
+    ready_timeout: float = 120.0
     peer_timeout: float = 5.0
     resend_interval: float = 0.05
     max_resends: int = 40

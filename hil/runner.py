@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -27,6 +29,7 @@ from hil.port import CanPort
 from hil.trace import Trace
 
 Hook = Callable[[dict[str, Any]], None]
+READY = b"ready\n"  # what the plant child writes on its ready pipe
 
 
 def frame_ids(scenario: Scenario) -> FrameIds:
@@ -81,6 +84,18 @@ def restore_signals(previous: dict[int, Any]) -> None:
         signal.signal(sig, h)
 
 
+def signal_ready(fd: int | None) -> None:
+    """Tell the parent ``hil run`` that the bus is open and the first state is about to go out."""
+    if fd is None:
+        return
+    try:
+        os.write(fd, READY)
+    except OSError:
+        pass  # the parent is gone; the parent-pid check ends the run
+    finally:
+        os.close(fd)
+
+
 def run_plant_process(
     scenario: Scenario,
     spec: BusSpec,
@@ -89,6 +104,7 @@ def run_plant_process(
     parent_pid: int | None,
     realtime: bool = False,
     cpu: int | None = None,
+    ready_fd: int | None = None,
 ) -> int:
     """``hil plant``: the plant emulator as a standalone process."""
     if parent_pid is not None:
@@ -100,6 +116,7 @@ def run_plant_process(
     bus = open_bus(spec)
     try:
         node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), parent_pid, stop)
+        signal_ready(ready_fd)
         stats = node.run()
     finally:
         bus.shutdown()
@@ -266,6 +283,8 @@ class PlantProcess:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._proc: subprocess.Popen | None = None
+        self._ready_r: int | None = None
+        self._ready_timeout = scenario.hil.ready_timeout
         if spec.in_process:
             bus = open_bus(spec)
             node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), stop=self._stop)
@@ -307,7 +326,53 @@ class PlantProcess:
         else:
             # Own session: a terminal's Ctrl-C reaches only the parent, which stops the loop
             # with a safe command first and then ends the plant.
-            self._proc = subprocess.Popen(self._cmd, start_new_session=True, stdin=subprocess.DEVNULL)
+            r, w = os.pipe()
+            try:
+                self._proc = subprocess.Popen(
+                    [*self._cmd, "--ready-fd", str(w)],
+                    start_new_session=True,
+                    stdin=subprocess.DEVNULL,
+                    pass_fds=(w,),
+                )
+            except BaseException:
+                os.close(r)
+                raise
+            finally:
+                os.close(w)
+            self._ready_r = r
+
+    def wait_ready(self, stop: threading.Event | None = None) -> None:
+        """Block until the plant child has opened its bus (a thread is ready at once).
+
+        The controller's start timeout counts from here: on a loaded machine, or under
+        emulation, starting the interpreter and importing can take longer than the
+        timeout itself. Raises ``UserError`` when the child exits or never gets ready.
+        """
+        r = self._ready_r
+        if r is None:
+            return
+        self._ready_r = None
+        end = time.monotonic() + self._ready_timeout
+        got = b""
+        try:
+            while READY not in got:
+                if stop is not None and stop.is_set():
+                    return
+                remaining = end - time.monotonic()
+                if remaining <= 0:
+                    raise UserError(
+                        f"the plant emulator did not get ready within {self._ready_timeout:g} s "
+                        "([hil] ready_timeout)"
+                    )
+                readable, _, _ = select.select([r], [], [], min(remaining, 0.2))
+                if readable:
+                    chunk = os.read(r, 64)
+                    if not chunk:  # the child closed the pipe without saying it is ready
+                        code = self._proc.wait(5.0) if self._proc is not None else None
+                        raise UserError(f"the plant emulator exited with code {code} before it was ready")
+                    got += chunk
+        finally:
+            os.close(r)
 
     def exited_early(self) -> int | None:
         if self._proc is not None:
@@ -337,7 +402,9 @@ class PlantProcess:
         if self._thread is not None:
             self._stop.set()
         elif self._proc is not None and self._proc.poll() is None:
-            self._proc.send_signal(signal.SIGTERM)
+            # The child leads its own session: end whatever it started too.
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self._proc.pid, signal.SIGTERM)
 
 
 def watch_plant(plant: PlantProcess, stop: threading.Event, done: threading.Event) -> None:
@@ -367,6 +434,7 @@ def run_hil(
     previous = install_stop_signals(stop)
     try:
         plant.start()
+        plant.wait_ready(stop)
         threading.Thread(target=watch_plant, args=(plant, stop, done), daemon=True).start()
         try:
             outcome = control(

@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -134,10 +133,9 @@ def test_every_frame_kind_survives_socketcan_between_two_sockets() -> None:
 
 def test_lockstep_over_vcan0_is_bit_identical_to_the_codec_simulation() -> None:
     scenario = load_scenario(SEC52)
-    # The plant process takes ~6 s to start under emulation; give the first state more than
-    # the default 10 s (only the waiting controller here reads this; the rest is the file's).
-    waiting = replace(scenario, hil=replace(scenario.hil, start_timeout=60.0))
-    outcome, code = run_hil(waiting, parse_bus_spec("socketcan:vcan0"), lockstep=True, duration=5.0)
+    # The default start timeout: it counts from the plant child saying it is ready, however
+    # long its start takes under emulation.
+    outcome, code = run_hil(scenario, parse_bus_spec("socketcan:vcan0"), lockstep=True, duration=5.0)
     assert code == 0
     assert outcome.stats.cycles == 500 and outcome.stats.stepped == 500
     assert outcome.stats.safe_cycles == 0 and not outcome.interrupted
