@@ -10,6 +10,7 @@ missing vcan0 is a failure. Run them with::
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -148,7 +149,9 @@ def test_lockstep_over_vcan0_is_bit_identical_to_the_codec_simulation() -> None:
     assert tr["t"].tobytes() == sim["t"][:500].tobytes()
     dec = outcome.port.decoder.stats
     assert dec["accepted"] == 1000  # PlantState + FaultTruth per cycle
-    assert outcome.port.decoder.rejected_total == 0 and dec["lost"] == 0
+    # A slow guest may answer a state after the plant's re-send interval: the re-sent copy
+    # is refused as a repeat; nothing else may be refused, nothing lost.
+    assert outcome.port.decoder.rejected_total == dec["stale"] and dec["lost"] == 0
 
 
 def test_cli_run_with_auto_bus_picks_vcan0(tmp_path: Path) -> None:
@@ -156,7 +159,12 @@ def test_cli_run_with_auto_bus_picks_vcan0(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "no vcan0" not in proc.stderr
     assert "cycles: 200 run, 200 with a fresh state, 0 overrun (skipped), 0 in SAFE" in proc.stdout
-    assert "frames: sent 402, received 400 (accepted 400, lost 0, rejected 0)" in proc.stdout
+    frames = re.search(r"frames: sent (\d+), received (\d+) \(accepted 400, lost 0, rejected (.*)\)", proc.stdout)
+    assert frames is not None, proc.stdout
+    # Under a loaded guest the plant may re-send a state (refused as stale); nothing else.
+    resent = int(re.search(r"(\d+) re-sends", proc.stderr).group(1))  # type: ignore[union-attr]
+    assert frames.group(3) == (f"stale {resent}" if resent else "0")
+    assert int(frames.group(2)) == 400 + resent and int(frames.group(1)) == 402 + resent
     assert proc.stdout.count("SKIP") == 6  # every criterion window lies beyond 2 s
 
 
