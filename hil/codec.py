@@ -16,17 +16,21 @@ by cantools from that file. This module adds what a DBC cannot express:
   (-2^23, -2^15) is reserved: NaN and +-inf are sent as that marker and the decoder
   rejects the frame as ``"non_finite"``.
 * **Receiver checks** (``Decoder.decode``), in this order: unknown or extended id,
-  wrong length, bad CRC, stale alive counter, non-finite value, mode outside the DBC
-  value table. Skipped counters are accepted and counted as lost frames.
+  wrong length, bad CRC, non-finite value, mode outside the DBC value table, value
+  outside its plausible limits, then the alive counter (``hil.e2e``: repeated, wrong
+  sequence, not yet synchronised), then the change since the last accepted value
+  (``hil.plausibility``). Counters skipped within the window are counted as lost.
 
 A re-send is sending the same ``EncodedFrame`` again (no new counter). The receiver
-rejects the copy as ``"stale"`` once the original has been accepted; that is the point
-of the counter. A fresh ``encode`` is needed to deliver new information.
+rejects the copy as ``"stale"`` (AUTOSAR's REPEATED) once the original has been
+accepted; that is the point of the counter. A fresh ``encode`` is needed to deliver new
+information.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from functools import lru_cache
 from pathlib import Path
@@ -36,6 +40,9 @@ import can
 import cantools
 from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
+
+from hil import e2e
+from hil.plausibility import PlausibilitySettings, plausible_step, within_limits
 
 __all__ = [
     "DEFAULT_DBC",
@@ -75,8 +82,19 @@ _MESSAGE_NAMES: Final = {
     "controller_status": "ControllerStatus",
 }
 
-REJECT_REASONS: Final = ("unknown_id", "wrong_length", "bad_crc", "stale", "non_finite", "invalid_value")
-"""Values of ``DecodeResult.reject``, in the order the decoder checks them."""
+REJECT_REASONS: Final = (
+    "unknown_id",
+    "wrong_length",
+    "bad_crc",
+    "non_finite",
+    "invalid_value",
+    "implausible",
+    "stale",
+    "wrong_sequence",
+    "sync",
+)
+"""Values of ``DecodeResult.reject``, in the order the decoder checks them (``implausible``
+also comes after the counter check, for the change since the last accepted value)."""
 
 _FRAME_LENGTH: Final = 8
 _FLAG_SATURATED: Final = 0x1
@@ -410,6 +428,7 @@ class DecodeResult:
     saturated: bool = False
     lost: int = 0
     reject: str | None = None
+    status: str = ""  # the counter verdict of an accepted frame (hil.e2e: OK, OKSOMELOST, ADOPTED)
 
     @property
     def ok(self) -> bool:
@@ -423,17 +442,33 @@ class _RejectError(Exception):
 
 
 class Decoder:
-    """Checks and decodes received frames, keeping per-kind alive state and counts.
+    """Checks and decodes received frames, keeping per-kind counter state and counts.
 
-    ``stats`` counts ``accepted``, each reason of ``REJECT_REASONS`` and ``lost`` (frames
-    whose counters were skipped, including frames that arrived but were rejected).
+    ``sequence`` gives the alive-counter rules (``hil.e2e.SequenceSettings``), one for all
+    kinds or one per kind; the default accepts exactly the next counter and the first frame
+    at once, as a single in-order stream needs. ``plausibility`` adds the limits and
+    change-per-sample checks (none by default). ``stats`` counts ``accepted``, each reason
+    of ``REJECT_REASONS`` and ``lost`` (counters skipped within the window).
     """
 
-    def __init__(self, ids: FrameIds = FrameIds(), dbc_path: Path | str = DEFAULT_DBC) -> None:
+    def __init__(
+        self,
+        ids: FrameIds = FrameIds(),
+        dbc_path: Path | str = DEFAULT_DBC,
+        sequence: e2e.SequenceSettings | Mapping[str, e2e.SequenceSettings] | None = None,
+        plausibility: PlausibilitySettings | None = None,
+    ) -> None:
         self.ids = ids
         self._layout = _layout(dbc_path)
         self._kind_by_id = {can_id: kind for kind, can_id in ids.by_kind().items()}
-        self._last_alive: dict[str, int | None] = dict.fromkeys(KINDS)
+        in_order = e2e.SequenceSettings(sync_frames=1)
+        if sequence is None or isinstance(sequence, e2e.SequenceSettings):
+            per_kind = dict.fromkeys(KINDS, sequence or in_order)
+        else:
+            per_kind = {kind: sequence.get(kind, in_order) for kind in KINDS}
+        self._seq = {kind: e2e.SequenceCheck(rules) for kind, rules in per_kind.items()}
+        self.plausibility = plausibility
+        self._last: dict[str, FrameValue | None] = dict.fromkeys(KINDS)
         self.stats: dict[str, int] = dict.fromkeys(("accepted", *REJECT_REASONS, "lost"), 0)
         self._builders = {
             "plant_state": self._plant_state,
@@ -448,17 +483,19 @@ class Decoder:
         return sum(self.stats[reason] for reason in REJECT_REASONS)
 
     def reset_counter(self, kind: str) -> None:
-        """Forget the last accepted alive counter of ``kind`` (e.g. after a peer restart)."""
-        if kind not in self._last_alive:
+        """Forget the counter state of ``kind`` (e.g. after a known peer restart)."""
+        if kind not in self._seq:
             raise ValueError(f"unknown frame kind {kind!r}; expected one of {', '.join(KINDS)}")
-        self._last_alive[kind] = None
+        self._seq[kind].reset()
 
-    def decode_message(self, msg: can.Message) -> DecodeResult:
+    def decode_message(self, msg: can.Message, now: float | None = None) -> DecodeResult:
         """``decode`` for a python-can message."""
-        return self.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+        return self.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
 
-    def decode(self, arbitration_id: int, data: bytes, is_extended_id: bool = False) -> DecodeResult:
-        """Check and decode one frame (see the module docstring for the checks and their order)."""
+    def decode(
+        self, arbitration_id: int, data: bytes, is_extended_id: bool = False, now: float | None = None
+    ) -> DecodeResult:
+        """Check and decode one frame arriving at ``now`` (monotonic s; see the module docstring)."""
         kind = None if is_extended_id else self._kind_by_id.get(arbitration_id)
         if kind is None:
             return self._reject(None, "unknown_id")
@@ -469,21 +506,32 @@ class Decoder:
             return self._reject(kind, "bad_crc")
         raw = self._layout.messages[kind].decode(data, decode_choices=False, scaling=False)
         alive = int(raw["Alive"])
-        last = self._last_alive[kind]
-        lost = 0
-        if last is not None:
-            delta = (alive - last) & 0xF
-            if delta == 0:
-                return self._reject(kind, "stale", alive)
-            lost = delta - 1
         try:
             value, flags = self._builders[kind](raw)
         except _RejectError as exc:
             return self._reject(kind, exc.reason, alive)
-        self._last_alive[kind] = alive
+        plaus = self.plausibility
+        if plaus is not None and not within_limits(plaus, kind, value):
+            return self._reject(kind, "implausible", alive)
+        seq = self._seq[kind]
+        verdict = seq.check(alive, data, now)
+        status = verdict.status
+        if status not in e2e.ACCEPTING:
+            reason = {e2e.REPEATED: "stale", e2e.WRONGSEQUENCE: "wrong_sequence"}.get(status, "sync")
+            return self._reject(kind, reason, alive)
+        prev = self._last[kind]
+        if (
+            plaus is not None
+            and status != e2e.ADOPTED
+            and prev is not None
+            and not plausible_step(plaus, kind, value, prev, verdict.lost + 1)
+        ):
+            return self._reject(kind, "implausible", alive)
+        seq.accept(alive, data, now)
+        self._last[kind] = value
         self.stats["accepted"] += 1
-        self.stats["lost"] += lost
-        return DecodeResult(kind, value, alive, flags, bool(flags & _FLAG_SATURATED), lost)
+        self.stats["lost"] += verdict.lost
+        return DecodeResult(kind, value, alive, flags, bool(flags & _FLAG_SATURATED), verdict.lost, status=status)
 
     def _reject(self, kind: str | None, reason: str, alive: int | None = None) -> DecodeResult:
         self.stats[reason] += 1

@@ -15,8 +15,11 @@ from typing import Any
 
 from firmware_model import BUILTIN_MODELS, CONTROLLERS, Controller, NominalModel, make_controller
 from firmware_model.params import Field, ParamError, positive, read_table
+from hil.babble import BabbleSettings
+from hil.e2e import E2ESettings
 from hil.errors import ConfigError
 from hil.faults import FaultProfile, profile_from_table
+from hil.plausibility import PlausibilitySettings
 
 METRICS = (
     "max_abs_y",
@@ -58,6 +61,32 @@ _HIL_FIELDS = {
     "resend_interval": Field("float", positive, "a time in s > 0", default=0.05),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=40),
     "ids": Field("table", None, "a table of CAN ids", default=None),
+    "e2e": Field("table", None, "a table of counter settings", default=None),
+    "plausibility": Field("table", None, "a table of limits", default=None),
+    "babbling": Field("table", None, "a table of babbling-detection settings", default=None),
+}
+_E2E_FIELDS = {
+    "max_delta": Field("int", lambda v: 1 <= v <= 14, "a whole number 1..14", default=E2ESettings.max_delta),
+    "max_delta_lockstep": Field(
+        "int", lambda v: 1 <= v <= 14, "a whole number 1..14", default=E2ESettings.max_delta_lockstep
+    ),
+    "sync_frames": Field("int", lambda v: v >= 1, "a whole number >= 1", default=E2ESettings.sync_frames),
+}
+_RANGE = "a list [low, high] of numbers, low < high"
+_PLAUSIBILITY_FIELDS = {
+    "x1": Field("vector", None, _RANGE, default=PlausibilitySettings.x1, length=2),
+    "x2": Field("vector", None, _RANGE, default=PlausibilitySettings.x2, length=2),
+    "dx1": Field("float", positive, "a change per sample > 0", default=PlausibilitySettings.dx1),
+    "dx2": Field("float", positive, "a change per sample > 0", default=PlausibilitySettings.dx2),
+    "u": Field("vector", None, _RANGE, default=PlausibilitySettings.u, length=2),
+    "du": Field("float", positive, "a change per sample > 0", default=PlausibilitySettings.du),
+    "max_skipped_cycles": Field(
+        "int", lambda v: v >= 0, "a whole number >= 0", default=PlausibilitySettings.max_skipped_cycles
+    ),
+}
+_BABBLING_FIELDS = {
+    "window": Field("int", lambda v: v >= 1, "a whole number >= 1", default=BabbleSettings.window),
+    "factor": Field("float", lambda v: v >= 1.0, "a number >= 1", default=BabbleSettings.factor),
 }
 _ID_KEYS = ("plant_state", "actuator_command", "fault_truth", "controller_status")
 _SECTIONS = ("run", "plant", "fault", "controller", "criteria", "hil")
@@ -77,6 +106,9 @@ class HilSettings:
     resend_interval: float = 0.05
     max_resends: int = 40
     ids: Mapping[str, int] = field(default_factory=dict)
+    e2e: E2ESettings = field(default_factory=E2ESettings)
+    plausibility: PlausibilitySettings = field(default_factory=PlausibilitySettings)
+    babbling: BabbleSettings = field(default_factory=BabbleSettings)
 
 
 @dataclass(frozen=True)
@@ -209,7 +241,20 @@ def _hil_settings(path: Path, table: Any) -> HilSettings:
         FrameIds(**ids)
     except ValueError as exc:
         raise ConfigError(path, "[hil.ids]", str(exc)) from None
-    return HilSettings(ids=dict(ids), **v)
+    e2e = _subtable(path, "e2e", v.pop("e2e"), _E2E_FIELDS, E2ESettings)
+    plausibility = _subtable(path, "plausibility", v.pop("plausibility"), _PLAUSIBILITY_FIELDS, PlausibilitySettings)
+    babbling = _subtable(path, "babbling", v.pop("babbling"), _BABBLING_FIELDS, BabbleSettings)
+    return HilSettings(ids=dict(ids), e2e=e2e, plausibility=plausibility, babbling=babbling, **v)
+
+
+def _subtable(path: Path, name: str, table: Any, fields: Mapping[str, Field], cls: Callable[..., Any]) -> Any:
+    """A ``[hil.NAME]`` table read against ``fields`` into ``cls`` (whose checks also apply)."""
+    where = f"[hil.{name}]"
+    values = _checked(path, where, lambda: read_table(table or {}, fields))
+    try:
+        return cls(**values)
+    except ValueError as exc:
+        raise ConfigError(path, where, str(exc)) from None
 
 
 def load_scenario(path: str | Path) -> Scenario:

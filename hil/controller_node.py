@@ -12,10 +12,18 @@ state; an overrun skips whole periods and counts them (no catch-up burst). Locks
 mode runs one cycle per fresh state and re-sends the last command when the plant
 re-sends a state whose answer was lost.
 
-Watchdog: when the newest valid state is older than ``max_state_age`` the node enters
-SAFE: it sends the safe command (0) and freezes adaptation. Fresh states then step the
-controller with ``adapt=False`` (restarting its derivative history on the first), so
-that after ``recover_cycles`` fresh cycles it returns to RUN without a derivative kick.
+Modes come from ``hil.supervisor.Supervisor``. Watchdog: when the newest valid state is
+older than ``max_state_age`` the node enters SAFE: it sends the safe command (0) and
+freezes adaptation. Fresh states then step the controller with ``adapt=False``
+(restarting its derivative history on the first), so that after ``recover_cycles`` fresh
+cycles it returns to RUN without a derivative kick. In lockstep the age is the plant's
+logical time (the cycle answers the newest state: age 0), so no pause of either process
+can put it in SAFE; wall-clock time there only bounds the wait for a silent peer.
+
+No absurd command is ever sent: when the firmware model fails (a user model raises, Q is
+0) or computes a u that is not finite or lies outside ``command_limits`` (the plant would
+refuse it), the node restores the firmware state from before that step, enters SAFE and
+reports a ``command_fault`` event.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from hil.clock import MonotonicClock
 from hil.codec import ActuatorCommand, ControllerStatus, EncodedFrame
 from hil.errors import UserError
 from hil.port import Port, Received
+from hil.supervisor import Supervisor, SupervisorSettings
 from hil.trace import cycle_record
 
 Hook = Callable[[dict[str, Any]], None]
@@ -52,6 +61,7 @@ class ControllerOptions:
     peer_timeout: float = 5.0  # s without a state before a lockstep run gives up
     phase: float = 0.25  # real time: cycles run this fraction of Ts after the plant's
     safe_command: float = 0.0
+    command_limits: tuple[float, float] = (-math.inf, math.inf)  # a computed u outside is a fault
 
     @property
     def state_age_limit(self) -> float:
@@ -66,6 +76,7 @@ class ControllerStats:
     safe_cycles: int = 0
     mode_changes: int = 0
     resent_commands: int = 0
+    command_faults: int = 0
     lateness: list[float] = field(default_factory=list)
     compute: list[float] = field(default_factory=list)
     state_age: list[float] = field(default_factory=list)
@@ -94,13 +105,13 @@ class ControllerNode:
         self._busy = on_busy or (lambda busy: None)  # tells a log writer when to stay away
         self.stop = stop or threading.Event()
         self.stats = ControllerStats()
-        self.mode = "INIT"
+        self.supervisor = Supervisor(SupervisorSettings(options.state_age_limit, options.recover_cycles))
         self._latest: Received | None = None
         self._latest_new = False
         self._fault: Received | None = None
         self._used_alive: int | None = None
         self._step0 = 0
-        self._fresh_count = 0
+        self._cycle = 0
         self._last_u = options.safe_command
         self._last_cmd: EncodedFrame | None = None
 
@@ -109,11 +120,23 @@ class ControllerNode:
         if self.on_event is not None:
             self.on_event({"time": self.clock.now(), "kind": kind, "message": message})
 
-    def _set_mode(self, mode: str, why: str) -> None:
-        if mode != self.mode:
-            self._event("mode", f"{self.mode} -> {mode}: {why}")
-            self.mode = mode
+    @property
+    def mode(self) -> str:
+        return self.supervisor.mode
+
+    def _changed(self, reason: str | None) -> None:
+        if reason is not None:
+            self._event("mode", reason)
             self.stats.mode_changes += 1
+
+    def _command_fault(self, u: float | None, exc: Exception | None) -> str:
+        """Why a computed command must not go out, or "" when it may."""
+        if exc is not None:
+            return f"command fault: the firmware model failed ({type(exc).__name__}: {exc})"
+        lo, hi = self.opt.command_limits
+        if not math.isfinite(u) or not lo <= u <= hi:  # type: ignore[arg-type]
+            return f"command fault: computed u = {u!r} is outside [{lo:g}, {hi:g}]"
+        return ""
 
     def _absorb(self, r: Received) -> bool:
         """Take one received value; return True for a fresh plant state."""
@@ -152,23 +175,15 @@ class ControllerNode:
         state = self._latest
         fresh, self._latest_new = self._latest_new, False
         age = self.clock.now() - state.time if state is not None else None
-        stale = age is None or age > opt.state_age_limit
-
-        if self.mode == "INIT" and fresh:
-            self._set_mode("RUN", "first plant state")
+        # Lockstep: the plant's logical time; the cycle answers the newest state (age 0).
+        watchdog_age = (0.0 if fresh else age) if opt.lockstep else age
+        was_init = self.mode == "INIT"
+        self._changed(self.supervisor.cycle(fresh, watchdog_age))
+        if was_init and self.mode == "RUN":
             # Cycle k answers plant sample step0 + k: FaultTruth comes with the first state, if at all.
             self._step0 = self._fault.value.step - k if self._fault is not None else 0
-        elif self.mode == "RUN" and stale:
-            self._set_mode(
-                "SAFE", f"watchdog: newest state is {age if age is not None else float('inf'):.4f} s old"
-            )
-            self._fresh_count = 0
-        elif self.mode == "SAFE":
-            self._fresh_count = self._fresh_count + 1 if (fresh and not stale) else 0
-            if self._fresh_count >= opt.recover_cycles:
-                self._set_mode("RUN", f"{self._fresh_count} fresh cycles")
 
-        stepped = restart = adapt = False
+        stepped = restart = adapt = faulted = False
         x1 = x2 = None
         if fresh and state is not None and self.mode in ("RUN", "SAFE"):
             x1, x2 = state.value.x1, state.value.x2
@@ -177,12 +192,27 @@ class ControllerNode:
                 self.ctrl.restart_history()
                 restart = True
             adapt = self.mode == "RUN"
-            u_ctrl = self.ctrl.step(x1, x2, adapt)
+            before = self.ctrl.state
+            u_ctrl: float | None = None
+            try:
+                u_ctrl = self.ctrl.step(x1, x2, adapt)
+                why = self._command_fault(u_ctrl, None)
+            except Exception as exc:  # a user model may raise anything; the loop must go on, safely
+                why = self._command_fault(None, exc)
             stepped = True
-            self._used_alive = state.alive
             self.stats.stepped += 1
-            if adapt:
-                self._last_u = u_ctrl
+            if why:
+                # Undo the step: nothing learnt from it, and the next one restarts its history.
+                faulted = True
+                self.ctrl.state = before
+                self._used_alive = None
+                self.stats.command_faults += 1
+                self._event("command_fault", why)
+                self._changed(self.supervisor.command_fault(why))
+            else:
+                self._used_alive = state.alive
+                if adapt:
+                    self._last_u = u_ctrl  # type: ignore[assignment]
         if self.mode == "SAFE":
             u = opt.safe_command
             self.stats.safe_cycles += 1
@@ -190,6 +220,7 @@ class ControllerNode:
             u = self._last_u
         d = self.ctrl.diagnostics
 
+        self._cycle = k
         if self.mode != "INIT":
             self._last_cmd = self.port.send(
                 ActuatorCommand(u, self._used_alive or 0, k & 0xFFFF, safe=self.mode == "SAFE")
@@ -217,6 +248,7 @@ class ControllerNode:
             stepped=stepped,
             adapt=adapt,
             restart=restart,
+            command_fault=faulted,
         )
         st = self.stats
         st.cycles += 1
@@ -246,9 +278,10 @@ class ControllerNode:
         return self.stats
 
     def _shutdown(self) -> None:
-        self._set_mode("STOPPED", "run ended")
+        self._changed(self.supervisor.stop())
         try:
-            self.port.send(ActuatorCommand(self.opt.safe_command, self._used_alive or 0, 0, safe=True))
+            cycle = (self._cycle + 1) & 0xFFFF  # in sequence, so the plant takes it
+            self.port.send(ActuatorCommand(self.opt.safe_command, self._used_alive or 0, cycle, safe=True))
             self.port.send(ControllerStatus("STOPPED", 0.0, 0.0, min(self.stats.overruns, 0xFFFF)))
         except UserError:
             pass  # the bus is gone; nothing more can be sent

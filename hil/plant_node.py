@@ -3,7 +3,8 @@
 At sample k it publishes ``FaultTruth(k)`` then ``PlantState(k)``; the newest valid
 ``ActuatorCommand`` received by the next sample is held over [t_k, t_k+1) (zero-order
 hold) and integrated. Without a valid command for ``command_timeout`` (default 3 Ts)
-it applies the safe command and says so in the state frames' safe flag.
+it applies the safe command and says so in the state frames' safe flag; a command that
+carries the safe flag also gets the plant's own safe command, whatever its u.
 
 Lockstep (for CI): after publishing state k it waits for the command that answers it
 (``AckAlive`` = the state's alive counter) before integrating to k+1. A lost frame is
@@ -129,7 +130,11 @@ class PlantNode:
                 # frame again (same counter), so the controller answers it or repeats its answer.
                 self.port.resend(frame)
                 self.stats.resends += 1
-            self._apply(cmd.u)
+            self._apply(self._commanded(cmd))
+
+    def _commanded(self, cmd: ActuatorCommand) -> float:
+        """The u a command asks for: a safe-flagged one asks for this plant's own safe command."""
+        return self.opt.safe_command if cmd.safe else cmd.u
 
     def _run_realtime(self) -> None:
         opt = self.opt
@@ -146,7 +151,7 @@ class PlantNode:
                     return
                 fresh = self._cmd is not None and self.clock.now() - self._cmd_time <= opt.command_age_limit
                 self._safe = not fresh or (self._cmd is not None and self._cmd.safe)
-                u = self._cmd.u if fresh and self._cmd is not None else opt.safe_command
+                u = self._commanded(self._cmd) if fresh and self._cmd is not None else opt.safe_command
                 if self._safe:
                     self.stats.safe_steps += 1
                 self._apply(u)

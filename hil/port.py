@@ -8,14 +8,17 @@ another transport (MAVLink) implements the same ``Port`` protocol.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import can
 
+from hil import e2e
+from hil.babble import BabbleMonitor, BabbleSettings
 from hil.bus import BusError
 from hil.codec import Decoder, EncodedFrame, Encoder, FrameIds
+from hil.plausibility import PlausibilitySettings
 
 FrameHook = Callable[[dict[str, Any]], None]
 
@@ -33,11 +36,10 @@ class Received:
 
 
 class Port(Protocol):
-    def _arrival(self, msg: can.Message) -> float:
-        """Monotonic arrival time: the bus timestamp (kernel receive time on SocketCAN) when sane."""
-        now = self.clock()
-        delay = time.time() - msg.timestamp
-        return now - delay if 0.0 <= delay < 1.0 else now
+    """What a node sees of its transport: typed values in and out, counts of both."""
+
+    sent: int
+    received: int
 
     def receive(self, timeout: float) -> Received | None: ...
     def send(self, value: Any) -> EncodedFrame: ...
@@ -45,14 +47,24 @@ class Port(Protocol):
     def close(self) -> None: ...
 
 
+@dataclass(frozen=True)
+class ReceiveSettings:
+    """Everything a receiver refuses, in one place: counters, plausibility, babbling."""
+
+    sequence: e2e.SequenceSettings | Mapping[str, e2e.SequenceSettings] | None = None
+    plausibility: PlausibilitySettings | None = None
+    babble: BabbleSettings = field(default_factory=BabbleSettings)
+
+
 class CanPort:
     """Values over a python-can bus, through the E2E frame codec.
 
     ``accepts`` lists the frame kinds this node consumes; its own kinds (which a
-    multicast bus echoes back) are dropped silently. Duplicates of the last accepted
-    frame (a peer re-sending after a loss) come back with ``duplicate=True`` so that a
-    lockstep node can answer them again; every other rejection is counted in
-    ``decoder.stats`` and reported to ``on_frame``.
+    multicast bus echoes back) are dropped silently. Duplicates of the last accepted frame (a
+    peer re-sending after a loss) come back with ``duplicate=True`` so that a lockstep node
+    can answer them again; every other rejection is counted in ``decoder.stats`` and
+    reported to ``on_frame``. Each accepted kind's id is watched for babbling (more frames
+    than its sender sends); onsets are counted in ``babbling`` and reported to ``on_event``.
     """
 
     def __init__(
@@ -62,17 +74,44 @@ class CanPort:
         ids: FrameIds | None = None,
         on_frame: FrameHook | None = None,
         clock: Callable[[], float] = time.monotonic,
+        receive: ReceiveSettings = ReceiveSettings(),
+        on_event: FrameHook | None = None,
     ):
         ids = ids or FrameIds()
         self.bus = bus
+        self.ids = ids
         self.encoder = Encoder(ids)
-        self.decoder = Decoder(ids)
+        self.decoder = Decoder(ids, sequence=receive.sequence, plausibility=receive.plausibility)
         self.accepts = frozenset(accepts)
         self._own_ids = {i for k, i in ids.by_kind().items() if k not in self.accepts}
+        self._monitors = {kind: BabbleMonitor(receive.babble) for kind in self.accepts}
         self.on_frame = on_frame
+        self.on_event = on_event
         self.clock = clock
         self.sent = 0
         self.received = 0
+
+    @property
+    def babbling(self) -> dict[str, int]:
+        """Babbling onsets per accepted frame kind."""
+        return {kind: m.onsets for kind, m in self._monitors.items()}
+
+    def _watch(self, kind: str, now: float, accepted: bool, repeat: bool) -> None:
+        monitor = self._monitors.get(kind)
+        if monitor is None or repeat:
+            return
+        change = monitor.frame(now, accepted)
+        if change is None or self.on_event is None:
+            return
+        can_id = getattr(self.ids, kind)
+        if change == "start":
+            message = (
+                f"babbling on 0x{can_id:X} ({kind}): {monitor.rate:.0f} frames/s, more than "
+                f"{monitor.settings.factor:g} per genuine frame"
+            )
+        else:
+            message = f"babbling on 0x{can_id:X} ({kind}) ended"
+        self.on_event({"time": now, "kind": "babbling", "message": message})
 
     def _log(self, msg: can.Message, direction: str, kind: str | None, reject: str | None) -> None:
         if self.on_frame is not None:
@@ -112,8 +151,10 @@ class CanPort:
             if not msg.is_extended_id and msg.arbitration_id in self._own_ids:
                 continue
             self.received += 1
-            res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+            res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
             self._log(msg, "rx", res.kind, res.reject)
+            if res.kind is not None:
+                self._watch(res.kind, now, res.ok, res.reject == "stale")
             if res.ok and res.kind in self.accepts:
                 return Received(res.kind, res.value, res.alive, res.lost, now)
             if res.reject == "stale" and res.kind in self.accepts:

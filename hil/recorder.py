@@ -116,6 +116,7 @@ CYCLE_FIELDS: Final = {
     "stepped": ("boolean", "the controller stepped this cycle"),
     "adapt": ("boolean", "adaptation was enabled this cycle"),
     "restart": ("boolean", "the controller was restarted this cycle"),
+    "command_fault": ("boolean", "the computed command failed its checks: step undone, SAFE"),
 }
 FAULT_TRUTH_FIELDS: Final = {
     "step": ("integer", "plant step"),

@@ -114,14 +114,20 @@ def replay(
         if rec["stepped"]:
             if rec["restart"]:
                 ctrl.restart_history()
-            u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"])
+            before = ctrl.state
+            try:
+                u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"])
+            except Exception:  # the node caught it the same way: a command fault
+                u_ctrl = math.nan
             d = ctrl.diagnostics
             for name in COMPARED:
                 if not _same(rec[name], getattr(d, name)):
                     return ReplayResult(
                         n, i, Divergence(rec["cycle"], name, rec[name], getattr(d, name), _inputs(rec))
                     )
-            if rec["adapt"]:
+            if rec.get("command_fault"):
+                ctrl.state = before  # as the node did: the faulty step is undone
+            elif rec["adapt"]:
                 last_u = u_ctrl
         expected = safe if rec["mode"] in ("SAFE", "STOPPED") else last_u
         if not _same(rec["u"], expected):

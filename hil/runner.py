@@ -25,7 +25,7 @@ from hil.errors import UserError
 from hil.metrics import evaluate, format_criteria, format_phase_table, phase_table
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
-from hil.port import CanPort
+from hil.port import CanPort, ReceiveSettings
 from hil.trace import Trace
 
 Hook = Callable[[dict[str, Any]], None]
@@ -34,6 +34,23 @@ READY = b"ready\n"  # what the plant child writes on its ready pipe
 
 def frame_ids(scenario: Scenario) -> FrameIds:
     return FrameIds(**scenario.hil.ids)
+
+
+def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...]) -> ReceiveSettings:
+    """What a node's port refuses: the scenario's counter, plausibility and babbling settings.
+
+    A lockstep sender's longest silence is its re-send interval; a real-time one's is Ts.
+    """
+    h = scenario.hil
+    period = h.resend_interval if lockstep else scenario.ts
+    return ReceiveSettings(h.e2e.sequence(kinds, lockstep, period), h.plausibility, h.babbling)
+
+
+def _warn_event(who: str) -> Hook:
+    def warn(event: dict[str, Any]) -> None:
+        print(f"{who}: warning: {event['message']}", file=sys.stderr)
+
+    return warn
 
 
 def steps_for(scenario: Scenario, duration: float | None) -> int:
@@ -50,7 +67,14 @@ def plant_node(
 ) -> PlantNode:
     h = scenario.hil
     plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
-    port = CanPort(bus, accepts=("actuator_command",), ids=frame_ids(scenario))
+    accepts = ("actuator_command",)
+    port = CanPort(
+        bus,
+        accepts=accepts,
+        ids=frame_ids(scenario),
+        receive=receive_settings(scenario, lockstep, accepts),
+        on_event=_warn_event("hil plant"),
+    )
     opts = PlantOptions(
         ts=scenario.ts,
         steps=steps,
@@ -120,9 +144,11 @@ def run_plant_process(
         stats = node.run()
     finally:
         bus.shutdown()
+    dec = node.port.decoder
     print(
         f"plant: {stats.steps} steps, {stats.commands} commands, {stats.safe_steps} safe steps, "
-        f"{stats.resends} re-sends",
+        f"{stats.resends} re-sends, {dec.rejected_total} frames rejected, "
+        f"{sum(node.port.babbling.values())} babbling onsets",
         file=sys.stderr,
     )
     return 0
@@ -157,7 +183,15 @@ def control(
     for w in warnings:
         print(f"hil: warning: {w}", file=sys.stderr)
     h = scenario.hil
-    port = CanPort(bus, accepts=("plant_state", "fault_truth"), ids=frame_ids(scenario), on_frame=on_frame)
+    accepts = ("plant_state", "fault_truth")
+    port = CanPort(
+        bus,
+        accepts=accepts,
+        ids=frame_ids(scenario),
+        on_frame=on_frame,
+        receive=receive_settings(scenario, lockstep, accepts),
+        on_event=on_event,
+    )
     opts = ControllerOptions(
         ts=scenario.ts,
         cycles=cycles,
@@ -167,6 +201,7 @@ def control(
         start_timeout=h.start_timeout,
         peer_timeout=h.peer_timeout,
         safe_command=h.safe_command,
+        command_limits=h.plausibility.u,
     )
     records: list[dict[str, Any]] = []
 

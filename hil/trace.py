@@ -32,6 +32,7 @@ def cycle_record(
     stepped: bool,
     adapt: bool,
     restart: bool,
+    command_fault: bool = False,
 ) -> dict[str, Any]:
     """One control cycle as logged (``/hil/cycle``) and replayed; the one place its layout is made."""
     d = diagnostics
@@ -40,7 +41,7 @@ def cycle_record(
         "lateness": wake - deadline, "compute": compute, "state_age": state_age, "x1": x1, "x2": x2,
         "f": f, "u": u, "u1": d.u1, "u2": d.u2, "s": d.s, "fhat": d.fhat,
         "fault_estimate": d.fault_estimate, "mode": mode, "stepped": stepped, "adapt": adapt,
-        "restart": restart,
+        "restart": restart, "command_fault": command_fault,
     }  # fmt: skip
 
 

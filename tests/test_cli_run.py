@@ -56,7 +56,9 @@ def test_udp_bus_is_refused_outside_a_private_namespace(monkeypatch, capsys):
 def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
     assert main(["run", SEC52, "--bus", "virtual:cli-test", "--lockstep", "--no-log"]) == 0
     out = capsys.readouterr().out
-    assert out.count("PASS") == 6 and "frames: sent 6002, received 6000" in out
+    assert out.count("PASS") == 6 and "(accepted 6000, lost 0, rejected " in out
+    # The plant's first state is used once its re-send confirms it (E2E synchronisation).
+    assert "sync 1" in out
 
 
 def test_auto_bus_without_vcan0_says_why_and_how_to_create_it(capsys):

@@ -33,6 +33,7 @@ from hil.codec import (
     crc8_j1850,
     e2e_crc,
 )
+from hil.e2e import SequenceSettings
 
 EPS = 1e-9
 
@@ -254,8 +255,8 @@ def test_alive_wrap_15_to_0_is_accepted_without_loss():
     assert dec.stats["lost"] == 0
 
 
-def test_three_skipped_counters_count_three_lost_frames():
-    enc, dec = Encoder(), Decoder()
+def test_three_skipped_counters_count_three_lost_frames_within_a_window_of_4():
+    enc, dec = Encoder(), Decoder(sequence=SequenceSettings(max_delta=4, sync_frames=1))
     frames = [enc.encode(PlantState(float(i), 0.0)) for i in range(6)]
     for frame in (frames[0], frames[1], frames[5]):  # 2, 3, 4 never arrive
         result = dec.decode(frame.arbitration_id, frame.data)
@@ -266,7 +267,7 @@ def test_three_skipped_counters_count_three_lost_frames():
 
 
 def test_skip_across_the_wrap_counts_lost_frames_mod_16():
-    enc, dec = Encoder(), Decoder()
+    enc, dec = Encoder(), Decoder(sequence=SequenceSettings(max_delta=3, sync_frames=1))
     frames = [enc.encode(PlantState(0.0, 0.0)) for _ in range(18)]  # alive 0..15, 0, 1
     dec.decode(frames[14].arbitration_id, frames[14].data)  # alive 14
     result = dec.decode(frames[17].arbitration_id, frames[17].data)  # alive 1: 15, 0 lost
@@ -353,6 +354,9 @@ def test_each_rejection_reason_is_counted_and_gives_no_value():
         "stale": 1,
         "non_finite": 1,
         "invalid_value": 0,
+        "implausible": 0,
+        "wrong_sequence": 0,
+        "sync": 0,
         "lost": 0,
     }
     assert dec.rejected_total == 6
