@@ -18,8 +18,8 @@ repeats it byte for byte confirms it; any other restarts it. The candidate is ad
 and the confirming frame accepted, once ``sync_frames`` frames belong to it and the
 reference has been silent for ``silence`` s (its sender would have sent by then); an
 accepted reference frame discards the candidate. At start there is no reference, so the
-first sequence needs only its confirmations (``SYNC`` is the status of the frames that
-build it). A genuine sender that restarted (new counter) is thus followed again after a
+first sequence needs only its confirmations, ``initial_sync`` of them (``SYNC`` is the
+status of the frames that build it). A genuine sender that restarted (new counter) is thus followed again after a
 few frames, while foreign frames interleaved with a live genuine stream never are.
 """
 
@@ -48,6 +48,7 @@ class SequenceSettings:
     max_delta: int = 1  # largest accepted counter step (1: no frame may be lost)
     sync_frames: int = 2  # frames of a new sequence before it is used
     silence: float = 0.0  # s the reference must be silent before another sequence is adopted
+    initial_sync: int | None = None  # frames of the very first sequence (default sync_frames)
 
     def __post_init__(self) -> None:
         if not 1 <= self.max_delta < COUNTER_MODULO - 1:
@@ -56,6 +57,8 @@ class SequenceSettings:
             raise ValueError(f"sync_frames = {self.sync_frames}: expected >= 1")
         if self.silence < 0:
             raise ValueError(f"silence = {self.silence}: expected >= 0")
+        if self.initial_sync is not None and self.initial_sync < 1:
+            raise ValueError(f"initial_sync = {self.initial_sync}: expected >= 1")
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,8 +112,13 @@ class SequenceCheck:
         )
         self._cand_len = self._cand_len + 1 if confirms else 1
         self._cand_alive, self._cand_data = alive, data
-        silent = ref is None or now is None or now - self._ref_time >= s.silence
-        if self._cand_len >= s.sync_frames and silent:
+        if ref is None:
+            needed = s.sync_frames if s.initial_sync is None else s.initial_sync
+            silent = True
+        else:
+            needed = s.sync_frames
+            silent = now is None or now - self._ref_time >= s.silence
+        if self._cand_len >= needed and silent:
             return Verdict(ADOPTED)
         return Verdict(WRONGSEQUENCE if ref is not None else SYNC)
 
@@ -144,14 +152,14 @@ class E2ESettings:
         Control frames use the mode's window, need ``sync_frames`` frames of a new sequence,
         and adopt one only once the old has been silent for as long as the window spans.
         Informative frames (never used for control) accept the real-time window in both
-        modes, as lockstep does not re-send them, and are used from their first frame, so
-        that a log has the fault truth of the very first cycle.
+        modes, as lockstep does not re-send them, and their very first frame is used at
+        once, so that a log has the fault truth of the first cycle.
         """
         out = {}
         for kind in kinds:
-            if kind in CONTROL_KINDS:
-                delta = self.max_delta_lockstep if lockstep else self.max_delta
-                out[kind] = SequenceSettings(delta, self.sync_frames, silence=delta * period)
-            else:
-                out[kind] = SequenceSettings(self.max_delta, sync_frames=1)
+            control = kind in CONTROL_KINDS
+            delta = self.max_delta_lockstep if control and lockstep else self.max_delta
+            out[kind] = SequenceSettings(
+                delta, self.sync_frames, silence=delta * period, initial_sync=None if control else 1
+            )
         return out

@@ -8,7 +8,8 @@ sender gone wrong. Two checks, both from ``[hil.plausibility]``:
 * **change per sample** (frames in sequence with the last accepted one, ``delta`` counter
   steps later): |x1 - x1_prev| <= delta * dx1, likewise x2 and u; the command's ``Cycle``
   must advance by at least ``delta`` and at most ``delta + max_skipped_cycles`` (the
-  controller's overruns skip cycles); ``FaultTruth.Step`` must advance by exactly ``delta``.
+  controller's overruns skip cycles); ``FaultTruth.Step`` must advance by exactly ``delta``;
+  ``ControllerStatus.Overruns`` never falls and grows by at most ``max_skipped_cycles``.
 
 Commands with the safe flag are exempt from the change-per-sample check of u, and so is
 the first command after one (the plant applies its own safe command for them, and leaving
@@ -68,4 +69,6 @@ def plausible_step(p: PlausibilitySettings, kind: str, value: Any, prev: Any, de
         return value.safe or prev.safe or abs(value.u - prev.u) <= delta * p.du
     if kind == "fault_truth":
         return (value.step - prev.step) % _STEP_MODULO == delta
+    if kind == "controller_status":  # overruns only grow, by at most the cycles skipped
+        return 0 <= value.overruns - prev.overruns <= p.max_skipped_cycles
     return True
