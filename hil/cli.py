@@ -10,8 +10,19 @@ from pathlib import Path
 from firmware_model import CONTROLLERS, ParamError
 from hil import __version__
 from hil.errors import UserError
+from hil.exitcodes import (
+    ALL_SKIPPED,
+    EPILOG,
+    FAILED,
+    INTERRUPTED,
+    OK,
+    USAGE,
+    all_skipped_notice,
+    criteria_exit_code,
+    no_criteria_notice,
+)
 
-EXIT_USAGE = 2
+EXIT_USAGE = USAGE
 
 
 def _sim(args: argparse.Namespace) -> int:
@@ -50,14 +61,16 @@ def _sim(args: argparse.Namespace) -> int:
             else:
                 trace = simulate(sc, name, codec=args.codec)
             runs.append((sc, name, trace))
-    failed = False
+    checked = []
     for sc, name, trace in runs:
         print(format_phase_table(phase_table(trace, sc.fault.phases(sc.duration)), title=f"== {trace.label}"))
-        results = evaluate(trace, sc.criteria_for(name))
+        results = evaluate(trace, sc.criteria_for(name))  # no run figures: bus metrics skip
         if results:
             print("criteria:")
             print(format_criteria(results))
-            failed = failed or not all(r.passed for r in results)
+        else:
+            print(no_criteria_notice(sc.path, name), file=sys.stderr)
+        checked += results
         print()
     if args.out:
         if len(runs) == 1:
@@ -74,7 +87,14 @@ def _sim(args: argparse.Namespace) -> int:
 
         plot_fig3([r[2] for r in runs], args.plot, title=", ".join(str(s.path.name) for s in scenarios))
         print(f"wrote {args.plot}")
-    return 1 if failed else 0
+    return _said(criteria_exit_code(checked, args.allow_skip))
+
+
+def _said(code: int) -> int:
+    """``code``, with a line on stderr when it is the all-skipped one (which looks like a pass)."""
+    if code == ALL_SKIPPED:
+        print(all_skipped_notice(), file=sys.stderr)
+    return code
 
 
 def _bus(args: argparse.Namespace):
@@ -118,42 +138,35 @@ def _logged(rec, work, total: int | None = None):
     With ``total`` cycles known, a progress bar follows the run on a terminal.
     """
     from hil.progress import ProgressBar
-    from hil.runlog import recorder_hooks
+    from hil.runlog import logged_run
 
-    hooks = recorder_hooks(rec) if rec is not None else {}
+    on_cycle = None
     if total and sys.stderr.isatty():
-        bar, log_cycle = ProgressBar("cycles"), hooks.get("on_cycle")
+        bar = ProgressBar("cycles")
 
         def on_cycle(record):
-            if log_cycle is not None:
-                log_cycle(record)
             bar(record["cycle"] + 1, total)
 
-        hooks["on_cycle"] = on_cycle
-    if rec is None:
-        return work(hooks)
-    try:
-        result = work(hooks)
-    except BaseException as exc:
-        rec.close({"error": f"{type(exc).__name__}: {exc}"})
-        print(f"log: {rec.path} (run failed)", file=sys.stderr)
-        raise
-    return result
+    return logged_run(rec, work, on_cycle)
 
 
-def _finish(sc, outcome, rec=None) -> int:
-    from hil.runner import summarize
+def _finish(sc, outcome, rec, allow_skip: bool) -> int:
+    from hil.runlog import close_run_log
+    from hil.runner import evaluate_run, summarize
 
-    text, passed, data = summarize(sc, outcome)
+    results = evaluate_run(sc, outcome)
+    text, passed, data = summarize(sc, outcome, results)
     print(text)
     if rec is not None:
-        rec.close(data)
-        if rec.dropped:
-            print(f"hil: WARNING: {rec.dropped} log records were dropped (queue full)", file=sys.stderr)
+        close_run_log(rec, data)
         print(f"log: {rec.path}")
     if outcome.interrupted:
-        return 130
-    return 0 if passed else 1
+        return INTERRUPTED
+    if not passed:
+        return FAILED
+    if not results:
+        print(no_criteria_notice(sc.path, sc.controller), file=sys.stderr)
+    return _said(criteria_exit_code(results, allow_skip))
 
 
 def _control(args: argparse.Namespace) -> int:
@@ -179,7 +192,7 @@ def _control(args: argparse.Namespace) -> int:
         )
     finally:
         bus.shutdown()
-    return _finish(sc, outcome, rec)
+    return _finish(sc, outcome, rec, args.allow_skip)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -203,11 +216,31 @@ def _run(args: argparse.Namespace) -> int:
         lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
         steps_for(sc, duration),
     )
-    code = _finish(sc, outcome, rec)
-    if plant_code not in (0, -15) and code == 0:
+    code = _finish(sc, outcome, rec, args.allow_skip)
+    if plant_code not in (0, -15) and code in (OK, ALL_SKIPPED):
         print(f"hil: the plant emulator exited with code {plant_code}", file=sys.stderr)
-        return 1
+        return FAILED
     return code
+
+
+def _test(args: argparse.Namespace) -> int:
+    from hil.bus import preflight
+    from hil.junit import check_writable, write_junit
+    from hil.suite import format_table, load_scenarios, run_suite, suite_exit_code
+
+    duration = _duration(args)
+    scenarios = load_scenarios(args.paths)  # all of them, before anything runs
+    junit = Path(args.junit) if args.junit else None
+    if junit is not None:
+        check_writable(junit)
+    spec = _bus(args)
+    preflight(spec)
+    runs = run_suite(scenarios, spec, duration, Path(args.log_dir) if args.log_dir else None)
+    print(format_table(runs))
+    if junit is not None:
+        write_junit(runs, junit, str(spec), duration)
+        print(f"wrote {junit}")
+    return _said(suite_exit_code(runs, args.allow_skip))
 
 
 def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
@@ -297,6 +330,14 @@ def _add_log_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-log", action="store_true", help="do not write a log")
 
 
+def _add_allow_skip(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--allow-skip",
+        action="store_true",
+        help="exit 0, not 3, when every criterion was skipped (e.g. a --duration shorter than their windows)",
+    )
+
+
 def _add_rt_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--realtime", action="store_true", help="ask for SCHED_FIFO, mlockall (warns where not permitted)"
@@ -314,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hil",
         description="Hardware-in-the-loop bridge for the ANNEFTCS fault-tolerant controller "
         "(sliding mode control with an on-line RBF estimator of the fault change rate).",
-        epilog="Exit codes: 0 success, 1 pass criteria failed, 2 usage or configuration error.",
+        epilog=EPILOG,
     )
     parser.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -324,7 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="offline closed-loop simulation (no bus)",
         description="Simulate the closed loop of a scenario offline: the plant integrated with RK4 "
         "under zero-order hold, the firmware controller at Ts. Prints a per-fault-phase table and "
-        "the scenario's pass criteria; exit 1 if one fails.",
+        "the scenario's pass criteria; exit 1 if one fails. Bus and timing criteria (overruns, "
+        "lost_frames, ...) are skipped: there is no bus in a simulation.",
+        epilog=EPILOG,
     )
     sim.add_argument("config", nargs="+", help="scenario TOML file(s); several are overlaid in --plot")
     sim.add_argument("--controller", choices=CONTROLLERS, help="override [run] controller")
@@ -335,6 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", metavar="FILE.csv", help="write every sample to CSV")
     sim.add_argument("--plot", metavar="FILE.png", help="draw fault, y, x2, u, s over time (paper Fig. 3)")
     sim.add_argument("--log", metavar="FILE.mcap", help="write an MCAP log in the layout of a HIL run")
+    _add_allow_skip(sim)
     sim.set_defaults(func=_sim)
 
     run = sub.add_parser(
@@ -343,12 +387,44 @@ def build_parser() -> argparse.ArgumentParser:
         description="Start the plant emulator as a child process (a thread on the virtual bus), run "
         "the controller against it over the bus, stop both, print the per-phase error table, timing "
         "and frame statistics. Exit 0 when the scenario's pass criteria hold, 1 when one fails, "
-        "2 on a usage, configuration or bus error, 130 when interrupted (after the safe command).",
+        "2 on a usage, configuration or bus error, 3 when every criterion was skipped, 130 when "
+        "interrupted (after the safe command).",
+        epilog=EPILOG,
     )
     _add_bus_args(run, "auto")
     _add_rt_args(run)
     _add_log_args(run)
+    _add_allow_skip(run)
     run.set_defaults(func=_run)
+
+    test = sub.add_parser(
+        "test",
+        help="run scenarios as a test suite in lockstep: one table, JUnit XML for CI",
+        description="Validate every scenario given (files, or directories: their *.toml files "
+        "sorted), then run each in lockstep on the bus as 'hil run --lockstep' does, one after the "
+        "other; a line on stderr as each starts and ends, then one table of every criterion "
+        "(measured, limit, PASS/FAIL/SKIP) and a total. A run that fails (peer lost, plant crash) "
+        "is an error of that scenario; the others still run.",
+        epilog=EPILOG + " Here 1 also means a scenario's run failed.",
+    )
+    test.add_argument("paths", nargs="+", metavar="PATH", help="scenario TOML files or directories of them")
+    test.add_argument(
+        "--bus",
+        default="auto",
+        help="as for hil run: auto (vcan0 if present, else virtual), socketcan:IFACE, udp[:GROUP] "
+        "(private network namespace only), virtual[:NAME]; default auto",
+    )
+    test.add_argument(
+        "--duration", type=float, metavar="S", help="run length in s (default: each scenario's)"
+    )
+    test.add_argument(
+        "--junit", metavar="FILE.xml", help="write a JUnit XML report (one testsuite per scenario)"
+    )
+    test.add_argument(
+        "--log-dir", metavar="DIR", help="write one MCAP log per scenario to DIR (default: none)"
+    )
+    _add_allow_skip(test)
+    test.set_defaults(func=_test)
 
     control = sub.add_parser(
         "control",
@@ -356,10 +432,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Read PlantState, run the firmware controller, send ActuatorCommand and "
         "ControllerStatus every Ts. Without --duration it runs until SIGINT/SIGTERM, then sends the "
         "safe command. A stale state (older than [hil] max_state_age, default 3 Ts) puts it in SAFE.",
+        epilog=EPILOG,
     )
     _add_bus_args(control, "auto")
     _add_rt_args(control)
     _add_log_args(control)
+    _add_allow_skip(control)
     control.set_defaults(func=_control)
 
     plant = sub.add_parser(

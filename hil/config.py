@@ -18,7 +18,8 @@ from firmware_model.params import Field, ParamError, positive, read_table
 from hil.errors import ConfigError
 from hil.faults import FaultProfile, profile_from_table
 
-METRICS = (
+#: Computed from the trace over a window ``[start, end)`` that every criterion must give.
+TRACE_METRICS = (
     "max_abs_y",
     "rms_y",
     "max_abs_x2",
@@ -26,6 +27,13 @@ METRICS = (
     "rms_fault_error",
     "total_variation_u",
 )
+#: Figures of the loop and the bus, so only a HIL run has them; the window is optional
+#: (default: the whole run) and taken over the cycle records (s for the last two).
+CYCLE_METRICS = ("safe_cycles", "wake_lateness_p99", "max_state_age")
+#: Counts of the whole run (the node and the decoder keep no per-cycle record of them): no window.
+COUNT_METRICS = ("overruns", "lost_frames", "rejected_frames")
+RUN_METRICS = CYCLE_METRICS + COUNT_METRICS
+METRICS = TRACE_METRICS + RUN_METRICS
 
 _RUN_FIELDS = {
     "duration": Field("float", positive, "a duration in s > 0"),
@@ -41,8 +49,8 @@ _PLANT_FIELDS = {
 }
 _CRITERION_FIELDS = {
     "metric": Field("str", lambda v: v in METRICS, f"one of {', '.join(METRICS)}"),
-    "start": Field("float", lambda v: v >= 0, "a time in s >= 0"),
-    "end": Field("float", positive, "a time in s > start"),
+    "start": Field("optional_float", lambda v: v >= 0, "a time in s >= 0", default=None),
+    "end": Field("optional_float", positive, "a time in s > start", default=None),
     "max": Field("optional_float", None, "a number", default=None),
     "min": Field("optional_float", None, "a number", default=None),
     "controller": Field("str", lambda v: v in CONTROLLERS, f"one of {', '.join(CONTROLLERS)}", default=""),
@@ -79,22 +87,37 @@ class HilSettings:
 
 @dataclass(frozen=True)
 class Criterion:
-    """A pass criterion: ``metric`` over ``[start, end)`` must be <= max and/or >= min."""
+    """A pass criterion: ``metric`` over ``[start, end)`` must be <= max and/or >= min.
+
+    ``start``/``end`` are None only for run metrics: from the first / to the last cycle.
+    """
 
     metric: str
-    start: float
-    end: float
+    start: float | None
+    end: float | None
     max: float | None = None
     min: float | None = None
     controller: str = ""
 
-    def describe(self) -> str:
+    def subject(self) -> str:
+        """What is measured, e.g. ``max_abs_y over [18, 20) s`` or ``overruns``."""
+        if self.start is None and self.end is None:
+            return self.metric
+        start = f"{self.start:g}" if self.start is not None else "0"
+        end = f"{self.end:g}" if self.end is not None else "end"
+        return f"{self.metric} over [{start}, {end}) s"
+
+    def limit(self) -> str:
+        """The bounds, e.g. ``<= 0.05`` or ``<= 1 and >= 0``."""
         bounds = []
         if self.max is not None:
             bounds.append(f"<= {self.max:g}")
         if self.min is not None:
             bounds.append(f">= {self.min:g}")
-        return f"{self.metric} over [{self.start:g}, {self.end:g}) s {' and '.join(bounds)}"
+        return " and ".join(bounds)
+
+    def describe(self) -> str:
+        return f"{self.subject()} {self.limit()}"
 
 
 @dataclass(frozen=True)
@@ -189,6 +212,23 @@ def _resolve_model(path: Path, plant: Mapping[str, Any]) -> tuple[str, NominalMo
     raise ConfigError(path, "[plant]", "missing value: expected 'model' or both 'g' and 'q'")
 
 
+def _criterion(path: Path, where: str, item: Mapping[str, Any]) -> Criterion:
+    c = _checked(path, where, lambda: read_table(item, _CRITERION_FIELDS))
+    if c["max"] is None and c["min"] is None:
+        raise ConfigError(path, where, "missing value: give 'max' and/or 'min'")
+    for key in ("start", "end"):
+        if c[key] is not None and c["metric"] in COUNT_METRICS:
+            raise ConfigError(
+                path, f"{where} {key}", f"{c['metric']} counts the whole run: it takes no '{key}'"
+            )
+        if c[key] is None and c["metric"] in TRACE_METRICS:
+            expected = _CRITERION_FIELDS[key].expected
+            raise ConfigError(path, where, str(ParamError(key, expected, problem="missing")))
+    if c["start"] is not None and c["end"] is not None and c["end"] <= c["start"]:
+        raise ConfigError(path, f"{where} end", f"expected a time > start ({c['start']}), got {c['end']}")
+    return Criterion(**c)
+
+
 def _hil_settings(path: Path, table: Any) -> HilSettings:
     if not isinstance(table, Mapping):
         raise ConfigError(path, "[hil]", f"expected a table, got {table!r}")
@@ -253,12 +293,7 @@ def scenario_from_dict(path: Path, doc: Mapping[str, Any], text: bytes = b"") ->
         where = f"[[criteria]] #{i + 1}"
         if not isinstance(item, Mapping):
             raise ConfigError(path, where, f"expected a table, got {item!r}")
-        c = _checked(path, where, lambda item=item: read_table(item, _CRITERION_FIELDS))
-        if c["max"] is None and c["min"] is None:
-            raise ConfigError(path, where, "missing value: give 'max' and/or 'min'")
-        if c["end"] <= c["start"]:
-            raise ConfigError(path, f"{where} end", f"expected a time > start ({c['start']}), got {c['end']}")
-        criteria.append(Criterion(**c))
+        criteria.append(_criterion(path, where, item))
     return Scenario(
         hil=_hil_settings(path, doc.get("hil", {})),
         path=path,

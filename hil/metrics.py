@@ -1,21 +1,90 @@
-"""Per-phase error figures and pass criteria, computed from a trace."""
+"""Per-phase error figures and pass criteria, computed from a trace and a run's figures."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from hil.config import Criterion
+from hil.config import COUNT_METRICS, RUN_METRICS, Criterion
 from hil.trace import Trace
+
+SKIP_BEYOND_RUN = "window beyond the end of the run"
+SKIP_NO_BUS = "no bus in a simulation"
+
+
+def _mask(t: np.ndarray, start: float | None, end: float | None) -> np.ndarray:
+    eps = 1e-9  # absorbs k*Ts rounding
+    lo = -math.inf if start is None else start - eps
+    hi = math.inf if end is None else end - eps
+    return (t >= lo) & (t < hi)
 
 
 def window(trace: Trace, start: float, end: float) -> np.ndarray:
-    """Boolean mask of the samples with ``start <= t < end`` (a tolerance absorbs k*Ts rounding)."""
-    t = trace["t"]
-    eps = 1e-9
-    return (t >= start - eps) & (t < end - eps)
+    """Boolean mask of the samples with ``start <= t < end``."""
+    return _mask(trace["t"], start, end)
+
+
+def rejected_by_reason(stats: Mapping[str, int]) -> dict[str, int]:
+    """The decoder's reject counts: every count but ``accepted`` and ``lost``.
+
+    Taken by exclusion so that reject reasons the decoder gains later count unchanged.
+    """
+    return {k: v for k, v in stats.items() if k not in ("accepted", "lost")}
+
+
+def rejected_count(stats: Mapping[str, int]) -> int:
+    """Frames the decoder refused, for any reason (the ``rejected_frames`` metric)."""
+    return sum(rejected_by_reason(stats).values())
+
+
+@dataclass(frozen=True)
+class RunFigures:
+    """What a HIL run measured besides the trace: the input of every run metric."""
+
+    end: float  # s of plant time the run covered (overrun cycles included)
+    overruns: int
+    safe_cycles: int
+    lost_frames: int
+    rejected_frames: int
+    cycles: Sequence[Mapping[str, Any]]  # the cycle records: t, mode, lateness, state_age
+
+    @classmethod
+    def of(
+        cls,
+        stats: Any,  # hil.controller_node.ControllerStats (not imported: it pulls in the bus)
+        records: Sequence[Mapping[str, Any]],
+        decoder_stats: Mapping[str, int],
+        ts: float,
+    ) -> RunFigures:
+        return cls(
+            end=(stats.cycles + stats.overruns) * ts,
+            overruns=stats.overruns,
+            safe_cycles=stats.safe_cycles,
+            lost_frames=decoder_stats.get("lost", 0),
+            rejected_frames=rejected_count(decoder_stats),
+            cycles=records,
+        )
+
+
+def run_metric(run: RunFigures, name: str, start: float | None, end: float | None) -> float:
+    """A run metric (``hil.config.RUN_METRICS``); the cycle ones over ``[start, end)`` when given."""
+    if name in COUNT_METRICS or (name == "safe_cycles" and start is None and end is None):
+        return float(getattr(run, name))
+    t = np.array([r["t"] for r in run.cycles], dtype=float)
+    picked = [r for r, inside in zip(run.cycles, _mask(t, start, end)) if inside]
+    if name == "safe_cycles":
+        return float(sum(r["mode"] == "SAFE" for r in picked))
+    if name == "wake_lateness_p99":
+        lateness = [r["lateness"] for r in picked]
+        return float(np.percentile(lateness, 99)) if lateness else float("nan")
+    if name == "max_state_age":
+        ages = [r["state_age"] for r in picked if r["state_age"] is not None]
+        return float(max(ages)) if ages else float("nan")
+    raise ValueError(f"unknown run metric {name!r}")
 
 
 def metric(trace: Trace, name: str, start: float, end: float) -> float:
@@ -82,34 +151,81 @@ class CriterionResult:
     criterion: Criterion
     value: float
     passed: bool
-    skipped: bool = False  # the window lies beyond the end of the run
+    skipped: bool = False
+    reason: str = ""  # why it was skipped
+
+    @property
+    def status(self) -> str:
+        return "SKIP" if self.skipped else "PASS" if self.passed else "FAIL"
+
+    @property
+    def measured(self) -> str:
+        return "" if self.skipped else f"{self.value:.5g}"
+
+    def message(self) -> str:
+        """``measured 0.012, limit <= 0.05``, or the reason of a skip."""
+        if self.skipped:
+            return self.reason
+        return f"measured {self.measured}, limit {self.criterion.limit()}"
+
+    def as_dict(self) -> dict[str, Any]:
+        c = self.criterion
+        return {
+            "criterion": c.describe(),
+            "metric": c.metric,
+            "value": self.value,
+            "max": c.max,
+            "min": c.min,
+            "passed": self.passed,
+            "skipped": self.skipped,
+            "reason": self.reason,
+        }
+
+
+def _skip_reason(c: Criterion, run: RunFigures | None) -> str:
+    if run is None:
+        return SKIP_NO_BUS if c.metric in RUN_METRICS else ""
+    beyond = (c.end is not None and c.end > run.end + 1e-9) or (
+        c.start is not None and c.start >= run.end - 1e-9
+    )
+    return SKIP_BEYOND_RUN if beyond else ""
+
+
+def _holds(c: Criterion, v: float) -> bool:
+    # nan (an empty window) never holds
+    return bool(np.isfinite(v)) and (c.max is None or v <= c.max) and (c.min is None or v >= c.min)
 
 
 def evaluate(
-    trace: Trace, criteria: Sequence[Criterion], run_end: float | None = None
+    trace: Trace, criteria: Sequence[Criterion], run: RunFigures | None = None
 ) -> list[CriterionResult]:
-    """Check each criterion; with ``run_end``, those whose window the run did not cover are skipped."""
+    """Check each criterion against the trace and, for run metrics, the run's figures.
+
+    Without ``run`` (a simulation) run metrics are skipped; with it, criteria whose window
+    the run did not cover (a shortened ``--duration``) are skipped.
+    """
     out = []
     for c in criteria:
-        if run_end is not None and c.end > run_end + 1e-9:
-            out.append(CriterionResult(c, float("nan"), True, skipped=True))
+        reason = _skip_reason(c, run)
+        if reason:
+            out.append(CriterionResult(c, float("nan"), True, skipped=True, reason=reason))
             continue
-        v = metric(trace, c.metric, c.start, c.end)
-        ok = bool(np.isfinite(v))
-        if c.max is not None:
-            ok = ok and v <= c.max
-        if c.min is not None:
-            ok = ok and v >= c.min
-        out.append(CriterionResult(c, v, ok))
+        if c.metric in RUN_METRICS:
+            assert run is not None  # _skip_reason skipped it otherwise
+            v = run_metric(run, c.metric, c.start, c.end)
+        else:
+            v = metric(trace, c.metric, c.start, c.end)  # type: ignore[arg-type]  # mandatory here
+        out.append(CriterionResult(c, v, _holds(c, v)))
     return out
 
 
 def format_criteria(results: Sequence[CriterionResult]) -> str:
+    width = max(len(r.criterion.subject()) for r in results) if results else 0
     lines = []
     for r in results:
+        subject = r.criterion.subject()
         if r.skipped:
-            lines.append(f"  SKIP  {r.criterion.describe():<52} window beyond the end of the run")
-            continue
-        mark = "PASS" if r.passed else "FAIL"
-        lines.append(f"  {mark}  {r.criterion.describe():<52} measured {r.value:.5g}")
+            lines.append(f"  SKIP  {subject:<{width}}  {r.criterion.limit()}: {r.reason}")
+        else:
+            lines.append(f"  {r.status}  {subject:<{width}}  {r.message()}")
     return "\n".join(lines)

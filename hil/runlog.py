@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from hil.codec import DEFAULT_DBC
 from hil.config import Scenario
@@ -12,6 +14,7 @@ from hil.recorder import Recorder, run_metadata
 from hil.replay import CONFIG_ATTACHMENT
 
 DBC_ATTACHMENT = "hil.dbc"
+T = TypeVar("T")
 
 
 def default_log_path(scenario: Scenario, kind: str) -> Path:
@@ -40,3 +43,39 @@ def recorder_hooks(rec: Recorder, frames: bool = True) -> dict[str, Any]:
     if frames:
         hooks["on_frame"] = rec.frame
     return hooks
+
+
+def logged_run(
+    rec: Recorder | None,
+    work: Callable[[dict[str, Any]], T],
+    on_cycle: Callable[[dict[str, Any]], None] | None = None,
+) -> T:
+    """Run ``work(hooks)`` feeding ``rec`` (and ``on_cycle``, e.g. a progress bar).
+
+    A run that raises still leaves a finished log, closed with the error.
+    """
+    hooks = recorder_hooks(rec) if rec is not None else {}
+    if on_cycle is not None:
+        log_cycle = hooks.get("on_cycle")
+
+        def both(record: dict[str, Any]) -> None:
+            if log_cycle is not None:
+                log_cycle(record)
+            on_cycle(record)
+
+        hooks["on_cycle"] = both
+    if rec is None:
+        return work(hooks)
+    try:
+        return work(hooks)
+    except BaseException as exc:
+        rec.close({"error": f"{type(exc).__name__}: {exc}"})
+        print(f"log: {rec.path} (run failed)", file=sys.stderr)
+        raise
+
+
+def close_run_log(rec: Recorder, summary: dict[str, Any]) -> None:
+    """Close the log with the run's summary; dropped records are said loudly."""
+    rec.close(summary)
+    if rec.dropped:
+        print(f"hil: WARNING: {rec.dropped} log records were dropped (queue full)", file=sys.stderr)

@@ -20,7 +20,15 @@ from hil.codec import FrameIds
 from hil.config import Scenario
 from hil.controller_node import ControllerNode, ControllerOptions, ControllerStats
 from hil.errors import UserError
-from hil.metrics import evaluate, format_criteria, format_phase_table, phase_table
+from hil.metrics import (
+    CriterionResult,
+    RunFigures,
+    evaluate,
+    format_criteria,
+    format_phase_table,
+    phase_table,
+    rejected_by_reason,
+)
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
 from hil.port import CanPort
@@ -208,13 +216,29 @@ def timing_summary(stats: ControllerStats) -> dict[str, Any]:
     }
 
 
-def summarize(scenario: Scenario, outcome: ControlOutcome) -> tuple[str, bool, dict[str, Any]]:
-    """The printed summary, whether the pass criteria hold, and the same as data."""
+def run_figures(scenario: Scenario, outcome: ControlOutcome) -> RunFigures:
+    """The run-level figures (loop counts, cycle records, decoder counts) the run metrics use."""
+    return RunFigures.of(outcome.stats, outcome.records, outcome.port.decoder.stats, scenario.ts)
+
+
+def evaluate_run(scenario: Scenario, outcome: ControlOutcome) -> list[CriterionResult]:
+    """The scenario's criteria for its controller, checked against this run."""
+    criteria = scenario.criteria_for(scenario.controller)
+    return evaluate(outcome.trace, criteria, run_figures(scenario, outcome))
+
+
+def summarize(
+    scenario: Scenario, outcome: ControlOutcome, results: list[CriterionResult] | None = None
+) -> tuple[str, bool, dict[str, Any]]:
+    """The printed summary, whether the pass criteria hold, and the same as data.
+
+    ``results`` are those of ``evaluate_run`` when the caller has them already.
+    """
     tr = outcome.trace
     st = outcome.stats
     lines = [format_phase_table(phase_table(tr, scenario.fault.phases(scenario.duration)), f"== {tr.label}")]
-    run_end = (st.cycles + st.overruns) * scenario.ts
-    results = evaluate(tr, scenario.criteria_for(scenario.controller), run_end=run_end)
+    if results is None:
+        results = evaluate_run(scenario, outcome)
     passed = all(r.passed for r in results) and len(tr) > 0
     if results:
         lines += ["criteria:", format_criteria(results)]
@@ -226,7 +250,7 @@ def summarize(scenario: Scenario, outcome: ControlOutcome) -> tuple[str, bool, d
         f"state age:     {_pct(st.state_age)}",
     ]
     dec = outcome.port.decoder.stats
-    rejected = {k: v for k, v in dec.items() if k not in ("accepted", "lost") and v}
+    rejected = {k: v for k, v in rejected_by_reason(dec).items() if v}
     lines.append(
         f"frames: sent {outcome.port.sent}, received {outcome.port.received} "
         f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
@@ -236,10 +260,7 @@ def summarize(scenario: Scenario, outcome: ControlOutcome) -> tuple[str, bool, d
     if outcome.interrupted:
         lines.append("run interrupted: safe command sent")
     data = {
-        "criteria": [
-            {"criterion": r.criterion.describe(), "value": r.value, "passed": r.passed, "skipped": r.skipped}
-            for r in results
-        ],
+        "criteria": [r.as_dict() for r in results],
         "passed": passed,
         "timing": timing_summary(st),
         "frames": {"sent": outcome.port.sent, "received": outcome.port.received, **dec},
@@ -376,6 +397,8 @@ def run_hil(
             early = plant.exited_early()
             if early is not None:
                 raise UserError(f"the plant emulator exited with code {early} before the run ended") from None
+            if plant.error is not None:  # the plant thread died: its error is the cause, not the silence
+                raise UserError(f"the plant emulator failed: {plant.error!r}") from plant.error
             raise
         done.set()
         early = plant.exited_early()

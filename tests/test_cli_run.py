@@ -62,7 +62,7 @@ def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
 def test_auto_bus_without_vcan0_says_why_and_how_to_create_it(capsys):
     if Path("/sys/class/net/vcan0").exists():
         pytest.skip("vcan0 exists here: auto picks it")
-    assert main(["run", SEC52, "--lockstep", "--duration", "1", "--no-log"]) == 0
+    assert main(["run", SEC52, "--lockstep", "--duration", "1", "--no-log", "--allow-skip"]) == 0
     err = capsys.readouterr().err
     assert "no vcan0" in err and "ip link add dev vcan0 type vcan" in err
 

@@ -155,7 +155,7 @@ def test_lockstep_over_vcan0_is_bit_identical_to_the_codec_simulation() -> None:
 
 def test_cli_run_with_auto_bus_picks_vcan0(tmp_path: Path) -> None:
     proc = hil_cli("run", str(SEC52), "--bus", "auto", "--lockstep", "--duration", "2", cwd=tmp_path)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.returncode == 3, proc.stdout + proc.stderr  # 3: every criterion skipped
     assert "no vcan0" not in proc.stderr
     assert "cycles: 200 run, 200 with a fresh state, 0 overrun (skipped), 0 in SAFE" in proc.stdout
     assert "frames: sent 402, received 400 (accepted 400, lost 0, rejected 0)" in proc.stdout
