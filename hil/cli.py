@@ -405,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
         "other; a line on stderr as each starts and ends, then one table of every criterion "
         "(measured, limit, PASS/FAIL/SKIP) and a total. A run that fails (peer lost, plant crash) "
         "is an error of that scenario; the others still run.",
-        epilog=EPILOG + " Here 1 also means a scenario's run failed.",
+        epilog=EPILOG,
     )
     test.add_argument("paths", nargs="+", metavar="PATH", help="scenario TOML files or directories of them")
     test.add_argument(

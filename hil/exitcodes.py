@@ -13,14 +13,15 @@ if TYPE_CHECKING:  # the CLI imports this module first thing: keep it free of nu
     from hil.metrics import CriterionResult
 
 OK = 0
-FAILED = 1  # a criterion failed, or the run did (plant crash, peer lost)
+FAILED = 1  # a criterion failed, or the plant emulator did (hil test: or a scenario's run)
 USAGE = 2  # usage, configuration or bus error: one line on stderr
 ALL_SKIPPED = 3  # every criterion was skipped: nothing was checked
 INTERRUPTED = 130  # SIGINT/SIGTERM, after the safe command
 
 EPILOG = (
-    "Exit codes: 0 pass, 1 a criterion or the run failed, 2 usage, configuration or bus error, "
-    "3 every criterion was skipped (nothing was checked; --allow-skip makes it 0), 130 interrupted."
+    "Exit codes: 0 pass, 1 a criterion failed (or the plant emulator did; in hil test, or a "
+    "scenario's run), 2 usage, configuration or bus error, 3 every criterion was skipped (nothing "
+    "was checked; --allow-skip makes it 0), 130 interrupted."
 )
 
 
