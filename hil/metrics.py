@@ -5,12 +5,15 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hil.config import COUNT_METRICS, RUN_METRICS, Criterion
 from hil.trace import Trace
+
+if TYPE_CHECKING:  # at run time this module stays clear of the bus machinery
+    from hil.controller_node import ControllerStats
 
 SKIP_BEYOND_RUN = "window beyond the end of the run"
 SKIP_NO_BUS = "no bus in a simulation"
@@ -55,7 +58,7 @@ class RunFigures:
     @classmethod
     def of(
         cls,
-        stats: Any,  # hil.controller_node.ControllerStats (not imported: it pulls in the bus)
+        stats: ControllerStats,
         records: Sequence[Mapping[str, Any]],
         decoder_stats: Mapping[str, int],
         ts: float,
