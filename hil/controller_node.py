@@ -109,7 +109,8 @@ class ControllerNode:
         self._latest: Received | None = None
         self._latest_new = False
         self._fault: Received | None = None
-        self._used_alive: int | None = None
+        self._used_alive: int | None = None  # counter of the last state the firmware learnt from
+        self._answered = 0  # counter of the newest state answered (AckAlive)
         self._step0 = 0
         self._cycle = 0
         self._last_u = options.safe_command
@@ -187,6 +188,7 @@ class ControllerNode:
         x1 = x2 = None
         if fresh and state is not None and self.mode in ("RUN", "SAFE"):
             x1, x2 = state.value.x1, state.value.x2
+            self._answered = state.alive
             consecutive = self._used_alive is not None and (state.alive - self._used_alive) & 0xF == 1
             if not consecutive:
                 self.ctrl.restart_history()
@@ -222,9 +224,12 @@ class ControllerNode:
 
         self._cycle = k
         if self.mode != "INIT":
+            first = self._last_cmd is None
             self._last_cmd = self.port.send(
-                ActuatorCommand(u, self._used_alive or 0, k & 0xFFFF, safe=self.mode == "SAFE")
+                ActuatorCommand(u, self._answered, k & 0xFFFF, safe=self.mode == "SAFE")
             )
+            if first and opt.lockstep:  # its copy confirms the new sequence at the plant (hil.e2e)
+                self.port.resend(self._last_cmd)
             self.port.send(
                 ControllerStatus(self.mode, d.fault_estimate, d.s, min(self.stats.overruns, 0xFFFF))
             )
@@ -261,12 +266,18 @@ class ControllerNode:
         return rec
 
     # ------------------------------------------------------------------ loops
-    def run(self) -> ControllerStats:
-        """Run until ``cycles`` are done or ``stop`` is set; always ends with the safe command."""
+    def run(self, on_ready: Callable[[], None] | None = None) -> ControllerStats:
+        """Run until ``cycles`` are done or ``stop`` is set; always ends with the safe command.
+
+        ``on_ready`` is called when the node is about to wait for its first state (``hil run``
+        starts the plant there).
+        """
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.disable()  # a collection inside a cycle would cost milliseconds
         try:
+            if on_ready is not None:
+                on_ready()
             if self.opt.lockstep:
                 self._run_lockstep()
             else:
@@ -281,7 +292,7 @@ class ControllerNode:
         self._changed(self.supervisor.stop())
         try:
             cycle = (self._cycle + 1) & 0xFFFF  # in sequence, so the plant takes it
-            self.port.send(ActuatorCommand(self.opt.safe_command, self._used_alive or 0, cycle, safe=True))
+            self.port.send(ActuatorCommand(self.opt.safe_command, self._answered, cycle, safe=True))
             self.port.send(ControllerStatus("STOPPED", 0.0, 0.0, min(self.stats.overruns, 0xFFFF)))
         except UserError:
             pass  # the bus is gone; nothing more can be sent

@@ -31,12 +31,17 @@ def window(trace: Trace, start: float, end: float) -> np.ndarray:
     return _mask(trace["t"], start, end)
 
 
+NOT_REJECTED = ("accepted", "lost", "sync")
+"""Decoder counts that are not refusals: ``sync`` frames are a new sequence's first frames,
+held back until it is confirmed (every run starts with one), not faulty ones."""
+
+
 def rejected_by_reason(stats: Mapping[str, int]) -> dict[str, int]:
-    """The decoder's reject counts: every count but ``accepted`` and ``lost``.
+    """The decoder's reject counts: every count but those of ``NOT_REJECTED``.
 
     Taken by exclusion so that reject reasons the decoder gains later count unchanged.
     """
-    return {k: v for k, v in stats.items() if k not in ("accepted", "lost")}
+    return {k: v for k, v in stats.items() if k not in NOT_REJECTED}
 
 
 def rejected_count(stats: Mapping[str, int]) -> int:

@@ -9,6 +9,7 @@ carries the safe flag also gets the plant's own safe command, whatever its u.
 Lockstep (for CI): after publishing state k it waits for the command that answers it
 (``AckAlive`` = the state's alive counter) before integrating to k+1. A lost frame is
 recovered by re-sending the same state frame, same counter, every ``resend_interval``,
+(the first state goes out twice at once: its copy confirms the new sequence, see ``hil.e2e``),
 at most ``max_resends`` times (waiting ``start_timeout`` for the very first answer);
 then the run ends with ``PeerLost``, never a hang.
 """
@@ -109,6 +110,10 @@ class PlantNode:
         opt = self.opt
         for k in range(opt.steps):
             frame = self._publish()
+            if k == 0:
+                # The same frame again at once: the receiver uses a new sequence only once a
+                # second frame confirms it, and in lockstep nothing else would come for a while.
+                self.port.resend(frame)
             patience = opt.start_timeout if k == 0 else opt.resend_interval * opt.max_resends
             waited = 0.0
             while True:

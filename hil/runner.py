@@ -185,8 +185,12 @@ def control(
     on_frame: Hook | None = None,
     on_fault_truth: Hook | None = None,
     on_busy: Callable[[bool], None] | None = None,
+    on_ready: Callable[[], None] | None = None,
 ) -> ControlOutcome:
-    """Run the controller node on ``bus`` and collect what the summary needs."""
+    """Run the controller node on ``bus`` and collect what the summary needs.
+
+    ``on_ready`` is called once the node is set up and about to wait for its first state.
+    """
     warnings = enable_realtime(cpu) if realtime else []
     for w in warnings:
         print(f"hil: warning: {w}", file=sys.stderr)
@@ -233,7 +237,7 @@ def control(
     switch = sys.getswitchinterval()
     sys.setswitchinterval(min(switch, 0.0002))
     try:
-        stats = node.run()
+        stats = node.run(on_ready)
     finally:
         sys.setswitchinterval(switch)
     trace = Trace.from_cycle_records(
@@ -307,7 +311,7 @@ def summarize(
         f"frames: sent {outcome.port.sent}, received {outcome.port.received} "
         f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
         + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
-        + ")"
+        + f"; {dec['sync']} held back while synchronising)"
     )
     if outcome.interrupted:
         lines.append("run interrupted: safe command sent")
@@ -488,15 +492,32 @@ def run_hil(
     plant = PlantProcess(scenario, spec, lockstep, duration, realtime and not spec.in_process, plant_cpu)
     done = threading.Event()
     previous = install_stop_signals(stop)
-    try:
+    started = threading.Event()
+
+    def start_plant() -> None:
+        # Only now: a plant talking while the controller still sets up (a garbage collection
+        # of a big heap takes tens of ms) would re-send its first state for nothing.
         plant.start()
         plant.wait_ready(stop)
+        started.set()
         threading.Thread(target=watch_plant, args=(plant, stop, done), daemon=True).start()
+
+    try:
         try:
             outcome = control(
-                scenario, bus, lockstep, steps_for(scenario, duration), stop, realtime, cpu, **(hooks or {})
+                scenario,
+                bus,
+                lockstep,
+                steps_for(scenario, duration),
+                stop,
+                realtime,
+                cpu,
+                on_ready=start_plant,
+                **(hooks or {}),
             )
         except UserError:
+            if not started.is_set():
+                raise  # the plant never got ready: that error says why
             early = plant.exited_early()
             if early is not None:
                 raise UserError(f"the plant emulator exited with code {early} before the run ended") from None

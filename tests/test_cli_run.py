@@ -58,7 +58,7 @@ def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
     out = capsys.readouterr().out
     assert out.count("PASS") == 6 and "(accepted 6000, lost 0, rejected " in out
     # The plant's first state is used once its re-send confirms it (E2E synchronisation).
-    assert "sync 1" in out
+    assert "rejected 0; 1 held back while synchronising)" in out
 
 
 def test_auto_bus_without_vcan0_says_why_and_how_to_create_it(capsys):

@@ -173,10 +173,8 @@ BUS_CRITERIA = criteria(
 
 
 def test_bus_and_timing_criteria_measure_zeros_in_a_clean_lockstep_run(tmp_path, capsys):
-    # A lockstep plant re-sends a state whose answer is late, and the copy counts as a stale
-    # reject. At start the controller's gc.collect() can outlast the default 0.05 s in a process
-    # as big as pytest's; a clean run here is one where no re-send falls due.
-    path = scenario(tmp_path, "bus", "[hil]\nresend_interval = 2.0\n\n" + BUS_CRITERIA)
+    # The plant's first state is confirmed by its re-send (E2E synchronisation, not a reject).
+    path = scenario(tmp_path, "bus", BUS_CRITERIA)
     assert main(["test", str(path), "--bus", "virtual", "--duration", "3"]) == 0
     rows = table_rows(capsys.readouterr().out)
     for name in ("safe_cycles", "overruns", "rejected_frames", "lost_frames"):
@@ -191,7 +189,9 @@ def test_a_watchdog_tripping_every_cycle_is_counted_by_safe_cycles_whole_run_and
     path = scenario(
         tmp_path,
         "safe",
-        "[hil]\nmax_state_age = 1e-6\n\n"  # every state is stale: SAFE from cycle 1 on
+        # No command may leave: every computed u is a command fault, SAFE from cycle 0 on. (A
+        # tiny max_state_age would not do: lockstep's watchdog runs on the plant's logical time.)
+        "[hil.plausibility]\nu = [-1e-9, 1e-9]\n\n"
         + criteria(
             'metric = "safe_cycles"\nmax = 0', 'metric = "safe_cycles"\nstart = 0.5\nend = 1.0\nmax = 0'
         ),
@@ -201,7 +201,7 @@ def test_a_watchdog_tripping_every_cycle_is_counted_by_safe_cycles_whole_run_and
     by_name = cases(JUnitXml.fromfile(str(report)))
     [whole] = by_name[(str(path), "safe_cycles <= 0")].result
     [window] = by_name[(str(path), "safe_cycles over [0.5, 1) s <= 0")].result
-    assert whole.message == "measured 99, limit <= 0"  # 100 cycles, the first one RUN
+    assert whole.message == "measured 100, limit <= 0"
     assert window.message == "measured 50, limit <= 0"
 
 

@@ -53,7 +53,7 @@ def test_log_holds_every_cycle_and_frame_and_the_files_used(hil_log):
     resent = contents.summary["timing"]["resent_commands"]  # lockstep recovery under load, usually 0
     assert sum(1 for f in rx if f["reject"] is None) == 6000
     assert sum(1 for f in rx if f["reject"] == "stale") == resent
-    assert len(tx) == 6002 + resent
+    assert len(tx) == 6003 + resent  # the first command goes out twice (E2E synchronisation)
     assert len(contents.fault_truth) == 3000
     assert contents.attachments["config.toml"] == SEC52.read_bytes()
     assert contents.attachments["hil.dbc"] == DEFAULT_DBC.read_bytes()

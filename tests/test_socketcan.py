@@ -149,9 +149,11 @@ def test_lockstep_over_vcan0_is_bit_identical_to_the_codec_simulation() -> None:
     assert tr["t"].tobytes() == sim["t"][:500].tobytes()
     dec = outcome.port.decoder.stats
     assert dec["accepted"] == 1000  # PlantState + FaultTruth per cycle
-    # A slow guest may answer a state after the plant's re-send interval: the re-sent copy
-    # is refused as a repeat; nothing else may be refused, nothing lost.
-    assert outcome.port.decoder.rejected_total == dec["stale"] and dec["lost"] == 0
+    # The first state's first copy is held back until its second confirms the sequence. A
+    # slow guest may answer a state after the plant's re-send interval: that copy is refused
+    # as a repeat. Nothing else may be refused, nothing lost.
+    assert dec["sync"] == 1
+    assert outcome.port.decoder.rejected_total == dec["stale"] + 1 and dec["lost"] == 0
 
 
 def test_cli_run_with_auto_bus_picks_vcan0(tmp_path: Path) -> None:
@@ -159,12 +161,18 @@ def test_cli_run_with_auto_bus_picks_vcan0(tmp_path: Path) -> None:
     assert proc.returncode == 3, proc.stdout + proc.stderr  # 3: every criterion skipped
     assert "no vcan0" not in proc.stderr
     assert "cycles: 200 run, 200 with a fresh state, 0 overrun (skipped), 0 in SAFE" in proc.stdout
-    frames = re.search(r"frames: sent (\d+), received (\d+) \(accepted 400, lost 0, rejected (.*)\)", proc.stdout)
+    frames = re.search(
+        r"frames: sent (\d+), received (\d+) \(accepted 400, lost 0, rejected (.*); 1 held back while "
+        r"synchronising\)",
+        proc.stdout,
+    )
     assert frames is not None, proc.stdout
-    # Under a loaded guest the plant may re-send a state (refused as stale); nothing else.
+    # The first state and the first command go out twice (the copy confirms the sequence).
+    # Under a loaded guest the plant may re-send a state whose answer is late (each copy
+    # refused as stale, and answered again); nothing else.
     resent = int(re.search(r"(\d+) re-sends", proc.stderr).group(1))  # type: ignore[union-attr]
     assert frames.group(3) == (f"stale {resent}" if resent else "0")
-    assert int(frames.group(2)) == 400 + resent and int(frames.group(1)) == 402 + resent
+    assert int(frames.group(2)) == 401 + resent and int(frames.group(1)) == 403 + resent
     assert proc.stdout.count("SKIP") == 6  # every criterion window lies beyond 2 s
 
 
