@@ -11,15 +11,19 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import can
+import cantools
+import numpy as np
 import pytest
 
 from hil.bus import parse_bus_spec
 from hil.codec import (
+    DEFAULT_DBC,
     FAULT_ESTIMATE_RESOLUTION,
     MODES,
     S_RESOLUTION,
@@ -34,6 +38,7 @@ from hil.codec import (
     PlantState,
 )
 from hil.config import load_scenario
+from hil.logfile import read_log
 from hil.runner import run_hil
 from hil.simulate import simulate
 
@@ -182,3 +187,52 @@ def test_cli_run_on_a_missing_interface_gives_one_line_error_and_exit_2(tmp_path
     err = proc.stderr.strip().splitlines()
     assert len(err) == 1, proc.stderr
     assert err[0].startswith("hil: error:") and "no network interface 'vcan9'" in err[0]
+
+
+def _tool(name: str) -> str:
+    path = shutil.which(name)
+    if path is None:
+        if IN_VM:
+            pytest.fail(f"{name} (can-utils) is not installed: .ci/run installs it")
+        pytest.skip(f"{name} (can-utils) is not installed")
+    return path
+
+
+def test_lockstep_over_vcan0_flooded_by_cangen_stays_bit_identical_and_candump_sees_our_frames(tmp_path):
+    """can-utils' cangen floods the state and command ids with random frames (1 kHz each)
+    while a lockstep run goes on; candump records the controller's status frames, which
+    cantools decodes from the DBC alone (no hil code)."""
+    cangen, candump = _tool("cangen"), _tool("candump")
+    floods = [
+        subprocess.Popen([cangen, "vcan0", "-I", can_id, "-L", "8", "-D", "r", "-g", "1"])
+        for can_id in ("120", "121")
+    ]
+    dump = subprocess.Popen([candump, "-L", "vcan0,123:7FF"], stdout=subprocess.PIPE, text=True)
+    log = tmp_path / "flood.mcap"
+    try:
+        proc = hil_cli(
+            "run", str(SEC52), "--bus", "socketcan:vcan0", "--lockstep", "--duration", "2",
+            "--allow-skip", "--log", str(log), cwd=tmp_path,
+        )  # fmt: skip
+    finally:
+        for p in (*floods, dump):
+            p.terminate()
+        dumped = dump.communicate(timeout=30)[0]
+        for p in floods:
+            p.wait(timeout=30)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "cycles: 200 run, 200 with a fresh state, 0 overrun (skipped), 0 in SAFE" in proc.stdout
+    contents = read_log(log)
+    sim = simulate(load_scenario(SEC52), codec=True)
+    u = np.array([c["u"] for c in contents.cycles])
+    assert u.tobytes() == sim["u"][:200].tobytes()
+    assert any(e["kind"] == "babbling" and "0x120" in e["message"] for e in contents.events)
+    plant = re.search(r"(\d+) frames rejected, (\d+) babbling onsets", proc.stderr)
+    assert plant is not None and int(plant.group(1)) > 0 and int(plant.group(2)) >= 1, proc.stderr
+    db = cantools.database.load_file(str(DEFAULT_DBC))
+    modes = []
+    for line in dumped.splitlines():  # "(1700000000.000000) vcan0 123#0910000000000000"
+        can_id, _, data = line.split()[2].partition("#")
+        assert can_id == "123"
+        modes.append(str(db.decode_message(0x123, bytes.fromhex(data))["Mode"]))
+    assert modes.count("RUN") == 200 and modes[-1] == "STOPPED"
