@@ -64,7 +64,8 @@ class CanPort:
     peer re-sending after a loss) come back with ``duplicate=True`` so that a lockstep node
     can answer them again; every other rejection is counted in ``decoder.stats`` and
     reported to ``on_frame``. Each accepted kind's id is watched for babbling (more frames
-    than its sender sends); onsets are counted in ``babbling`` and reported to ``on_event``.
+    than its sender sends); onsets are counted in ``babbling`` and reported to ``on_event``,
+    as is every (re-)synchronisation onto a new counter sequence (``e2e_sync``).
     """
 
     def __init__(
@@ -155,6 +156,14 @@ class CanPort:
             self._log(msg, "rx", res.kind, res.reject)
             if res.kind is not None:
                 self._watch(res.kind, now, res.ok, res.reject == "stale")
+            if res.status == e2e.ADOPTED and self.on_event is not None:
+                self.on_event(
+                    {
+                        "time": now,
+                        "kind": "e2e_sync",
+                        "message": f"{res.kind}: sequence adopted at alive counter {res.alive}",
+                    }
+                )
             if res.ok and res.kind in self.accepts:
                 return Received(res.kind, res.value, res.alive, res.lost, now)
             if res.reject == "stale" and res.kind in self.accepts:

@@ -266,6 +266,7 @@ def timing_summary(stats: ControllerStats) -> dict[str, Any]:
         "overruns": stats.overruns,
         "safe_cycles": stats.safe_cycles,
         "resent_commands": stats.resent_commands,
+        "command_faults": stats.command_faults,
         "lateness_s": figures(stats.lateness),
         "compute_s": figures(stats.compute),
         "state_age_s": figures(stats.state_age),
@@ -313,13 +314,25 @@ def summarize(
         + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
         + f"; {dec['sync']} held back while synchronising)"
     )
+    babbling = {k: n for k, n in outcome.port.babbling.items() if n}
+    if babbling:
+        lines.append(
+            "babbling: " + ", ".join(f"{k} {n} onset(s)" for k, n in babbling.items()) + " (see the log's events)"
+        )
+    if st.command_faults:
+        lines.append(f"command faults: {st.command_faults} computed commands withheld (SAFE instead)")
     if outcome.interrupted:
         lines.append("run interrupted: safe command sent")
     data = {
         "criteria": [r.as_dict() for r in results],
         "passed": passed,
         "timing": timing_summary(st),
-        "frames": {"sent": outcome.port.sent, "received": outcome.port.received, **dec},
+        "frames": {
+            "sent": outcome.port.sent,
+            "received": outcome.port.received,
+            **dec,
+            "babbling_onsets": sum(outcome.port.babbling.values()),
+        },
         "phases": [row.__dict__ for row in phase_table(tr, scenario.fault.phases(scenario.duration))],
         "interrupted": outcome.interrupted,
     }
