@@ -134,13 +134,23 @@ class CanPort:
         delay = time.time() - msg.timestamp
         return now - delay if 0.0 <= delay < 1.0 else now
 
+    DRAIN_AFTER_DEADLINE = 64
+    """Frames still taken from the queue once ``timeout`` has passed. A flood faster than a
+    node can decode must not keep it inside ``receive`` past its deadline (it would never
+    send); a bounded drain still finds a genuine frame queued behind a few foreign ones."""
+
     def receive(self, timeout: float) -> Received | None:
         """Next accepted value (or duplicate) within ``timeout`` s; None when none came."""
         deadline = self.clock() + timeout
+        late = 0
         while True:
-            remaining = max(0.0, deadline - self.clock())
+            remaining = deadline - self.clock()
+            if remaining <= 0.0:
+                late += 1
+                if late > self.DRAIN_AFTER_DEADLINE:
+                    return None
             try:
-                msg = self.bus.recv(remaining)
+                msg = self.bus.recv(max(0.0, remaining))
             except can.CanError as exc:
                 raise BusError(f"bus error while receiving: {exc}") from None
             if msg is None:

@@ -294,3 +294,23 @@ def test_fuzz_nothing_is_accepted_that_the_genuine_sender_did_not_send_in_order(
     assert accepted == sorted(set(accepted))
     assert len(accepted) >= 1700  # reordering and the start cost a few, nothing else
     assert dec.stats["bad_crc"] >= 99_000
+
+
+def test_a_flood_cannot_hold_a_node_inside_receive_past_its_deadline():
+    import can
+
+    from hil.port import CanPort
+
+    flooder = can.Bus(interface="virtual", channel="flood-receive")
+    node_bus = can.Bus(interface="virtual", channel="flood-receive")
+    try:
+        rng = random.Random(3)
+        for _ in range(5000):  # queued faster than anyone decodes
+            flooder.send(can.Message(arbitration_id=0x120, is_extended_id=False, data=rng.randbytes(8)))
+        port = CanPort(node_bus, accepts=("plant_state",))
+        assert port.receive(0.0) is None
+        assert port.received == CanPort.DRAIN_AFTER_DEADLINE + 1 == 65  # then it gave up
+        assert port.receive(0.0) is None and port.received == 130
+    finally:
+        flooder.shutdown()
+        node_bus.shutdown()
