@@ -309,8 +309,8 @@ def test_a_flood_cannot_hold_a_node_inside_receive_past_its_deadline():
             flooder.send(can.Message(arbitration_id=0x120, is_extended_id=False, data=rng.randbytes(8)))
         port = CanPort(node_bus, accepts=("plant_state",))
         assert port.receive(0.0) is None
-        assert port.received == CanPort.DRAIN_AFTER_DEADLINE + 1 == 65  # then it gave up
-        assert port.receive(0.0) is None and port.received == 130
+        assert port.received == CanPort.DRAIN_AFTER_DEADLINE == 64  # then it gave up
+        assert port.receive(0.0) is None and port.received == 128
     finally:
         flooder.shutdown()
         node_bus.shutdown()
