@@ -117,9 +117,30 @@ def _plant(args: argparse.Namespace) -> int:
     from hil.runner import run_plant_process
 
     duration = _duration(args)
-    sc = load_scenario(args.config)
+    sc = _with_plant_clock(load_scenario(args.config), args.clock_ppm)
     return run_plant_process(
         sc, _bus(args), args.lockstep, duration, args.parent_pid, args.realtime, args.cpu, args.ready_fd
+    )
+
+
+def _with_plant_clock(sc, ppm: float | None):
+    """The scenario with the emulator's clock error from the command line, if given."""
+    if ppm is None:
+        return sc
+    if not abs(ppm) <= 10_000:
+        raise UserError(f"clock error {ppm!r} ppm: expected a number from -10000 to 10000")
+    from dataclasses import replace
+
+    return replace(sc, hil=replace(sc.hil, plant_clock_ppm=ppm))
+
+
+def _add_clock_arg(p: argparse.ArgumentParser, flag: str) -> None:
+    p.add_argument(
+        flag,
+        type=float,
+        metavar="PPM",
+        help="real time: the plant emulator's clock runs this many ppm fast (+) or slow (-), as "
+        "real hardware with its own crystal does ([hil] plant_clock_ppm; default 0)",
     )
 
 
@@ -201,7 +222,7 @@ def _run(args: argparse.Namespace) -> int:
     from hil.runner import run_hil, steps_for
 
     duration = _duration(args)
-    sc = load_scenario(args.config)
+    sc = _with_plant_clock(load_scenario(args.config), args.plant_clock_ppm)
     spec = _bus(args)
     preflight(spec)
     if args.realtime and spec.in_process:
@@ -395,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_rt_args(run)
     _add_log_args(run)
     _add_allow_skip(run)
+    _add_clock_arg(run, "--plant-clock-ppm")
     run.set_defaults(func=_run)
 
     test = sub.add_parser(
@@ -449,6 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bus_args(plant, "auto")
     _add_rt_args(plant)
+    _add_clock_arg(plant, "--clock-ppm")
     plant.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     plant.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)  # hil run's ready pipe
     plant.set_defaults(func=_plant)

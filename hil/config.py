@@ -65,6 +65,9 @@ _HIL_FIELDS = {
     "safe_command": Field("float", None, "a number", default=0.0),
     "start_timeout": Field("float", positive, "a time in s > 0", default=10.0),
     "ready_timeout": Field("float", positive, "a time in s > 0", default=120.0),
+    "plant_clock_ppm": Field(
+        "float", lambda v: abs(v) <= 10_000, "a clock error in ppm, -10000..10000", default=0.0
+    ),
     "peer_timeout": Field("float", positive, "a time in s > 0", default=5.0),
     "resend_interval": Field("float", positive, "a time in s > 0", default=0.05),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=40),
@@ -110,6 +113,7 @@ class HilSettings:
     safe_command: float = 0.0
     start_timeout: float = 10.0
     ready_timeout: float = 120.0
+    plant_clock_ppm: float = 0.0  # the plant emulator's clock error (real time), for testing
     peer_timeout: float = 5.0
     resend_interval: float = 0.05
     max_resends: int = 40

@@ -6,9 +6,10 @@
   newest state; the firmware controller is stepped on fresh states only.
 * **write**: ``ActuatorCommand`` and ``ControllerStatus``.
 
-Real-time mode runs on absolute deadlines ``t0 + k Ts`` of a monotonic clock, ``t0``
-placed a fraction of a period after the first state so that each cycle finds a fresh
-state; an overrun skips whole periods and counts them (no catch-up burst). Lockstep
+Real-time mode runs on absolute deadlines of a monotonic clock, placed a fraction of a
+period after the plant's state arrivals and tracking them (``PhaseTracker``), so that each
+cycle finds exactly one fresh state whatever the plant's clock; an overrun skips whole
+periods and counts them (no catch-up burst). Lockstep
 mode runs one cycle per fresh state and re-sends the last command when the plant
 re-sends a state whose answer was lost.
 
@@ -77,6 +78,7 @@ class ControllerStats:
     mode_changes: int = 0
     resent_commands: int = 0
     command_faults: int = 0
+    skipped_states: int = 0  # fresh states replaced by a newer one before a cycle used them
     lateness: list[float] = field(default_factory=list)
     compute: list[float] = field(default_factory=list)
     state_age: list[float] = field(default_factory=list)
@@ -113,6 +115,7 @@ class ControllerNode:
         self._answered = 0  # counter of the newest state answered (AckAlive)
         self._step0 = 0
         self._cycle = 0
+        self._overrun_drain = False  # states replaced while catching up after an overrun
         self._last_u = options.safe_command
         self._last_cmd: EncodedFrame | None = None
 
@@ -147,6 +150,11 @@ class ControllerNode:
                     self.port.resend(self._last_cmd)
                     self.stats.resent_commands += 1
                 return False
+            if self._latest_new and self.mode != "INIT" and not self._overrun_drain:
+                # Two states in one period: the older is never used. Say so (it should not
+                # happen while the schedule tracks the plant; see PhaseTracker).
+                self.stats.skipped_states += 1
+                self._event("skipped_state", f"state {self._latest.alive} replaced before use")  # type: ignore[union-attr]
             self._latest, self._latest_new = r, True
             return True
         if r.kind == "fault_truth":
@@ -327,6 +335,7 @@ class ControllerNode:
                 self._absorb(r)
 
     def _run_realtime(self) -> None:
+        """Cycles on deadlines that track the plant's clock (see ``PhaseTracker``)."""
         opt = self.opt
         ts = opt.ts
         self._wait_state(opt.start_timeout, "start of the real-time run")
@@ -335,28 +344,67 @@ class ControllerNode:
         while (r := self.port.receive(0.0)) is not None:  # states queued while starting up
             self._absorb(r)
         # Cycles run a fixed phase after the plant's ticks; the first one not in the past.
-        t0 = self._latest.time + opt.phase * ts  # type: ignore[union-attr]
+        track = PhaseTracker(ts, opt.phase * ts)
+        deadline = self._latest.time + track.offset  # type: ignore[union-attr]
         now = self.clock.now()
-        if t0 < now:
-            t0 += math.ceil((now - t0) / ts) * ts
+        if deadline < now:
+            deadline += math.ceil((now - deadline) / ts) * ts
         k = 0
         while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
-            deadline = t0 + k * ts
             self._busy(False)
             self._receive_until(deadline - getattr(self.clock, "spin", 0.0))
             wake = self.clock.sleep_until(deadline)
             self._busy(True)
             late = wake - deadline
-            if late >= ts:
-                missed = int(late / ts)
+            if late >= track.period:
+                missed = int(late / track.period)
                 self.stats.overruns += missed
                 self._event("overrun", f"cycle {k} woke {late * 1e3:.2f} ms late: skipped {missed} cycle(s)")
                 k += missed
                 if opt.cycles is not None and k >= opt.cycles:
                     break
-                deadline = t0 + k * ts
+                deadline += missed * track.period
+                self._overrun_drain = True  # what arrived meanwhile is counted as the overrun
             while (r := self.port.receive(0.0)) is not None:
                 self._absorb(r)
+            self._overrun_drain = False
+            arrival = self._latest.time if self._latest_new and self._latest is not None else None
             self.cycle(k, deadline, wake)
+            deadline = track.next_deadline(deadline, arrival)
             k += 1
         self._busy(False)
+
+
+class PhaseTracker:
+    """Keeps the cycles ``offset`` s after the plant's state arrivals, whatever its clock.
+
+    The plant owns time: its crystal is not the controller's (0.2 % apart reaches in 20 s
+    what 50 ppm reaches in 13 minutes). Deadlines on the controller's clock alone slide
+    through the plant's phase, and at each crossing one period has no fresh state and the
+    next has two. So each fresh state's arrival (the kernel's receive time) corrects the
+    schedule, as a second-order phase-locked loop: with e = deadline - (arrival + offset),
+    the next deadline moves by -KAPPA e and the period estimate by -LAMBDA e (critically
+    damped, time constant ~20 cycles). An error beyond a quarter period (a late burst, a
+    paused plant) is clipped, so one odd arrival cannot throw the schedule. A cycle with no
+    fresh state (a lost frame) leaves the schedule as it is.
+    """
+
+    KAPPA = 0.1
+    LAMBDA = 0.0025
+
+    __slots__ = ("limit", "nominal", "offset", "period")
+
+    def __init__(self, ts: float, offset: float) -> None:
+        self.nominal = ts
+        self.period = ts
+        self.offset = offset
+        self.limit = ts / 4
+
+    def next_deadline(self, deadline: float, arrival: float | None) -> float:
+        """The deadline after ``deadline``, given the arrival time of the state it used."""
+        if arrival is None:
+            return deadline + self.period
+        err = min(max(deadline - (arrival + self.offset), -self.limit), self.limit)
+        # A plant clock off by more than 5 % is a configuration error, not drift to follow.
+        self.period = min(max(self.period - self.LAMBDA * err, 0.95 * self.nominal), 1.05 * self.nominal)
+        return deadline + self.period - self.KAPPA * err

@@ -38,6 +38,12 @@ class PlantOptions:
     max_resends: int = 40
     start_timeout: float = 10.0
     parent_pid: int | None = None  # stop when this process is gone
+    clock_ppm: float = 0.0  # real time: this plant's clock runs fast (+) or slow (-) by this much
+
+    @property
+    def period(self) -> float:
+        """The wall-clock period of this plant's samples (Ts on its own, possibly wrong, clock)."""
+        return self.ts * (1.0 + self.clock_ppm * 1e-6)
 
     @property
     def command_age_limit(self) -> float:
@@ -146,7 +152,7 @@ class PlantNode:
         t0 = self.clock.now()
         for k in range(opt.steps + 1):
             if k > 0:
-                deadline = t0 + k * opt.ts
+                deadline = t0 + k * opt.period
                 while not self.stop.is_set():
                     remaining = deadline - self.clock.now()
                     if remaining <= 0:

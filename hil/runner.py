@@ -93,6 +93,7 @@ def plant_node(
         max_resends=h.max_resends,
         start_timeout=h.start_timeout,
         parent_pid=parent_pid,
+        clock_ppm=h.plant_clock_ppm,
     )
     return PlantNode(plant, port, opts, stop=stop)
 
@@ -267,6 +268,7 @@ def timing_summary(stats: ControllerStats) -> dict[str, Any]:
         "safe_cycles": stats.safe_cycles,
         "resent_commands": stats.resent_commands,
         "command_faults": stats.command_faults,
+        "skipped_states": stats.skipped_states,
         "lateness_s": figures(stats.lateness),
         "compute_s": figures(stats.compute),
         "state_age_s": figures(stats.state_age),
@@ -301,7 +303,8 @@ def summarize(
         lines += ["criteria:", format_criteria(results)]
     lines += [
         f"cycles: {st.cycles} run, {st.stepped} with a fresh state, {st.overruns} overrun (skipped), "
-        f"{st.safe_cycles} in SAFE, {st.resent_commands} commands re-sent",
+        f"{st.safe_cycles} in SAFE, {st.resent_commands} commands re-sent, "
+        f"{st.skipped_states} states skipped",
         f"wake lateness: {_pct(st.lateness)}",
         f"compute time:  {_pct(st.compute)}",
         f"state age:     {_pct(st.state_age)}",
@@ -391,6 +394,8 @@ class PlantProcess:
                 cmd.append("--realtime")
                 if cpu is not None:
                     cmd += ["--cpu", str(cpu)]
+            if scenario.hil.plant_clock_ppm:
+                cmd += ["--clock-ppm", repr(scenario.hil.plant_clock_ppm)]
             self._cmd = cmd
 
     def start(self) -> None:
