@@ -1,20 +1,25 @@
 """CAN frame contract of the HIL bridge: E2E-protected encoding and checked decoding.
 
-The signal layout lives only in ``configs/hil.dbc``; every signal is packed and unpacked
-by cantools from that file. This module adds what a DBC cannot express:
+The signal layout lives only in a DBC file, one per E2E profile (``hil.profiles``:
+``configs/hil.dbc`` for ``crc8``, the default, ``configs/hil_crc16.dbc`` for ``crc16``);
+every signal is packed and unpacked by cantools from that file. This module adds what a
+DBC cannot express:
 
-* **E2E protection** in the manner of AUTOSAR E2E profile 1. Byte 0 (``CRC``) is the
-  CRC-8 SAE J1850 over the 2-byte data id (CAN id low byte, then high byte) followed
-  by payload bytes 1..7; it is filled in after cantools has packed the rest. ``Alive``
-  is a 4-bit counter per frame kind, incremented mod 16 on every ``Encoder.encode``.
+* **E2E protection** in the manner of AUTOSAR E2E profiles 1 and 5. The ``CRC`` signal
+  (byte aligned, Intel order) holds a CRC over the 2-byte data id (CAN id low byte, then
+  high byte) followed by every other payload byte, filled in after cantools has packed the
+  rest. The width of the signal in the DBC selects the CRC: 8 bits CRC-8 SAE J1850
+  (profile 1's; byte 0, covering bytes 1..7), 16 bits CRC-16/CCITT-FALSE (profile 5's;
+  bytes 0-1, covering bytes 2..7). ``Alive`` is a 4-bit counter per frame kind,
+  incremented mod 16 on every ``Encoder.encode``; where it sits is the DBC's business.
 * **Saturation, not wrap-around.** Values are rounded to the signal resolution and
   clamped to the representable range ``+-(2^(n-1)-1) * scale``; a clamped value sets
   ``Flags`` bit0 (``ControllerStatus`` has no ``Flags`` field: its saturation is only
   reported in ``EncodedFrame.saturated``). Counters wrap on purpose (``Cycle`` mod 2^16,
-  ``Step`` mod 2^24); ``Overruns`` sticks at 65535.
+  ``Step`` mod 2^24); ``Overruns`` sticks at its largest raw value (65535, or 255).
 * **Not-a-number marker.** The most negative raw value of each signed value signal
-  (-2^23, -2^15) is reserved: NaN and +-inf are sent as that marker and the decoder
-  rejects the frame as ``"non_finite"``.
+  (-2^(n-1): -2^23, -2^19, -2^15) is reserved: NaN and +-inf are sent as that marker and
+  the decoder rejects the frame as ``"non_finite"``.
 * **Receiver checks** (``Decoder.decode``), in this order: unknown or extended id,
   wrong length, bad CRC, non-finite value, mode outside the DBC value table, value
   outside its plausible limits, then the alive counter (``hil.e2e``: repeated, wrong
@@ -29,8 +34,9 @@ information.
 
 from __future__ import annotations
 
+import binascii
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from functools import lru_cache
 from pathlib import Path
@@ -43,13 +49,17 @@ from cantools.database.can import Signal as DbcSignal
 
 from hil import e2e
 from hil.plausibility import PlausibilitySettings, plausible_step, within_limits
+from hil.profiles import DEFAULT_PROFILE, PROFILES
 
 __all__ = [
+    "CRC16_DBC",
+    "CRC_ALGORITHMS",
     "DEFAULT_DBC",
     "FAULT_ESTIMATE_RANGE",
     "FAULT_ESTIMATE_RESOLUTION",
     "KINDS",
     "MODES",
+    "PROFILES",
     "REJECT_REASONS",
     "S_RANGE",
     "S_RESOLUTION",
@@ -59,18 +69,25 @@ __all__ = [
     "X_RESOLUTION",
     "ActuatorCommand",
     "ControllerStatus",
+    "CrcAlgorithm",
+    "CrcField",
     "DecodeResult",
     "Decoder",
     "EncodedFrame",
     "Encoder",
     "FaultTruth",
     "FrameIds",
+    "FrameLayout",
     "PlantState",
+    "ValueSignal",
     "crc8_j1850",
+    "crc16_ccitt_false",
     "e2e_crc",
+    "frame_layout",
 ]
 
-DEFAULT_DBC: Final[Path] = Path(__file__).resolve().parent.parent / "configs" / "hil.dbc"
+DEFAULT_DBC: Final[Path] = PROFILES[DEFAULT_PROFILE]
+CRC16_DBC: Final[Path] = PROFILES["crc16"]
 
 KINDS: Final = ("plant_state", "actuator_command", "fault_truth", "controller_status")
 """Frame kinds; also the field names of ``FrameIds`` and the keys of ``DecodeResult.kind``."""
@@ -117,40 +134,123 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
 _CRC8_TABLE: Final = _crc8_table(0x1D)
 
 
+def _crc8_update(crc: int, data: bytes) -> int:
+    table = _CRC8_TABLE
+    for byte in data:
+        crc = table[crc ^ byte]
+    return crc
+
+
 def crc8_j1850(data: bytes, init: int = 0xFF) -> int:
     """CRC-8 SAE J1850: poly 0x1D, register start ``init``, final xor 0xFF, no reflection.
 
     ``crc8_j1850(b"123456789") == 0x4B``.
     """
-    crc = init
-    table = _CRC8_TABLE
-    for byte in data:
-        crc = table[crc ^ byte]
-    return crc ^ 0xFF
+    return _crc8_update(init, data) ^ 0xFF
 
 
-def e2e_crc(data_id: int, data: bytes) -> int:
-    """E2E CRC of a frame: over the data id (low byte, high byte), then ``data[1:8]``.
-
-    The data id of a frame kind is its CAN id in the DBC file and stays the same when
-    a configuration moves the frame to another CAN id: two peers that disagree on which
-    id carries which frame then see CRC errors instead of misread values.
+def crc16_ccitt_false(data: bytes, init: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE (AUTOSAR's CRC-16, E2E profile 5): poly 0x1021, register start
+    ``init``, no reflection, no final xor. ``crc16_ccitt_false(b"123456789") == 0x29B1``.
     """
-    return crc8_j1850(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(data[1:8]))
+    return binascii.crc_hqx(data, init)  # the same CRC, in C
+
+
+@dataclass(frozen=True)
+class CrcAlgorithm:
+    """A CRC without reflection: register start ``init``, ``update``, final xor ``xor_out``."""
+
+    name: str
+    width: int
+    init: int
+    xor_out: int
+    update: Callable[[int, bytes], int]  # register after feeding data, before the final xor
+
+    def __call__(self, data: bytes) -> int:
+        return self.update(self.init, data) ^ self.xor_out
+
+
+CRC_ALGORITHMS: Final[Mapping[int, CrcAlgorithm]] = {
+    8: CrcAlgorithm("CRC-8 SAE J1850", 8, 0xFF, 0xFF, _crc8_update),
+    16: CrcAlgorithm("CRC-16/CCITT-FALSE", 16, 0xFFFF, 0, lambda crc, data: binascii.crc_hqx(data, crc)),
+}
+"""The CRC of a layout, by the width of its ``CRC`` signal: AUTOSAR E2E profile 1's, profile 5's."""
+
+
+class CrcField:
+    """Where a layout's CRC sits and what it covers.
+
+    The CRC signal's bytes hold it, low byte first (Intel order, as the DBC says); it covers
+    the data id (low byte, high byte), then every other payload byte in order. The data id
+    of a frame kind is its CAN id in the DBC file and stays the same when a configuration
+    moves the frame to another CAN id: two peers that disagree on which id carries which
+    frame then see CRC errors instead of misread values.
+    """
+
+    __slots__ = ("_after_id", "algorithm", "end", "first")
+
+    def __init__(self, signal: DbcSignal) -> None:
+        algorithm = CRC_ALGORITHMS.get(signal.length)
+        if (
+            algorithm is None
+            or signal.start % 8
+            or signal.byte_order != "little_endian"
+            or signal.is_signed
+            or signal.start + signal.length > 8 * _FRAME_LENGTH
+        ):
+            widths = " or ".join(str(w) for w in CRC_ALGORITHMS)
+            raise ValueError(f"signal CRC: expected an unsigned Intel {widths}-bit signal on whole bytes")
+        self.algorithm = algorithm
+        self.first = signal.start // 8
+        self.end = self.first + signal.length // 8
+        self._after_id: dict[int, int] = {}  # data id -> CRC register after it (computed once)
+
+    @property
+    def covered(self) -> tuple[int, ...]:
+        """Indices of the payload bytes the CRC covers (after the data id)."""
+        return tuple(i for i in range(_FRAME_LENGTH) if not self.first <= i < self.end)
+
+    def compute(self, data_id: int, data: bytes) -> int:
+        """The CRC of ``data`` (8 bytes; its CRC bytes are ignored) sent with ``data_id``."""
+        alg = self.algorithm
+        reg = self._after_id.get(data_id)
+        if reg is None:
+            reg = self._after_id[data_id] = alg.update(
+                alg.init, bytes((data_id & 0xFF, (data_id >> 8) & 0xFF))
+            )
+        rest = data[self.end :] if self.first == 0 else data[: self.first] + data[self.end :]
+        return alg.update(reg, rest) ^ alg.xor_out
+
+    def read(self, data: bytes) -> int:
+        """The CRC a frame carries."""
+        return int.from_bytes(data[self.first : self.end], "little")
+
+    def stamp(self, data_id: int, data: bytes) -> bytes:
+        """``data`` with its CRC bytes set to the CRC of the rest."""
+        crc = self.compute(data_id, data).to_bytes(self.end - self.first, "little")
+        return data[: self.first] + crc + data[self.end :]
+
+
+def e2e_crc(data_id: int, data: bytes, dbc_path: Path | str = DEFAULT_DBC) -> int:
+    """E2E CRC of a frame in the layout of ``dbc_path``: over the data id (low byte, high
+    byte), then the payload bytes not holding the CRC (``data[1:8]`` for the default layout).
+    """
+    return frame_layout(dbc_path).crc.compute(data_id, data)
 
 
 # --------------------------------------------------------------------------- DBC access
 
 
-class _Scaled:
+class ValueSignal:
     """Raw <-> physical conversion of one signed value signal of the DBC."""
 
-    __slots__ = ("_to_physical", "limit", "name", "nan_raw", "raw_max", "raw_min", "scale")
+    __slots__ = ("_to_physical", "bits", "limit", "name", "nan_raw", "raw_max", "raw_min", "scale")
 
     def __init__(self, signal: DbcSignal) -> None:
         if not signal.is_signed or signal.offset != 0 or signal.conversion.is_float:
             raise ValueError(f"signal {signal.name}: expected a signed integer signal with offset 0")
         self.name = signal.name
+        self.bits = signal.length
         self.scale = float(signal.scale)
         self.nan_raw = -(1 << (signal.length - 1))
         self.raw_max = (1 << (signal.length - 1)) - 1
@@ -174,43 +274,64 @@ class _Scaled:
 
 
 @dataclass(frozen=True)
-class _Layout:
-    """Cached cantools messages and value-signal converters of one DBC file."""
+class FrameLayout:
+    """What the codec reads from one DBC file: cantools messages, the CRC and the value signals."""
 
     messages: dict[str, DbcMessage]
-    x1: _Scaled
-    x2: _Scaled
-    u: _Scaled
-    f: _Scaled
-    fault_estimate: _Scaled
-    s: _Scaled
+    crc: CrcField
+    x1: ValueSignal
+    x2: ValueSignal
+    u: ValueSignal
+    f: ValueSignal
+    fault_estimate: ValueSignal
+    s: ValueSignal
     mode_raw: dict[str, int]
     mode_name: dict[int, str]
+    overruns_max: int  # Overruns sticks here
 
 
-def _check_header(message: DbcMessage) -> None:
+# The moduli hil.plausibility counts Cycle and Step in: a DBC must give them these widths.
+_WRAPPING_COUNTERS: Final = {("actuator_command", "Cycle"): 16, ("fault_truth", "Step"): 24}
+_CYCLE_MASK: Final = (1 << _WRAPPING_COUNTERS["actuator_command", "Cycle"]) - 1
+_STEP_MASK: Final = (1 << _WRAPPING_COUNTERS["fault_truth", "Step"]) - 1
+
+
+def _header(message: DbcMessage) -> CrcField:
+    """Check what the codec relies on in one message's header; return its CRC field."""
     if message.length != _FRAME_LENGTH:
         raise ValueError(f"DBC message {message.name}: length {message.length}, expected 8")
-    for name, start, length in (("CRC", 0, 8), ("Alive", 8, 4)):
-        sig = message.get_signal_by_name(name)
-        if (sig.start, sig.length, sig.byte_order, sig.is_signed) != (start, length, "little_endian", False):
-            raise ValueError(f"DBC message {message.name}: {name} must be unsigned Intel bits {start}..")
+    try:
+        crc = CrcField(message.get_signal_by_name("CRC"))
+    except ValueError as exc:
+        raise ValueError(f"DBC message {message.name}: {exc}") from None
+    alive = message.get_signal_by_name("Alive")
+    if (alive.length, alive.byte_order, alive.is_signed) != (4, "little_endian", False):
+        raise ValueError(f"DBC message {message.name}: Alive must be an unsigned Intel 4-bit counter")
+    return crc
 
 
 @lru_cache(maxsize=8)
-def _load_layout(path: Path) -> _Layout:
+def _load_layout(path: Path) -> FrameLayout:
     db = cantools.database.load_file(str(path), strict=True)
     messages = {kind: db.get_message_by_name(name) for kind, name in _MESSAGE_NAMES.items()}
-    for message in messages.values():
-        _check_header(message)
+    crcs = {name: _header(message) for name, message in messages.items()}
+    crc = crcs["plant_state"]
+    if any((c.first, c.end) != (crc.first, crc.end) for c in crcs.values()):
+        raise ValueError(f"{path}: the CRC must sit in the same bytes of every message")
+    for (kind, name), bits in _WRAPPING_COUNTERS.items():
+        if messages[kind].get_signal_by_name(name).length != bits:
+            raise ValueError(
+                f"{path}: {name} must have {bits} bits (hil.plausibility counts modulo 2^{bits})"
+            )
 
-    def scaled(kind: str, name: str) -> _Scaled:
-        return _Scaled(messages[kind].get_signal_by_name(name))
+    def scaled(kind: str, name: str) -> ValueSignal:
+        return ValueSignal(messages[kind].get_signal_by_name(name))
 
     status = messages["controller_status"]
     choices = status.get_signal_by_name("Mode").choices or {}
-    return _Layout(
+    return FrameLayout(
         messages=messages,
+        crc=crc,
         x1=scaled("plant_state", "X1"),
         x2=scaled("plant_state", "X2"),
         u=scaled("actuator_command", "U"),
@@ -219,15 +340,18 @@ def _load_layout(path: Path) -> _Layout:
         s=scaled("controller_status", "S"),
         mode_raw={str(name): int(raw) for raw, name in choices.items()},
         mode_name={int(raw): str(name) for raw, name in choices.items()},
+        overruns_max=(1 << status.get_signal_by_name("Overruns").length) - 1,
     )
 
 
-def _layout(dbc_path: Path | str) -> _Layout:
+def frame_layout(dbc_path: Path | str = DEFAULT_DBC) -> FrameLayout:
+    """The layout of a DBC file (read once), e.g. ``frame_layout(PROFILES["crc16"]).x1.limit``."""
     return _load_layout(Path(dbc_path).resolve())
 
 
-_DEFAULT: Final = _layout(DEFAULT_DBC)
+_DEFAULT: Final = frame_layout(DEFAULT_DBC)
 
+# The default profile's figures; another profile's are in its ``frame_layout``.
 X_RANGE: Final[float] = _DEFAULT.x1.limit
 """Largest |x1|, |x2| (and |f|) representable: (2^23 - 1) * 1e-5."""
 X_RESOLUTION: Final[float] = _DEFAULT.x1.scale
@@ -353,11 +477,14 @@ class EncodedFrame:
 
 
 class Encoder:
-    """Encodes value dataclasses into E2E-protected frames; one alive counter per kind."""
+    """Encodes value dataclasses into E2E-protected frames; one alive counter per kind.
+
+    ``dbc_path`` is the layout (the profile): ``PROFILES[name]``, default crc8's.
+    """
 
     def __init__(self, ids: FrameIds = FrameIds(), dbc_path: Path | str = DEFAULT_DBC) -> None:
         self.ids = ids
-        self._layout = _layout(dbc_path)
+        self._layout = frame_layout(dbc_path)
         self._id = ids.by_kind()
         self._alive = dict.fromkeys(KINDS, 0)
         self._encoders = {
@@ -380,10 +507,10 @@ class Encoder:
         self._alive[kind] = (alive + 1) & 0xF
         signals["CRC"] = 0
         signals["Alive"] = alive
-        payload = self._layout.messages[kind].encode(signals, scaling=False, strict=False)
-        arbitration_id = self._id[kind]
-        data = bytes((e2e_crc(self._layout.messages[kind].frame_id, payload),)) + payload[1:]
-        return EncodedFrame(arbitration_id, data, saturated, alive, kind)
+        message = self._layout.messages[kind]
+        payload = message.encode(signals, scaling=False, strict=False)
+        data = self._layout.crc.stamp(message.frame_id, payload)
+        return EncodedFrame(self._id[kind], data, saturated, alive, kind)
 
     def _plant_state(self, v: PlantState) -> EncodedFrame:
         x1, sat1 = self._layout.x1.to_raw(v.x1)
@@ -395,12 +522,12 @@ class Encoder:
     def _actuator_command(self, v: ActuatorCommand) -> EncodedFrame:
         u, sat = self._layout.u.to_raw(v.u)
         flags = (_FLAG_SATURATED if sat else 0) | (_FLAG_SAFE if v.safe else 0)
-        signals = {"Flags": flags, "U": u, "AckAlive": v.ack_alive, "Cycle": v.cycle & 0xFFFF}
+        signals = {"Flags": flags, "U": u, "AckAlive": v.ack_alive, "Cycle": v.cycle & _CYCLE_MASK}
         return self._pack("actuator_command", signals, sat)
 
     def _fault_truth(self, v: FaultTruth) -> EncodedFrame:
         f, sat = self._layout.f.to_raw(v.f)
-        signals = {"Flags": _FLAG_SATURATED if sat else 0, "F": f, "Step": v.step & 0xFFFFFF}
+        signals = {"Flags": _FLAG_SATURATED if sat else 0, "F": f, "Step": v.step & _STEP_MASK}
         return self._pack("fault_truth", signals, sat)
 
     def _controller_status(self, v: ControllerStatus) -> EncodedFrame:
@@ -410,7 +537,12 @@ class Encoder:
             raise ValueError(f"mode {v.mode!r} is not in the DBC value table of Mode") from None
         fault_estimate, sat1 = self._layout.fault_estimate.to_raw(v.fault_estimate)
         s, sat2 = self._layout.s.to_raw(v.s)
-        signals = {"Mode": mode, "FaultEstimate": fault_estimate, "S": s, "Overruns": min(v.overruns, 0xFFFF)}
+        signals = {
+            "Mode": mode,
+            "FaultEstimate": fault_estimate,
+            "S": s,
+            "Overruns": min(v.overruns, self._layout.overruns_max),
+        }
         return self._pack("controller_status", signals, sat1 or sat2)
 
 
@@ -446,7 +578,7 @@ class Decoder:
 
     ``sequence`` gives the alive-counter rules (``hil.e2e.SequenceSettings``), one for all
     kinds or one per kind; the default accepts exactly the next counter and the first frame
-    at once, as a single in-order stream needs. ``plausibility`` adds the limits and
+    at once, as a single in-order stream needs. ``dbc_path`` is the layout, as for ``Encoder``. ``plausibility`` adds the limits and
     change-per-sample checks (none by default). ``stats`` counts ``accepted``, each reason
     of ``REJECT_REASONS`` and ``lost`` (counters skipped within the window).
     """
@@ -459,7 +591,7 @@ class Decoder:
         plausibility: PlausibilitySettings | None = None,
     ) -> None:
         self.ids = ids
-        self._layout = _layout(dbc_path)
+        self._layout = frame_layout(dbc_path)
         self._kind_by_id = {can_id: kind for kind, can_id in ids.by_kind().items()}
         in_order = e2e.SequenceSettings(sync_frames=1)
         if sequence is None or isinstance(sequence, e2e.SequenceSettings):
@@ -502,9 +634,11 @@ class Decoder:
         if len(data) != _FRAME_LENGTH:
             return self._reject(kind, "wrong_length")
         data = bytes(data)
-        if data[0] != e2e_crc(self._layout.messages[kind].frame_id, data):
+        message = self._layout.messages[kind]
+        crc = self._layout.crc
+        if crc.read(data) != crc.compute(message.frame_id, data):
             return self._reject(kind, "bad_crc")
-        raw = self._layout.messages[kind].decode(data, decode_choices=False, scaling=False)
+        raw = message.decode(data, decode_choices=False, scaling=False)
         alive = int(raw["Alive"])
         try:
             value, flags = self._builders[kind](raw)
@@ -538,7 +672,7 @@ class Decoder:
         return DecodeResult(kind, alive=alive, reject=reason)
 
     @staticmethod
-    def _physical(conv: _Scaled, raw: int) -> float:
+    def _physical(conv: ValueSignal, raw: int) -> float:
         if raw == conv.nan_raw:
             raise _RejectError("non_finite")
         return conv.to_physical(raw)

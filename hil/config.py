@@ -20,6 +20,7 @@ from hil.e2e import E2ESettings
 from hil.errors import ConfigError
 from hil.faults import FaultProfile, profile_from_table
 from hil.plausibility import PlausibilitySettings
+from hil.profiles import DEFAULT_PROFILE, PROFILES
 
 #: Computed from the trace over a window ``[start, end)`` that every criterion must give.
 TRACE_METRICS = (
@@ -68,6 +69,9 @@ _HIL_FIELDS = {
     "peer_timeout": Field("float", positive, "a time in s > 0", default=5.0),
     "resend_interval": Field("float", positive, "a time in s > 0", default=0.05),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=40),
+    "e2e_profile": Field(
+        "str", lambda v: v in PROFILES, f"one of {', '.join(PROFILES)}", default=DEFAULT_PROFILE
+    ),
     "ids": Field("table", None, "a table of CAN ids", default=None),
     "e2e": Field("table", None, "a table of counter settings", default=None),
     "plausibility": Field("table", None, "a table of limits", default=None),
@@ -113,10 +117,16 @@ class HilSettings:
     peer_timeout: float = 5.0
     resend_interval: float = 0.05
     max_resends: int = 40
+    e2e_profile: str = DEFAULT_PROFILE
     ids: Mapping[str, int] = field(default_factory=dict)
     e2e: E2ESettings = field(default_factory=E2ESettings)
     plausibility: PlausibilitySettings = field(default_factory=PlausibilitySettings)
     babbling: BabbleSettings = field(default_factory=BabbleSettings)
+
+    @property
+    def dbc_path(self) -> Path:
+        """The DBC file of ``e2e_profile``: the frame layout of both nodes and of the log."""
+        return PROFILES[self.e2e_profile]
 
 
 @dataclass(frozen=True)
@@ -282,9 +292,32 @@ def _hil_settings(path: Path, table: Any) -> HilSettings:
     except ValueError as exc:
         raise ConfigError(path, "[hil.ids]", str(exc)) from None
     e2e = _subtable(path, "e2e", v.pop("e2e"), _E2E_FIELDS, E2ESettings)
-    plausibility = _subtable(path, "plausibility", v.pop("plausibility"), _PLAUSIBILITY_FIELDS, PlausibilitySettings)
+    plausibility = _subtable(
+        path, "plausibility", v.pop("plausibility"), _PLAUSIBILITY_FIELDS, PlausibilitySettings
+    )
     babbling = _subtable(path, "babbling", v.pop("babbling"), _BABBLING_FIELDS, BabbleSettings)
+    _check_representable(path, plausibility, v["e2e_profile"])
     return HilSettings(ids=dict(ids), e2e=e2e, plausibility=plausibility, babbling=babbling, **v)
+
+
+def _check_representable(path: Path, plausibility: PlausibilitySettings, profile: str) -> None:
+    """Refuse limits beyond what the profile's frames can carry.
+
+    A value beyond a signal's range is sent saturated at its edge, so a wider limit could
+    never refuse it: such a limit is an error, not clipped, so the file says what is checked.
+    """
+    from hil.codec import frame_layout
+
+    layout = frame_layout(PROFILES[profile])
+    for key, signal in (("x1", layout.x1), ("x2", layout.x2), ("u", layout.u)):
+        low, high = getattr(plausibility, key)
+        if low < -signal.limit or high > signal.limit:
+            raise ConfigError(
+                path,
+                f"[hil.plausibility] {key}",
+                f"[{low:g}, {high:g}] exceeds +-{signal.limit:g}, the range of {signal.name} in "
+                f"e2e_profile '{profile}' (a saturated value would pass the limit)",
+            )
 
 
 def _subtable(path: Path, name: str, table: Any, fields: Mapping[str, Field], cls: Callable[..., Any]) -> Any:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import can
@@ -17,7 +18,7 @@ import can
 from hil import e2e
 from hil.babble import BabbleMonitor, BabbleSettings
 from hil.bus import BusError
-from hil.codec import Decoder, EncodedFrame, Encoder, FrameIds
+from hil.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, FrameIds
 from hil.plausibility import PlausibilitySettings
 
 FrameHook = Callable[[dict[str, Any]], None]
@@ -65,6 +66,7 @@ class CanPort:
     can answer them again; every other rejection is counted in ``decoder.stats`` and
     reported to ``on_frame``. Each accepted kind's id is watched for babbling (more frames
     than its sender sends); onsets are counted in ``babbling`` and reported to ``on_event``.
+    ``dbc_path`` is the frame layout (E2E profile) of both directions.
     """
 
     def __init__(
@@ -76,12 +78,13 @@ class CanPort:
         clock: Callable[[], float] = time.monotonic,
         receive: ReceiveSettings = ReceiveSettings(),
         on_event: FrameHook | None = None,
+        dbc_path: Path | str = DEFAULT_DBC,
     ):
         ids = ids or FrameIds()
         self.bus = bus
         self.ids = ids
-        self.encoder = Encoder(ids)
-        self.decoder = Decoder(ids, sequence=receive.sequence, plausibility=receive.plausibility)
+        self.encoder = Encoder(ids, dbc_path)
+        self.decoder = Decoder(ids, dbc_path, sequence=receive.sequence, plausibility=receive.plausibility)
         self.accepts = frozenset(accepts)
         self._own_ids = {i for k, i in ids.by_kind().items() if k not in self.accepts}
         self._monitors = {kind: BabbleMonitor(receive.babble) for kind in self.accepts}

@@ -8,12 +8,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from hil.codec import DEFAULT_DBC
 from hil.config import Scenario
 from hil.recorder import Recorder, run_metadata
 from hil.replay import CONFIG_ATTACHMENT
 
-DBC_ATTACHMENT = "hil.dbc"
+DBC_ATTACHMENT = "hil.dbc"  # the DBC of the run's E2E profile, whichever file that is
 T = TypeVar("T")
 
 
@@ -28,7 +27,7 @@ def open_run_log(scenario: Scenario, path: Path, **extra: object) -> Recorder:
     meta = run_metadata({"scenario": str(scenario.path), "seed": seed, **extra})
     return Recorder(
         path,
-        attachments={CONFIG_ATTACHMENT: scenario.text, DBC_ATTACHMENT: DEFAULT_DBC.read_bytes()},
+        attachments={CONFIG_ATTACHMENT: scenario.text, DBC_ATTACHMENT: scenario.hil.dbc_path.read_bytes()},
         metadata=meta,
     )
 

@@ -82,6 +82,7 @@ def plant_node(
         ids=frame_ids(scenario),
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=_warn_event("hil plant"),
+        dbc_path=scenario.hil.dbc_path,
     )
     opts = PlantOptions(
         ts=scenario.ts,
@@ -203,6 +204,7 @@ def control(
         on_frame=on_frame,
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=on_event,
+        dbc_path=scenario.hil.dbc_path,
     )
     opts = ControllerOptions(
         ts=scenario.ts,

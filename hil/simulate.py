@@ -18,11 +18,12 @@ Hook = Callable[[dict[str, Any]], None]
 
 
 def _codec_channels(
-    clock: Callable[[], float], on_frame: Hook | None
+    scenario: Scenario, clock: Callable[[], float], on_frame: Hook | None
 ) -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
     from hil.codec import ActuatorCommand, Decoder, Encoder, PlantState
 
-    enc, dec = Encoder(), Decoder()
+    dbc = scenario.hil.dbc_path  # the scenario's E2E profile: the same quantisation as on the bus
+    enc, dec = Encoder(dbc_path=dbc), Decoder(dbc_path=dbc)
 
     def through(value):
         frame = enc.encode(value)
@@ -69,7 +70,9 @@ def simulate(
     name = controller or scenario.controller
     ctrl = scenario.build_controller(name)
     plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
-    state_channel, command_channel = _codec_channels(lambda: plant.t, on_frame) if codec else (None, None)
+    state_channel, command_channel = (
+        _codec_channels(scenario, lambda: plant.t, on_frame) if codec else (None, None)
+    )
     n = scenario.n_samples
     rows = []
     for k in range(n):
