@@ -16,9 +16,9 @@ DBC cannot express:
   clamped to the representable range ``+-(2^(n-1)-1) * scale``; a clamped value sets
   ``Flags`` bit0 (``ControllerStatus`` has no ``Flags`` field: its saturation is only
   reported in ``EncodedFrame.saturated``). Counters wrap on purpose (``Cycle`` mod 2^16,
-  ``Step`` mod 2^24); ``Overruns`` sticks at its largest raw value (65535, or 255).
+  ``Step`` mod 2^24); ``Overruns`` sticks at its largest raw value (65535, or 4095).
 * **Not-a-number marker.** The most negative raw value of each signed value signal
-  (-2^(n-1): -2^23, -2^19, -2^15) is reserved: NaN and +-inf are sent as that marker and
+  (-2^(n-1): -2^23, -2^19, -2^15, -2^13) is reserved: NaN and +-inf are sent as that marker and
   the decoder rejects the frame as ``"non_finite"``.
 * **Receiver checks** (``Decoder.decode``), in this order: unknown or extended id,
   wrong length, bad CRC, non-finite value, mode outside the DBC value table, value

@@ -171,15 +171,15 @@ def test_crc16_ranges_and_resolutions_are_2_pow_n_minus_1_times_scale():
         "x2": (20, 1e-4, 52.4287),
         "u": (20, 1e-3, 524.287),
         "f": (16, 1e-3, 32.767),
-        "fault_estimate": (16, 1e-3, 32.767),
-        "s": (16, 1e-2, 327.67),
+        "fault_estimate": (14, 2e-3, 16.382),
+        "s": (14, 2e-2, 163.82),
     }
     for name, (bits, scale, limit) in expected.items():
         sig = getattr(LAYOUT, name)
         assert (sig.bits, sig.scale) == (bits, scale), name
         assert sig.limit == pytest.approx(limit, abs=1e-12), name
         assert sig.nan_raw == -(2 ** (bits - 1))
-    assert LAYOUT.overruns_max == 255
+    assert LAYOUT.overruns_max == 4095
     assert tuple(LAYOUT.mode_raw) == MODES
 
 
@@ -252,12 +252,12 @@ def test_crc16_fault_truth_round_trip_within_half_resolution_and_step_mod_2_24(f
     s=in_range(LAYOUT.s.limit),
     overruns=st.integers(0, 10**6),
 )
-def test_crc16_controller_status_round_trip_and_overruns_saturate_at_255(mode, fault_estimate, s, overruns):
+def test_crc16_controller_status_round_trip_and_overruns_saturate_at_4095(mode, fault_estimate, s, overruns):
     frame, result = roundtrip(ControllerStatus(mode, fault_estimate, s, overruns))
     assert result.value.mode == mode
-    assert abs(result.value.fault_estimate - fault_estimate) <= 0.5e-3 + EPS
-    assert abs(result.value.s - s) <= 0.5e-2 + EPS
-    assert result.value.overruns == min(overruns, 255)
+    assert abs(result.value.fault_estimate - fault_estimate) <= 1e-3 + EPS
+    assert abs(result.value.s - s) <= 1e-2 + EPS
+    assert result.value.overruns == min(overruns, 4095)
     assert frame.saturated is False
 
 
@@ -274,8 +274,8 @@ def test_crc16_values_beyond_the_range_saturate_to_the_edge_with_sign_and_flag(x
     assert frame.saturated and result.saturated
     frame, result = roundtrip(ControllerStatus("RUN", x1, u, 0))
     assert (result.value.fault_estimate, result.value.s) == (
-        math.copysign(32.767, x1),
-        math.copysign(327.67, u),
+        math.copysign(16.382, x1),
+        math.copysign(163.82, u),
     )
     assert frame.saturated and result.flags == 0
 
