@@ -5,9 +5,10 @@ A profile is chosen by ``[hil] e2e_profile``; both nodes of a loop must use the 
 that reading a scenario does not need cantools; ``hil.codec`` reads the files.
 
 * ``crc8`` (default): ``configs/hil.dbc``, CRC-8 SAE J1850 in byte 0, as AUTOSAR E2E
-  profile 1; value signals of 24 bits.
+  profile 1; value signals of 24 and 16 bits.
 * ``crc16``: ``configs/hil_crc16.dbc``, CRC-16/CCITT-FALSE in bytes 0-1 (the CRC of AUTOSAR
-  E2E profile 5), 256 times fewer random frames pass; value signals of 20 or 16 bits.
+  E2E profile 5), which a random frame passes 256 times less often; value signals of 20, 16
+  and 14 bits.
 """
 
 from __future__ import annotations
@@ -27,11 +28,3 @@ PROFILES: Final[Mapping[str, Path]] = MappingProxyType(
 """Profile name -> the DBC file that defines its frame layout."""
 
 DEFAULT_PROFILE: Final = "crc8"
-
-
-def dbc_path(profile: str) -> Path:
-    """The DBC file of ``profile``; ValueError naming the known profiles otherwise."""
-    try:
-        return PROFILES[profile]
-    except KeyError:
-        raise ValueError(f"unknown E2E profile {profile!r}; expected one of {', '.join(PROFILES)}") from None
