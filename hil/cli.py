@@ -9,6 +9,7 @@ from pathlib import Path
 
 from firmware_model import CONTROLLERS, ParamError
 from hil import __version__
+from hil.busopts import add_bus_arguments
 from hil.errors import UserError
 from hil.exitcodes import (
     ALL_SKIPPED,
@@ -98,10 +99,10 @@ def _said(code: int) -> int:
 
 
 def _bus(args: argparse.Namespace):
-    from hil.bus import parse_bus_spec
+    from hil.bus import spec_from_args
 
-    spec = parse_bus_spec(args.bus)
-    if spec.notice:
+    spec = spec_from_args(args)
+    if spec.notice and getattr(args, "parent_pid", None) is None:  # a plant child: its parent said it
         print(spec.notice, file=sys.stderr)
     return spec
 
@@ -182,12 +183,22 @@ def _control(args: argparse.Namespace) -> int:
     stop = threading.Event()
     install_stop_signals(stop)
     bus = open_bus(spec)
-    rec = _open_log(args, sc, "control", bus=str(spec), lockstep=str(args.lockstep))
+    rec = _open_log(args, sc, "control", bus=spec.describe(), lockstep=str(args.lockstep))
     try:
         cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
         outcome = _logged(
             rec,
-            lambda hooks: control(sc, bus, args.lockstep, cycles, stop, args.realtime, args.cpu, **hooks),
+            lambda hooks: control(
+                sc,
+                bus,
+                args.lockstep,
+                cycles,
+                stop,
+                args.realtime,
+                args.cpu,
+                kernel_filter=spec.kernel_filter,
+                **hooks,
+            ),
             cycles,
         )
     finally:
@@ -210,7 +221,7 @@ def _run(args: argparse.Namespace) -> int:
             "interpreter with the prioritised loop and may starve; use vcan0 or udp for real-time runs",
             file=sys.stderr,
         )
-    rec = _open_log(args, sc, "run", bus=str(spec), lockstep=str(args.lockstep))
+    rec = _open_log(args, sc, "run", bus=spec.describe(), lockstep=str(args.lockstep))
     outcome, plant_code = _logged(
         rec,
         lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
@@ -245,12 +256,7 @@ def _test(args: argparse.Namespace) -> int:
 
 def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("config", help="scenario TOML file")
-    p.add_argument(
-        "--bus",
-        default=default,
-        help="auto (vcan0 if present, else in-process virtual), socketcan:IFACE (vcan0, can0), "
-        f"udp[:GROUP] (private network namespace only) or virtual[:NAME]; default {default}",
-    )
+    add_bus_arguments(p, default)
     p.add_argument(
         "--lockstep",
         action="store_true",
@@ -408,12 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
     )
     test.add_argument("paths", nargs="+", metavar="PATH", help="scenario TOML files or directories of them")
-    test.add_argument(
-        "--bus",
-        default="auto",
-        help="as for hil run: auto (vcan0 if present, else virtual), socketcan:IFACE, udp[:GROUP] "
-        "(private network namespace only), virtual[:NAME]; default auto",
-    )
+    add_bus_arguments(test, "auto")
     test.add_argument(
         "--duration", type=float, metavar="S", help="run length in s (default: each scenario's)"
     )

@@ -21,6 +21,16 @@ from hil.codec import Decoder, EncodedFrame, Encoder, FrameIds
 from hil.plausibility import PlausibilitySettings
 
 FrameHook = Callable[[dict[str, Any]], None]
+STANDARD_ID_MASK = 0x7FF  # every bit of an 11-bit id: a filter matches that one id
+
+
+def id_filters(ids: FrameIds, kinds: Iterable[str]) -> list[dict[str, Any]]:
+    """python-can filters that pass exactly the standard frames of ``kinds``, lowest id first."""
+    by_kind = ids.by_kind()
+    return [
+        {"can_id": can_id, "can_mask": STANDARD_ID_MASK, "extended": False}
+        for can_id in sorted(by_kind[k] for k in kinds)
+    ]
 
 
 @dataclass(frozen=True)
@@ -66,6 +76,11 @@ class CanPort:
     reported to ``on_frame``. Each accepted kind's id is watched for babbling (more frames
     than its sender sends); onsets are counted in ``babbling`` and reported to ``on_event``,
     as is every (re-)synchronisation onto a new counter sequence (``e2e_sync``).
+
+    With ``kernel_filter`` the bus passes only the accepted kinds' ids: on SocketCAN the
+    kernel drops the rest of a busy bus before Python sees a frame (interfaces with hardware
+    filters drop them there, the others in python-can), so frames on other ids are neither
+    counted nor logged. Without it, every frame on the bus is read, counted and logged.
     """
 
     def __init__(
@@ -77,6 +92,7 @@ class CanPort:
         clock: Callable[[], float] = time.monotonic,
         receive: ReceiveSettings = ReceiveSettings(),
         on_event: FrameHook | None = None,
+        kernel_filter: bool = True,
     ):
         ids = ids or FrameIds()
         self.bus = bus
@@ -91,6 +107,8 @@ class CanPort:
         self.clock = clock
         self.sent = 0
         self.received = 0
+        if kernel_filter:
+            bus.set_filters(id_filters(ids, self.accepts))
 
     @property
     def babbling(self) -> dict[str, int]:

@@ -72,6 +72,7 @@ def plant_node(
     steps: int,
     parent_pid: int | None = None,
     stop: threading.Event | None = None,
+    kernel_filter: bool = True,
 ) -> PlantNode:
     h = scenario.hil
     plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
@@ -82,6 +83,7 @@ def plant_node(
         ids=frame_ids(scenario),
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=_warn_event("hil plant"),
+        kernel_filter=kernel_filter,
     )
     opts = PlantOptions(
         ts=scenario.ts,
@@ -147,7 +149,9 @@ def run_plant_process(
     install_stop_signals(stop)
     bus = open_bus(spec)
     try:
-        node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), parent_pid, stop)
+        node = plant_node(
+            scenario, bus, lockstep, steps_for(scenario, duration), parent_pid, stop, spec.kernel_filter
+        )
         signal_ready(ready_fd)
         stats = node.run()
     finally:
@@ -186,6 +190,7 @@ def control(
     on_fault_truth: Hook | None = None,
     on_busy: Callable[[bool], None] | None = None,
     on_ready: Callable[[], None] | None = None,
+    kernel_filter: bool = True,
 ) -> ControlOutcome:
     """Run the controller node on ``bus`` and collect what the summary needs.
 
@@ -203,6 +208,7 @@ def control(
         on_frame=on_frame,
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=on_event,
+        kernel_filter=kernel_filter,
     )
     opts = ControllerOptions(
         ts=scenario.ts,
@@ -360,7 +366,14 @@ class PlantProcess:
         self._ready_timeout = scenario.hil.ready_timeout
         if spec.in_process:
             bus = open_bus(spec)
-            node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), stop=self._stop)
+            node = plant_node(
+                scenario,
+                bus,
+                lockstep,
+                steps_for(scenario, duration),
+                stop=self._stop,
+                kernel_filter=spec.kernel_filter,
+            )
 
             def target() -> None:
                 try:
@@ -378,8 +391,7 @@ class PlantProcess:
                 "hil",
                 "plant",
                 str(scenario.path),
-                "--bus",
-                str(spec),
+                *spec.cli_args(),  # the same bus, options included
                 "--parent-pid",
                 str(os.getpid()),
             ]
@@ -526,6 +538,7 @@ def run_hil(
                 realtime,
                 cpu,
                 on_ready=start_plant,
+                kernel_filter=spec.kernel_filter,
                 **(hooks or {}),
             )
         except UserError:

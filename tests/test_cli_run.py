@@ -24,7 +24,7 @@ SEC52 = str(CONFIGS / "paper_sec5_2.toml")
         (["run", SEC52, "--bus", "socketcan:vcan7"], "no network interface 'vcan7'"),
         (["control", SEC52, "--bus", "socketcan:vcan7"], "modprobe vcan"),
         (["plant", SEC52, "--bus", "socketcan:vcan7"], "vcan7"),
-        (["run", SEC52, "--bus", "carrier-pigeon"], "unknown bus 'carrier-pigeon'"),
+        (["run", SEC52, "--bus", "carrier-pigeon"], "unknown python-can interface 'carrier-pigeon'"),
         (["run", SEC52, "--bus", "udp:10.0.0.1"], "not an IPv4 multicast group"),
         (["run", SEC52, "--bus", "socketcan"], "name the interface"),
         (["run", SEC52, "--duration", "-1"], "--duration must be > 0"),
