@@ -120,7 +120,9 @@ def test_plugin_interface_gets_bitrate_fd_and_data_bitrate_in_both_processes_and
         assert e["channel"] == GROUP
         assert e["kwargs"] == {"bitrate": 500000, "fd": True, "data_bitrate": 2000000}
     controller, plant = (e["pid"] for e in opens)  # hil run opens its bus before it starts the plant
-    filters = {e["pid"]: e["filters"] for e in events if e["event"] == "filters"}
+    # python-can's own set_filters(None) as a bus opens aside: one call per node, its ids only.
+    filters = {e["pid"]: e["filters"] for e in events if e["event"] == "filters" and e["filters"]}
+    assert sum(1 for e in events if e["event"] == "filters" and e["filters"]) == 2
     assert filters == {controller: CONTROLLER_FILTERS, plant: PLANT_FILTERS}
 
 
