@@ -150,7 +150,13 @@ def run_plant_process(
     bus = open_bus(spec)
     try:
         node = plant_node(
-            scenario, bus, lockstep, steps_for(scenario, duration), parent_pid, stop, spec.kernel_filter
+            scenario,
+            bus,
+            lockstep,
+            steps_for(scenario, duration),
+            parent_pid,
+            stop,
+            kernel_filter=spec.kernel_filter,
         )
         signal_ready(ready_fd)
         stats = node.run()
