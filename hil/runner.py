@@ -72,6 +72,7 @@ def plant_node(
     steps: int,
     parent_pid: int | None = None,
     stop: threading.Event | None = None,
+    kernel_filter: bool = True,
 ) -> PlantNode:
     h = scenario.hil
     plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
@@ -83,6 +84,7 @@ def plant_node(
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=_warn_event("hil plant"),
         dbc_path=scenario.hil.dbc_path,
+        kernel_filter=kernel_filter,
     )
     opts = PlantOptions(
         ts=scenario.ts,
@@ -149,7 +151,15 @@ def run_plant_process(
     install_stop_signals(stop)
     bus = open_bus(spec)
     try:
-        node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), parent_pid, stop)
+        node = plant_node(
+            scenario,
+            bus,
+            lockstep,
+            steps_for(scenario, duration),
+            parent_pid,
+            stop,
+            kernel_filter=spec.kernel_filter,
+        )
         signal_ready(ready_fd)
         stats = node.run()
     finally:
@@ -188,6 +198,7 @@ def control(
     on_fault_truth: Hook | None = None,
     on_busy: Callable[[bool], None] | None = None,
     on_ready: Callable[[], None] | None = None,
+    kernel_filter: bool = True,
 ) -> ControlOutcome:
     """Run the controller node on ``bus`` and collect what the summary needs.
 
@@ -206,6 +217,7 @@ def control(
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=on_event,
         dbc_path=scenario.hil.dbc_path,
+        kernel_filter=kernel_filter,
     )
     opts = ControllerOptions(
         ts=scenario.ts,
@@ -365,7 +377,14 @@ class PlantProcess:
         self._ready_timeout = scenario.hil.ready_timeout
         if spec.in_process:
             bus = open_bus(spec)
-            node = plant_node(scenario, bus, lockstep, steps_for(scenario, duration), stop=self._stop)
+            node = plant_node(
+                scenario,
+                bus,
+                lockstep,
+                steps_for(scenario, duration),
+                stop=self._stop,
+                kernel_filter=spec.kernel_filter,
+            )
 
             def target() -> None:
                 try:
@@ -383,8 +402,7 @@ class PlantProcess:
                 "hil",
                 "plant",
                 str(scenario.path),
-                "--bus",
-                str(spec),
+                *spec.cli_args(),  # the same bus, options included
                 "--parent-pid",
                 str(os.getpid()),
             ]
@@ -533,6 +551,7 @@ def run_hil(
                 realtime,
                 cpu,
                 on_ready=start_plant,
+                kernel_filter=spec.kernel_filter,
                 **(hooks or {}),
             )
         except UserError:
