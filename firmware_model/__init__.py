@@ -8,6 +8,9 @@ IEEE-754 double arithmetic, no I/O, no clock, and no dependency on ``hil``.
     >>> u = ctrl.step(x1, x2)           # once per sample period
     >>> saved = ctrl.state              # immutable snapshot
     >>> ctrl.state = saved              # restore; continues bit-identically
+
+``step`` raises ``ModelError`` (a ``ValueError``), leaving the state as it was, when the
+nominal model's G or Q raises, G is not finite, or Q is zero or not finite.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from firmware_model.anneftcs import Anneftcs, AnneftcsParams, AnneftcsState
 from firmware_model.diagnostics import Diagnostics
 from firmware_model.ismc import Ismc, IsmcParams, IsmcState
 from firmware_model.params import ParamError
-from firmware_model.plant_models import BUILTIN_MODELS, SYSTEM_17, SYSTEM_21, NominalModel
+from firmware_model.plant_models import BUILTIN_MODELS, SYSTEM_17, SYSTEM_21, ModelError, NominalModel
 
 Controller = Anneftcs | Ismc
 CONTROLLERS = ("anneftcs", "ismc")
@@ -47,6 +50,7 @@ __all__ = [
     "Ismc",
     "IsmcParams",
     "IsmcState",
+    "ModelError",
     "NominalModel",
     "ParamError",
     "make_controller",

@@ -42,7 +42,7 @@ from typing import Any, NamedTuple
 
 from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, non_negative, positive, read_table
-from firmware_model.plant_models import NominalModel
+from firmware_model.plant_models import NominalModel, nominal_gains
 from firmware_model.rbf import RbfLayout, initial_weights
 from firmware_model.sign import SIGN_FUNCTIONS
 
@@ -184,8 +184,9 @@ class Anneftcs:
             d_hat = dx1 - 0.5 * (x2 + st.prev_x2)
             s = p.c1 * dx1 + dx2 + fhat + p.c2 * x1
 
-        u1 = -p.model.G(x1, x2) - p.c1 * x2 - fhat - p.c2 * x1
-        u = (u1 + st.u2) / p.model.Q(x1, x2)
+        g, q = nominal_gains(p.model, x1, x2)
+        u1 = -g - p.c1 * x2 - fhat - p.c2 * x1
+        u = (u1 + st.u2) / q
         saturated = False
         if p.u_max is not None and abs(u) > p.u_max:
             u = math.copysign(p.u_max, u)

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 
 from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, positive, read_table
-from firmware_model.plant_models import NominalModel
+from firmware_model.plant_models import NominalModel, nominal_gains
 from firmware_model.sign import SIGN_FUNCTIONS
 
 _FIELDS: dict[str, Field] = {
@@ -84,9 +84,10 @@ class Ismc:
         p = self.params
         eta = self._state.integral_x1
         s = x2 + p.c1 * x1 + p.c2 * eta
-        u1 = -(p.model.G(x1, x2) + p.c1 * x2 + p.c2 * x1)
+        g, q = nominal_gains(p.model, x1, x2)
+        u1 = -(g + p.c1 * x2 + p.c2 * x1)
         u2 = -p.k * self._sgn(s, p.delta)
-        u = (u1 + u2) / p.model.Q(x1, x2)
+        u = (u1 + u2) / q
         saturated = False
         if p.u_max is not None and abs(u) > p.u_max:
             u = math.copysign(p.u_max, u)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from numbers import Real
 
 StateFn = Callable[[float, float], float]
 
@@ -27,6 +28,82 @@ class NominalModel:
     name: str
     G: StateFn
     Q: StateFn
+
+
+class ModelError(ValueError):
+    """The nominal model cannot be used at this state: G or Q raised, or gave an unusable value.
+
+    The controllers raise it from ``step`` before they change any state, so a caller can
+    go to its safe state with the controller as it was. ``function`` is ``'G'`` or
+    ``'Q'``; the message names the model, the function, x1, x2 and the cause, e.g.
+    ``model 'custom': Q(0.5, -1.2) = 0.0: the input gain must be non-zero``.
+    """
+
+    def __init__(self, model: str, function: str, x1: object, x2: object, cause: str):
+        self.model = model
+        self.function = function
+        self.x1 = x1
+        self.x2 = x2
+        super().__init__(f"model '{model}': {function}({_show(x1)}, {_show(x2)}) {cause}")
+
+    @classmethod
+    def raised(
+        cls, model: NominalModel, function: str, x1: object, x2: object, exc: BaseException
+    ) -> ModelError:
+        """``function`` raised ``exc`` at (x1, x2)."""
+        first = str(exc).strip().splitlines()
+        cause = f"raised {type(exc).__name__}" + (f": {first[0]}" if first else "")
+        return cls(model.name, function, x1, x2, cause)
+
+    @classmethod
+    def unusable(cls, model: NominalModel, x1: object, x2: object, g: object, q: object) -> ModelError:
+        """G(x) = g or Q(x) = q cannot be used; the first bad one is named.
+
+        Called only after the controllers' one-line test has failed, so it may take its time.
+        """
+        if not _finite(g):
+            return cls(model.name, "G", x1, x2, f"= {_show(g)}: the drift must be a finite number")
+        if not _finite(q):
+            return cls(model.name, "Q", x1, x2, f"= {_show(q)}: the input gain must be a finite number")
+        if q == 0:
+            return cls(model.name, "Q", x1, x2, f"= {_show(q)}: the input gain must be non-zero")
+        # Only a number type with its own odd arithmetic gets here.
+        return cls(model.name, "Q", x1, x2, f"= {_show(q)} with G = {_show(g)}: not usable as numbers")
+
+
+def nominal_gains(model: NominalModel, x1: float, x2: float) -> tuple[float, float]:
+    """``(G(x1, x2), Q(x1, x2))`` of the nominal model, or ``ModelError`` if either is unusable.
+
+    Unusable: the function raised, returned something that is not a finite number, or Q
+    returned zero (the controllers divide by it).
+    """
+    try:
+        g = model.G(x1, x2)
+    except Exception as exc:
+        raise ModelError.raised(model, "G", x1, x2, exc) from exc
+    try:
+        q = model.Q(x1, x2)
+    except Exception as exc:
+        raise ModelError.raised(model, "Q", x1, x2, exc) from exc
+    try:
+        # One test on the common path: g * 0 and q * 0 are both zero exactly when g and q
+        # are finite (inf * 0 and nan * 0 are nan), and then 0 != q exactly when q is not 0.
+        if g * 0.0 == q * 0.0 != q:
+            return g, q
+    except TypeError:  # g or q is not a number
+        pass
+    raise ModelError.unusable(model, x1, x2, g, q)
+
+
+def _finite(v: object) -> bool:
+    return isinstance(v, Real) and math.isfinite(v)
+
+
+def _show(v: object) -> str:
+    """Numbers at full precision, whatever their float type (numpy's repr adds the type's name)."""
+    if isinstance(v, Real) and not isinstance(v, bool):
+        return repr(float(v))
+    return repr(v)
 
 
 def _g17(x1: float, x2: float) -> float:
