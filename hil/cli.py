@@ -3,15 +3,59 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import NoReturn
 
-from firmware_model import CONTROLLERS, ParamError
+from firmware_model import CONTROLLERS, ModelError, ParamError
 from hil import __version__
 from hil.errors import UserError
 
 EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage mistake is one ``hil: error:`` line like every other mistake."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"hil: error: {message} (see '{self.prog} --help')\n")
+
+
+def _writable_file(option: str, path: Path) -> None:
+    """Refuse, before any work is done, an output file that cannot be written.
+
+    A missing parent directory is created (as for logs and figures); the file itself is
+    probed by opening it for appending, and removed again if the probe created it.
+    """
+    if path.is_dir():
+        raise UserError(f"{option} {path}: is a directory, not a file")
+    _directory(option, path.parent, what=f"{option} {path}: ")
+    existed = path.exists()
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as exc:
+        raise UserError(f"{option} {path}: cannot write: {exc.strerror or exc}") from None
+    if not existed:
+        path.unlink()
+
+
+def _directory(option: str, path: Path, what: str = "") -> None:
+    """Make sure ``path`` is a directory (creating it and its parents); one line if it cannot be."""
+    what = what or f"{option} {path}: "
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise UserError(f"{what}{'' if p == path else f'{p} '}is a file, not a directory")
+            break
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{what}cannot create directory {path}: {exc.strerror or exc}") from None
 
 
 def _sim(args: argparse.Namespace) -> int:
@@ -20,6 +64,11 @@ def _sim(args: argparse.Namespace) -> int:
     from hil.simulate import simulate
 
     scenarios = [load_scenario(p) for p in args.config]
+    if args.out:
+        _writable_file("--out", Path(args.out))
+    if args.plot:
+        _plot_format(args.plot)
+        _writable_file("--plot", Path(args.plot))
     runs = []
     for sc in scenarios:
         names = list(CONTROLLERS) if args.compare else [args.controller or sc.controller]
@@ -77,6 +126,28 @@ def _sim(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+@contextmanager
+def _naming_file(sc) -> Iterator[None]:
+    """Prefix the scenario file to an error of its [plant] model (the node does not know it)."""
+    from hil.plant import PlantModelError
+
+    try:
+        yield
+    except (ModelError, PlantModelError) as exc:
+        raise UserError(f"{sc.path}: [plant]: {exc}") from exc
+
+
+def _plot_format(path: str) -> None:
+    """Refuse a figure format matplotlib cannot write, before the run rather than after it."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    supported = sorted(FigureCanvasBase.get_supported_filetypes())
+    ext = Path(path).suffix[1:]
+    if ext.lower() not in supported:
+        problem = f"unsupported format '{ext}'" if ext else "no file extension"
+        raise UserError(f"--plot {path}: {problem}; supported: {', '.join(supported)}")
+
+
 def _bus(args: argparse.Namespace):
     from hil.bus import parse_bus_spec
 
@@ -87,20 +158,59 @@ def _bus(args: argparse.Namespace):
 
 
 def _duration(args: argparse.Namespace) -> float | None:
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration must be > 0 s, got {args.duration}")
-    return args.duration
+    d = args.duration
+    if d is not None and not (math.isfinite(d) and d > 0):
+        raise UserError(f"--duration must be > 0 s and finite, got {d:g}")
+    return d
+
+
+def _check_duration(args: argparse.Namespace, sc) -> None:
+    """A --duration that rounds to no cycle at all is a mistake, not a run to report on."""
+    from hil.runner import steps_for
+
+    if args.duration is not None and steps_for(sc, args.duration) < 1:
+        raise UserError(
+            f"--duration {args.duration:g}: shorter than one sample period (Ts = {sc.ts:g} s in {sc.path})"
+        )
+
+
+def _cpu(args: argparse.Namespace, check_allowed: bool = True) -> int | None:
+    cpu = args.cpu
+    if cpu is None:
+        return None
+    if not args.realtime:
+        raise UserError(f"--cpu {cpu}: only with --realtime (it pins the real-time loop)")
+    if cpu < 0:
+        raise UserError(f"--cpu {cpu}: expected a CPU number >= 0")
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if check_allowed and allowed is not None and cpu not in allowed:
+        raise UserError(
+            f"--cpu {cpu}: not a CPU this process may run on (allowed: {', '.join(map(str, sorted(allowed)))})"
+        )
+    return cpu
+
+
+def _scenario(args: argparse.Namespace):
+    """The scenario of a bus command; --duration and --cpu are checked first, and after loading."""
+    from hil.config import load_scenario
+
+    _duration(args)
+    # The plant child of `hil run` is pinned to the CPU after the loop's, wrapping around
+    # os.cpu_count(); whether it may use it is warned about there, as before.
+    _cpu(args, check_allowed=getattr(args, "parent_pid", None) is None)
+    sc = load_scenario(args.config)
+    _check_duration(args, sc)
+    return sc
 
 
 def _plant(args: argparse.Namespace) -> int:
-    from hil.config import load_scenario
     from hil.runner import run_plant_process
 
-    duration = _duration(args)
-    sc = load_scenario(args.config)
-    return run_plant_process(
-        sc, _bus(args), args.lockstep, duration, args.parent_pid, args.realtime, args.cpu
-    )
+    sc = _scenario(args)
+    with _naming_file(sc):
+        return run_plant_process(
+            sc, _bus(args), args.lockstep, args.duration, args.parent_pid, args.realtime, args.cpu
+        )
 
 
 def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
@@ -112,10 +222,11 @@ def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
     return open_run_log(sc, path, **extra)
 
 
-def _logged(rec, work, total: int | None = None):
+def _logged(rec, sc, work, total: int | None = None):
     """Run ``work(hooks)``; always close the log, with the summary or the error.
 
-    With ``total`` cycles known, a progress bar follows the run on a terminal.
+    An error of the scenario's model names its file; a user error also names the log, on
+    its one line. With ``total`` cycles known, a progress bar follows the run on a terminal.
     """
     from hil.progress import ProgressBar
     from hil.runlog import recorder_hooks
@@ -130,15 +241,17 @@ def _logged(rec, work, total: int | None = None):
             bar(record["cycle"] + 1, total)
 
         hooks["on_cycle"] = on_cycle
-    if rec is None:
-        return work(hooks)
     try:
-        result = work(hooks)
+        with _naming_file(sc):
+            return work(hooks)
     except BaseException as exc:
+        if rec is None:
+            raise
         rec.close({"error": f"{type(exc).__name__}: {exc}"})
+        if isinstance(exc, UserError):
+            raise UserError(f"{exc} (log of the failed run: {rec.path})") from exc
         print(f"log: {rec.path} (run failed)", file=sys.stderr)
         raise
-    return result
 
 
 def _finish(sc, outcome, rec=None) -> int:
@@ -160,11 +273,10 @@ def _control(args: argparse.Namespace) -> int:
     import threading
 
     from hil.bus import open_bus
-    from hil.config import load_scenario
     from hil.runner import control, install_stop_signals, steps_for
 
-    duration = _duration(args)
-    sc = load_scenario(args.config)
+    sc = _scenario(args)
+    duration = args.duration
     spec = _bus(args)
     stop = threading.Event()
     install_stop_signals(stop)
@@ -174,6 +286,7 @@ def _control(args: argparse.Namespace) -> int:
         cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
         outcome = _logged(
             rec,
+            sc,
             lambda hooks: control(sc, bus, args.lockstep, cycles, stop, args.realtime, args.cpu, **hooks),
             cycles,
         )
@@ -184,11 +297,10 @@ def _control(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from hil.bus import preflight
-    from hil.config import load_scenario
     from hil.runner import run_hil, steps_for
 
-    duration = _duration(args)
-    sc = load_scenario(args.config)
+    sc = _scenario(args)
+    duration = args.duration
     spec = _bus(args)
     preflight(spec)
     if args.realtime and spec.in_process:
@@ -200,6 +312,7 @@ def _run(args: argparse.Namespace) -> int:
     rec = _open_log(args, sc, "run", bus=str(spec), lockstep=str(args.lockstep))
     outcome, plant_code = _logged(
         rec,
+        sc,
         lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
         steps_for(sc, duration),
     )
@@ -243,7 +356,8 @@ def _replay(args: argparse.Namespace) -> int:
     contents = _read_log(args.log, {TOPIC_CYCLE, TOPIC_SUMMARY})
     sc = scenario_from_log(contents.attachments, Path(args.log), args.set or ())
     controller = contents.metadata.get("controller") or None
-    result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))
+    with _naming_file(sc):
+        result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))
     unfinished = "" if contents.complete else " (log unfinished: replayed the cycles it holds)"
     if result.ok:
         print(f"{result.identical}/{result.cycles} cycles bit-identical{unfinished}")
@@ -261,6 +375,7 @@ def _report(args: argparse.Namespace) -> int:
     from hil.replay import scenario_from_log
     from hil.report import write_report
 
+    _directory("-o", Path(args.out))
     logs = []
     for path in args.logs:
         contents = _read_log(path)
@@ -310,7 +425,7 @@ def _add_rt_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hil",
         description="Hardware-in-the-loop bridge for the ANNEFTCS fault-tolerant controller "
         "(sliding mode control with an on-line RBF estimator of the fault change rate).",
@@ -422,7 +537,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (UserError, ParamError) as exc:
+    except (UserError, ParamError, ModelError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

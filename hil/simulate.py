@@ -10,8 +10,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from firmware_model import ModelError
 from hil.config import Scenario
-from hil.plant import PlantSimulator
+from hil.errors import UserError
+from hil.plant import PlantModelError, PlantSimulator
 from hil.trace import Trace, cycle_record
 
 Hook = Callable[[dict[str, Any]], None]
@@ -76,7 +78,11 @@ def simulate(
         x1, x2 = plant.x1, plant.x2
         if state_channel is not None:
             x1, x2 = state_channel(x1, x2)
-        u = ctrl.step(x1, x2)
+        try:
+            u = ctrl.step(x1, x2)
+        except ModelError as exc:
+            where = f"{scenario.path}: [plant]: controller '{name}' at t = {plant.t:.2f} s"
+            raise UserError(f"{where}: {exc}") from exc
         d = ctrl.diagnostics
         t, f = plant.t, plant.fault_now()
         rows.append((t, f, x1, x2, u, d.s, d.fhat, d.fault_estimate, d.u1, d.u2))
@@ -88,7 +94,10 @@ def simulate(
                     restart=k == 0,
                 )
             )  # fmt: skip
-        plant.advance(command_channel(u) if command_channel is not None else u)
+        try:
+            plant.advance(command_channel(u) if command_channel is not None else u)
+        except PlantModelError as exc:
+            raise PlantModelError(f"{scenario.path}: [plant]: {exc}") from exc
         if progress is not None and (k + 1) % 500 == 0:
             progress(k + 1, n)
     label = f"{name} ({scenario.path.stem}{', codec' if codec else ''})"
