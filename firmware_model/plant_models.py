@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from numbers import Real
 
 StateFn = Callable[[float, float], float]
 
@@ -56,15 +55,23 @@ class ModelError(ValueError):
         return cls(model.name, function, x1, x2, cause)
 
     @classmethod
+    def not_finite(
+        cls, model: NominalModel, function: str, x1: object, x2: object, value: object
+    ) -> ModelError:
+        """``function`` returned ``value``, which is not a finite number."""
+        what = {"G": "the drift", "Q": "the input gain"}.get(function, "the value")
+        return cls(model.name, function, x1, x2, f"= {_show(value)}: {what} must be a finite number")
+
+    @classmethod
     def unusable(cls, model: NominalModel, x1: object, x2: object, g: object, q: object) -> ModelError:
         """G(x) = g or Q(x) = q cannot be used; the first bad one is named.
 
         Called only after the controllers' one-line test has failed, so it may take its time.
         """
         if not _finite(g):
-            return cls(model.name, "G", x1, x2, f"= {_show(g)}: the drift must be a finite number")
+            return cls.not_finite(model, "G", x1, x2, g)
         if not _finite(q):
-            return cls(model.name, "Q", x1, x2, f"= {_show(q)}: the input gain must be a finite number")
+            return cls.not_finite(model, "Q", x1, x2, q)
         if q == 0:
             return cls(model.name, "Q", x1, x2, f"= {_show(q)}: the input gain must be non-zero")
         # Only a number type with its own odd arithmetic gets here.
@@ -95,15 +102,25 @@ def nominal_gains(model: NominalModel, x1: float, x2: float) -> tuple[float, flo
     raise ModelError.unusable(model, x1, x2, g, q)
 
 
+def _as_float(v: object) -> float | None:
+    """``v`` as a float if it is a number of any float-like type (numpy's included), else None."""
+    if isinstance(v, (str, bytes, bool)):
+        return None
+    try:
+        return float(v)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+
+
 def _finite(v: object) -> bool:
-    return isinstance(v, Real) and math.isfinite(v)
+    f = _as_float(v)
+    return f is not None and math.isfinite(f)
 
 
 def _show(v: object) -> str:
-    """Numbers at full precision, whatever their float type (numpy's repr adds the type's name)."""
-    if isinstance(v, Real) and not isinstance(v, bool):
-        return repr(float(v))
-    return repr(v)
+    """Numbers at full precision (numpy's repr would add its type's name), anything else as repr."""
+    f = _as_float(v)
+    return repr(v) if f is None else repr(f)
 
 
 def _g17(x1: float, x2: float) -> float:
