@@ -25,15 +25,18 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"hil: error: {message} (see '{self.prog} --help')\n")
 
 
-def _writable_file(option: str, path: Path) -> None:
-    """Refuse, before any work is done, an output file that cannot be written.
+def _writable_file(option: str, path: Path, inputs: Sequence[str | Path] = ()) -> None:
+    """Refuse, before any work is done, an output file that cannot be written or that is
+    one of the command's ``inputs`` (writing it would destroy what is being read).
 
     A missing parent directory is created (as for logs and figures); the file itself is
     probed by opening it for appending, and removed again if the probe created it.
     """
     if path.is_dir():
         raise UserError(f"{option} {path}: is a directory, not a file")
-    _directory(option, path.parent, what=f"{option} {path}: ")
+    if path.exists() and any(Path(i).exists() and path.samefile(i) for i in inputs):
+        raise UserError(f"{option} {path}: is an input of this command; writing it would destroy it")
+    _directory(option, path.parent, named=path)
     existed = path.exists()
     try:
         with open(path, "a"):
@@ -44,18 +47,23 @@ def _writable_file(option: str, path: Path) -> None:
         path.unlink()
 
 
-def _directory(option: str, path: Path, what: str = "") -> None:
-    """Make sure ``path`` is a directory (creating it and its parents); one line if it cannot be."""
-    what = what or f"{option} {path}: "
+def _directory(option: str, path: Path, named: Path | None = None) -> None:
+    """Make sure ``path`` is a directory (creating it and its parents); one line if it cannot be.
+
+    ``named`` is the path the user gave, when ``path`` is only its parent.
+    """
+    named = named or path
     for p in (path, *path.parents):
         if p.exists():
             if not p.is_dir():
-                raise UserError(f"{what}{'' if p == path else f'{p} '}is a file, not a directory")
+                raise UserError(
+                    f"{option} {named}: {'' if p == named else f'{p} '}is a file, not a directory"
+                )
             break
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UserError(f"{what}cannot create directory {path}: {exc.strerror or exc}") from None
+        raise UserError(f"{option} {named}: cannot create directory {path}: {exc.strerror or exc}") from None
 
 
 def _sim(args: argparse.Namespace) -> int:
@@ -64,11 +72,11 @@ def _sim(args: argparse.Namespace) -> int:
     from hil.simulate import simulate
 
     scenarios = [load_scenario(p) for p in args.config]
-    if args.out:
-        _writable_file("--out", Path(args.out))
-    if args.plot:
-        _plot_format(args.plot)
-        _writable_file("--plot", Path(args.plot))
+    for option, value in (("--out", args.out), ("--plot", args.plot), ("--log", args.log)):
+        if value:
+            if option == "--plot":
+                _plot_format(value)
+            _writable_file(option, Path(value), args.config)
     runs = []
     for sc in scenarios:
         names = list(CONTROLLERS) if args.compare else [args.controller or sc.controller]
@@ -110,20 +118,32 @@ def _sim(args: argparse.Namespace) -> int:
         print()
     if args.out:
         if len(runs) == 1:
-            runs[0][2].write_csv(args.out)
+            with _writing(f"--out {args.out}"):
+                runs[0][2].write_csv(args.out)
             print(f"wrote {args.out}")
         else:
             base = Path(args.out)
             for sc, name, trace in runs:
                 out = base.with_name(f"{base.stem}_{sc.path.stem}_{name}{base.suffix}")
-                trace.write_csv(out)
+                with _writing(f"--out {out}"):
+                    trace.write_csv(out)
                 print(f"wrote {out}")
     if args.plot:
         from hil.plotting import plot_fig3
 
-        plot_fig3([r[2] for r in runs], args.plot, title=", ".join(str(s.path.name) for s in scenarios))
+        with _writing(f"--plot {args.plot}"):
+            plot_fig3([r[2] for r in runs], args.plot, title=", ".join(str(s.path.name) for s in scenarios))
         print(f"wrote {args.plot}")
     return 1 if failed else 0
+
+
+@contextmanager
+def _writing(what: str) -> Iterator[None]:
+    """An output that fails while it is written (disk full, ...) is one line too."""
+    try:
+        yield
+    except OSError as exc:
+        raise UserError(f"{what}: cannot write: {exc.strerror or exc}") from None
 
 
 @contextmanager
@@ -168,7 +188,13 @@ def _check_duration(args: argparse.Namespace, sc) -> None:
     """A --duration that rounds to no cycle at all is a mistake, not a run to report on."""
     from hil.runner import steps_for
 
-    if args.duration is not None and steps_for(sc, args.duration) < 1:
+    if args.duration is None:
+        return
+    if not math.isfinite(args.duration / sc.ts):
+        raise UserError(
+            f"--duration {args.duration:g}: too many sample periods (Ts = {sc.ts:g} s in {sc.path})"
+        )
+    if steps_for(sc, args.duration) < 1:
         raise UserError(
             f"--duration {args.duration:g}: shorter than one sample period (Ts = {sc.ts:g} s in {sc.path})"
         )
@@ -219,6 +245,7 @@ def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
     from hil.runlog import default_log_path, open_run_log
 
     path = Path(args.log) if args.log else default_log_path(sc, kind)
+    _writable_file("--log", path, [args.config])
     return open_run_log(sc, path, **extra)
 
 
@@ -339,12 +366,14 @@ def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="run length in s (default: the scenario's)")
 
 
-def _read_log(path: str, topics=None):
-    from hil.logfile import read_log
+def _read_log(path: str, topics=None, cycles_checked: bool = True):
+    from hil.logfile import check_cycles, read_log
 
     contents = read_log(path, topics)
     if contents.warning:
         print(f"hil: warning: {contents.warning}", file=sys.stderr)
+    if cycles_checked:
+        check_cycles(contents)
     return contents
 
 
@@ -387,7 +416,8 @@ def _report(args: argparse.Namespace) -> int:
             print(f"hil: warning: {exc}; reporting the whole run as one phase", file=sys.stderr)
         label = Path(path).stem + ("" if contents.complete else " (unfinished)")
         logs.append((label, contents.cycles, contents.frames, phases))
-    files = write_report(logs, Path(args.out))
+    with _writing(f"-o {args.out}"):
+        files = write_report(logs, Path(args.out))
     for name, f in files.items():
         print(f"wrote {f}  ({name})")
     return 0
@@ -396,9 +426,10 @@ def _report(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from hil.export import export_log
 
-    contents = _read_log(args.log)
     suffix = {"csv": ".csv", "asc": ".asc", "blf": ".blf", "log": ".log"}.get(args.format, "")
     out = Path(args.out) if args.out else Path(args.log).with_suffix(suffix)
+    _writable_file("-o" if args.out else "default output", out, [args.log])
+    contents = _read_log(args.log, cycles_checked=False)  # any record exports, as it is
     export_log(contents, args.format, out)
     n = len(contents.cycles) if args.format == "csv" else len(contents.frames)
     print(f"wrote {out} ({n} {'cycles' if args.format == 'csv' else 'frames'})")

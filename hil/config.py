@@ -7,6 +7,7 @@ was expected; nothing half-valid gets through to a run.
 from __future__ import annotations
 
 import importlib
+import math
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -156,6 +157,8 @@ def resolve_object(spec: str) -> Any:
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ValueError(f"cannot import module '{module_name}' ({exc})") from None
+    except Exception as exc:  # the user's module fails while importing: syntax error, its own raise
+        raise ValueError(f"cannot import module '{module_name}' ({type(exc).__name__}: {exc})") from None
     try:
         return getattr(module, attr)
     except AttributeError:
@@ -175,7 +178,10 @@ def _resolve_model(path: Path, plant: Mapping[str, Any]) -> tuple[str, NominalMo
                 raise ValueError(f"unknown model {model!r}; built-in models: {', '.join(BUILTIN_MODELS)}")
             obj = resolve_object(model)
             if not isinstance(obj, NominalModel) and callable(obj):
-                obj = obj()
+                try:
+                    obj = obj()
+                except Exception as exc:
+                    raise ValueError(f"calling {model}() raised {type(exc).__name__}: {exc}") from None
             if not isinstance(obj, NominalModel):
                 raise ValueError(f"{model!r} is not a firmware_model.NominalModel nor a factory of one")
             return model, obj
@@ -231,6 +237,12 @@ def scenario_from_dict(path: Path, doc: Mapping[str, Any], text: bytes = b"") ->
     run = _checked(path, "[run]", lambda: read_table(_section(path, doc, "run"), _RUN_FIELDS))
     if run["ts"] > run["duration"]:
         raise ConfigError(path, "[run] ts", f"sample period {run['ts']} exceeds duration {run['duration']}")
+    if not math.isfinite(run["duration"] / run["ts"]):
+        raise ConfigError(
+            path,
+            "[run] duration",
+            f"{run['duration']} s is too many sample periods of {run['ts']} s to count",
+        )
     model_spec, model = _resolve_model(path, _section(path, doc, "plant"))
     fault = _checked(path, "[fault]", lambda: profile_from_table(_section(path, doc, "fault")))
     tables = _section(path, doc, "controller")

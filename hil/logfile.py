@@ -21,6 +21,7 @@ from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Me
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from hil.recorder import (
+    CYCLE_FIELDS,
     SCHEMA_NAMES,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
@@ -31,7 +32,7 @@ from hil.recorder import (
 )
 from hil.trace import Trace
 
-__all__ = ["LogContents", "LogError", "cycles_to_trace", "read_log"]
+__all__ = ["LogContents", "LogError", "check_cycles", "cycles_to_trace", "read_log"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -264,6 +265,36 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
     out.warnings = warnings
     out.warning = "; ".join(warnings) if warnings else None
     return out
+
+
+_JSON_TYPES: dict[str, tuple[type, ...]] = {
+    "number": (int, float),
+    "integer": (int,),
+    "string": (str,),
+    "boolean": (bool,),
+}
+_NOT_NULL = frozenset({"cycle", "t", "stepped", "adapt", "restart"})
+
+
+def check_cycles(contents: LogContents) -> None:
+    """Refuse cycle records that replay and report cannot use: a field missing or of the
+    wrong type (``CYCLE_FIELDS``), or a stepped cycle without its state.
+
+    Raises ``LogError`` naming the log, the record and the field. Null stands for NaN or
+    "none" and is accepted except where a value must be there.
+    """
+    for i, rec in enumerate(contents.cycles):
+        for name, (typ, _) in CYCLE_FIELDS.items():
+            if name not in rec:
+                raise LogError(f"log {contents.path}: cycle record {i} has no field '{name}'")
+            v = rec[name]
+            if v is None and name not in _NOT_NULL:
+                continue
+            is_bool = isinstance(v, bool)
+            if not isinstance(v, _JSON_TYPES[typ]) or (is_bool and typ != "boolean"):
+                raise LogError(f"log {contents.path}: cycle record {i}: '{name}' is {v!r}, expected a {typ}")
+        if rec["stepped"] and (rec["x1"] is None or rec["x2"] is None):
+            raise LogError(f"log {contents.path}: cycle record {i} is stepped but holds no state x1, x2")
 
 
 def _float(v: Any) -> float:

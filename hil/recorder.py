@@ -348,7 +348,8 @@ class Recorder:
             self._writer.add_metadata("hil", {str(k): str(v) for k, v in (metadata or {}).items()})
             self._fh.flush()
         except OSError as exc:
-            self._fh.close()
+            with contextlib.suppress(OSError):  # closing flushes the buffer: fails the same way
+                self._fh.close()
             raise LogError(f"cannot write log {self.path}: {exc.strerror or exc}") from None
 
         self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)

@@ -76,9 +76,38 @@ def test_diverging_plant_raises_clear_error_with_time():
     from hil.plant import PlantDiverged
 
     p = PlantSimulator(SYSTEM_17, paper_eq18(), (1.0, -1.0), 0.01)
-    with pytest.raises(PlantDiverged, match=r"diverged at t = \d"):
+    # e^x1 of system (17) overflows first: that is divergence, named, not a model mistake
+    with pytest.raises(PlantDiverged, match=r"diverged at t = \d.*G\(.*raised OverflowError"):
         for _ in range(5000):
             p.advance(50.0)
+
+
+@pytest.mark.parametrize(
+    "g,q,message",
+    [
+        ("G_raises", "Q", "G(1.0, -1.0) raised RuntimeError: drift table not loaded"),
+        ("G_nan", "Q", "G(1.0, -1.0) = nan: the drift must be a finite number"),
+    ],
+)
+def test_plant_model_that_raises_or_is_not_finite_names_function_and_state(g, q, message):
+    from hil.plant import PlantModelError
+    from tests import custom_plant
+
+    model = NominalModel("custom", getattr(custom_plant, g), getattr(custom_plant, q))
+    p = PlantSimulator(model, lambda t: 0.0, (1.0, -1.0), 0.01)
+    with pytest.raises(PlantModelError) as exc:
+        p.advance(0.0)
+    assert str(exc.value) == f"plant at t = 0.00 s: model 'custom': {message}"
+
+
+def test_plant_input_gain_of_zero_is_no_error():
+    """The plant only multiplies by Q; only the controllers divide by it."""
+    from tests import custom_plant
+
+    model = NominalModel("custom", custom_plant.G, custom_plant.Q_zero_near_origin)
+    p = PlantSimulator(model, lambda t: 0.0, (0.25, 0.0), 0.01)
+    p.advance(1.0)
+    assert p.k == 1 and math.isfinite(p.x1) and math.isfinite(p.x2)
 
 
 @pytest.mark.parametrize(

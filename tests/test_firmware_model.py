@@ -11,10 +11,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model import SYSTEM_21, Anneftcs, AnneftcsParams, Ismc, IsmcParams, ParamError
+from firmware_model import (
+    SYSTEM_21,
+    Anneftcs,
+    AnneftcsParams,
+    Ismc,
+    IsmcParams,
+    ModelError,
+    NominalModel,
+    ParamError,
+)
 from firmware_model.rbf import RbfLayout, initial_weights
 from firmware_model.sign import smooth_sign, true_sign
 from hil.simulate import simulate
+from tests import custom_plant
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -179,6 +189,70 @@ def test_ismc_matches_eq19_and_eq20():
     assert ctrl.diagnostics.s == pytest.approx(-1.2 + 5 * 0.9 + 6 * eta)
     g = -0.9 - 3 * -1.2 + math.exp(0.8 * 0.9)
     assert u == pytest.approx(-(g + 5 * -1.2 + 6 * 0.9 + 3.0))
+
+
+BUILD = {
+    "anneftcs": lambda model: Anneftcs(AnneftcsParams.from_table(TABLE, 0.01, model)),
+    "ismc": lambda model: Ismc(IsmcParams.from_table({"c1": 5.0, "c2": 6.0, "k": 3.0}, 0.01, model)),
+}
+BAD_MODELS = {  # at x = (0.25, -1.0): the function to blame and the whole message
+    "Q-is-zero": (
+        custom_plant.MODEL_Q_ZERO,
+        "Q",
+        "model 'custom_q_zero': Q(0.25, -1.0) = 0.0: the input gain must be non-zero",
+    ),
+    "G-raises": (
+        custom_plant.MODEL_G_RAISES,
+        "G",
+        "model 'custom_g_raises': G(0.25, -1.0) raised RuntimeError: drift table not loaded",
+    ),
+    "G-is-nan": (
+        NominalModel("m", custom_plant.G_nan, custom_plant.Q),
+        "G",
+        "model 'm': G(0.25, -1.0) = nan: the drift must be a finite number",
+    ),
+    "Q-is-inf": (
+        NominalModel("m", custom_plant.G, lambda x1, x2: math.inf),
+        "Q",
+        "model 'm': Q(0.25, -1.0) = inf: the input gain must be a finite number",
+    ),
+    "G-is-not-a-number": (
+        NominalModel("m", lambda x1, x2: "0", custom_plant.Q),
+        "G",
+        "model 'm': G(0.25, -1.0) = '0': the drift must be a finite number",
+    ),
+}
+
+
+@pytest.mark.parametrize("controller", list(BUILD))
+@pytest.mark.parametrize("bad", list(BAD_MODELS))
+def test_unusable_nominal_model_raises_model_error_naming_model_function_and_state(controller, bad):
+    model, function, message = BAD_MODELS[bad]
+    with pytest.raises(ModelError) as exc:
+        BUILD[controller](model).step(0.25, -1.0)
+    assert str(exc.value) == message
+    assert isinstance(exc.value, ValueError)  # callers that catch ValueError keep working
+    assert (exc.value.model, exc.value.function, exc.value.x1, exc.value.x2) == (
+        model.name,
+        function,
+        0.25,
+        -1.0,
+    )
+
+
+@pytest.mark.parametrize("controller", list(BUILD))
+def test_model_error_leaves_the_controller_as_it_was(controller):
+    """Q vanishes for |x1| < 0.5: the failed step changes nothing, the next good one continues."""
+    ctrl, untouched = (
+        BUILD[controller](custom_plant.MODEL_Q_ZERO),
+        BUILD[controller](custom_plant.MODEL_Q_ZERO),
+    )
+    assert ctrl.step(0.75, -1.0) == untouched.step(0.75, -1.0)
+    before, diagnostics = ctrl.state, ctrl.diagnostics
+    with pytest.raises(ModelError):
+        ctrl.step(0.25, -1.0)
+    assert ctrl.state == before and ctrl.diagnostics == diagnostics
+    assert ctrl.step(0.7, -0.9) == untouched.step(0.7, -0.9)
 
 
 @pytest.mark.parametrize(
