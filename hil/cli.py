@@ -192,7 +192,8 @@ def _check_duration(args: argparse.Namespace, sc) -> None:
         return
     if not math.isfinite(args.duration / sc.ts):
         raise UserError(
-            f"--duration {args.duration:g}: too many sample periods (Ts = {sc.ts:g} s in {sc.path})"
+            f"--duration {args.duration:g}: too long for Ts = {sc.ts:g} s in {sc.path} "
+            "(the number of samples overflows)"
         )
     if steps_for(sc, args.duration) < 1:
         raise UserError(

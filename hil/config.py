@@ -241,7 +241,7 @@ def scenario_from_dict(path: Path, doc: Mapping[str, Any], text: bytes = b"") ->
         raise ConfigError(
             path,
             "[run] duration",
-            f"{run['duration']} s is too many sample periods of {run['ts']} s to count",
+            f"{run['duration']} s is too long for ts = {run['ts']} s (the number of samples overflows)",
         )
     model_spec, model = _resolve_model(path, _section(path, doc, "plant"))
     fault = _checked(path, "[fault]", lambda: profile_from_table(_section(path, doc, "fault")))

@@ -267,13 +267,18 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
     return out
 
 
-_JSON_TYPES: dict[str, tuple[type, ...]] = {
-    "number": (int, float),
-    "integer": (int,),
-    "string": (str,),
-    "boolean": (bool,),
+_JSON_TYPES: dict[str, frozenset[type]] = {
+    "number": frozenset({int, float}),
+    "integer": frozenset({int}),
+    "string": frozenset({str}),
+    "boolean": frozenset({bool}),
 }
 _NOT_NULL = frozenset({"cycle", "t", "stepped", "adapt", "restart"})
+# Exact types, as json.loads makes them (so True is not taken for an integer); null where allowed.
+_ACCEPTED: dict[str, frozenset[type]] = {
+    name: _JSON_TYPES[typ] | (frozenset() if name in _NOT_NULL else frozenset({type(None)}))
+    for name, (typ, _) in CYCLE_FIELDS.items()
+}
 
 
 def check_cycles(contents: LogContents) -> None:
@@ -284,15 +289,14 @@ def check_cycles(contents: LogContents) -> None:
     "none" and is accepted except where a value must be there.
     """
     for i, rec in enumerate(contents.cycles):
-        for name, (typ, _) in CYCLE_FIELDS.items():
-            if name not in rec:
-                raise LogError(f"log {contents.path}: cycle record {i} has no field '{name}'")
-            v = rec[name]
-            if v is None and name not in _NOT_NULL:
-                continue
-            is_bool = isinstance(v, bool)
-            if not isinstance(v, _JSON_TYPES[typ]) or (is_bool and typ != "boolean"):
-                raise LogError(f"log {contents.path}: cycle record {i}: '{name}' is {v!r}, expected a {typ}")
+        for name, accepted in _ACCEPTED.items():
+            if type(rec.get(name, ...)) not in accepted:
+                if name not in rec:
+                    raise LogError(f"log {contents.path}: cycle record {i} has no field '{name}'")
+                typ = CYCLE_FIELDS[name][0]
+                raise LogError(
+                    f"log {contents.path}: cycle record {i}: '{name}' is {rec[name]!r}, expected a {typ}"
+                )
         if rec["stepped"] and (rec["x1"] is None or rec["x2"] is None):
             raise LogError(f"log {contents.path}: cycle record {i} is stepped but holds no state x1, x2")
 

@@ -58,7 +58,13 @@ CASES = [
         "0.001",
         needle="--duration 0.001: shorter than one sample period (Ts = 0.01 s in {sec52})",
     ),
-    case("duration-too-many-periods", *RUN, "--duration", "1e307", needle="too many sample periods"),
+    case(
+        "duration-too-many-periods",
+        *RUN,
+        "--duration",
+        "1e307",
+        needle="--duration 1e+307: too long for Ts = 0.01 s in {sec52}",
+    ),
     case("duration-not-a-number", *RUN, "--duration", "abc", needle="invalid float value: 'abc'"),
     # --cpu: with --realtime, a CPU this process may use
     case("cpu-negative", *RUN, "--realtime", "--cpu", "-1", needle="--cpu -1: expected a CPU number >= 0"),
@@ -171,7 +177,7 @@ CASES = [
     case(
         "config-duration-too-many-periods",
         *("sim", "{tmp}/c.toml"),
-        needle="[run] duration: 1e+307 s is too many sample periods",
+        needle="[run] duration: 1e+307 s is too long for ts = 0.01 s",
         files={"c.toml": GOOD.replace("duration = 30.0", "duration = 1e307", 1)},
     ),
     # config files that are not config files
@@ -193,6 +199,7 @@ CASES = [
     ),
     case("replay-not-mcap", "replay", "{sec52}", needle="not an MCAP file"),
     case("replay-record-incomplete", "replay", "{sparse}", needle="cycle record 0 has no field 'plant_step'"),
+    case("replay-record-mistyped", "replay", "{mistyped}", needle="'stepped' is 'yes', expected a boolean"),
     case(
         "report-record-incomplete", "report", "{sparse}", "-o", "{tmp}/r", needle="has no field 'plant_step'"
     ),
@@ -204,8 +211,8 @@ CASES = [
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory) -> dict[str, Path]:
-    """A real simulation log, and one whose cycle records lack most fields."""
-    from hil.recorder import Recorder
+    """A real simulation log, one whose cycle record lacks most fields, one with a mistyped field."""
+    from hil.recorder import CYCLE_FIELDS, Recorder
 
     d = tmp_path_factory.mktemp("logs")
     log = d / "sim.mcap"
@@ -217,10 +224,18 @@ def logs(tmp_path_factory) -> dict[str, Path]:
         timeout=60,
     )
     assert proc.returncode == 0, proc.stderr
-    sparse = d / "sparse.mcap"
-    with Recorder(sparse, attachments={"config.toml": SEC52.read_bytes()}) as rec:
-        rec.cycle({"cycle": 0, "t": 0.0, "u": 0.0, "mode": "RUN"})
-    return {"log": log, "sparse": sparse}
+    written = {"log": log}
+    complete = {
+        name: {"string": "RUN", "boolean": True}.get(typ, 0) for name, (typ, _) in CYCLE_FIELDS.items()
+    }
+    for name, record in (
+        ("sparse", {"cycle": 0, "t": 0.0, "u": 0.0, "mode": "RUN"}),
+        ("mistyped", {**complete, "stepped": "yes"}),
+    ):
+        written[name] = d / f"{name}.mcap"
+        with Recorder(written[name], attachments={"config.toml": SEC52.read_bytes()}) as rec:
+            rec.cycle(record)
+    return written
 
 
 def _env(tmp: Path) -> dict[str, str]:
