@@ -42,7 +42,7 @@ from typing import Any, NamedTuple
 
 from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, non_negative, positive, read_table
-from firmware_model.plant_models import NominalModel, nominal_gains
+from firmware_model.plant_models import ModelError, NominalModel
 from firmware_model.rbf import RbfLayout, initial_weights
 from firmware_model.sign import SIGN_FUNCTIONS
 
@@ -184,7 +184,26 @@ class Anneftcs:
             d_hat = dx1 - 0.5 * (x2 + st.prev_x2)
             s = p.c1 * dx1 + dx2 + fhat + p.c2 * x1
 
-        g, q = nominal_gains(p.model, x1, x2)
+        # The nominal G and Q, guarded inline (a helper call would cost some 3 % of a step;
+        # ismc.py has the same lines): any failure is a ModelError, raised before the state
+        # changes. try costs nothing unless something raises.
+        model = p.model
+        try:
+            g = model.G(x1, x2)
+        except Exception as exc:
+            raise ModelError.raised(model, "G", x1, x2, exc) from exc
+        try:
+            q = model.Q(x1, x2)
+        except Exception as exc:
+            raise ModelError.raised(model, "Q", x1, x2, exc) from exc
+        try:
+            # One test: g * 0 and q * 0 are both zero exactly when g and q are finite (inf * 0
+            # and nan * 0 are nan), and then 0 != q exactly when q is not zero.
+            usable = g * 0.0 == q * 0.0 != q
+        except TypeError:  # g or q is not a number
+            usable = False
+        if not usable:
+            raise ModelError.unusable(model, x1, x2, g, q)
         u1 = -g - p.c1 * x2 - fhat - p.c2 * x1
         u = (u1 + st.u2) / q
         saturated = False

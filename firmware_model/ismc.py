@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 
 from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, positive, read_table
-from firmware_model.plant_models import NominalModel, nominal_gains
+from firmware_model.plant_models import ModelError, NominalModel
 from firmware_model.sign import SIGN_FUNCTIONS
 
 _FIELDS: dict[str, Field] = {
@@ -84,7 +84,26 @@ class Ismc:
         p = self.params
         eta = self._state.integral_x1
         s = x2 + p.c1 * x1 + p.c2 * eta
-        g, q = nominal_gains(p.model, x1, x2)
+        # The nominal G and Q, guarded inline (a helper call would cost some 3 % of a step;
+        # anneftcs.py has the same lines): any failure is a ModelError, raised before the state
+        # changes. try costs nothing unless something raises.
+        model = p.model
+        try:
+            g = model.G(x1, x2)
+        except Exception as exc:
+            raise ModelError.raised(model, "G", x1, x2, exc) from exc
+        try:
+            q = model.Q(x1, x2)
+        except Exception as exc:
+            raise ModelError.raised(model, "Q", x1, x2, exc) from exc
+        try:
+            # One test: g * 0 and q * 0 are both zero exactly when g and q are finite (inf * 0
+            # and nan * 0 are nan), and then 0 != q exactly when q is not zero.
+            usable = g * 0.0 == q * 0.0 != q
+        except TypeError:  # g or q is not a number
+            usable = False
+        if not usable:
+            raise ModelError.unusable(model, x1, x2, g, q)
         u1 = -(g + p.c1 * x2 + p.c2 * x1)
         u2 = -p.k * self._sgn(s, p.delta)
         u = (u1 + u2) / q

@@ -66,7 +66,8 @@ class ModelError(ValueError):
     def unusable(cls, model: NominalModel, x1: object, x2: object, g: object, q: object) -> ModelError:
         """G(x) = g or Q(x) = q cannot be used; the first bad one is named.
 
-        Called only after the controllers' one-line test has failed, so it may take its time.
+        Called only after the controllers' one-line test of g and q has failed, so it may
+        take its time.
         """
         if not _finite(g):
             return cls.not_finite(model, "G", x1, x2, g)
@@ -76,30 +77,6 @@ class ModelError(ValueError):
             return cls(model.name, "Q", x1, x2, f"= {_show(q)}: the input gain must be non-zero")
         # Only a number type with its own odd arithmetic gets here.
         return cls(model.name, "Q", x1, x2, f"= {_show(q)} with G = {_show(g)}: not usable as numbers")
-
-
-def nominal_gains(model: NominalModel, x1: float, x2: float) -> tuple[float, float]:
-    """``(G(x1, x2), Q(x1, x2))`` of the nominal model, or ``ModelError`` if either is unusable.
-
-    Unusable: the function raised, returned something that is not a finite number, or Q
-    returned zero (the controllers divide by it).
-    """
-    try:
-        g = model.G(x1, x2)
-    except Exception as exc:
-        raise ModelError.raised(model, "G", x1, x2, exc) from exc
-    try:
-        q = model.Q(x1, x2)
-    except Exception as exc:
-        raise ModelError.raised(model, "Q", x1, x2, exc) from exc
-    try:
-        # One test on the common path: g * 0 and q * 0 are both zero exactly when g and q
-        # are finite (inf * 0 and nan * 0 are nan), and then 0 != q exactly when q is not 0.
-        if g * 0.0 == q * 0.0 != q:
-            return g, q
-    except TypeError:  # g or q is not a number
-        pass
-    raise ModelError.unusable(model, x1, x2, g, q)
 
 
 def _as_float(v: object) -> float | None:
