@@ -367,24 +367,24 @@ def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="run length in s (default: the scenario's)")
 
 
-def _read_log(path: str, topics=None, cycles_checked: bool = True):
-    from hil.logfile import check_cycles, read_log
+def _read_log(path: str, topics=None):
+    from hil.logfile import read_log
 
     contents = read_log(path, topics)
     if contents.warning:
         print(f"hil: warning: {contents.warning}", file=sys.stderr)
-    if cycles_checked:
-        check_cycles(contents)
     return contents
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from hil.logfile import check_cycles
     from hil.progress import ProgressBar
     from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
-    from hil.replay import replay, scenario_from_log
+    from hil.replay import NEEDS, NEEDS_WHEN_STEPPED, replay, scenario_from_log
 
     contents = _read_log(args.log, {TOPIC_CYCLE, TOPIC_SUMMARY})
     sc = scenario_from_log(contents.attachments, Path(args.log), args.set or ())
+    check_cycles(contents, NEEDS, NEEDS_WHEN_STEPPED)
     controller = contents.metadata.get("controller") or None
     with _naming_file(sc):
         result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))
@@ -402,13 +402,15 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from hil.logfile import check_cycles
     from hil.replay import scenario_from_log
-    from hil.report import write_report
+    from hil.report import NEEDS, write_report
 
     _directory("-o", Path(args.out))
     logs = []
     for path in args.logs:
         contents = _read_log(path)
+        check_cycles(contents, NEEDS)
         phases = [(0.0, contents.cycles[-1]["t"] + 1e-9)] if contents.cycles else []
         try:
             sc = scenario_from_log(contents.attachments, Path(path))
@@ -430,7 +432,7 @@ def _export(args: argparse.Namespace) -> int:
     suffix = {"csv": ".csv", "asc": ".asc", "blf": ".blf", "log": ".log"}.get(args.format, "")
     out = Path(args.out) if args.out else Path(args.log).with_suffix(suffix)
     _writable_file("-o" if args.out else "default output", out, [args.log])
-    contents = _read_log(args.log, cycles_checked=False)  # any record exports, as it is
+    contents = _read_log(args.log)  # any record exports, as it is
     export_log(contents, args.format, out)
     n = len(contents.cycles) if args.format == "csv" else len(contents.frames)
     print(f"wrote {out} ({n} {'cycles' if args.format == 'csv' else 'frames'})")

@@ -281,24 +281,30 @@ _ACCEPTED: dict[str, frozenset[type]] = {
 }
 
 
-def check_cycles(contents: LogContents) -> None:
-    """Refuse cycle records that replay and report cannot use: a field missing or of the
-    wrong type (``CYCLE_FIELDS``), or a stepped cycle without its state.
+def check_cycles(
+    contents: LogContents, required: Collection[str], when_stepped: Collection[str] = ()
+) -> None:
+    """Refuse cycle records a reader cannot use, with ``LogError`` naming log, record and field.
 
-    Raises ``LogError`` naming the log, the record and the field. Null stands for NaN or
-    "none" and is accepted except where a value must be there.
+    A field in ``required`` is missing, or one in ``when_stepped`` from a cycle that used a
+    state (which must then hold x1 and x2 if they are asked for), or a field of
+    ``CYCLE_FIELDS`` holds a value of the wrong type. Null stands for NaN or "none" and is
+    accepted except where a value must be there. Other fields are left alone.
     """
+    stepped_needs = (*required, *when_stepped)
+    needs_state = "x1" in when_stepped or "x2" in when_stepped
     for i, rec in enumerate(contents.cycles):
-        for name, accepted in _ACCEPTED.items():
-            if type(rec.get(name, ...)) not in accepted:
-                if name not in rec:
-                    raise LogError(f"log {contents.path}: cycle record {i} has no field '{name}'")
+        for name, v in rec.items():
+            accepted = _ACCEPTED.get(name)
+            if accepted is not None and type(v) not in accepted:
                 typ = CYCLE_FIELDS[name][0]
-                raise LogError(
-                    f"log {contents.path}: cycle record {i}: '{name}' is {rec[name]!r}, expected a {typ}"
-                )
-        if rec["stepped"] and (rec["x1"] is None or rec["x2"] is None):
-            raise LogError(f"log {contents.path}: cycle record {i} is stepped but holds no state x1, x2")
+                raise LogError(f"log {contents.path}: cycle record {i}: '{name}' is {v!r}, expected a {typ}")
+        stepped = rec.get("stepped") is True
+        for name in stepped_needs if stepped else required:
+            if name not in rec:
+                raise LogError(f"log {contents.path}: cycle record {i} has no field '{name}'")
+        if stepped and needs_state and (rec.get("x1") is None or rec.get("x2") is None):
+            raise LogError(f"log {contents.path}: cycle record {i} used a state but holds no x1, x2")
 
 
 def _float(v: Any) -> float:

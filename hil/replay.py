@@ -23,6 +23,9 @@ from hil.errors import UserError
 
 CONFIG_ATTACHMENT = "config.toml"
 COMPARED = ("u1", "u2", "s", "fhat", "fault_estimate")
+#: Cycle-record fields replay reads: of every cycle, and of a cycle that used a state.
+NEEDS = ("cycle", "stepped", "mode", "u")
+NEEDS_WHEN_STEPPED = ("x1", "x2", "restart", "adapt", *COMPARED)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,8 @@ from hil.plotting import plot_fig3, plt
 from hil.trace import Trace
 
 MODE_LEVELS = {"INIT": 0, "RUN": 1, "SAFE": 2, "STOPPED": 3}
+#: Cycle-record fields the report reads from every cycle (the plotted ones may be missing).
+NEEDS = ("t", "stepped", "mode", "lateness", "compute", "state_age")
 
 
 def _percentiles(values: Sequence[float]) -> dict[str, float] | None:

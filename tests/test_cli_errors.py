@@ -198,11 +198,10 @@ CASES = [
         needle="{log}:config.toml: [plant]: model 'custom_g_raises': G(1.0, -1.0) raised RuntimeError",
     ),
     case("replay-not-mcap", "replay", "{sec52}", needle="not an MCAP file"),
-    case("replay-record-incomplete", "replay", "{sparse}", needle="cycle record 0 has no field 'plant_step'"),
+    case("replay-record-incomplete", "replay", "{sparse}", needle="cycle record 0 has no field 'stepped'"),
     case("replay-record-mistyped", "replay", "{mistyped}", needle="'stepped' is 'yes', expected a boolean"),
-    case(
-        "report-record-incomplete", "report", "{sparse}", "-o", "{tmp}/r", needle="has no field 'plant_step'"
-    ),
+    case("replay-record-without-state", "replay", "{stateless}", needle="used a state but holds no x1, x2"),
+    case("report-record-incomplete", "report", "{sparse}", "-o", "{tmp}/r", needle="has no field 'stepped'"),
     # argparse's own mistakes follow the same rule
     case("unknown-command", "bogus", needle="invalid choice: 'bogus'"),
     case("report-without-out", "report", "{log}", needle="required: -o/--out"),
@@ -211,7 +210,8 @@ CASES = [
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory) -> dict[str, Path]:
-    """A real simulation log, one whose cycle record lacks most fields, one with a mistyped field."""
+    """A real simulation log, and logs with one bad cycle record: lacking most fields, with a
+    mistyped field, stepped without a state."""
     from hil.recorder import CYCLE_FIELDS, Recorder
 
     d = tmp_path_factory.mktemp("logs")
@@ -231,6 +231,7 @@ def logs(tmp_path_factory) -> dict[str, Path]:
     for name, record in (
         ("sparse", {"cycle": 0, "t": 0.0, "u": 0.0, "mode": "RUN"}),
         ("mistyped", {**complete, "stepped": "yes"}),
+        ("stateless", {**complete, "x1": None}),
     ):
         written[name] = d / f"{name}.mcap"
         with Recorder(written[name], attachments={"config.toml": SEC52.read_bytes()}) as rec:
