@@ -12,6 +12,7 @@ Bus specs on the command line:
 
 from __future__ import annotations
 
+import ipaddress
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,8 +67,11 @@ def parse_bus_spec(spec: str) -> BusSpec:
         return BusSpec("socketcan", channel)
     if kind == "udp":
         group = channel or UDP_GROUP
-        parts = group.split(".")
-        if len(parts) != 4 or not all(p.isdigit() for p in parts) or not 224 <= int(parts[0]) <= 239:
+        try:
+            multicast = ipaddress.IPv4Address(group).is_multicast  # octets 0..255, no leading zeros
+        except ValueError:
+            multicast = False
+        if not multicast:
             raise BusError(
                 f"bus '{spec}': '{group}' is not an IPv4 multicast group (224.0.0.0-239.255.255.255)"
             )

@@ -70,6 +70,11 @@ CASES = [
     case("cpu-negative", *RUN, "--realtime", "--cpu", "-1", needle="--cpu -1: expected a CPU number >= 0"),
     case("cpu-not-allowed", *RUN, "--realtime", "--cpu", "4096", needle="--cpu 4096: not a CPU this process"),
     case("cpu-without-realtime", *RUN, "--cpu", "0", needle="--cpu 0: only with --realtime"),
+    case(
+        "udp-group-octet-out-of-range",
+        *("run", "{sec52}", "--bus", "udp:239.1.2.300", "--no-log"),
+        needle="'239.1.2.300' is not an IPv4 multicast group",
+    ),
     # output files and directories, checked before the run
     case(
         "report-out-is-a-file", "report", "{log}", "-o", "{log}", needle="{log}: is a file, not a directory"
