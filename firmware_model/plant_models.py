@@ -21,7 +21,7 @@ class NominalModel:
     """The known part of the plant: drift ``G(x1, x2)`` and input gain ``Q(x1, x2)``.
 
     ``Q`` must be invertible (non-zero) on the operating region; the controllers
-    divide by it every step.
+    divide by it every step, and raise ``ModelError`` where it is not.
     """
 
     name: str
@@ -43,7 +43,11 @@ class ModelError(ValueError):
         self.function = function
         self.x1 = x1
         self.x2 = x2
+        self.cause = cause
         super().__init__(f"model '{model}': {function}({_show(x1)}, {_show(x2)}) {cause}")
+
+    def __reduce__(self) -> tuple[type, tuple[object, ...]]:  # picklable despite its own __init__
+        return (type(self), (self.model, self.function, self.x1, self.x2, self.cause))
 
     @classmethod
     def raised(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import math
+import pickle
 from dataclasses import replace
 from pathlib import Path
 
@@ -232,6 +233,7 @@ def test_unusable_nominal_model_raises_model_error_naming_model_function_and_sta
         BUILD[controller](model).step(0.25, -1.0)
     assert str(exc.value) == message
     assert isinstance(exc.value, ValueError)  # callers that catch ValueError keep working
+    assert str(pickle.loads(pickle.dumps(exc.value))) == message  # crosses process boundaries
     assert (exc.value.model, exc.value.function, exc.value.x1, exc.value.x2) == (
         model.name,
         function,
