@@ -402,11 +402,11 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    _directory("-o", Path(args.out))  # before importing matplotlib: a mistake is told at once
     from hil.logfile import check_cycles
     from hil.replay import scenario_from_log
     from hil.report import NEEDS, write_report
 
-    _directory("-o", Path(args.out))
     logs = []
     for path in args.logs:
         contents = _read_log(path)
