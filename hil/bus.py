@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.metadata
+import ipaddress
 import logging
 import os
 import re
@@ -233,8 +234,11 @@ def _from_config(spec: str, context: str | None = None, interface: str | None = 
 def _check(spec: BusSpec) -> None:
     if spec.interface == "udp_multicast":
         group = str(spec.channel)
-        parts = group.split(".")
-        if len(parts) != 4 or not all(p.isdigit() for p in parts) or not 224 <= int(parts[0]) <= 239:
+        try:
+            multicast = ipaddress.IPv4Address(group).is_multicast  # octets 0..255, no leading zeros
+        except ValueError:
+            multicast = False
+        if not multicast:
             raise BusError(
                 f"bus '{spec}': '{group}' is not an IPv4 multicast group (224.0.0.0-239.255.255.255)"
             )

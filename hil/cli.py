@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import NoReturn
 
-from firmware_model import CONTROLLERS, ParamError
+from firmware_model import CONTROLLERS, ModelError, ParamError
 from hil import __version__
 from hil.busopts import add_bus_arguments
 from hil.errors import UserError
@@ -26,12 +30,65 @@ from hil.exitcodes import (
 EXIT_USAGE = USAGE
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage mistake is one ``hil: error:`` line like every other mistake."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"hil: error: {message} (see '{self.prog} --help')\n")
+
+
+def _writable_file(option: str, path: Path, inputs: Sequence[str | Path] = ()) -> None:
+    """Refuse, before any work is done, an output file that cannot be written or that is
+    one of the command's ``inputs`` (writing it would destroy what is being read).
+
+    A missing parent directory is created (as for logs and figures); the file itself is
+    probed by opening it for appending, and removed again if the probe created it.
+    """
+    if path.is_dir():
+        raise UserError(f"{option} {path}: is a directory, not a file")
+    if path.exists() and any(Path(i).exists() and path.samefile(i) for i in inputs):
+        raise UserError(f"{option} {path}: is an input of this command; writing it would destroy it")
+    _directory(option, path.parent, named=path)
+    existed = path.exists()
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as exc:
+        raise UserError(f"{option} {path}: cannot write: {exc.strerror or exc}") from None
+    if not existed:
+        path.unlink()
+
+
+def _directory(option: str, path: Path, named: Path | None = None) -> None:
+    """Make sure ``path`` is a directory (creating it and its parents); one line if it cannot be.
+
+    ``named`` is the path the user gave, when ``path`` is only its parent.
+    """
+    named = named or path
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise UserError(
+                    f"{option} {named}: {'' if p == named else f'{p} '}is a file, not a directory"
+                )
+            break
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{option} {named}: cannot create directory {path}: {exc.strerror or exc}") from None
+
+
 def _sim(args: argparse.Namespace) -> int:
     from hil.config import load_scenario
     from hil.metrics import evaluate, format_criteria, format_phase_table, phase_table
     from hil.simulate import simulate
 
     scenarios = [load_scenario(p) for p in args.config]
+    for option, value in (("--out", args.out), ("--plot", args.plot), ("--log", args.log)):
+        if value:
+            if option == "--plot":
+                _plot_format(value)
+            _writable_file(option, Path(value), args.config)
     runs = []
     for sc in scenarios:
         names = list(CONTROLLERS) if args.compare else [args.controller or sc.controller]
@@ -75,18 +132,21 @@ def _sim(args: argparse.Namespace) -> int:
         print()
     if args.out:
         if len(runs) == 1:
-            runs[0][2].write_csv(args.out)
+            with _writing(f"--out {args.out}"):
+                runs[0][2].write_csv(args.out)
             print(f"wrote {args.out}")
         else:
             base = Path(args.out)
             for sc, name, trace in runs:
                 out = base.with_name(f"{base.stem}_{sc.path.stem}_{name}{base.suffix}")
-                trace.write_csv(out)
+                with _writing(f"--out {out}"):
+                    trace.write_csv(out)
                 print(f"wrote {out}")
     if args.plot:
         from hil.plotting import plot_fig3
 
-        plot_fig3([r[2] for r in runs], args.plot, title=", ".join(str(s.path.name) for s in scenarios))
+        with _writing(f"--plot {args.plot}"):
+            plot_fig3([r[2] for r in runs], args.plot, title=", ".join(str(s.path.name) for s in scenarios))
         print(f"wrote {args.plot}")
     return _said(criteria_exit_code(checked, args.allow_skip))
 
@@ -96,6 +156,37 @@ def _said(code: int) -> int:
     if code == ALL_SKIPPED:
         print(all_skipped_notice(), file=sys.stderr)
     return code
+
+
+@contextmanager
+def _writing(what: str) -> Iterator[None]:
+    """An output that fails while it is written (disk full, ...) is one line too."""
+    try:
+        yield
+    except OSError as exc:
+        raise UserError(f"{what}: cannot write: {exc.strerror or exc}") from None
+
+
+@contextmanager
+def _naming_file(sc) -> Iterator[None]:
+    """Prefix the scenario file to an error of its [plant] model (the node does not know it)."""
+    from hil.plant import PlantModelError
+
+    try:
+        yield
+    except (ModelError, PlantModelError) as exc:
+        raise UserError(f"{sc.path}: [plant]: {exc}") from exc
+
+
+def _plot_format(path: str) -> None:
+    """Refuse a figure format matplotlib cannot write, before the run rather than after it."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    supported = sorted(FigureCanvasBase.get_supported_filetypes())
+    ext = Path(path).suffix[1:]
+    if ext.lower() not in supported:
+        problem = f"unsupported format '{ext}'" if ext else "no file extension"
+        raise UserError(f"--plot {path}: {problem}; supported: {', '.join(supported)}")
 
 
 def _bus(args: argparse.Namespace):
@@ -108,20 +199,66 @@ def _bus(args: argparse.Namespace):
 
 
 def _duration(args: argparse.Namespace) -> float | None:
-    if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration must be > 0 s, got {args.duration}")
-    return args.duration
+    d = args.duration
+    if d is not None and not (math.isfinite(d) and d > 0):
+        raise UserError(f"--duration must be > 0 s and finite, got {d:g}")
+    return d
+
+
+def _check_duration(args: argparse.Namespace, sc) -> None:
+    """A --duration that rounds to no cycle at all is a mistake, not a run to report on."""
+    from hil.runner import steps_for
+
+    if args.duration is None:
+        return
+    if not math.isfinite(args.duration / sc.ts):
+        raise UserError(
+            f"--duration {args.duration:g}: too long for Ts = {sc.ts:g} s in {sc.path} "
+            "(the number of samples overflows)"
+        )
+    if steps_for(sc, args.duration) < 1:
+        raise UserError(
+            f"--duration {args.duration:g}: shorter than one sample period (Ts = {sc.ts:g} s in {sc.path})"
+        )
+
+
+def _cpu(args: argparse.Namespace, check_allowed: bool = True) -> int | None:
+    cpu = args.cpu
+    if cpu is None:
+        return None
+    if not args.realtime:
+        raise UserError(f"--cpu {cpu}: only with --realtime (it pins the real-time loop)")
+    if cpu < 0:
+        raise UserError(f"--cpu {cpu}: expected a CPU number >= 0")
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if check_allowed and allowed is not None and cpu not in allowed:
+        raise UserError(
+            f"--cpu {cpu}: not a CPU this process may run on (allowed: {', '.join(map(str, sorted(allowed)))})"
+        )
+    return cpu
+
+
+def _scenario(args: argparse.Namespace):
+    """The scenario of a bus command; --duration and --cpu are checked first, and after loading."""
+    from hil.config import load_scenario
+
+    _duration(args)
+    # The plant child of `hil run` is pinned to the CPU after the loop's, wrapping around
+    # os.cpu_count(); whether it may use it is warned about there, as before.
+    _cpu(args, check_allowed=getattr(args, "parent_pid", None) is None)
+    sc = load_scenario(args.config)
+    _check_duration(args, sc)
+    return sc
 
 
 def _plant(args: argparse.Namespace) -> int:
-    from hil.config import load_scenario
     from hil.runner import run_plant_process
 
-    duration = _duration(args)
-    sc = _with_plant_clock(load_scenario(args.config), args.clock_ppm)
-    return run_plant_process(
-        sc, _bus(args), args.lockstep, duration, args.parent_pid, args.realtime, args.cpu, args.ready_fd
-    )
+    sc = _with_plant_clock(_scenario(args), args.clock_ppm)
+    with _naming_file(sc):
+        return run_plant_process(
+            sc, _bus(args), args.lockstep, args.duration, args.parent_pid, args.realtime, args.cpu, args.ready_fd
+        )
 
 
 def _with_plant_clock(sc, ppm: float | None):
@@ -151,13 +288,15 @@ def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
     from hil.runlog import default_log_path, open_run_log
 
     path = Path(args.log) if args.log else default_log_path(sc, kind)
+    _writable_file("--log", path, [args.config])
     return open_run_log(sc, path, **extra)
 
 
-def _logged(rec, work, total: int | None = None):
+def _logged(rec, sc, work, total: int | None = None):
     """Run ``work(hooks)``; always close the log, with the summary or the error.
 
-    With ``total`` cycles known, a progress bar follows the run on a terminal.
+    An error of the scenario's model names its file; a user error also names the log, on
+    its one line. With ``total`` cycles known, a progress bar follows the run on a terminal.
     """
     from hil.progress import ProgressBar
     from hil.runlog import logged_run
@@ -169,7 +308,8 @@ def _logged(rec, work, total: int | None = None):
         def on_cycle(record):
             bar(record["cycle"] + 1, total)
 
-    return logged_run(rec, work, on_cycle)
+    with _naming_file(sc):
+        return logged_run(rec, work, on_cycle)
 
 
 def _finish(sc, outcome, rec, allow_skip: bool) -> int:
@@ -195,11 +335,10 @@ def _control(args: argparse.Namespace) -> int:
     import threading
 
     from hil.bus import open_bus
-    from hil.config import load_scenario
     from hil.runner import control, install_stop_signals, steps_for
 
-    duration = _duration(args)
-    sc = load_scenario(args.config)
+    sc = _scenario(args)
+    duration = args.duration
     spec = _bus(args)
     stop = threading.Event()
     install_stop_signals(stop)
@@ -209,6 +348,7 @@ def _control(args: argparse.Namespace) -> int:
         cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
         outcome = _logged(
             rec,
+            sc,
             lambda hooks: control(
                 sc,
                 bus,
@@ -229,11 +369,10 @@ def _control(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from hil.bus import preflight
-    from hil.config import load_scenario
     from hil.runner import run_hil, steps_for
 
-    duration = _duration(args)
-    sc = _with_plant_clock(load_scenario(args.config), args.plant_clock_ppm)
+    sc = _with_plant_clock(_scenario(args), args.plant_clock_ppm)
+    duration = args.duration
     spec = _bus(args)
     preflight(spec)
     if args.realtime and spec.in_process:
@@ -245,6 +384,7 @@ def _run(args: argparse.Namespace) -> int:
     rec = _open_log(args, sc, "run", bus=spec.describe(), lockstep=str(args.lockstep))
     outcome, plant_code = _logged(
         rec,
+        sc,
         lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
         steps_for(sc, duration),
     )
@@ -296,14 +436,17 @@ def _read_log(path: str, topics=None):
 
 
 def _replay(args: argparse.Namespace) -> int:
+    from hil.logfile import check_cycles
     from hil.progress import ProgressBar
     from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
-    from hil.replay import replay, scenario_from_log
+    from hil.replay import NEEDS, NEEDS_WHEN_STEPPED, replay, scenario_from_log
 
     contents = _read_log(args.log, {TOPIC_CYCLE, TOPIC_SUMMARY})
     sc = scenario_from_log(contents.attachments, Path(args.log), args.set or ())
+    check_cycles(contents, NEEDS, NEEDS_WHEN_STEPPED)
     controller = contents.metadata.get("controller") or None
-    result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))
+    with _naming_file(sc):
+        result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))
     unfinished = "" if contents.complete else " (log unfinished: replayed the cycles it holds)"
     if result.ok:
         print(f"{result.identical}/{result.cycles} cycles bit-identical{unfinished}")
@@ -318,12 +461,15 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
+    _directory("-o", Path(args.out))  # before importing matplotlib: a mistake is told at once
+    from hil.logfile import check_cycles
     from hil.replay import scenario_from_log
-    from hil.report import write_report
+    from hil.report import NEEDS, write_report
 
     logs = []
     for path in args.logs:
         contents = _read_log(path)
+        check_cycles(contents, NEEDS)
         phases = [(0.0, contents.cycles[-1]["t"] + 1e-9)] if contents.cycles else []
         try:
             sc = scenario_from_log(contents.attachments, Path(path))
@@ -332,7 +478,8 @@ def _report(args: argparse.Namespace) -> int:
             print(f"hil: warning: {exc}; reporting the whole run as one phase", file=sys.stderr)
         label = Path(path).stem + ("" if contents.complete else " (unfinished)")
         logs.append((label, contents.cycles, contents.frames, phases))
-    files = write_report(logs, Path(args.out))
+    with _writing(f"-o {args.out}"):
+        files = write_report(logs, Path(args.out))
     for name, f in files.items():
         print(f"wrote {f}  ({name})")
     return 0
@@ -341,9 +488,10 @@ def _report(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from hil.export import export_log
 
-    contents = _read_log(args.log)
     suffix = {"csv": ".csv", "asc": ".asc", "blf": ".blf", "log": ".log"}.get(args.format, "")
     out = Path(args.out) if args.out else Path(args.log).with_suffix(suffix)
+    _writable_file("-o" if args.out else "default output", out, [args.log])
+    contents = _read_log(args.log)  # any record exports, as it is
     export_log(contents, args.format, out)
     n = len(contents.cycles) if args.format == "csv" else len(contents.frames)
     print(f"wrote {out} ({n} {'cycles' if args.format == 'csv' else 'frames'})")
@@ -378,7 +526,7 @@ def _add_rt_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hil",
         description="Hardware-in-the-loop bridge for the ANNEFTCS fault-tolerant controller "
         "(sliding mode control with an on-line RBF estimator of the fault change rate).",
@@ -525,7 +673,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (UserError, ParamError) as exc:
+    except (UserError, ParamError, ModelError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -21,6 +21,7 @@ from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Me
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from hil.recorder import (
+    CYCLE_FIELDS,
     SCHEMA_NAMES,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
@@ -31,7 +32,7 @@ from hil.recorder import (
 )
 from hil.trace import Trace
 
-__all__ = ["LogContents", "LogError", "cycles_to_trace", "read_log"]
+__all__ = ["LogContents", "LogError", "check_cycles", "cycles_to_trace", "read_log"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -264,6 +265,46 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
     out.warnings = warnings
     out.warning = "; ".join(warnings) if warnings else None
     return out
+
+
+_JSON_TYPES: dict[str, frozenset[type]] = {
+    "number": frozenset({int, float}),
+    "integer": frozenset({int}),
+    "string": frozenset({str}),
+    "boolean": frozenset({bool}),
+}
+_NOT_NULL = frozenset({"cycle", "t", "stepped", "adapt", "restart"})
+# Exact types, as json.loads makes them (so True is not taken for an integer); null where allowed.
+_ACCEPTED: dict[str, frozenset[type]] = {
+    name: _JSON_TYPES[typ] | (frozenset() if name in _NOT_NULL else frozenset({type(None)}))
+    for name, (typ, _) in CYCLE_FIELDS.items()
+}
+
+
+def check_cycles(
+    contents: LogContents, required: Collection[str], when_stepped: Collection[str] = ()
+) -> None:
+    """Refuse cycle records a reader cannot use, with ``LogError`` naming log, record and field.
+
+    A field in ``required`` is missing, or one in ``when_stepped`` from a cycle that used a
+    state (which must then hold x1 and x2 if they are asked for), or a field of
+    ``CYCLE_FIELDS`` holds a value of the wrong type. Null stands for NaN or "none" and is
+    accepted except where a value must be there. Other fields are left alone.
+    """
+    stepped_needs = (*required, *when_stepped)
+    needs_state = "x1" in when_stepped or "x2" in when_stepped
+    for i, rec in enumerate(contents.cycles):
+        for name, v in rec.items():
+            accepted = _ACCEPTED.get(name)
+            if accepted is not None and type(v) not in accepted:
+                typ = CYCLE_FIELDS[name][0]
+                raise LogError(f"log {contents.path}: cycle record {i}: '{name}' is {v!r}, expected a {typ}")
+        stepped = rec.get("stepped") is True
+        for name in stepped_needs if stepped else required:
+            if name not in rec:
+                raise LogError(f"log {contents.path}: cycle record {i} has no field '{name}'")
+        if stepped and needs_state and (rec.get("x1") is None or rec.get("x2") is None):
+            raise LogError(f"log {contents.path}: cycle record {i} used a state but holds no x1, x2")
 
 
 def _float(v: Any) -> float:

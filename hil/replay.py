@@ -23,6 +23,9 @@ from hil.errors import UserError
 
 CONFIG_ATTACHMENT = "config.toml"
 COMPARED = ("u1", "u2", "s", "fhat", "fault_estimate")
+#: Cycle-record fields replay reads: of every cycle, and of a cycle that used a state.
+NEEDS = ("cycle", "stepped", "mode", "u")
+NEEDS_WHEN_STEPPED = ("x1", "x2", "restart", "adapt", *COMPARED)
 
 
 @dataclass(frozen=True)
@@ -117,8 +120,10 @@ def replay(
             before = ctrl.state
             try:
                 u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"])
-            except Exception:  # the node caught it the same way: a command fault
-                u_ctrl = math.nan
+            except Exception:
+                if not rec.get("command_fault"):
+                    raise  # the replayed model fails where the recorded one did not
+                u_ctrl = math.nan  # the node caught it the same way: a command fault
             d = ctrl.diagnostics
             for name in COMPARED:
                 if not _same(rec[name], getattr(d, name)):

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from hil.config import Scenario
+from hil.errors import UserError
 from hil.recorder import Recorder, run_metadata
 from hil.replay import CONFIG_ATTACHMENT
 
@@ -69,6 +70,8 @@ def logged_run(
         return work(hooks)
     except BaseException as exc:
         rec.close({"error": f"{type(exc).__name__}: {exc}"})
+        if isinstance(exc, UserError):  # still one line, now naming the log too
+            raise UserError(f"{exc} (log of the failed run: {rec.path})") from exc
         print(f"log: {rec.path} (run failed)", file=sys.stderr)
         raise
 

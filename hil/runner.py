@@ -55,7 +55,13 @@ def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...])
 
 
 def _warn_event(who: str) -> Hook:
+    """Events of a node that has no log, on stderr; the first sequence adoption is routine."""
+    started = [False]
+
     def warn(event: dict[str, Any]) -> None:
+        if event["kind"] == "e2e_sync" and not started[0]:
+            started[0] = True
+            return
         print(f"{who}: warning: {event['message']}", file=sys.stderr)
 
     return warn
@@ -561,6 +567,8 @@ def run_hil(
             if early is not None:
                 raise UserError(f"the plant emulator exited with code {early} before the run ended") from None
             if plant.error is not None:  # the plant thread died: its error is the cause, not the silence
+                if isinstance(plant.error, UserError):  # e.g. its model failed: says so itself
+                    raise plant.error from None
                 raise UserError(f"the plant emulator failed: {plant.error!r}") from plant.error
             raise
         done.set()
