@@ -60,7 +60,7 @@ class ControllerOptions:
     recover_cycles: int = 5
     start_timeout: float = 10.0  # s to wait for the first state
     peer_timeout: float = 5.0  # s without a state before a lockstep run gives up
-    phase: float = 0.25  # real time: cycles run this fraction of Ts after the plant's
+    phase: float = 0.5  # real time: cycles run this fraction of Ts after the plant's states
     safe_command: float = 0.0
     command_limits: tuple[float, float] = (-math.inf, math.inf)  # a computed u outside is a fault
 
