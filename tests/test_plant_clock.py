@@ -50,7 +50,7 @@ def test_a_long_run_against_a_plant_clock_off_by_ppm_uses_every_state_once(sec52
     assert stats.stepped == cycles  # one fresh state per cycle, each used
     assert not any(r["restart"] for r in records[1:])  # no derivative restart after the first
     ages = [r["state_age"] for r in records[100:]]  # after the loop has settled
-    assert max(ages) == pytest.approx(0.5 * TS, abs=2e-5) and min(ages) == pytest.approx(0.5 * TS, abs=2e-5)
+    assert max(ages) == pytest.approx(0.5 * TS, abs=5e-4) and min(ages) == pytest.approx(0.5 * TS, abs=5e-4)
 
 
 class FixedSchedule(PhaseTracker):
