@@ -57,8 +57,8 @@ def realtime_compute(sc, log: Path | None, duration: float) -> tuple[float, floa
     )
     if rec:
         rec.close(summarize(sc, outcome)[2])
-    c = sorted(outcome.stats.compute)
-    return statistics.median(c), c[int(0.99 * (len(c) - 1))]
+    c = outcome.stats.compute
+    return c.percentile(50), c.percentile(99)
 
 
 def main() -> None:

@@ -40,6 +40,7 @@ from hil.clock import MonotonicClock
 from hil.codec import ActuatorCommand, ControllerStatus, EncodedFrame
 from hil.errors import UserError
 from hil.port import Port, Received
+from hil.stats import Distribution
 from hil.supervisor import Supervisor, SupervisorSettings
 from hil.trace import cycle_record
 
@@ -77,9 +78,10 @@ class ControllerStats:
     mode_changes: int = 0
     resent_commands: int = 0
     command_faults: int = 0
-    lateness: list[float] = field(default_factory=list)
-    compute: list[float] = field(default_factory=list)
-    state_age: list[float] = field(default_factory=list)
+    # Streaming (bounded size): a node runs for days.
+    lateness: Distribution = field(default_factory=Distribution)
+    compute: Distribution = field(default_factory=Distribution)
+    state_age: Distribution = field(default_factory=Distribution)
 
 
 class ControllerNode:
@@ -257,10 +259,10 @@ class ControllerNode:
         )
         st = self.stats
         st.cycles += 1
-        st.lateness.append(wake - deadline)
-        st.compute.append(done - wake)
+        st.lateness.add(wake - deadline)
+        st.compute.add(done - wake)
         if age is not None:
-            st.state_age.append(age)
+            st.state_age.add(age)
         if self.on_cycle is not None:
             self.on_cycle(rec)
         return rec

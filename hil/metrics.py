@@ -1,9 +1,8 @@
-"""Per-phase error figures and pass criteria, computed from a trace and a run's figures."""
+"""Per-phase error figures and pass criteria, from a run's window figures (``hil.windows``)."""
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -11,24 +10,14 @@ import numpy as np
 
 from hil.config import COUNT_METRICS, RUN_METRICS, Criterion
 from hil.trace import Trace
+from hil.windows import WholeRun, Window, WindowSource
 
 if TYPE_CHECKING:  # at run time this module stays clear of the bus machinery
+    from hil.config import Scenario
     from hil.controller_node import ControllerStats
 
 SKIP_BEYOND_RUN = "window beyond the end of the run"
 SKIP_NO_BUS = "no bus in a simulation"
-
-
-def _mask(t: np.ndarray, start: float | None, end: float | None) -> np.ndarray:
-    eps = 1e-9  # absorbs k*Ts rounding
-    lo = -math.inf if start is None else start - eps
-    hi = math.inf if end is None else end - eps
-    return (t >= lo) & (t < hi)
-
-
-def window(trace: Trace, start: float, end: float) -> np.ndarray:
-    """Boolean mask of the samples with ``start <= t < end``."""
-    return _mask(trace["t"], start, end)
 
 
 NOT_REJECTED = ("accepted", "lost", "sync")
@@ -51,70 +40,41 @@ def rejected_count(stats: Mapping[str, int]) -> int:
 
 @dataclass(frozen=True)
 class RunFigures:
-    """What a HIL run measured besides the trace: the input of every run metric."""
+    """What a HIL run counted besides its windows: the count metrics and the run's extent."""
 
     end: float  # s of plant time the run covered (overrun cycles included)
     overruns: int
     safe_cycles: int
     lost_frames: int
     rejected_frames: int
-    cycles: Sequence[Mapping[str, Any]]  # the cycle records: t, mode, lateness, state_age
 
     @classmethod
-    def of(
-        cls,
-        stats: ControllerStats,
-        records: Sequence[Mapping[str, Any]],
-        decoder_stats: Mapping[str, int],
-        ts: float,
-    ) -> RunFigures:
+    def of(cls, stats: ControllerStats, decoder_stats: Mapping[str, int], ts: float) -> RunFigures:
         return cls(
             end=(stats.cycles + stats.overruns) * ts,
             overruns=stats.overruns,
             safe_cycles=stats.safe_cycles,
             lost_frames=decoder_stats.get("lost", 0),
             rejected_frames=rejected_count(decoder_stats),
-            cycles=records,
         )
 
 
-def run_metric(run: RunFigures, name: str, start: float | None, end: float | None) -> float:
-    """A run metric (``hil.config.RUN_METRICS``); the cycle ones over ``[start, end)`` when given."""
-    if name in COUNT_METRICS or (name == "safe_cycles" and start is None and end is None):
-        return float(getattr(run, name))
-    t = np.array([r["t"] for r in run.cycles], dtype=float)
-    picked = [r for r, inside in zip(run.cycles, _mask(t, start, end)) if inside]
-    if name == "safe_cycles":
-        return float(sum(r["mode"] == "SAFE" for r in picked))
-    if name == "wake_lateness_p99":
-        lateness = [r["lateness"] for r in picked]
-        return float(np.percentile(lateness, 99)) if lateness else float("nan")
-    if name == "max_state_age":
-        ages = [r["state_age"] for r in picked if r["state_age"] is not None]
-        return float(max(ages)) if ages else float("nan")
-    raise ValueError(f"unknown run metric {name!r}")
+def _source(run: WindowSource | Trace) -> WindowSource:
+    return WholeRun(run) if isinstance(run, Trace) else run
 
 
-def metric(trace: Trace, name: str, start: float, end: float) -> float:
+def judged_windows(scenario: Scenario, controller: str) -> tuple[list[Window], list[Window]]:
+    """The windows a run of ``controller`` is judged on: fault phases and criteria windows,
+    and those of them that need a lateness histogram (``wake_lateness_p99``)."""
+    criteria = scenario.criteria_for(controller)
+    windows = [*scenario.fault.phases(scenario.duration), *((c.start, c.end) for c in criteria)]
+    lateness = [(c.start, c.end) for c in criteria if c.metric == "wake_lateness_p99"]
+    return windows, lateness
+
+
+def metric(run: WindowSource | Trace, name: str, start: float | None, end: float | None) -> float:
     """The value of ``name`` (see ``hil.config.METRICS``) over ``[start, end)``."""
-    m = window(trace, start, end)
-    if not m.any():
-        return float("nan")
-    y = trace["x1"][m]
-    if name == "max_abs_y":
-        return float(np.max(np.abs(y)))
-    if name == "rms_y":
-        return float(np.sqrt(np.mean(y * y)))
-    if name == "max_abs_x2":
-        return float(np.max(np.abs(trace["x2"][m])))
-    err = trace["fault_estimate"][m] - trace["f"][m]
-    if name == "max_abs_fault_error":
-        return float(np.max(np.abs(err)))
-    if name == "rms_fault_error":
-        return float(np.sqrt(np.mean(err * err)))
-    if name == "total_variation_u":
-        return float(np.sum(np.abs(np.diff(trace["u"][m]))))
-    raise ValueError(f"unknown metric {name!r}")
+    return _source(run).window(start, end).value(name)
 
 
 @dataclass(frozen=True)
@@ -127,18 +87,12 @@ class PhaseRow:
     total_variation_u: float
 
 
-def phase_table(trace: Trace, phases: Sequence[tuple[float, float]]) -> list[PhaseRow]:
-    return [
-        PhaseRow(
-            a,
-            b,
-            metric(trace, "max_abs_y", a, b),
-            metric(trace, "rms_y", a, b),
-            metric(trace, "rms_fault_error", a, b),
-            metric(trace, "total_variation_u", a, b),
-        )
-        for a, b in phases
-    ]
+PHASE_METRICS = ("max_abs_y", "rms_y", "rms_fault_error", "total_variation_u")  # PhaseRow's figures
+
+
+def phase_table(run: WindowSource | Trace, phases: Iterable[tuple[float, float]]) -> list[PhaseRow]:
+    source = _source(run)
+    return [PhaseRow(a, b, *(source.window(a, b).value(m) for m in PHASE_METRICS)) for a, b in phases]
 
 
 def format_phase_table(rows: Sequence[PhaseRow], title: str = "") -> str:
@@ -205,24 +159,26 @@ def _holds(c: Criterion, v: float) -> bool:
 
 
 def evaluate(
-    trace: Trace, criteria: Sequence[Criterion], run: RunFigures | None = None
+    windows: WindowSource | Trace, criteria: Sequence[Criterion], run: RunFigures | None = None
 ) -> list[CriterionResult]:
-    """Check each criterion against the trace and, for run metrics, the run's figures.
+    """Check each criterion against the run's windows (a trace: any window) and counts.
 
     Without ``run`` (a simulation) run metrics are skipped; with it, criteria whose window
     the run did not cover (a shortened ``--duration``) are skipped.
     """
+    source = _source(windows)
     out = []
     for c in criteria:
         reason = _skip_reason(c, run)
         if reason:
             out.append(CriterionResult(c, float("nan"), True, skipped=True, reason=reason))
             continue
-        if c.metric in RUN_METRICS:
+        whole_run = c.start is None and c.end is None
+        if c.metric in COUNT_METRICS or (c.metric == "safe_cycles" and whole_run):
             assert run is not None  # _skip_reason skipped it otherwise
-            v = run_metric(run, c.metric, c.start, c.end)
+            v = float(getattr(run, c.metric))
         else:
-            v = metric(trace, c.metric, c.start, c.end)  # type: ignore[arg-type]  # mandatory here
+            v = source.window(c.start, c.end).value(c.metric)
         out.append(CriterionResult(c, v, _holds(c, v)))
     return out
 

@@ -16,6 +16,7 @@ then the run ends with ``PeerLost``, never a hang.
 
 from __future__ import annotations
 
+import collections
 import os
 import threading
 from dataclasses import dataclass
@@ -25,6 +26,8 @@ from hil.codec import ActuatorCommand, EncodedFrame, FaultTruth, PlantState
 from hil.controller_node import PeerLost
 from hil.plant import PlantSimulator
 from hil.port import Port
+
+APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
 
 
 @dataclass(frozen=True)
@@ -70,7 +73,8 @@ class PlantNode:
         self._cmd: ActuatorCommand | None = None
         self._cmd_time = -1e300
         self._safe = False
-        self.applied: list[float] = []
+        # The last commands applied (tests, diagnosis): bounded, a plant runs for days.
+        self.applied: collections.deque[float] = collections.deque(maxlen=APPLIED_KEPT)
 
     def _parent_gone(self) -> bool:
         return self.opt.parent_pid is not None and os.getppid() != self.opt.parent_pid

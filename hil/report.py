@@ -13,16 +13,11 @@ import numpy as np
 from hil.errors import UserError
 from hil.metrics import phase_table
 from hil.plotting import plot_fig3, plt
+from hil.stats import Distribution
 from hil.trace import Trace
+from hil.windows import WholeRun
 
 MODE_LEVELS = {"INIT": 0, "RUN": 1, "SAFE": 2, "STOPPED": 3}
-
-
-def _percentiles(values: Sequence[float]) -> dict[str, float] | None:
-    a = np.asarray([v for v in values if v is not None], dtype=float)
-    if a.size == 0:
-        return None
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -41,9 +36,9 @@ def timing_stats(cycles: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "cycles": len(cycles),
         "stepped": sum(1 for c in cycles if c["stepped"]),
         "safe_cycles": sum(1 for c in cycles if c["mode"] == "SAFE"),
-        "lateness_s": _percentiles([c["lateness"] for c in cycles]),
-        "compute_s": _percentiles([c["compute"] for c in cycles]),
-        "state_age_s": _percentiles([c["state_age"] for c in cycles]),
+        "lateness_s": Distribution.of(c["lateness"] for c in cycles).summary(),
+        "compute_s": Distribution.of(c["compute"] for c in cycles).summary(),
+        "state_age_s": Distribution.of(c["state_age"] for c in cycles).summary(),
     }
 
 
@@ -53,10 +48,9 @@ def log_metrics(
     frames: Sequence[Mapping[str, Any]],
     phases: Sequence[tuple[float, float]],
 ) -> dict[str, Any]:
-    trace = Trace.from_cycle_records(cycles, label)
     return {
         "label": label,
-        "phases": [row.__dict__ for row in phase_table(trace, phases)],
+        "phases": [row.__dict__ for row in phase_table(WholeRun.of_records(cycles, label), phases)],
         "frames": frame_stats(frames),
         "timing": timing_stats(cycles),
     }

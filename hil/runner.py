@@ -14,8 +14,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from hil.bus import BusSpec, open_bus
 from hil.clock import MonotonicClock, die_with_parent, enable_realtime
 from hil.codec import FrameIds
@@ -28,6 +26,7 @@ from hil.metrics import (
     evaluate,
     format_criteria,
     format_phase_table,
+    judged_windows,
     phase_table,
     rejected_by_reason,
 )
@@ -35,6 +34,7 @@ from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
 from hil.port import CanPort, ReceiveSettings
 from hil.trace import Trace
+from hil.windows import CycleWindows
 
 Hook = Callable[[dict[str, Any]], None]
 READY = b"ready\n"  # what the plant child writes on its ready pipe
@@ -164,10 +164,17 @@ def run_plant_process(
 
 @dataclass
 class ControlOutcome:
+    """What a run leaves for its summary: bounded in size however long it ran.
+
+    ``trace`` (every cycle that used a state) is kept only when asked for (``keep_trace``):
+    the summary and the criteria need nothing but ``windows``.
+    """
+
     stats: ControllerStats
-    records: list[dict[str, Any]]
+    windows: CycleWindows
     port: CanPort
-    trace: Trace
+    label: str
+    trace: Trace | None = None
     interrupted: bool = False
     warnings: list[str] = field(default_factory=list)
 
@@ -186,10 +193,13 @@ def control(
     on_fault_truth: Hook | None = None,
     on_busy: Callable[[bool], None] | None = None,
     on_ready: Callable[[], None] | None = None,
+    keep_trace: bool = False,
 ) -> ControlOutcome:
     """Run the controller node on ``bus`` and collect what the summary needs.
 
     ``on_ready`` is called once the node is set up and about to wait for its first state.
+    The figures are streamed into the scenario's windows; ``keep_trace`` also keeps every
+    cycle record for ``outcome.trace`` (memory grows with the run: tests and short runs).
     """
     warnings = enable_realtime(cpu) if realtime else []
     for w in warnings:
@@ -215,10 +225,13 @@ def control(
         safe_command=h.safe_command,
         command_limits=h.plausibility.u,
     )
-    records: list[dict[str, Any]] = []
+    windows = CycleWindows(*judged_windows(scenario, scenario.controller))
+    records: list[dict[str, Any]] | None = [] if keep_trace else None
 
     def keep(rec: dict[str, Any]) -> None:
-        records.append(rec)
+        windows.add(rec)
+        if records is not None:
+            records.append(rec)
         if on_cycle is not None:
             on_cycle(rec)
 
@@ -240,26 +253,13 @@ def control(
         stats = node.run(on_ready)
     finally:
         sys.setswitchinterval(switch)
-    trace = Trace.from_cycle_records(
-        records, f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
-    )
-    return ControlOutcome(stats, records, port, trace, interrupted=stop.is_set(), warnings=warnings)
-
-
-def _pct(values: list[float]) -> str:
-    if not values:
-        return "n/a"
-    a = np.asarray(values) * 1e3
-    return f"p50 {np.percentile(a, 50):.3f}  p99 {np.percentile(a, 99):.3f}  max {a.max():.3f} ms"
+    windows.flush()
+    label = f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
+    trace = Trace.from_cycle_records(records, label) if records is not None else None
+    return ControlOutcome(stats, windows, port, label, trace, interrupted=stop.is_set(), warnings=warnings)
 
 
 def timing_summary(stats: ControllerStats) -> dict[str, Any]:
-    def figures(values: list[float]) -> dict[str, float] | None:
-        if not values:
-            return None
-        a = np.asarray(values)
-        return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
-
     return {
         "cycles": stats.cycles,
         "stepped": stats.stepped,
@@ -267,21 +267,21 @@ def timing_summary(stats: ControllerStats) -> dict[str, Any]:
         "safe_cycles": stats.safe_cycles,
         "resent_commands": stats.resent_commands,
         "command_faults": stats.command_faults,
-        "lateness_s": figures(stats.lateness),
-        "compute_s": figures(stats.compute),
-        "state_age_s": figures(stats.state_age),
+        "lateness_s": stats.lateness.summary(),
+        "compute_s": stats.compute.summary(),
+        "state_age_s": stats.state_age.summary(),
     }
 
 
 def run_figures(scenario: Scenario, outcome: ControlOutcome) -> RunFigures:
-    """The run-level figures (loop counts, cycle records, decoder counts) the run metrics use."""
-    return RunFigures.of(outcome.stats, outcome.records, outcome.port.decoder.stats, scenario.ts)
+    """The run-level counts (loop, decoder) the count metrics use."""
+    return RunFigures.of(outcome.stats, outcome.port.decoder.stats, scenario.ts)
 
 
 def evaluate_run(scenario: Scenario, outcome: ControlOutcome) -> list[CriterionResult]:
     """The scenario's criteria for its controller, checked against this run."""
     criteria = scenario.criteria_for(scenario.controller)
-    return evaluate(outcome.trace, criteria, run_figures(scenario, outcome))
+    return evaluate(outcome.windows, criteria, run_figures(scenario, outcome))
 
 
 def summarize(
@@ -291,20 +291,20 @@ def summarize(
 
     ``results`` are those of ``evaluate_run`` when the caller has them already.
     """
-    tr = outcome.trace
     st = outcome.stats
-    lines = [format_phase_table(phase_table(tr, scenario.fault.phases(scenario.duration)), f"== {tr.label}")]
+    phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration))
+    lines = [format_phase_table(phases, f"== {outcome.label}")]
     if results is None:
         results = evaluate_run(scenario, outcome)
-    passed = all(r.passed for r in results) and len(tr) > 0
+    passed = all(r.passed for r in results) and st.stepped > 0
     if results:
         lines += ["criteria:", format_criteria(results)]
     lines += [
         f"cycles: {st.cycles} run, {st.stepped} with a fresh state, {st.overruns} overrun (skipped), "
         f"{st.safe_cycles} in SAFE, {st.resent_commands} commands re-sent",
-        f"wake lateness: {_pct(st.lateness)}",
-        f"compute time:  {_pct(st.compute)}",
-        f"state age:     {_pct(st.state_age)}",
+        f"wake lateness: {st.lateness.describe_ms()}",
+        f"compute time:  {st.compute.describe_ms()}",
+        f"state age:     {st.state_age.describe_ms()}",
     ]
     dec = outcome.port.decoder.stats
     rejected = {k: v for k, v in rejected_by_reason(dec).items() if v}
@@ -333,7 +333,7 @@ def summarize(
             **dec,
             "babbling_onsets": sum(outcome.port.babbling.values()),
         },
-        "phases": [row.__dict__ for row in phase_table(tr, scenario.fault.phases(scenario.duration))],
+        "phases": [row.__dict__ for row in phases],
         "interrupted": outcome.interrupted,
     }
     return "\n".join(lines), passed, data
@@ -496,8 +496,12 @@ def run_hil(
     realtime: bool = False,
     cpu: int | None = None,
     hooks: dict[str, Hook] | None = None,
+    keep_trace: bool = False,
 ) -> tuple[ControlOutcome, int]:
-    """``hil run``: plant emulator alongside, controller here; returns outcome and plant exit code."""
+    """``hil run``: plant emulator alongside, controller here; returns outcome and plant exit code.
+
+    ``keep_trace``: as for ``control``.
+    """
     stop = threading.Event()
     bus = open_bus(spec)  # listen before the plant starts talking
     # With --realtime the plant gets the same treatment, on the next CPU when one is named.
@@ -526,6 +530,7 @@ def run_hil(
                 realtime,
                 cpu,
                 on_ready=start_plant,
+                keep_trace=keep_trace,
                 **(hooks or {}),
             )
         except UserError:

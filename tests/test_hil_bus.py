@@ -38,7 +38,7 @@ def check_lockstep_against_sim(sec52, outcome, sim_codec, sim_plain):
 
 def test_lockstep_over_udp_between_two_processes_is_bit_identical_to_codec_sim(sec52, sim_codec, sim_plain):
     require_private_netns()
-    outcome, plant_code = run_hil(sec52, parse_bus_spec("udp"), lockstep=True, duration=None)
+    outcome, plant_code = run_hil(sec52, parse_bus_spec("udp"), lockstep=True, duration=None, keep_trace=True)
     assert plant_code == 0
     check_lockstep_against_sim(sec52, outcome, sim_codec, sim_plain)
     dec = outcome.port.decoder.stats
@@ -47,7 +47,7 @@ def test_lockstep_over_udp_between_two_processes_is_bit_identical_to_codec_sim(s
 
 def test_lockstep_over_virtual_bus_is_bit_identical_to_codec_sim(sec52, sim_codec, sim_plain):
     outcome, plant_code = run_hil(
-        sec52, parse_bus_spec("virtual:lockstep-test"), lockstep=True, duration=None
+        sec52, parse_bus_spec("virtual:lockstep-test"), lockstep=True, duration=None, keep_trace=True
     )
     assert plant_code == 0
     check_lockstep_against_sim(sec52, outcome, sim_codec, sim_plain)

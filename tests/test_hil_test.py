@@ -19,6 +19,7 @@ from hil.config import Criterion, load_scenario
 from hil.logfile import read_log
 from hil.metrics import RunFigures, evaluate, rejected_count
 from hil.trace import Trace
+from hil.windows import WholeRun
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 
@@ -299,11 +300,13 @@ def _records(modes: str, lateness: list[float], ages: list[float | None]) -> lis
 def test_cycle_metrics_over_a_window_use_the_cycle_records_in_it():
     records = _records("RSSRSR", [0.0, 0.004, 0.001, 0.002, 0.0, 0.009], [None, 0.01, 0.03, 0.02, 0.05, 0.01])
     stats = SimpleNamespace(cycles=6, overruns=1, safe_cycles=3)
-    run = RunFigures.of(stats, records, {"accepted": 10, "lost": 2, "bad_crc": 1}, ts=0.5)
+    run = RunFigures.of(stats, {"accepted": 10, "lost": 2, "bad_crc": 1}, ts=0.5)
     assert (run.end, run.overruns, run.lost_frames, run.rejected_frames) == (3.5, 1, 2, 1)
 
     def measured(metric: str, start: float | None = None, end: float | None = None) -> float:
-        [r] = evaluate(Trace.from_rows("empty", []), [Criterion(metric, start, end, max=1e9)], run)
+        [r] = evaluate(
+            WholeRun(Trace.from_rows("empty", []), records), [Criterion(metric, start, end, max=1e9)], run
+        )
         return r.value
 
     assert measured("safe_cycles") == 3
@@ -316,11 +319,9 @@ def test_cycle_metrics_over_a_window_use_the_cycle_records_in_it():
 
 
 def test_a_window_with_no_cycles_in_it_fails_and_one_beyond_the_run_is_skipped():
-    run = RunFigures.of(
-        SimpleNamespace(cycles=2, overruns=0, safe_cycles=0), _records("RR", [0, 0], [None, None]), {}, 0.5
-    )
+    run = RunFigures.of(SimpleNamespace(cycles=2, overruns=0, safe_cycles=0), {}, 0.5)
     empty, beyond = evaluate(
-        Trace.from_rows("empty", []),
+        WholeRun(Trace.from_rows("empty", []), _records("RR", [0, 0], [None, None])),
         [Criterion("max_state_age", None, None, max=1.0), Criterion("safe_cycles", 2.0, None, max=0)],
         run,
     )

@@ -141,7 +141,9 @@ def test_lockstep_over_vcan0_is_bit_identical_to_the_codec_simulation() -> None:
     scenario = load_scenario(SEC52)
     # The default start timeout: it counts from the plant child saying it is ready, however
     # long its start takes under emulation.
-    outcome, code = run_hil(scenario, parse_bus_spec("socketcan:vcan0"), lockstep=True, duration=5.0)
+    outcome, code = run_hil(
+        scenario, parse_bus_spec("socketcan:vcan0"), lockstep=True, duration=5.0, keep_trace=True
+    )
     assert code == 0
     assert outcome.stats.cycles == 500 and outcome.stats.stepped == 500
     assert outcome.stats.safe_cycles == 0 and not outcome.interrupted

@@ -139,7 +139,7 @@ def test_plant_applies_safe_command_and_flags_it_when_commands_stop(sec52):
     plant = PlantSimulator(sec52.model, sec52.fault, sec52.x0, TS)
     node = PlantNode(plant, port, PlantOptions(ts=TS, steps=100), clock=clock)
     node.run()
-    applied = node.applied
+    applied = list(node.applied)
     assert applied[:50] == [1.5] * 50
     # the last command is held for at most command_timeout = 3 Ts, then the safe command
     assert all(u == 1.5 for u in applied[50:52])
