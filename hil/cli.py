@@ -124,12 +124,17 @@ def _plant(args: argparse.Namespace) -> int:
 
 
 def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
+    from hil.logset import parse_log_split
+
+    split = parse_log_split(args.log_split) if args.log_split else None
     if args.no_log:
+        if split is not None:
+            raise UserError("--log-split splits the log: it cannot go with --no-log")
         return None
     from hil.runlog import default_log_path, open_run_log
 
     path = Path(args.log) if args.log else default_log_path(sc, kind)
-    return open_run_log(sc, path, **extra)
+    return open_run_log(sc, path, split, **extra)
 
 
 def _logged(rec, work, total: int | None = None):
@@ -159,7 +164,7 @@ def _finish(sc, outcome, rec, allow_skip: bool) -> int:
     print(text)
     if rec is not None:
         close_run_log(rec, data)
-        print(f"log: {rec.path}")
+        print(f"log: {rec.describe()}")
     if outcome.interrupted:
         return INTERRUPTED
     if not passed:
@@ -268,43 +273,82 @@ def _read_log(path: str, topics=None):
     return contents
 
 
+def _log_sets(args: Sequence[str]):
+    """The runs named (files, directories, globs, a split log's base name), each a ``LogSet``."""
+    from hil.logfile import read_metadata
+    from hil.logset import Segment, expand, group
+
+    return group([Segment.of(p, read_metadata(p)) for p in expand(args)])
+
+
 def _replay(args: argparse.Namespace) -> int:
+    from hil.logset import read_in_order
     from hil.progress import ProgressBar
     from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
-    from hil.replay import replay, scenario_from_log
+    from hil.replay import Replayer, scenario_from_log
 
-    contents = _read_log(args.log, {TOPIC_CYCLE, TOPIC_SUMMARY})
-    sc = scenario_from_log(contents.attachments, Path(args.log), args.set or ())
-    controller = contents.metadata.get("controller") or None
-    result = replay(sc, contents.cycles, controller, progress=ProgressBar("replay"))
-    unfinished = "" if contents.complete else " (log unfinished: replayed the cycles it holds)"
-    if result.ok:
-        print(f"{result.identical}/{result.cycles} cycles bit-identical{unfinished}")
-        return 0
+    sets = _log_sets(args.logs)
+    if len(sets) != 1:
+        raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
+    [logset] = sets
+    n = len(logset.segments)
+    problems: list[str] = []
+    replayer = None
+    unfinished = ""
+    read = lambda path: _read_log(str(path), {TOPIC_CYCLE, TOPIC_SUMMARY})  # noqa: E731
+    for seg, contents, gap in read_in_order(logset, read, problems):
+        if gap:
+            break  # the controller's state after missing cycles is unknown: nothing more to compare
+        if replayer is None:
+            sc = scenario_from_log(contents.attachments, seg.path, args.set or ())
+            replayer = Replayer(sc, contents.metadata.get("controller") or None)
+        label = "replay" if n == 1 else f"replay {seg.path.name}"
+        if not contents.complete:
+            unfinished = " (log unfinished: replayed the cycles it holds)"
+        if not replayer.feed(contents.cycles, progress=ProgressBar(label)):
+            break
+    assert replayer is not None
+    result = replayer.result
+    files = "" if n == 1 else f" in {n} files"
     if result.cycles == 0:
         print(f"0/0 cycles: the log holds no cycle records{unfinished}")
-        return 1
-    print(
-        f"{result.identical}/{result.cycles} cycles bit-identical, then {result.divergence.describe()}{unfinished}"
-    )
-    return 1
+    elif result.divergence is not None:
+        print(
+            f"{result.identical}/{result.cycles} cycles bit-identical{files}, then "
+            f"{result.divergence.describe()}{unfinished}"
+        )
+    else:
+        print(f"{result.identical}/{result.cycles} cycles bit-identical{files}{unfinished}")
+    for p in problems:
+        print(f"incomplete set: {p}")
+    return 0 if result.ok and not problems else 1
 
 
 def _report(args: argparse.Namespace) -> int:
+    from hil.logset import read_in_order
     from hil.replay import scenario_from_log
     from hil.report import write_report
 
     logs = []
-    for path in args.logs:
-        contents = _read_log(path)
-        phases = [(0.0, contents.cycles[-1]["t"] + 1e-9)] if contents.cycles else []
+    for logset in _log_sets(args.logs):
+        cycles: list[dict] = []
+        frames: list[dict] = []
+        complete, first, problems = True, None, []
+        for _seg, contents, _gap in read_in_order(logset, lambda path: _read_log(str(path)), problems):
+            cycles += contents.cycles
+            frames += contents.frames
+            complete = complete and contents.complete
+            first = first or contents
+        for why in problems:
+            print(f"hil: warning: {why}", file=sys.stderr)
+        phases = [(0.0, cycles[-1]["t"] + 1e-9)] if cycles else []
         try:
-            sc = scenario_from_log(contents.attachments, Path(path))
+            sc = scenario_from_log(first.attachments, logset.paths[0])
             phases = sc.fault.phases(sc.duration)
         except UserError as exc:
             print(f"hil: warning: {exc}; reporting the whole run as one phase", file=sys.stderr)
-        label = Path(path).stem + ("" if contents.complete else " (unfinished)")
-        logs.append((label, contents.cycles, contents.frames, phases))
+        label = logset.label + ("" if complete and not problems else " (unfinished)")
+        logs.append((label, cycles, frames, phases))
     files = write_report(logs, Path(args.out))
     for name, f in files.items():
         print(f"wrote {f}  ({name})")
@@ -328,6 +372,12 @@ def _add_log_args(p: argparse.ArgumentParser) -> None:
         "--log", metavar="FILE.mcap", help="MCAP log of the run (default runs/<time>-<config>.mcap)"
     )
     p.add_argument("--no-log", action="store_true", help="do not write a log")
+    p.add_argument(
+        "--log-split",
+        metavar="DURATION|SIZE",
+        help="start a new log file every DURATION of run (30s, 15m, 1h) or at SIZE (100MB): "
+        "FILE-0001.mcap, FILE-0002.mcap, ..., each a whole log (hil replay/report take the set)",
+    )
 
 
 def _add_allow_skip(p: argparse.ArgumentParser) -> None:
@@ -461,7 +511,13 @@ def build_parser() -> argparse.ArgumentParser:
         "Prints 'N/N cycles bit-identical' (exit 0) or the first divergent cycle with both values and "
         "its inputs (exit 1).",
     )
-    rp.add_argument("log", help="MCAP log of hil run / control / sim --log")
+    rp.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOG",
+        help="MCAP log of hil run / control / sim --log; or the files of a split log (--log-split), "
+        "a directory or glob of them, or their base name: replayed in order as one run",
+    )
     rp.add_argument(
         "--set",
         action="append",
@@ -478,7 +534,12 @@ def build_parser() -> argparse.ArgumentParser:
         "phase: max |y|, RMS y, RMS fault-estimate error, total variation of u; frame and timing "
         "statistics).",
     )
-    rep.add_argument("logs", nargs="+", metavar="LOG.mcap")
+    rep.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOG",
+        help="MCAP logs; the files of a split log (or a directory, glob or base name) are one run",
+    )
     rep.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
     rep.set_defaults(func=_report)
 

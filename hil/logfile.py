@@ -31,7 +31,7 @@ from hil.recorder import (
 )
 from hil.trace import Trace
 
-__all__ = ["LogContents", "LogError", "cycles_to_trace", "read_log"]
+__all__ = ["LogContents", "LogError", "cycles_to_trace", "read_log", "read_metadata"]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -105,25 +105,53 @@ def read_log(path: str | Path, topics: Collection[str] | None = None) -> LogCont
     short or damaged to hold even the MCAP header.
     """
     path = Path(path)
+    _check_head(path)
     try:
         size = path.stat().st_size
         fh = open(path, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise LogError(f"log {path}: cannot open: {exc.strerror or exc}") from None
+    with fh:
+        return _read_stream(fh, path, size, topics)
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``hil`` metadata of a log, read from its head only (the recorder writes it before any
+    chunk): what ``hil.logset`` needs to put the files of a split log in order."""
+    path = Path(path)
+    _check_head(path)
+    meta: dict[str, str] = {}
+    with open(path, "rb") as fh:
+        reader = StreamReader(_BoundedReader(fh, path.stat().st_size), emit_chunks=True, validate_crcs=False)
+        try:
+            for record in reader.records:
+                if isinstance(record, Metadata) and record.name == "hil":
+                    meta.update(record.metadata)
+                elif isinstance(record, Chunk | Message | DataEnd | Footer):
+                    break
+        except Exception:  # a damaged head: read_log says what is wrong, later
+            pass
+    return meta
+
+
+def _check_head(path: Path) -> None:
+    """Raise ``LogError`` unless ``path`` is a readable file starting like an MCAP file."""
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as fh:
+            head = fh.read(len(MCAP_MAGIC))
     except FileNotFoundError:
         raise LogError(f"log {path}: no such file") from None
     except IsADirectoryError:
         raise LogError(f"log {path}: is a directory, not a log file") from None
     except OSError as exc:
         raise LogError(f"log {path}: cannot open: {exc.strerror or exc}") from None
-    with fh:
-        head = fh.read(len(MCAP_MAGIC))
-        if size == 0:
-            raise LogError(f"log {path}: file is empty")
-        if head != MCAP_MAGIC[: len(head)]:
-            raise LogError(f"log {path}: not an MCAP file (bad magic {head[:8]!r})")
-        if len(head) < len(MCAP_MAGIC):
-            raise LogError(f"log {path}: too short to be an MCAP file ({size} bytes)")
-        fh.seek(0)
-        return _read_stream(fh, path, size, topics)
+    if size == 0:
+        raise LogError(f"log {path}: file is empty")
+    if head != MCAP_MAGIC[: len(head)]:
+        raise LogError(f"log {path}: not an MCAP file (bad magic {head[:8]!r})")
+    if len(head) < len(MCAP_MAGIC):
+        raise LogError(f"log {path}: too short to be an MCAP file ({size} bytes)")
 
 
 def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None = None) -> LogContents:

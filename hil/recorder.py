@@ -1,4 +1,5 @@
-"""MCAP flight recorder: one file per run, every frame, cycle, fault sample and event.
+"""MCAP flight recorder: one file per run (or a set of them, ``hil.logset``), every frame,
+cycle, fault sample and event.
 
 Channels are JSON encoded with JSON-schema schemas, so Foxglove (and Lichtblick) open and
 plot them without a plugin. Topics and the keys of their records:
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from collections.abc import Mapping
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
@@ -43,6 +45,7 @@ from mcap.writer import CompressionType, Writer
 
 import hil
 from hil.errors import UserError
+from hil.logset import AFTER_CYCLE, RUN_ID, SEGMENT, describe_files, segment_path
 
 __all__ = [
     "CAN_FRAME_FIELDS",
@@ -283,8 +286,16 @@ class Recorder:
     ``close`` are ignored.
 
     ``close(summary)`` drains the queue, writes ``summary`` plus ``log_dropped`` and
-    ``log_counts`` on ``/hil/summary`` and finishes the file. ``counts`` holds the number
-    of records written per topic.
+    ``log_counts`` (what the file holds) on ``/hil/summary`` and finishes the file.
+    ``counts`` holds the number of records written per topic, over all files.
+
+    ``split_cycles`` / ``split_bytes`` split the log (``hil.logset``): ``path`` is then the
+    base of ``<base>-0001.mcap``, ``-0002``, ...; right after the cycle record numbered
+    just below a multiple of ``split_cycles`` (or the first once the file has reached
+    ``split_bytes``, give or take a chunk) the file is finished with its own summary
+    (``log_segment``: run id, index, first and last cycle) and the next one is opened with
+    the same attachments and metadata, so that every file is a whole log. ``paths``
+    lists the files written.
     """
 
     def __init__(
@@ -296,18 +307,23 @@ class Recorder:
         queue_size: int = 65536,
         chunk_seconds: float = 0.5,
         chunk_size: int = 64 * 1024,
+        split_cycles: int | None = None,
+        split_bytes: int | None = None,
     ):
         if queue_size < 1:
             raise ValueError("queue_size must be >= 1")
         if not chunk_seconds > 0:
             raise ValueError("chunk_seconds must be > 0")
-        self.path = Path(path)
+        if (split_cycles is not None and split_cycles < 1) or (split_bytes is not None and split_bytes < 1):
+            raise ValueError("split_cycles and split_bytes must be >= 1")
+        self.base = Path(path)
         self.dropped = 0
         self.counts: dict[str, int] = dict.fromkeys(TOPICS, 0)
         self.encode_errors = 0
         self._queue: collections.deque = collections.deque()
         self._capacity = queue_size
         self._chunk_seconds = chunk_seconds
+        self._chunk_size = chunk_size
         self._poll = min(0.05, chunk_seconds / 5)
         self._loop_idle = threading.Event()
         self._loop_idle.set()  # no loop has said otherwise
@@ -318,14 +334,45 @@ class Recorder:
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._summary: dict[str, Any] | None = None
+        self._attachments = {str(k): bytes(v) for k, v in (attachments or {}).items()}
+        self._metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+        # Splitting (hil.logset): after the cycle record that ends a segment, the next file.
+        self._split_cycles, self._split_bytes = split_cycles, split_bytes
+        self.split = split_cycles is not None or split_bytes is not None
+        self.run_id = uuid.uuid4().hex[:16] if self.split else None
+        self._next_boundary = split_cycles or 0  # first cycle number of the next segment
+        self.paths: list[Path] = []
+        self._file_counts: dict[str, int] = {}
+        self._first_cycle: int | None = None
+        self._last_cycle: int | None = None
+        self._open(segment_path(self.base, 1) if self.split else self.base, after_cycle=-1)
 
+        self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)
+        self._thread.start()
+        atexit.register(self._close_at_exit)
+
+    @property
+    def path(self) -> Path:
+        """The file being written (the last one, once closed)."""
+        return self.paths[-1]
+
+    def describe(self) -> str:
+        """Where the log went: the file, or the first and last of the set and how many."""
+        return describe_files(self.paths)
+
+    def _open(self, path: Path, after_cycle: int) -> None:
+        """Create ``path`` with the attachments and the metadata (they survive a crash)."""
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in _run
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fh = open(path, "wb")  # noqa: SIM115 - closed in _finish_file or _run
         except OSError as exc:
-            raise LogError(f"cannot create log {self.path}: {exc.strerror or exc}") from None
+            raise LogError(f"cannot create log {path}: {exc.strerror or exc}") from None
+        self.paths.append(path)
+        self._fh = fh
+        self._file_counts = dict.fromkeys(TOPICS, 0)
+        self._first_cycle = self._last_cycle = None
         try:
-            self._writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            self._writer = Writer(fh, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library=f"hil/{hil.__version__}")
             self._channels: dict[str, int] = {}
             for topic in TOPICS:
@@ -336,25 +383,25 @@ class Recorder:
                     topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
                 )
             now = time.time_ns()
-            for name, data in (attachments or {}).items():
-                data = bytes(data)
+            for name, data in self._attachments.items():
                 try:
                     data.decode("utf-8")
                     media_type = "text/plain"
                 except UnicodeDecodeError:
                     media_type = "application/octet-stream"
                 self._writer.add_attachment(
-                    create_time=now, log_time=now, name=str(name), media_type=media_type, data=data
+                    create_time=now, log_time=now, name=name, media_type=media_type, data=data
                 )
-            self._writer.add_metadata("hil", {str(k): str(v) for k, v in (metadata or {}).items()})
-            self._fh.flush()
+            meta = dict(self._metadata)
+            if self.split:
+                meta.update(
+                    {RUN_ID: self.run_id, SEGMENT: str(len(self.paths)), AFTER_CYCLE: str(after_cycle)}
+                )
+            self._writer.add_metadata("hil", meta)
+            fh.flush()
         except OSError as exc:
-            self._fh.close()
-            raise LogError(f"cannot write log {self.path}: {exc.strerror or exc}") from None
-
-        self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)
-        self._thread.start()
-        atexit.register(self._close_at_exit)
+            fh.close()
+            raise LogError(f"cannot write log {path}: {exc.strerror or exc}") from None
 
     # --- hot path (caller's thread) ----------------------------------------------------
 
@@ -408,6 +455,51 @@ class Recorder:
             return
         self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
         self.counts[topic] += 1
+        self._file_counts[topic] += 1
+        if topic == TOPIC_CYCLE:
+            self._cycle_written(rec)
+
+    def _cycle_written(self, rec: Any) -> None:
+        """Track the file's cycles; after the one that ends a segment, go on in the next file."""
+        cycle = rec.get("cycle") if isinstance(rec, Mapping) else None
+        if not isinstance(cycle, int):
+            return
+        if self._first_cycle is None:
+            self._first_cycle = cycle
+        self._last_cycle = cycle
+        if not self.split:
+            return
+        due = False
+        if self._split_cycles is not None and cycle + 1 >= self._next_boundary:
+            self._next_boundary = ((cycle + 1) // self._split_cycles + 1) * self._split_cycles
+            due = True
+        if self._split_bytes is not None and self._fh.tell() >= self._split_bytes:
+            due = True
+        if due:
+            self._finish_file({}, last=False)
+            self._open(segment_path(self.base, len(self.paths) + 1), after_cycle=cycle)
+
+    def _segment(self, last: bool) -> dict[str, Any]:
+        return {
+            "run_id": self.run_id,
+            "index": len(self.paths),
+            "first_cycle": self._first_cycle,
+            "last_cycle": self._last_cycle,
+            "last": last,
+        }
+
+    def _finish_file(self, summary: Mapping[str, Any], last: bool) -> None:
+        """Write the file's summary (``summary`` plus what the file holds) and finish it."""
+        out = dict(summary)
+        out["log_dropped"] = self.dropped
+        out["log_counts"] = {t: n for t, n in self._file_counts.items() if t != TOPIC_SUMMARY}
+        if self.encode_errors:
+            out["log_encode_errors"] = self.encode_errors
+        if self.split:
+            out["log_segment"] = self._segment(last)
+        self._write((TOPIC_SUMMARY, time.time_ns(), out))
+        self._writer.finish()
+        self._fh.close()
 
     def loop_busy(self, busy: bool) -> None:
         """The control loop says it is inside a cycle (True) or about to sleep (False).
@@ -463,14 +555,7 @@ class Recorder:
                 self._fh.close()
 
     def _finish(self) -> None:
-        summary = dict(self._summary or {})
-        summary["log_dropped"] = self.dropped
-        summary["log_counts"] = {t: n for t, n in self.counts.items() if t != TOPIC_SUMMARY}
-        if self.encode_errors:
-            summary["log_encode_errors"] = self.encode_errors
-        self._write((TOPIC_SUMMARY, time.time_ns(), summary))
-        self._writer.finish()
-        self._fh.close()
+        self._finish_file(self._summary or {}, last=True)
 
     # --- closing -----------------------------------------------------------------------
 

@@ -100,17 +100,45 @@ def _inputs(rec: Mapping[str, Any]) -> dict[str, Any]:
     return {k: rec.get(k) for k in ("x1", "x2", "mode", "adapt", "restart")}
 
 
-def replay(
-    scenario: Scenario,
-    cycles: Sequence[Mapping[str, Any]],
-    controller: str | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> ReplayResult:
-    ctrl = scenario.build_controller(controller)
-    safe = scenario.hil.safe_command
-    last_u = safe
-    n = len(cycles)
-    for i, rec in enumerate(cycles):
+class Replayer:
+    """The controller rebuilt from a config, fed recorded cycles batch after batch.
+
+    Its state carries from one ``feed`` to the next: the files of a split log replay as
+    one run. Counts and the first divergence add up over all batches.
+    """
+
+    def __init__(self, scenario: Scenario, controller: str | None = None):
+        self.ctrl = scenario.build_controller(controller)
+        self.safe = scenario.hil.safe_command
+        self.last_u = self.safe
+        self.cycles = 0
+        self.identical = 0
+        self.divergence: Divergence | None = None
+
+    @property
+    def result(self) -> ReplayResult:
+        return ReplayResult(self.cycles, self.identical, self.divergence)
+
+    def feed(
+        self, cycles: Sequence[Mapping[str, Any]], progress: Callable[[int, int], None] | None = None
+    ) -> bool:
+        """Replay ``cycles``; False once a cycle diverged (the later ones are not compared)."""
+        n = len(cycles)
+        self.cycles += n
+        if self.divergence is not None:
+            return False
+        for i, rec in enumerate(cycles):
+            found = self._cycle(rec)
+            if found is not None:
+                self.divergence = found
+                return False
+            self.identical += 1
+            if progress is not None:
+                progress(i + 1, n)
+        return True
+
+    def _cycle(self, rec: Mapping[str, Any]) -> Divergence | None:
+        ctrl = self.ctrl
         if rec["stepped"]:
             if rec["restart"]:
                 ctrl.restart_history()
@@ -122,16 +150,24 @@ def replay(
             d = ctrl.diagnostics
             for name in COMPARED:
                 if not _same(rec[name], getattr(d, name)):
-                    return ReplayResult(
-                        n, i, Divergence(rec["cycle"], name, rec[name], getattr(d, name), _inputs(rec))
-                    )
+                    return Divergence(rec["cycle"], name, rec[name], getattr(d, name), _inputs(rec))
             if rec.get("command_fault"):
                 ctrl.state = before  # as the node did: the faulty step is undone
             elif rec["adapt"]:
-                last_u = u_ctrl
-        expected = safe if rec["mode"] in ("SAFE", "STOPPED") else last_u
+                self.last_u = u_ctrl
+        expected = self.safe if rec["mode"] in ("SAFE", "STOPPED") else self.last_u
         if not _same(rec["u"], expected):
-            return ReplayResult(n, i, Divergence(rec["cycle"], "u", rec["u"], expected, _inputs(rec)))
-        if progress is not None:
-            progress(i + 1, n)
-    return ReplayResult(n, n, None)
+            return Divergence(rec["cycle"], "u", rec["u"], expected, _inputs(rec))
+        return None
+
+
+def replay(
+    scenario: Scenario,
+    cycles: Sequence[Mapping[str, Any]],
+    controller: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReplayResult:
+    """Replay one log's cycles (see ``Replayer`` for several files)."""
+    r = Replayer(scenario, controller)
+    r.feed(cycles, progress)
+    return r.result

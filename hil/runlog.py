@@ -10,6 +10,7 @@ from typing import Any, TypeVar
 
 from hil.codec import DEFAULT_DBC
 from hil.config import Scenario
+from hil.logset import LogSplit
 from hil.recorder import Recorder, run_metadata
 from hil.replay import CONFIG_ATTACHMENT
 
@@ -21,15 +22,22 @@ def default_log_path(scenario: Scenario, kind: str) -> Path:
     return Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario.path.stem}-{kind}.mcap"
 
 
-def open_run_log(scenario: Scenario, path: Path, **extra: object) -> Recorder:
-    """A recorder with the config and DBC attached and the run's metadata."""
+def open_run_log(scenario: Scenario, path: Path, split: LogSplit | None = None, **extra: object) -> Recorder:
+    """A recorder with the config and DBC attached and the run's metadata.
+
+    ``split`` (``--log-split``): a set of files; a duration counts the scenario's cycles.
+    """
     controller = str(extra.get("controller") or scenario.controller)
     seed = scenario.controller_tables.get(controller, {}).get("seed", "")
+    if split is not None:
+        extra = {**extra, "log_split": split.text}
     meta = run_metadata({"scenario": str(scenario.path), "seed": seed, **extra})
     return Recorder(
         path,
         attachments={CONFIG_ATTACHMENT: scenario.text, DBC_ATTACHMENT: DEFAULT_DBC.read_bytes()},
         metadata=meta,
+        split_cycles=split.cycles(scenario.ts) if split is not None else None,
+        split_bytes=split.size if split is not None else None,
     )
 
 
@@ -70,7 +78,7 @@ def logged_run(
         return work(hooks)
     except BaseException as exc:
         rec.close({"error": f"{type(exc).__name__}: {exc}"})
-        print(f"log: {rec.path} (run failed)", file=sys.stderr)
+        print(f"log: {rec.describe()} (run failed)", file=sys.stderr)
         raise
 
 
