@@ -18,19 +18,17 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from hil.bus import in_private_netns, parse_bus_spec
 from hil.config import load_scenario
 from hil.runner import run_hil
+from hil.stats import Distribution
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
 
 
-def ms(a) -> str:
-    a = np.asarray(a) * 1e3
-    return f"p50 {np.percentile(a, 50):7.3f}  p99 {np.percentile(a, 99):7.3f}  max {a.max():7.3f} ms"
+def ms(d: Distribution) -> str:
+    return f"p50 {d.percentile(50) * 1e3:7.3f}  p99 {d.percentile(99) * 1e3:7.3f}  max {d.max * 1e3:7.3f} ms"
 
 
 def sleep_loop(ts: float, n: int) -> tuple[list[float], float]:
@@ -59,17 +57,29 @@ def realtime(ts: float, duration: float, rt: bool = False) -> None:
         path.write_text(text)
         sc = load_scenario(path)
         n = round(duration / ts)
+        ends: dict[str, dict] = {}  # the first and the last cycle record (the run keeps none)
+
+        def keep_ends(r: dict) -> None:
+            ends.setdefault("first", r)
+            ends["last"] = r
+
         outcome, _ = run_hil(
-            sc, parse_bus_spec("udp"), lockstep=False, duration=duration, realtime=rt, cpu=0 if rt else None
+            sc,
+            parse_bus_spec("udp"),
+            lockstep=False,
+            duration=duration,
+            realtime=rt,
+            cpu=0 if rt else None,
+            hooks={"on_cycle": keep_ends},
         )
     st = outcome.stats
-    rec = outcome.records
-    drift = (rec[-1]["wake"] - rec[0]["wake"]) - (rec[-1]["cycle"] - rec[0]["cycle"]) * ts
+    first, last = ends["first"], ends["last"]
+    drift = (last["wake"] - first["wake"]) - (last["cycle"] - first["cycle"]) * ts
     late, sleep_drift = sleep_loop(ts, n)
     mode = "SCHED_FIFO, controller on CPU 0, plant on CPU 1" if rt else "SCHED_OTHER"
     print(f"-- real time, Ts = {ts * 1e3:g} ms, {duration:g} s over udp ({n} cycles), {mode}")
     print(f"   hil loop lateness   : {ms(st.lateness)}   [p99 <= {0.02 * ts * 1e3:.3f} ms]")
-    print(f"   sleep(Ts) loop      : {ms(late)}")
+    print(f"   sleep(Ts) loop      : {ms(Distribution.of(late))}")
     print(f"   compute time        : {ms(st.compute)}")
     print(f"   state age           : {ms(st.state_age)}")
     print(

@@ -126,7 +126,7 @@ def _plant(args: argparse.Namespace) -> int:
 def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
     from hil.logset import parse_log_split
 
-    split = parse_log_split(args.log_split) if args.log_split else None
+    split = parse_log_split(args.log_split) if args.log_split is not None else None
     if args.no_log:
         if split is not None:
             raise UserError("--log-split splits the log: it cannot go with --no-log")
