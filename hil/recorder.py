@@ -46,6 +46,7 @@ from mcap.writer import CompressionType, Writer
 import hil
 from hil.errors import UserError
 from hil.logset import AFTER_CYCLE, RUN_ID, SEGMENT, describe_files, segment_path
+from hil.stats import CycleTimings
 
 __all__ = [
     "CAN_FRAME_FIELDS",
@@ -293,7 +294,8 @@ class Recorder:
     base of ``<base>-0001.mcap``, ``-0002``, ...; right after the cycle record numbered
     just below a multiple of ``split_cycles`` (or the first once the file has reached
     ``split_bytes``, give or take a chunk) the file is finished with its own summary
-    (``log_segment``: run id, index, first and last cycle) and the next one is opened with
+    (``log_segment``: run id, index, first and last cycle; ``log_segment_timing``: its
+    cycles' counts and timing percentiles) and the next one is opened with
     the same attachments and metadata, so that every file is a whole log. ``paths``
     lists the files written.
     """
@@ -371,6 +373,7 @@ class Recorder:
         self._fh = fh
         self._file_counts = dict.fromkeys(TOPICS, 0)
         self._first_cycle = self._last_cycle = None
+        self._timings = CycleTimings()  # this file's cycles, for its own summary when split
         try:
             self._writer = Writer(fh, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library=f"hil/{hil.__version__}")
@@ -469,6 +472,7 @@ class Recorder:
         self._last_cycle = cycle
         if not self.split:
             return
+        self._timings.add(rec)
         due = False
         if self._split_cycles is not None and cycle + 1 >= self._next_boundary:
             self._next_boundary = ((cycle + 1) // self._split_cycles + 1) * self._split_cycles
@@ -497,6 +501,7 @@ class Recorder:
             out["log_encode_errors"] = self.encode_errors
         if self.split:
             out["log_segment"] = self._segment(last)
+            out["log_segment_timing"] = self._timings.summary()
         self._write((TOPIC_SUMMARY, time.time_ns(), out))
         self._writer.finish()
         self._fh.close()

@@ -13,7 +13,7 @@ import numpy as np
 from hil.errors import UserError
 from hil.metrics import phase_table
 from hil.plotting import plot_fig3, plt
-from hil.stats import Distribution
+from hil.stats import CycleTimings
 from hil.trace import Trace
 from hil.windows import WholeRun
 
@@ -32,14 +32,7 @@ def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def timing_stats(cycles: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    return {
-        "cycles": len(cycles),
-        "stepped": sum(1 for c in cycles if c["stepped"]),
-        "safe_cycles": sum(1 for c in cycles if c["mode"] == "SAFE"),
-        "lateness_s": Distribution.of(c["lateness"] for c in cycles).summary(),
-        "compute_s": Distribution.of(c["compute"] for c in cycles).summary(),
-        "state_age_s": Distribution.of(c["state_age"] for c in cycles).summary(),
-    }
+    return CycleTimings.of(cycles).summary()
 
 
 def log_metrics(

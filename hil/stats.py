@@ -133,3 +133,41 @@ class Distribution:
         if s is None:
             return "n/a"
         return f"p50 {s['p50'] * 1e3:.3f}  p99 {s['p99'] * 1e3:.3f}  max {s['max'] * 1e3:.3f} ms"
+
+
+class CycleTimings:
+    """Counts and timing distributions of cycle records (``hil.trace.cycle_record``), as they come.
+
+    The layout of ``summary()`` is that of ``hil report``'s timing statistics and of a split
+    log's per-file summary (``hil.recorder``).
+    """
+
+    def __init__(self) -> None:
+        self.cycles = self.stepped = self.safe_cycles = 0
+        self.lateness, self.compute, self.state_age = Distribution(), Distribution(), Distribution()
+
+    @classmethod
+    def of(cls, records: Iterable[Any]) -> CycleTimings:
+        t = cls()
+        for r in records:
+            t.add(r)
+        return t
+
+    def add(self, rec: Any) -> None:
+        self.cycles += 1
+        self.stepped += bool(rec.get("stepped"))
+        self.safe_cycles += rec.get("mode") == "SAFE"
+        for name in ("lateness", "compute", "state_age"):
+            v = rec.get(name)
+            if isinstance(v, int | float):
+                getattr(self, name).add(float(v))
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "cycles": self.cycles,
+            "stepped": self.stepped,
+            "safe_cycles": self.safe_cycles,
+            "lateness_s": self.lateness.summary(),
+            "compute_s": self.compute.summary(),
+            "state_age_s": self.state_age.summary(),
+        }

@@ -331,6 +331,7 @@ def check_set(paths: list[Path], expected_cycles: list[int]) -> list:
         seg = log.summary["log_segment"]
         assert (seg["index"], seg["last"], seg["run_id"]) == (i, i == len(logs), log.metadata["run_id"])
         assert log.summary["log_counts"]["/hil/cycle"] == len(log.cycles)
+        assert log.summary["log_segment_timing"]["cycles"] == len(log.cycles)  # the file's summary so far
         if log.cycles:
             assert (seg["first_cycle"], seg["last_cycle"]) == (
                 log.cycles[0]["cycle"],
