@@ -298,6 +298,11 @@ def test_a_bad_log_split_is_one_line_and_exit_2(capsys, tmp_path, bad):
     assert not list(tmp_path.iterdir())
 
 
+def test_log_split_without_a_log_is_refused(capsys):
+    assert main(["run", str(SEC52), "--bus", "virtual", "--lockstep", "--no-log", "--log-split", "1m"]) == 2
+    assert capsys.readouterr().err == "hil: error: --log-split splits the log: it cannot go with --no-log\n"
+
+
 def cycle_record(k: int) -> dict:
     return {"cycle": k, "t": k * 0.01, "u": k * 0.5, "mode": "RUN", "stepped": True}
 
