@@ -13,18 +13,13 @@ import numpy as np
 from hil.errors import UserError
 from hil.metrics import phase_table
 from hil.plotting import plot_fig3, plt
+from hil.stats import CycleTimings
 from hil.trace import Trace
+from hil.windows import WholeRun
 
 MODE_LEVELS = {"INIT": 0, "RUN": 1, "SAFE": 2, "STOPPED": 3}
 #: Cycle-record fields the report reads from every cycle (the plotted ones may be missing).
 NEEDS = ("t", "stepped", "mode", "lateness", "compute", "state_age")
-
-
-def _percentiles(values: Sequence[float]) -> dict[str, float] | None:
-    a = np.asarray([v for v in values if v is not None], dtype=float)
-    if a.size == 0:
-        return None
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -39,14 +34,7 @@ def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def timing_stats(cycles: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    return {
-        "cycles": len(cycles),
-        "stepped": sum(1 for c in cycles if c["stepped"]),
-        "safe_cycles": sum(1 for c in cycles if c["mode"] == "SAFE"),
-        "lateness_s": _percentiles([c["lateness"] for c in cycles]),
-        "compute_s": _percentiles([c["compute"] for c in cycles]),
-        "state_age_s": _percentiles([c["state_age"] for c in cycles]),
-    }
+    return CycleTimings.of(cycles).summary()
 
 
 def log_metrics(
@@ -55,10 +43,9 @@ def log_metrics(
     frames: Sequence[Mapping[str, Any]],
     phases: Sequence[tuple[float, float]],
 ) -> dict[str, Any]:
-    trace = Trace.from_cycle_records(cycles, label)
     return {
         "label": label,
-        "phases": [row.__dict__ for row in phase_table(trace, phases)],
+        "phases": [row.__dict__ for row in phase_table(WholeRun.of_records(cycles, label), phases)],
         "frames": frame_stats(frames),
         "timing": timing_stats(cycles),
     }

@@ -388,7 +388,7 @@ def test_sim_codec_with_crc16_quantises_states_to_1e_4_and_commands_to_1e_3(sec5
 def test_lockstep_crc16_over_virtual_bus_is_bit_identical_to_crc16_codec_sim(sec52_crc16, sec52):
     sim = simulate(sec52_crc16, "anneftcs", codec=True)
     outcome, plant_code = run_hil(
-        sec52_crc16, parse_bus_spec("virtual:crc16-lockstep"), lockstep=True, duration=None
+        sec52_crc16, parse_bus_spec("virtual:crc16-lockstep"), lockstep=True, duration=None, keep_trace=True
     )
     assert plant_code == 0
     tr = outcome.trace
