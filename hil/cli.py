@@ -275,8 +275,22 @@ def _test(args: argparse.Namespace) -> int:
     return _said(suite_exit_code(runs, args.allow_skip))
 
 
+def _scenarios(args: argparse.Namespace) -> int:
+    from hil.config import builtin_scenarios, scenario_description
+
+    found = builtin_scenarios()
+    width = max(map(len, found), default=0)
+    for name, path in found.items():
+        print(f"{name:<{width}}  {scenario_description(path)}\n{'':<{width}}  {path}")
+    return OK
+
+
+#: Every CONFIG argument: a file, or a built-in scenario by name (``hil.config.scenario_file``).
+CONFIG_HELP = "scenario TOML file, or the name of a built-in scenario (hil scenarios)"
+
+
 def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
-    p.add_argument("config", help="scenario TOML file")
+    p.add_argument("config", help=CONFIG_HELP)
     add_bus_arguments(p, default)
     p.add_argument(
         "--lockstep",
@@ -396,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
         "lost_frames, ...) are skipped: there is no bus in a simulation.",
         epilog=EPILOG,
     )
-    sim.add_argument("config", nargs="+", help="scenario TOML file(s); several are overlaid in --plot")
+    sim.add_argument("config", nargs="+", help=f"{CONFIG_HELP}; several are overlaid in --plot")
     sim.add_argument("--controller", choices=CONTROLLERS, help="override [run] controller")
     sim.add_argument(
         "--compare", action="store_true", help="run both ANNEFTCS and ISMC on the same plant and fault"
@@ -435,7 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
         "is an error of that scenario; the others still run.",
         epilog=EPILOG,
     )
-    test.add_argument("paths", nargs="+", metavar="PATH", help="scenario TOML files or directories of them")
+    test.add_argument(
+        "paths", nargs="+", metavar="PATH", help=f"{CONFIG_HELP}, or a directory of scenario files"
+    )
     add_bus_arguments(test, "auto")
     test.add_argument(
         "--duration", type=float, metavar="S", help="run length in s (default: each scenario's)"
@@ -476,6 +492,15 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     plant.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)  # hil run's ready pipe
     plant.set_defaults(func=_plant)
+
+    scen = sub.add_parser(
+        "scenarios",
+        help="list the built-in scenarios (the paper's), which CONFIG may name",
+        description="List the scenarios installed with the package: name, the first comment line of "
+        "the file, and its path. Every command taking a scenario file takes such a name too "
+        "(e.g. 'hil run paper_sec5_2'); an existing file of that name wins.",
+    )
+    scen.set_defaults(func=_scenarios)
 
     rp = sub.add_parser(
         "replay",

@@ -7,10 +7,12 @@ was expected; nothing half-valid gets through to a run.
 from __future__ import annotations
 
 import importlib
+import sys
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from firmware_model import BUILTIN_MODELS, CONTROLLERS, Controller, NominalModel, make_controller
@@ -20,7 +22,7 @@ from hil.e2e import E2ESettings
 from hil.errors import ConfigError
 from hil.faults import FaultProfile, profile_from_table
 from hil.plausibility import PlausibilitySettings
-from hil.profiles import DEFAULT_PROFILE, PROFILES
+from hil.profiles import CONFIGS_DIR, DEFAULT_PROFILE, PROFILES
 
 #: Computed from the trace over a window ``[start, end)`` that every criterion must give.
 TRACE_METRICS = (
@@ -218,13 +220,17 @@ def _checked(path: Path, where: str, fn: Callable[[], Any]) -> Any:
         raise ConfigError(path, where, str(exc)) from None
 
 
-def resolve_object(spec: str) -> Any:
-    """Import ``'package.module:attribute'``; raise ``ValueError`` with the reason."""
+def resolve_object(spec: str, search_dir: Path | None = None) -> Any:
+    """Import ``'package.module:attribute'``; raise ``ValueError`` with the reason.
+
+    A module the normal import does not find is looked for in ``search_dir`` too (the
+    scenario file's directory), so a model kept next to its scenario needs no PYTHONPATH.
+    """
     module_name, sep, attr = spec.partition(":")
     if not sep or not module_name or not attr:
         raise ValueError(f"expected 'module:attribute', got {spec!r}")
     try:
-        module = importlib.import_module(module_name)
+        module = _import(module_name, search_dir)
     except ImportError as exc:
         raise ValueError(f"cannot import module '{module_name}' ({exc})") from None
     try:
@@ -233,7 +239,33 @@ def resolve_object(spec: str) -> Any:
         raise ValueError(f"module '{module_name}' has no attribute '{attr}'") from None
 
 
-def _resolve_model(path: Path, plant: Mapping[str, Any]) -> tuple[str, NominalModel]:
+def _import(name: str, search_dir: Path | None) -> ModuleType:
+    """``import name``; if that module itself is missing (not one it imports), from ``search_dir``.
+
+    The directory is on ``sys.path`` for this import only, at its end: it adds the user's
+    modules without shadowing installed ones, and one scenario's directory never serves a
+    later scenario's imports (``hil test`` and ``hil sim`` load several). The module stays
+    imported; a module of that directory imported only later (inside a function) is not
+    found, so import the neighbours at the top of the file.
+    """
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        missing = exc.name or ""
+        itself = name == missing or name.startswith(missing + ".")
+        if search_dir is None or not itself or str(search_dir) in sys.path:
+            raise
+    entry = str(search_dir)
+    sys.path.append(entry)
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.remove(entry)
+
+
+def _resolve_model(
+    path: Path, plant: Mapping[str, Any], search_dir: Path | None
+) -> tuple[str, NominalModel]:
     v = _checked(path, "[plant]", lambda: read_table(plant, _PLANT_FIELDS))
     model, g, q = v["model"], v["g"], v["q"]
     if model and (g or q):
@@ -244,14 +276,14 @@ def _resolve_model(path: Path, plant: Mapping[str, Any]) -> tuple[str, NominalMo
                 return model, BUILTIN_MODELS[model]
             if ":" not in model:
                 raise ValueError(f"unknown model {model!r}; built-in models: {', '.join(BUILTIN_MODELS)}")
-            obj = resolve_object(model)
+            obj = resolve_object(model, search_dir)
             if not isinstance(obj, NominalModel) and callable(obj):
                 obj = obj()
             if not isinstance(obj, NominalModel):
                 raise ValueError(f"{model!r} is not a firmware_model.NominalModel nor a factory of one")
             return model, obj
         if g and q:
-            G, Q = resolve_object(g), resolve_object(q)
+            G, Q = resolve_object(g, search_dir), resolve_object(q, search_dir)
             if not (callable(G) and callable(Q)):
                 raise ValueError("'g' and 'q' must name callables taking (x1, x2)")
             return f"g={g};q={q}", NominalModel("custom", G, Q)
@@ -334,28 +366,59 @@ def _subtable(path: Path, name: str, table: Any, fields: Mapping[str, Field], cl
         raise ConfigError(path, where, str(exc)) from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; raise ``ConfigError`` on any problem."""
-    path = Path(path)
+def builtin_scenarios() -> dict[str, Path]:
+    """Name -> file of the scenarios shipped with the package (the paper's), sorted by name."""
+    return {p.stem: p for p in sorted(CONFIGS_DIR.glob("*.toml"))}
+
+
+def scenario_description(path: Path) -> str:
+    """The first comment line of a scenario file, without its ``#``: what ``hil scenarios`` shows."""
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.startswith("#"):
+            return line.lstrip("#").strip()
+    return ""
+
+
+def scenario_file(config: str | Path) -> Path:
+    """The file a CONFIG argument names: an existing path as given (it always wins), else the
+    built-in scenario of that bare name (``paper_sec5_2`` or ``paper_sec5_2.toml``), else the
+    path as given, which ``load_scenario`` refuses naming it."""
+    path = Path(config)
+    if path.exists() or str(config) != path.name:  # a path with a directory is never a name
+        return path
+    return builtin_scenarios().get(path.name.removesuffix(".toml"), path)
+
+
+def load_scenario(config: str | Path) -> Scenario:
+    """Read and validate a scenario file or built-in scenario; raise ``ConfigError`` on any problem."""
+    path = scenario_file(config)
     try:
         text = path.read_bytes()
     except OSError as exc:
-        raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc})") from None
+        known = ""
+        if isinstance(exc, FileNotFoundError):
+            known = f"; built-in scenarios: {', '.join(builtin_scenarios())} (hil scenarios)"
+        raise ConfigError(path, "", f"cannot read file ({exc.strerror or exc}){known}") from None
     try:
         doc = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(path, "", f"not valid TOML ({exc})") from None
-    return scenario_from_dict(path, doc, text)
+    # The file's own directory serves 'module:attribute' models; absolute, so that the entry
+    # put on sys.path does not depend on the working directory.
+    return scenario_from_dict(path, doc, text, model_dir=path.parent.absolute())
 
 
-def scenario_from_dict(path: Path, doc: Mapping[str, Any], text: bytes = b"") -> Scenario:
+def scenario_from_dict(
+    path: Path, doc: Mapping[str, Any], text: bytes = b"", model_dir: Path | None = None
+) -> Scenario:
+    """Validate a parsed scenario; ``model_dir`` is where a model not importable as is is looked for."""
     for name in doc:
         if name not in _SECTIONS:
             raise ConfigError(path, f"[{name}]", f"unknown section; expected one of {', '.join(_SECTIONS)}")
     run = _checked(path, "[run]", lambda: read_table(_section(path, doc, "run"), _RUN_FIELDS))
     if run["ts"] > run["duration"]:
         raise ConfigError(path, "[run] ts", f"sample period {run['ts']} exceeds duration {run['duration']}")
-    model_spec, model = _resolve_model(path, _section(path, doc, "plant"))
+    model_spec, model = _resolve_model(path, _section(path, doc, "plant"), model_dir)
     fault = _checked(path, "[fault]", lambda: profile_from_table(_section(path, doc, "fault")))
     tables = _section(path, doc, "controller")
     for name, table in tables.items():

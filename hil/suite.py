@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TextIO
 
 from hil.bus import BusSpec
-from hil.config import Scenario, load_scenario
+from hil.config import Scenario, load_scenario, scenario_file
 from hil.errors import UserError
 from hil.exitcodes import FAILED, INTERRUPTED, criteria_exit_code, no_criteria_notice
 from hil.metrics import CriterionResult
@@ -59,7 +59,8 @@ class ScenarioRun:
 
 
 def scenario_files(paths: Sequence[str | Path]) -> list[Path]:
-    """Files as given, directories as their ``*.toml`` files sorted; each file once."""
+    """Files (or built-in scenario names) as given, directories as their ``*.toml`` files
+    sorted; each file once."""
     out: list[Path] = []
     for p in map(Path, paths):
         if p.is_dir():
@@ -68,7 +69,7 @@ def scenario_files(paths: Sequence[str | Path]) -> list[Path]:
                 raise UserError(f"{p}: no *.toml scenario files in this directory")
             out += found
         else:
-            out.append(p)  # a missing file is refused by load_scenario, naming it
+            out.append(scenario_file(p))  # a missing file is refused by load_scenario, naming it
     return list(dict.fromkeys(out))
 
 
