@@ -244,9 +244,10 @@ def _import(name: str, search_dir: Path | None) -> ModuleType:
 
     The directory is on ``sys.path`` for this import only, at its end: it adds the user's
     modules without shadowing installed ones, and one scenario's directory never serves a
-    later scenario's imports (``hil test`` and ``hil sim`` load several). The module stays
-    imported; a module of that directory imported only later (inside a function) is not
-    found, so import the neighbours at the top of the file.
+    later scenario's path lookups (``hil test`` and ``hil sim`` load several). The module
+    stays imported, under its name: two directories' models need two module names. A module
+    of that directory imported only later (inside a function) is not found, so import the
+    neighbours at the top of the file.
     """
     try:
         return importlib.import_module(name)
