@@ -62,27 +62,6 @@ _CRITERION_FIELDS = {
     "min": Field("optional_float", None, "a number", default=None),
     "controller": Field("str", lambda v: v in CONTROLLERS, f"one of {', '.join(CONTROLLERS)}", default=""),
 }
-_HIL_FIELDS = {
-    "max_state_age": Field("optional_float", positive, "a time in s > 0 (default 3 Ts)", default=None),
-    "recover_cycles": Field("int", lambda v: v >= 1, "a whole number >= 1", default=5),
-    "command_timeout": Field("optional_float", positive, "a time in s > 0 (default 3 Ts)", default=None),
-    "safe_command": Field("float", None, "a number", default=0.0),
-    "start_timeout": Field("float", positive, "a time in s > 0", default=10.0),
-    "ready_timeout": Field("float", positive, "a time in s > 0", default=120.0),
-    "plant_clock_ppm": Field(
-        "float", lambda v: abs(v) <= 10_000, "a clock error in ppm, -10000..10000", default=0.0
-    ),
-    "peer_timeout": Field("float", positive, "a time in s > 0", default=5.0),
-    "resend_interval": Field("float", positive, "a time in s > 0", default=0.05),
-    "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=40),
-    "e2e_profile": Field(
-        "str", lambda v: v in PROFILES, f"one of {', '.join(PROFILES)}", default=DEFAULT_PROFILE
-    ),
-    "ids": Field("table", None, "a table of CAN ids", default=None),
-    "e2e": Field("table", None, "a table of counter settings", default=None),
-    "plausibility": Field("table", None, "a table of limits", default=None),
-    "babbling": Field("table", None, "a table of babbling-detection settings", default=None),
-}
 _E2E_FIELDS = {
     "max_delta": Field("int", lambda v: 1 <= v <= 14, "a whole number 1..14", default=E2ESettings.max_delta),
     "max_delta_lockstep": Field(
@@ -134,6 +113,30 @@ class HilSettings:
     def dbc_path(self) -> Path:
         """The DBC file of ``e2e_profile``: the frame layout of both nodes and of the log."""
         return PROFILES[self.e2e_profile]
+
+
+# Defaults come from HilSettings: the one place they are written.
+_HIL_FIELDS = {
+    "max_state_age": Field("optional_float", positive, "a time in s > 0 (default 3 Ts)", default=HilSettings.max_state_age),
+    "recover_cycles": Field("int", lambda v: v >= 1, "a whole number >= 1", default=HilSettings.recover_cycles),
+    "command_timeout": Field("optional_float", positive, "a time in s > 0 (default 3 Ts)", default=HilSettings.command_timeout),
+    "safe_command": Field("float", None, "a number", default=HilSettings.safe_command),
+    "start_timeout": Field("float", positive, "a time in s > 0", default=HilSettings.start_timeout),
+    "ready_timeout": Field("float", positive, "a time in s > 0", default=HilSettings.ready_timeout),
+    "plant_clock_ppm": Field(
+        "float", lambda v: abs(v) <= 10_000, "a clock error in ppm, -10000..10000", default=HilSettings.plant_clock_ppm
+    ),
+    "peer_timeout": Field("float", positive, "a time in s > 0", default=HilSettings.peer_timeout),
+    "resend_interval": Field("float", positive, "a time in s > 0", default=HilSettings.resend_interval),
+    "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=HilSettings.max_resends),
+    "e2e_profile": Field(
+        "str", lambda v: v in PROFILES, f"one of {', '.join(PROFILES)}", default=HilSettings.e2e_profile
+    ),
+    "ids": Field("table", None, "a table of CAN ids", default=None),
+    "e2e": Field("table", None, "a table of counter settings", default=None),
+    "plausibility": Field("table", None, "a table of limits", default=None),
+    "babbling": Field("table", None, "a table of babbling-detection settings", default=None),
+}
 
 
 @dataclass(frozen=True)

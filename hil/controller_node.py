@@ -39,6 +39,7 @@ from typing import Any
 from firmware_model import Controller
 from hil.clock import MonotonicClock
 from hil.codec import ActuatorCommand, ControllerStatus, EncodedFrame
+from hil.config import HilSettings
 from hil.errors import UserError
 from hil.port import Port, Received
 from hil.stats import Distribution
@@ -54,15 +55,18 @@ class PeerLost(UserError):
 
 @dataclass(frozen=True)
 class ControllerOptions:
+    """How the node runs. Fields named as in ``[hil]`` take their defaults from ``HilSettings``
+    (and ``hil.runner`` fills them from the scenario by name): written once."""
+
     ts: float
     cycles: int | None = None  # None: run until stopped
     lockstep: bool = False
-    max_state_age: float | None = None  # default 3 Ts
-    recover_cycles: int = 5
-    start_timeout: float = 10.0  # s to wait for the first state
-    peer_timeout: float = 5.0  # s without a state before a lockstep run gives up
+    max_state_age: float | None = HilSettings.max_state_age  # None: 3 Ts
+    recover_cycles: int = HilSettings.recover_cycles
+    start_timeout: float = HilSettings.start_timeout  # s to wait for the first state
+    peer_timeout: float = HilSettings.peer_timeout  # s without a state before a lockstep run gives up
     phase: float = 0.5  # real time: cycles run this fraction of Ts after the plant's states
-    safe_command: float = 0.0
+    safe_command: float = HilSettings.safe_command
     command_limits: tuple[float, float] = (-math.inf, math.inf)  # a computed u outside is a fault
 
     @property

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 from hil.clock import MonotonicClock
 from hil.codec import ActuatorCommand, EncodedFrame, FaultTruth, PlantState
+from hil.config import HilSettings
 from hil.controller_node import PeerLost
 from hil.plant import PlantSimulator
 from hil.port import Port
@@ -32,21 +33,24 @@ APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
 
 @dataclass(frozen=True)
 class PlantOptions:
+    """How the emulator runs; fields named as in ``[hil]`` default to ``HilSettings``'s values."""
+
     ts: float
     steps: int
     lockstep: bool = False
-    command_timeout: float | None = None  # default 3 Ts
-    safe_command: float = 0.0
-    resend_interval: float = 0.05
-    max_resends: int = 40
-    start_timeout: float = 10.0
+    command_timeout: float | None = HilSettings.command_timeout  # None: 3 Ts
+    safe_command: float = HilSettings.safe_command
+    resend_interval: float = HilSettings.resend_interval
+    max_resends: int = HilSettings.max_resends
+    start_timeout: float = HilSettings.start_timeout
     parent_pid: int | None = None  # stop when this process is gone
-    clock_ppm: float = 0.0  # real time: this plant's clock runs fast (+) or slow (-) by this much
+    # Real time: this plant's clock runs fast (+) or slow (-) by this much.
+    plant_clock_ppm: float = HilSettings.plant_clock_ppm
 
     @property
     def period(self) -> float:
         """The wall-clock period of this plant's samples (Ts on its own, possibly wrong, clock)."""
-        return self.ts * (1.0 + self.clock_ppm * 1e-6)
+        return self.ts * (1.0 + self.plant_clock_ppm * 1e-6)
 
     @property
     def command_age_limit(self) -> float:

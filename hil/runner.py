@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import select
 import signal
@@ -17,7 +18,7 @@ from typing import Any
 from hil.bus import BusSpec, open_bus
 from hil.clock import MonotonicClock, die_with_parent, enable_realtime
 from hil.codec import FrameIds
-from hil.config import Scenario
+from hil.config import HilSettings, Scenario
 from hil.controller_node import ControllerNode, ControllerOptions, ControllerStats
 from hil.errors import UserError
 from hil.metrics import (
@@ -67,6 +68,11 @@ def _warn_event(who: str) -> Hook:
     return warn
 
 
+def from_settings(h: HilSettings, options: type) -> dict[str, Any]:
+    """The ``[hil]`` settings a node's options dataclass names, by name: nothing copied by hand."""
+    return {f.name: getattr(h, f.name) for f in dataclasses.fields(options) if hasattr(h, f.name)}
+
+
 def steps_for(scenario: Scenario, duration: float | None) -> int:
     return round((duration if duration is not None else scenario.duration) / scenario.ts)
 
@@ -93,16 +99,7 @@ def plant_node(
         kernel_filter=kernel_filter,
     )
     opts = PlantOptions(
-        ts=scenario.ts,
-        steps=steps,
-        lockstep=lockstep,
-        command_timeout=h.command_timeout,
-        safe_command=h.safe_command,
-        resend_interval=h.resend_interval,
-        max_resends=h.max_resends,
-        start_timeout=h.start_timeout,
-        parent_pid=parent_pid,
-        clock_ppm=h.plant_clock_ppm,
+        ts=scenario.ts, steps=steps, lockstep=lockstep, parent_pid=parent_pid, **from_settings(h, PlantOptions)
     )
     return PlantNode(plant, port, opts, stop=stop)
 
@@ -239,12 +236,8 @@ def control(
         ts=scenario.ts,
         cycles=cycles,
         lockstep=lockstep,
-        max_state_age=h.max_state_age,
-        recover_cycles=h.recover_cycles,
-        start_timeout=h.start_timeout,
-        peer_timeout=h.peer_timeout,
-        safe_command=h.safe_command,
         command_limits=h.plausibility.u,
+        **from_settings(h, ControllerOptions),
     )
     windows = CycleWindows(*judged_windows(scenario, scenario.controller))
     records: list[dict[str, Any]] | None = [] if keep_trace else None
