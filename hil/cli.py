@@ -248,6 +248,8 @@ def _scenario(args: argparse.Namespace):
     _cpu(args, check_allowed=getattr(args, "parent_pid", None) is None)
     sc = load_scenario(args.config)
     _check_duration(args, sc)
+    if getattr(args, "lockstep", False):
+        sc.hil.check_lockstep(sc.path)
     return sc
 
 
@@ -402,6 +404,8 @@ def _test(args: argparse.Namespace) -> int:
 
     duration = _duration(args)
     scenarios = load_scenarios(args.paths)  # all of them, before anything runs
+    for sc in scenarios:  # hil test runs in lockstep
+        sc.hil.check_lockstep(sc.path)
     junit = Path(args.junit) if args.junit else None
     if junit is not None:
         check_writable(junit)

@@ -37,10 +37,10 @@ from __future__ import annotations
 import binascii
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
-from typing import Final
+from typing import Any, ClassVar, Final
 
 import can
 import cantools
@@ -187,31 +187,34 @@ class CrcField:
     frame then see CRC errors instead of misread values.
     """
 
-    __slots__ = ("_after_id", "algorithm", "end", "first")
+    __slots__ = ("_after_id", "algorithm", "end", "first", "length")
 
-    def __init__(self, signal: DbcSignal) -> None:
+    def __init__(self, signal: DbcSignal, length: int = _FRAME_LENGTH) -> None:
         algorithm = CRC_ALGORITHMS.get(signal.length)
         if (
             algorithm is None
             or signal.start % 8
             or signal.byte_order != "little_endian"
             or signal.is_signed
-            or signal.start + signal.length > 8 * _FRAME_LENGTH
+            or signal.start + signal.length > 8 * length
         ):
             widths = " or ".join(str(w) for w in CRC_ALGORITHMS)
             raise ValueError(f"signal CRC: expected an unsigned Intel {widths}-bit signal on whole bytes")
         self.algorithm = algorithm
         self.first = signal.start // 8
         self.end = self.first + signal.length // 8
+        self.length = length  # of the frame, bytes
         self._after_id: dict[int, int] = {}  # data id -> CRC register after it (computed once)
 
     @property
     def covered(self) -> tuple[int, ...]:
         """Indices of the payload bytes the CRC covers (after the data id)."""
-        return tuple(i for i in range(_FRAME_LENGTH) if not self.first <= i < self.end)
+        return tuple(i for i in range(self.length) if not self.first <= i < self.end)
 
     def compute(self, data_id: int, data: bytes) -> int:
-        """The CRC of ``data`` (8 bytes; its CRC bytes are ignored) sent with ``data_id``."""
+        """The CRC of ``data`` (the whole frame; its CRC bytes are ignored) sent with ``data_id``.
+
+        Only the low 16 bits of the data id enter (an extended id's upper bits do not)."""
         alg = self.algorithm
         reg = self._after_id.get(data_id)
         if reg is None:
@@ -241,10 +244,28 @@ def e2e_crc(data_id: int, data: bytes, dbc_path: Path | str = DEFAULT_DBC) -> in
 # --------------------------------------------------------------------------- DBC access
 
 
-class ValueSignal:
-    """Raw <-> physical conversion of one signed value signal of the DBC."""
+class _RejectError(Exception):
+    """A received value the decoder refuses, with the reason (one of ``REJECT_REASONS``)."""
 
-    __slots__ = ("_to_physical", "bits", "limit", "name", "nan_raw", "raw_max", "raw_min", "scale")
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+
+class ValueSignal:
+    """Raw <-> physical conversion of one signed value signal of a built-in profile's DBC."""
+
+    __slots__ = (
+        "_to_physical",
+        "bits",
+        "high",
+        "limit",
+        "low",
+        "name",
+        "nan_raw",
+        "raw_max",
+        "raw_min",
+        "scale",
+    )
 
     def __init__(self, signal: DbcSignal) -> None:
         if not signal.is_signed or signal.offset != 0 or signal.conversion.is_float:
@@ -256,6 +277,7 @@ class ValueSignal:
         self.raw_max = (1 << (signal.length - 1)) - 1
         self.raw_min = -self.raw_max
         self.limit = self.raw_max * self.scale
+        self.low, self.high = -self.limit, self.limit  # the physical range a frame can carry
         self._to_physical = signal.conversion.raw_to_scaled
 
     def to_raw(self, value: float) -> tuple[int, bool]:
@@ -272,10 +294,21 @@ class ValueSignal:
     def to_physical(self, raw: int) -> float:
         return float(self._to_physical(raw, False))
 
+    def received(self, raw: int) -> float:
+        """The physical value of a received raw value; the NaN marker is refused."""
+        if raw == self.nan_raw:
+            raise _RejectError("non_finite")
+        return self.to_physical(raw)
+
 
 @dataclass(frozen=True)
 class FrameLayout:
-    """What the codec reads from one DBC file: cantools messages, the CRC and the value signals."""
+    """What the codec reads from one built-in profile's DBC file: messages, CRC, value signals.
+
+    ``Encoder`` and ``Decoder`` work on any layout through ``messages``, ``ids``,
+    ``crc_of``, ``crc_name``, ``alive_name``, ``pack`` and ``unpack``; a user DBC's layout
+    (``hil.dbcmap.UserLayout``) offers the same.
+    """
 
     messages: dict[str, DbcMessage]
     crc: CrcField
@@ -288,6 +321,77 @@ class FrameLayout:
     mode_raw: dict[str, int]
     mode_name: dict[int, str]
     overruns_max: int  # Overruns sticks here
+
+    crc_name: ClassVar[str | None] = "CRC"
+    alive_name: ClassVar[str | None] = "Alive"
+    derived_cycle: ClassVar[bool] = False  # the command carries its Cycle
+    lockstep_problem: ClassVar[str] = ""  # why lockstep cannot run on this layout ("" : it can)
+
+    @property
+    def ids(self) -> FrameIds:
+        """The ids frames go out on unless ``[hil.ids]`` moves them."""
+        return FrameIds()
+
+    def crc_of(self, kind: str) -> CrcField | None:
+        return self.crc
+
+    def pack(self, kind: str, value: FrameValue) -> tuple[dict[str, int], bool]:
+        """The raw signals of ``value`` except CRC and Alive, and whether one saturated."""
+        if kind == "plant_state":
+            x1, sat1 = self.x1.to_raw(value.x1)  # type: ignore[union-attr]
+            x2, sat2 = self.x2.to_raw(value.x2)  # type: ignore[union-attr]
+            sat = sat1 or sat2
+            return {"Flags": _flags(sat, value.safe), "X1": x1, "X2": x2}, sat  # type: ignore[union-attr]
+        if kind == "actuator_command":
+            v: Any = value
+            u, sat = self.u.to_raw(v.u)
+            return {
+                "Flags": _flags(sat, v.safe),
+                "U": u,
+                "AckAlive": v.ack_alive,
+                "Cycle": v.cycle & _CYCLE_MASK,
+            }, sat
+        if kind == "fault_truth":
+            f, sat = self.f.to_raw(value.f)  # type: ignore[union-attr]
+            return {"Flags": _flags(sat, False), "F": f, "Step": value.step & _STEP_MASK}, sat  # type: ignore[union-attr]
+        st: Any = value
+        try:
+            mode = self.mode_raw[st.mode]
+        except KeyError:
+            raise ValueError(f"mode {st.mode!r} is not in the DBC value table of Mode") from None
+        fault_estimate, sat1 = self.fault_estimate.to_raw(st.fault_estimate)
+        s, sat2 = self.s.to_raw(st.s)
+        signals = {
+            "Mode": mode,
+            "FaultEstimate": fault_estimate,
+            "S": s,
+            "Overruns": min(st.overruns, self.overruns_max),
+        }
+        return signals, sat1 or sat2
+
+    def unpack(self, kind: str, raw: Mapping[str, Any]) -> tuple[FrameValue, int]:
+        """The value and flags of a received frame's raw signals; raises ``_RejectError``."""
+        if kind == "plant_state":
+            flags = raw["Flags"]
+            return PlantState(
+                self.x1.received(raw["X1"]), self.x2.received(raw["X2"]), bool(flags & _FLAG_SAFE)
+            ), flags
+        if kind == "actuator_command":
+            flags = raw["Flags"]
+            u = self.u.received(raw["U"])
+            return ActuatorCommand(u, raw["AckAlive"], raw["Cycle"], bool(flags & _FLAG_SAFE)), flags
+        if kind == "fault_truth":
+            return FaultTruth(self.f.received(raw["F"]), raw["Step"]), raw["Flags"]
+        fault_estimate = self.fault_estimate.received(raw["FaultEstimate"])
+        s = self.s.received(raw["S"])
+        mode = self.mode_name.get(raw["Mode"])
+        if mode is None:
+            raise _RejectError("invalid_value")
+        return ControllerStatus(mode, fault_estimate, s, raw["Overruns"]), 0
+
+
+def _flags(saturated: bool, safe: bool) -> int:
+    return (_FLAG_SATURATED if saturated else 0) | (_FLAG_SAFE if safe else 0)
 
 
 # The moduli hil.plausibility counts Cycle and Step in: a DBC must give them these widths.
@@ -344,9 +448,22 @@ def _load_layout(path: Path) -> FrameLayout:
     )
 
 
-def frame_layout(dbc_path: Path | str = DEFAULT_DBC) -> FrameLayout:
-    """The layout of a DBC file (read once), e.g. ``frame_layout(PROFILES["crc16"]).x1.limit``."""
-    return _load_layout(Path(dbc_path).resolve())
+LayoutSource = Path | str | Any
+"""What ``frame_layout`` reads: a built-in profile's DBC file (``PROFILES[name]``) or a
+user DBC's mapping (``hil.dbcmap.DbcMapping``, a scenario's ``[hil.dbc]`` table)."""
+
+
+def frame_layout(dbc_path: LayoutSource = DEFAULT_DBC) -> Any:
+    """The layout of a DBC file or of a user mapping (read once).
+
+    ``frame_layout(PROFILES["crc16"]).x1.limit``; ``frame_layout(mapping)`` is a
+    ``hil.dbcmap.UserLayout``. Both serve ``Encoder`` and ``Decoder`` alike.
+    """
+    if isinstance(dbc_path, (str, Path)):
+        return _load_layout(Path(dbc_path).resolve())
+    from hil.dbcmap import user_layout  # a user layout needs the scenario's mapping module
+
+    return user_layout(dbc_path)
 
 
 _DEFAULT: Final = frame_layout(DEFAULT_DBC)
@@ -371,29 +488,39 @@ MODES: Final[tuple[str, ...]] = tuple(_DEFAULT.mode_raw)
 
 @dataclass(frozen=True)
 class FrameIds:
-    """Standard 11-bit CAN ids of the four frames; distinct, each 0..0x7FF."""
+    """CAN ids of the frame kinds; distinct. Standard 11-bit ids (0..0x7FF), 29-bit ones
+    (0..0x1FFFFFFF) for the kinds in ``extended``; None for a kind the layout does not carry
+    (a user DBC without FaultTruth or ControllerStatus)."""
 
-    plant_state: int = 0x120
-    actuator_command: int = 0x121
-    fault_truth: int = 0x122
-    controller_status: int = 0x123
+    plant_state: int | None = 0x120
+    actuator_command: int | None = 0x121
+    fault_truth: int | None = 0x122
+    controller_status: int | None = 0x123
+    extended: frozenset[str] = frozenset()
 
     def __post_init__(self) -> None:
-        seen: dict[int, str] = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 0x7FF:
+        seen: dict[tuple[int, bool], str] = {}
+        for name in KINDS:
+            value = getattr(self, name)
+            if value is None:
+                continue
+            ext = name in self.extended
+            top, what = (0x1FFFFFFF, "an extended 29-bit") if ext else (0x7FF, "a standard 11-bit")
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= top:
                 shown = f"0x{value:X}" if isinstance(value, int) else repr(value)
-                raise ValueError(f"FrameIds.{f.name} = {shown} is not a standard 11-bit CAN id (0..0x7FF)")
-            if value in seen:
+                raise ValueError(f"FrameIds.{name} = {shown} is not {what} CAN id (0..0x{top:X})")
+            if (value, ext) in seen:
                 raise ValueError(
-                    f"FrameIds.{f.name} = 0x{value:X} is already used by {seen[value]}; ids must be distinct"
+                    f"FrameIds.{name} = 0x{value:X} is already used by {seen[value, ext]}; ids must be distinct"
                 )
-            seen[value] = f.name
+            seen[value, ext] = name
 
     def by_kind(self) -> dict[str, int]:
-        """Map frame kind -> CAN id."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        """Map frame kind -> CAN id, for the kinds the layout carries."""
+        return {k: getattr(self, k) for k in KINDS if getattr(self, k) is not None}
+
+    def is_extended(self, kind: str) -> bool:
+        return kind in self.extended
 
 
 @dataclass(frozen=True, slots=True)
@@ -464,86 +591,70 @@ class EncodedFrame:
     saturated: bool
     alive: int
     kind: str
+    extended: bool = False  # a 29-bit id
 
     def to_message(self, timestamp: float = 0.0) -> can.Message:
-        """The frame as a python-can classic-CAN message (standard id, dlc 8)."""
+        """The frame as a python-can classic-CAN message."""
         return can.Message(
             timestamp=timestamp,
             arbitration_id=self.arbitration_id,
-            is_extended_id=False,
-            dlc=_FRAME_LENGTH,
+            is_extended_id=self.extended,
+            dlc=len(self.data),
             data=self.data,
         )
 
 
-class Encoder:
-    """Encodes value dataclasses into E2E-protected frames; one alive counter per kind.
+_KIND_OF: Final = {
+    PlantState: "plant_state",
+    ActuatorCommand: "actuator_command",
+    FaultTruth: "fault_truth",
+    ControllerStatus: "controller_status",
+}
 
-    ``dbc_path`` is the layout (the profile): ``PROFILES[name]``, default crc8's.
+
+class Encoder:
+    """Encodes value dataclasses into frames; one alive counter per kind.
+
+    ``dbc_path`` is the layout: ``PROFILES[name]`` (default crc8's) or a user DBC's
+    ``hil.dbcmap.DbcMapping``. A layout without CRC and alive signals (a user DBC with
+    ``e2e = "none"``) gets neither; ``EncodedFrame.alive`` still counts.
     """
 
-    def __init__(self, ids: FrameIds = FrameIds(), dbc_path: Path | str = DEFAULT_DBC) -> None:
-        self.ids = ids
+    def __init__(self, ids: FrameIds | None = None, dbc_path: LayoutSource = DEFAULT_DBC) -> None:
         self._layout = frame_layout(dbc_path)
+        self.ids = ids = ids or self._layout.ids
         self._id = ids.by_kind()
         self._alive = dict.fromkeys(KINDS, 0)
-        self._encoders = {
-            PlantState: self._plant_state,
-            ActuatorCommand: self._actuator_command,
-            FaultTruth: self._fault_truth,
-            ControllerStatus: self._controller_status,
-        }
 
-    def encode(self, value: FrameValue) -> EncodedFrame:
-        """Encode ``value``; advances that kind's alive counter. Raises TypeError for other types."""
+    def carries(self, kind: str) -> bool:
+        """Whether the layout has a frame for ``kind``."""
+        return kind in self._layout.messages and kind in self._id
+
+    def encode(self, value: FrameValue) -> EncodedFrame | None:
+        """Encode ``value``; advances that kind's alive counter. Raises TypeError for other types.
+
+        None when the layout has no frame for that kind: a user DBC may leave out FaultTruth
+        and ControllerStatus, and a node must not need to know.
+        """
         try:
-            method = self._encoders[type(value)]
+            kind = _KIND_OF[type(value)]
         except KeyError:
             raise TypeError(f"cannot encode {type(value).__name__}") from None
-        return method(value)  # type: ignore[operator]
-
-    def _pack(self, kind: str, signals: dict[str, int], saturated: bool) -> EncodedFrame:
+        if not self.carries(kind):
+            return None
+        layout = self._layout
+        signals, saturated = layout.pack(kind, value)
         alive = self._alive[kind]
         self._alive[kind] = (alive + 1) & 0xF
-        signals["CRC"] = 0
-        signals["Alive"] = alive
-        message = self._layout.messages[kind]
+        crc = layout.crc_of(kind)
+        if crc is not None:
+            signals[layout.crc_name] = 0
+        if layout.alive_name is not None:
+            signals[layout.alive_name] = alive
+        message = layout.messages[kind]
         payload = message.encode(signals, scaling=False, strict=False)
-        data = self._layout.crc.stamp(message.frame_id, payload)
-        return EncodedFrame(self._id[kind], data, saturated, alive, kind)
-
-    def _plant_state(self, v: PlantState) -> EncodedFrame:
-        x1, sat1 = self._layout.x1.to_raw(v.x1)
-        x2, sat2 = self._layout.x2.to_raw(v.x2)
-        sat = sat1 or sat2
-        flags = (_FLAG_SATURATED if sat else 0) | (_FLAG_SAFE if v.safe else 0)
-        return self._pack("plant_state", {"Flags": flags, "X1": x1, "X2": x2}, sat)
-
-    def _actuator_command(self, v: ActuatorCommand) -> EncodedFrame:
-        u, sat = self._layout.u.to_raw(v.u)
-        flags = (_FLAG_SATURATED if sat else 0) | (_FLAG_SAFE if v.safe else 0)
-        signals = {"Flags": flags, "U": u, "AckAlive": v.ack_alive, "Cycle": v.cycle & _CYCLE_MASK}
-        return self._pack("actuator_command", signals, sat)
-
-    def _fault_truth(self, v: FaultTruth) -> EncodedFrame:
-        f, sat = self._layout.f.to_raw(v.f)
-        signals = {"Flags": _FLAG_SATURATED if sat else 0, "F": f, "Step": v.step & _STEP_MASK}
-        return self._pack("fault_truth", signals, sat)
-
-    def _controller_status(self, v: ControllerStatus) -> EncodedFrame:
-        try:
-            mode = self._layout.mode_raw[v.mode]
-        except KeyError:
-            raise ValueError(f"mode {v.mode!r} is not in the DBC value table of Mode") from None
-        fault_estimate, sat1 = self._layout.fault_estimate.to_raw(v.fault_estimate)
-        s, sat2 = self._layout.s.to_raw(v.s)
-        signals = {
-            "Mode": mode,
-            "FaultEstimate": fault_estimate,
-            "S": s,
-            "Overruns": min(v.overruns, self._layout.overruns_max),
-        }
-        return self._pack("controller_status", signals, sat1 or sat2)
+        data = crc.stamp(message.frame_id, payload) if crc is not None else payload
+        return EncodedFrame(self._id[kind], data, saturated, alive, kind, self.ids.is_extended(kind))
 
 
 # --------------------------------------------------------------------------- decoder
@@ -568,11 +679,6 @@ class DecodeResult:
         return self.reject is None
 
 
-class _RejectError(Exception):
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
-
-
 class Decoder:
     """Checks and decodes received frames, keeping per-kind counter state and counts.
 
@@ -581,33 +687,37 @@ class Decoder:
     at once, as a single in-order stream needs. ``dbc_path`` is the layout, as for ``Encoder``. ``plausibility`` adds the limits and
     change-per-sample checks (none by default). ``stats`` counts ``accepted``, each reason
     of ``REJECT_REASONS`` and ``lost`` (counters skipped within the window).
+
+    A layout without alive counters (``e2e = "none"``) has no CRC, counter or repeat check:
+    every frame is new (status ``OK``, nothing lost as far as anyone can tell), and
+    ``DecodeResult.alive`` is this receiver's count of that kind's frames mod 16, so that a
+    refused frame still breaks the run of consecutive counters a controller watches.
     """
 
     def __init__(
         self,
-        ids: FrameIds = FrameIds(),
-        dbc_path: Path | str = DEFAULT_DBC,
+        ids: FrameIds | None = None,
+        dbc_path: LayoutSource = DEFAULT_DBC,
         sequence: e2e.SequenceSettings | Mapping[str, e2e.SequenceSettings] | None = None,
         plausibility: PlausibilitySettings | None = None,
     ) -> None:
-        self.ids = ids
         self._layout = frame_layout(dbc_path)
-        self._kind_by_id = {can_id: kind for kind, can_id in ids.by_kind().items()}
+        self.ids = ids = ids or self._layout.ids
+        self._kind_by_id = {
+            (can_id, ids.is_extended(kind)): kind
+            for kind, can_id in ids.by_kind().items()
+            if kind in self._layout.messages
+        }
         in_order = e2e.SequenceSettings(sync_frames=1)
         if sequence is None or isinstance(sequence, e2e.SequenceSettings):
             per_kind = dict.fromkeys(KINDS, sequence or in_order)
         else:
             per_kind = {kind: sequence.get(kind, in_order) for kind in KINDS}
         self._seq = {kind: e2e.SequenceCheck(rules) for kind, rules in per_kind.items()}
+        self._arrivals = dict.fromkeys(KINDS, 0)  # the counter of a layout without one
         self.plausibility = plausibility
         self._last: dict[str, FrameValue | None] = dict.fromkeys(KINDS)
         self.stats: dict[str, int] = dict.fromkeys(("accepted", *REJECT_REASONS, "lost"), 0)
-        self._builders = {
-            "plant_state": self._plant_state,
-            "actuator_command": self._actuator_command,
-            "fault_truth": self._fault_truth,
-            "controller_status": self._controller_status,
-        }
 
     @property
     def rejected_total(self) -> int:
@@ -628,32 +738,39 @@ class Decoder:
         self, arbitration_id: int, data: bytes, is_extended_id: bool = False, now: float | None = None
     ) -> DecodeResult:
         """Check and decode one frame arriving at ``now`` (monotonic s; see the module docstring)."""
-        kind = None if is_extended_id else self._kind_by_id.get(arbitration_id)
+        kind = self._kind_by_id.get((arbitration_id, bool(is_extended_id)))
         if kind is None:
             return self._reject(None, "unknown_id")
-        if len(data) != _FRAME_LENGTH:
+        layout = self._layout
+        counted = layout.alive_name is not None
+        arrival = self._arrivals[kind]
+        self._arrivals[kind] = (arrival + 1) & 0xF
+        message = layout.messages[kind]
+        if len(data) != message.length:
             return self._reject(kind, "wrong_length")
         data = bytes(data)
-        message = self._layout.messages[kind]
-        crc = self._layout.crc
-        if crc.read(data) != crc.compute(message.frame_id, data):
+        crc = layout.crc_of(kind)
+        if crc is not None and crc.read(data) != crc.compute(message.frame_id, data):
             return self._reject(kind, "bad_crc")
         raw = message.decode(data, decode_choices=False, scaling=False)
-        alive = int(raw["Alive"])
+        alive = int(raw[layout.alive_name]) if counted else arrival
         try:
-            value, flags = self._builders[kind](raw)
+            value, flags = layout.unpack(kind, raw)
         except _RejectError as exc:
             return self._reject(kind, exc.reason, alive)
         plaus = self.plausibility
         if plaus is not None and not within_limits(plaus, kind, value):
             return self._reject(kind, "implausible", alive)
         seq = self._seq[kind]
-        verdict = seq.check(alive, data, now)
+        verdict = seq.check(alive, data, now) if counted else e2e.Verdict(e2e.OK)
         status = verdict.status
         if status not in e2e.ACCEPTING:
             reason = {e2e.REPEATED: "stale", e2e.WRONGSEQUENCE: "wrong_sequence"}.get(status, "sync")
             return self._reject(kind, reason, alive)
         prev = self._last[kind]
+        if layout.derived_cycle and kind == "actuator_command" and prev is not None:
+            # No Cycle signal: the command's cycle is the count of commands sent, as the counter says.
+            value = replace(value, cycle=(prev.cycle + verdict.lost + 1) & _CYCLE_MASK)  # type: ignore[union-attr, type-var]
         if (
             plaus is not None
             and status != e2e.ADOPTED
@@ -661,41 +778,15 @@ class Decoder:
             and not plausible_step(plaus, kind, value, prev, verdict.lost + 1)
         ):
             return self._reject(kind, "implausible", alive)
-        seq.accept(alive, data, now)
+        if counted:
+            seq.accept(alive, data, now)
         self._last[kind] = value
         self.stats["accepted"] += 1
         self.stats["lost"] += verdict.lost
-        return DecodeResult(kind, value, alive, flags, bool(flags & _FLAG_SATURATED), verdict.lost, status=status)
+        return DecodeResult(
+            kind, value, alive, flags, bool(flags & _FLAG_SATURATED), verdict.lost, status=status
+        )
 
     def _reject(self, kind: str | None, reason: str, alive: int | None = None) -> DecodeResult:
         self.stats[reason] += 1
         return DecodeResult(kind, alive=alive, reject=reason)
-
-    @staticmethod
-    def _physical(conv: ValueSignal, raw: int) -> float:
-        if raw == conv.nan_raw:
-            raise _RejectError("non_finite")
-        return conv.to_physical(raw)
-
-    def _plant_state(self, raw: dict) -> tuple[PlantState, int]:
-        flags = raw["Flags"]
-        x1 = self._physical(self._layout.x1, raw["X1"])
-        x2 = self._physical(self._layout.x2, raw["X2"])
-        return PlantState(x1, x2, bool(flags & _FLAG_SAFE)), flags
-
-    def _actuator_command(self, raw: dict) -> tuple[ActuatorCommand, int]:
-        flags = raw["Flags"]
-        u = self._physical(self._layout.u, raw["U"])
-        return ActuatorCommand(u, raw["AckAlive"], raw["Cycle"], bool(flags & _FLAG_SAFE)), flags
-
-    def _fault_truth(self, raw: dict) -> tuple[FaultTruth, int]:
-        flags = raw["Flags"]
-        return FaultTruth(self._physical(self._layout.f, raw["F"]), raw["Step"]), flags
-
-    def _controller_status(self, raw: dict) -> tuple[ControllerStatus, int]:
-        fault_estimate = self._physical(self._layout.fault_estimate, raw["FaultEstimate"])
-        s = self._physical(self._layout.s, raw["S"])
-        mode = self._layout.mode_name.get(raw["Mode"])
-        if mode is None:
-            raise _RejectError("invalid_value")
-        return ControllerStatus(mode, fault_estimate, s, raw["Overruns"]), 0

@@ -12,7 +12,7 @@ import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from firmware_model import BUILTIN_MODELS, CONTROLLERS, Controller, NominalModel, make_controller
 from firmware_model.params import Field, ParamError, positive, read_table
@@ -22,6 +22,10 @@ from hil.errors import ConfigError
 from hil.faults import FaultProfile, profile_from_table
 from hil.plausibility import PlausibilitySettings
 from hil.profiles import DEFAULT_PROFILE, PROFILES
+
+if TYPE_CHECKING:
+    from hil.codec import FrameIds
+    from hil.dbcmap import DbcMapping
 
 #: Computed from the trace over a window ``[start, end)`` that every criterion must give.
 TRACE_METRICS = (
@@ -80,6 +84,7 @@ _HIL_FIELDS = {
     "e2e": Field("table", None, "a table of counter settings", default=None),
     "plausibility": Field("table", None, "a table of limits", default=None),
     "babbling": Field("table", None, "a table of babbling-detection settings", default=None),
+    "dbc": Field("table", None, "a table mapping the loop's values onto a DBC (hil.dbcmap)", default=None),
 }
 _E2E_FIELDS = {
     "max_delta": Field("int", lambda v: 1 <= v <= 14, "a whole number 1..14", default=E2ESettings.max_delta),
@@ -127,11 +132,31 @@ class HilSettings:
     e2e: E2ESettings = field(default_factory=E2ESettings)
     plausibility: PlausibilitySettings = field(default_factory=PlausibilitySettings)
     babbling: BabbleSettings = field(default_factory=BabbleSettings)
+    dbc: DbcMapping | None = None  # [hil.dbc]: a user DBC replaces the profile's
 
     @property
     def dbc_path(self) -> Path:
-        """The DBC file of ``e2e_profile``: the frame layout of both nodes and of the log."""
-        return PROFILES[self.e2e_profile]
+        """The DBC file of the frame layout (the user's, else ``e2e_profile``'s): attached to the log."""
+        return self.dbc.file if self.dbc is not None else PROFILES[self.e2e_profile]
+
+    @property
+    def layout(self) -> Path | DbcMapping:
+        """What ``hil.codec.frame_layout`` (and so ``Encoder``, ``Decoder``, ``CanPort``) reads."""
+        return self.dbc if self.dbc is not None else PROFILES[self.e2e_profile]
+
+    def frame_ids(self) -> FrameIds:
+        """The CAN ids of the frames: the user DBC's, else the profile's moved by ``[hil.ids]``."""
+        from hil.codec import FrameIds, frame_layout
+
+        return frame_layout(self.dbc).ids if self.dbc is not None else FrameIds(**self.ids)
+
+    def check_lockstep(self, path: Path) -> None:
+        """Raise ``ConfigError`` when the frame layout cannot run in lockstep (hil.dbcmap)."""
+        from hil.codec import frame_layout
+
+        problem = frame_layout(self.layout).lockstep_problem
+        if problem:
+            raise ConfigError(path, "[hil.dbc] e2e", problem)
 
 
 @dataclass(frozen=True)
@@ -306,27 +331,49 @@ def _hil_settings(path: Path, table: Any) -> HilSettings:
         path, "plausibility", v.pop("plausibility"), _PLAUSIBILITY_FIELDS, PlausibilitySettings
     )
     babbling = _subtable(path, "babbling", v.pop("babbling"), _BABBLING_FIELDS, BabbleSettings)
-    _check_representable(path, plausibility, v["e2e_profile"])
-    return HilSettings(ids=dict(ids), e2e=e2e, plausibility=plausibility, babbling=babbling, **v)
+    dbc = _user_dbc(path, table, v.pop("dbc"))
+    _check_representable(path, plausibility, v["e2e_profile"], dbc)
+    return HilSettings(ids=dict(ids), e2e=e2e, plausibility=plausibility, babbling=babbling, dbc=dbc, **v)
 
 
-def _check_representable(path: Path, plausibility: PlausibilitySettings, profile: str) -> None:
-    """Refuse limits beyond what the profile's frames can carry.
+def _user_dbc(path: Path, hil: Mapping[str, Any], table: Mapping[str, Any] | None) -> DbcMapping | None:
+    """The ``[hil.dbc]`` mapping, every name checked against the DBC (``hil.dbcmap``)."""
+    if table is None:
+        return None
+    for key, why in (("e2e_profile", "its protection"), ("ids", "its ids")):
+        if key in hil:
+            raise ConfigError(path, f"[hil] {key}", f"not with [hil.dbc]: the user DBC gives {why}")
+    from hil.dbcmap import MappingError, mapping_from_table
+
+    try:
+        return mapping_from_table(path.resolve().parent, table)
+    except MappingError as exc:
+        raise ConfigError(path, f"[hil.dbc] {exc.key}", str(exc)) from None
+
+
+def _check_representable(
+    path: Path, plausibility: PlausibilitySettings, profile: str, dbc: DbcMapping | None
+) -> None:
+    """Refuse limits beyond what the layout's frames can carry.
 
     A value beyond a signal's range is sent saturated at its edge, so a wider limit could
     never refuse it: such a limit is an error, not clipped, so the file says what is checked.
     """
     from hil.codec import frame_layout
 
-    layout = frame_layout(PROFILES[profile])
+    layout = frame_layout(dbc if dbc is not None else PROFILES[profile])
+    source = f"{dbc.file.name}" if dbc is not None else f"e2e_profile '{profile}'"
     for key, signal in (("x1", layout.x1), ("x2", layout.x2), ("u", layout.u)):
         low, high = getattr(plausibility, key)
-        if low < -signal.limit or high > signal.limit:
+        if low < signal.low or high > signal.high:
+            span = (
+                f"+-{signal.high:g}" if signal.low == -signal.high else f"[{signal.low:g}, {signal.high:g}]"
+            )
             raise ConfigError(
                 path,
                 f"[hil.plausibility] {key}",
-                f"[{low:g}, {high:g}] exceeds +-{signal.limit:g}, the range of {signal.name} in "
-                f"e2e_profile '{profile}' (a saturated value would pass the limit)",
+                f"[{low:g}, {high:g}] exceeds {span}, the range of {signal.name} in "
+                f"{source} (a saturated value would pass the limit)",
             )
 
 

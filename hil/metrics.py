@@ -17,6 +17,8 @@ if TYPE_CHECKING:  # at run time this module stays clear of the bus machinery
 
 SKIP_BEYOND_RUN = "window beyond the end of the run"
 SKIP_NO_BUS = "no bus in a simulation"
+SKIP_NO_FAULT_TRUTH = "no fault values: the frame layout has no FaultTruth (see [hil.dbc] fault)"
+_FAULT_METRICS = ("max_abs_fault_error", "rms_fault_error")
 
 
 def _mask(t: np.ndarray, start: float | None, end: float | None) -> np.ndarray:
@@ -199,6 +201,12 @@ def _skip_reason(c: Criterion, run: RunFigures | None) -> str:
     return SKIP_BEYOND_RUN if beyond else ""
 
 
+def _has_fault(trace: Trace, c: Criterion) -> bool:
+    """Whether the trace knows f in the criterion's window (a user DBC may carry no FaultTruth)."""
+    m = window(trace, c.start, c.end)  # type: ignore[arg-type]  # trace metrics have both
+    return bool(np.isfinite(trace["f"][m]).any()) or not m.any()
+
+
 def _holds(c: Criterion, v: float) -> bool:
     # nan (an empty window) never holds
     return bool(np.isfinite(v)) and (c.max is None or v <= c.max) and (c.min is None or v >= c.min)
@@ -215,6 +223,8 @@ def evaluate(
     out = []
     for c in criteria:
         reason = _skip_reason(c, run)
+        if not reason and c.metric in _FAULT_METRICS and not _has_fault(trace, c):
+            reason = SKIP_NO_FAULT_TRUTH
         if reason:
             out.append(CriterionResult(c, float("nan"), True, skipped=True, reason=reason))
             continue

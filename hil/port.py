@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import can
@@ -18,19 +17,22 @@ import can
 from hil import e2e
 from hil.babble import BabbleMonitor, BabbleSettings
 from hil.bus import BusError
-from hil.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, FrameIds
+from hil.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, FrameIds, LayoutSource
 from hil.plausibility import PlausibilitySettings
 
 FrameHook = Callable[[dict[str, Any]], None]
 STANDARD_ID_MASK = 0x7FF  # every bit of an 11-bit id: a filter matches that one id
+EXTENDED_ID_MASK = 0x1FFFFFFF  # every bit of a 29-bit id
 
 
 def id_filters(ids: FrameIds, kinds: Iterable[str]) -> list[dict[str, Any]]:
-    """python-can filters that pass exactly the standard frames of ``kinds``, lowest id first."""
+    """python-can filters that pass exactly the frames of ``kinds`` (each in its id's form,
+    standard or extended), lowest id first; kinds the layout does not carry have none."""
     by_kind = ids.by_kind()
+    keys = sorted((by_kind[k], ids.is_extended(k)) for k in kinds if k in by_kind)
     return [
-        {"can_id": can_id, "can_mask": STANDARD_ID_MASK, "extended": False}
-        for can_id in sorted(by_kind[k] for k in kinds)
+        {"can_id": can_id, "can_mask": EXTENDED_ID_MASK if ext else STANDARD_ID_MASK, "extended": ext}
+        for can_id, ext in keys
     ]
 
 
@@ -53,7 +55,7 @@ class Port(Protocol):
     received: int
 
     def receive(self, timeout: float) -> Received | None: ...
-    def send(self, value: Any) -> EncodedFrame: ...
+    def send(self, value: Any) -> EncodedFrame | None: ...
     def resend(self, frame: EncodedFrame) -> None: ...
     def close(self) -> None: ...
 
@@ -77,7 +79,8 @@ class CanPort:
     reported to ``on_frame``. Each accepted kind's id is watched for babbling (more frames
     than its sender sends); onsets are counted in ``babbling`` and reported to ``on_event``,
     as is every (re-)synchronisation onto a new counter sequence (``e2e_sync``).
-    ``dbc_path`` is the frame layout (E2E profile) of both directions.
+    ``dbc_path`` is the frame layout of both directions (``hil.codec.frame_layout``: an E2E
+    profile's DBC, or a user DBC's mapping).
 
     With ``kernel_filter`` the bus passes only the accepted kinds' ids: on SocketCAN the
     kernel drops the rest of a busy bus before Python sees a frame (interfaces with hardware
@@ -94,16 +97,16 @@ class CanPort:
         clock: Callable[[], float] = time.monotonic,
         receive: ReceiveSettings = ReceiveSettings(),
         on_event: FrameHook | None = None,
-        dbc_path: Path | str = DEFAULT_DBC,
+        dbc_path: LayoutSource = DEFAULT_DBC,
         kernel_filter: bool = True,
     ):
-        ids = ids or FrameIds()
+        ids = ids or Encoder(dbc_path=dbc_path).ids
         self.bus = bus
         self.ids = ids
         self.encoder = Encoder(ids, dbc_path)
         self.decoder = Decoder(ids, dbc_path, sequence=receive.sequence, plausibility=receive.plausibility)
         self.accepts = frozenset(accepts)
-        self._own_ids = {i for k, i in ids.by_kind().items() if k not in self.accepts}
+        self._own_ids = {(i, ids.is_extended(k)) for k, i in ids.by_kind().items() if k not in self.accepts}
         self._monitors = {kind: BabbleMonitor(receive.babble) for kind in self.accepts}
         self.on_frame = on_frame
         self.on_event = on_event
@@ -180,7 +183,7 @@ class CanPort:
             if msg.is_error_frame:
                 self._log(msg, "rx", None, "error_frame")
                 continue
-            if not msg.is_extended_id and msg.arbitration_id in self._own_ids:
+            if (msg.arbitration_id, msg.is_extended_id) in self._own_ids:
                 continue
             self.received += 1
             res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
@@ -200,9 +203,11 @@ class CanPort:
             if res.reject == "stale" and res.kind in self.accepts:
                 return Received(res.kind, None, res.alive, 0, now, duplicate=True)
 
-    def send(self, value: Any) -> EncodedFrame:
+    def send(self, value: Any) -> EncodedFrame | None:
+        """Send ``value``; None (nothing sent) when the frame layout has no frame for it."""
         frame = self.encoder.encode(value)
-        self.resend(frame)
+        if frame is not None:
+            self.resend(frame)
         return frame
 
     def resend(self, frame: EncodedFrame) -> None:

@@ -41,7 +41,7 @@ READY = b"ready\n"  # what the plant child writes on its ready pipe
 
 
 def frame_ids(scenario: Scenario) -> FrameIds:
-    return FrameIds(**scenario.hil.ids)
+    return scenario.hil.frame_ids()
 
 
 def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...]) -> ReceiveSettings:
@@ -89,7 +89,7 @@ def plant_node(
         ids=frame_ids(scenario),
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=_warn_event("hil plant"),
-        dbc_path=scenario.hil.dbc_path,
+        dbc_path=scenario.hil.layout,
         kernel_filter=kernel_filter,
     )
     opts = PlantOptions(
@@ -222,7 +222,7 @@ def control(
         on_frame=on_frame,
         receive=receive_settings(scenario, lockstep, accepts),
         on_event=on_event,
-        dbc_path=scenario.hil.dbc_path,
+        dbc_path=scenario.hil.layout,
         kernel_filter=kernel_filter,
     )
     opts = ControllerOptions(

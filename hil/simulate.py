@@ -24,11 +24,13 @@ def _codec_channels(
 ) -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
     from hil.codec import ActuatorCommand, Decoder, Encoder, PlantState
 
-    dbc = scenario.hil.dbc_path  # the scenario's E2E profile: the same quantisation as on the bus
-    enc, dec = Encoder(dbc_path=dbc), Decoder(dbc_path=dbc)
+    # The scenario's frame layout (E2E profile or user DBC): the same quantisation as on the bus.
+    layout, ids = scenario.hil.layout, scenario.hil.frame_ids()
+    enc, dec = Encoder(ids, layout), Decoder(ids, layout)
 
     def through(value):
         frame = enc.encode(value)
+        assert frame is not None  # every layout carries states and commands
         if on_frame is not None:
             on_frame(
                 {
@@ -41,7 +43,7 @@ def _codec_channels(
                     "reject": None,
                 }
             )
-        result = dec.decode(frame.arbitration_id, frame.data)
+        result = dec.decode(frame.arbitration_id, frame.data, frame.extended)
         if not result.ok:  # only a non-finite value can be refused here, and the plant catches those
             raise RuntimeError(f"codec refused {value}: {result.reject}")
         return result.value
