@@ -41,6 +41,7 @@ from hil.config import load_scenario
 from hil.logfile import read_log
 from hil.runner import run_hil
 from hil.simulate import simulate
+from tests.test_user_dbc import DATA, check_dump_matches_trace, check_realtime_dump
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
@@ -239,3 +240,42 @@ def test_lockstep_over_vcan0_flooded_by_cangen_stays_bit_identical_and_candump_s
         assert can_id == "123"
         modes.append(str(db.decode_message(0x123, bytes.fromhex(data))["Mode"]))
     assert modes.count("RUN") == 200 and modes[-1] == "STOPPED"
+
+
+@pytest.mark.parametrize(
+    "scenario, lockstep", [("actuator_e2e.toml", True), ("actuator.toml", False)], ids=["lockstep-e2e", "realtime-none"]
+)
+def test_a_user_dbc_run_over_vcan0_recorded_by_candump_decodes_with_cantools_to_the_logged_values(
+    tmp_path: Path, scenario: str, lockstep: bool
+) -> None:
+    """A run on a user DBC (tests/data: extended state id, Motorola signals, offsets) over
+    vcan0, in lockstep (e2e = "hil") and real time (e2e = "none"); candump records every
+    frame, cantools decodes them from the user DBC alone (no hil code), and they match the
+    log's x1, x2 and u within the signals' resolution."""
+    candump = _tool("candump")
+    dump = subprocess.Popen([candump, "-L", "vcan0"], stdout=subprocess.PIPE, text=True)
+    log = tmp_path / "user.mcap"
+    try:
+        proc = hil_cli(
+            "run", str(DATA / scenario), "--bus", "socketcan:vcan0", *(["--lockstep"] if lockstep else []),
+            "--duration", "10", "--log", str(log), cwd=tmp_path,
+        )  # fmt: skip
+    finally:
+        dump.terminate()
+        dumped = dump.communicate(timeout=30)[0]
+    # Real time in an emulated guest may miss a deadline and so a criterion (exit 1); what
+    # is on the bus must match the log all the same.
+    assert proc.returncode in ((0,) if lockstep else (0, 1)), proc.stdout + proc.stderr
+    frames = []
+    for line in dumped.splitlines():  # "(1700000000.000000) vcan0 10FF1020#0123456789AB"
+        can_id, _, data = line.split()[2].partition("#")
+        frames.append((int(can_id, 16), bytes.fromhex(data)))
+    contents = read_log(log)
+    dbc = DATA / ("actuator_e2e.dbc" if lockstep else "actuator.dbc")
+    if lockstep:
+        cycles = contents.cycles
+        assert len(cycles) == 1000
+        trace = {k: np.array([c[k] for c in cycles]) for k in ("x1", "x2", "u")}
+        check_dump_matches_trace(frames, dbc, trace)
+    else:
+        check_realtime_dump(frames, dbc, contents.cycles, min_stepped=500)

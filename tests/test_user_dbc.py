@@ -309,7 +309,7 @@ def check_dump_matches_trace(frames: list[tuple[int, bytes]], dbc: Path, tr) -> 
             states.append(db.decode_message(can_id, data))
         elif can_id == COMMAND_ID:
             commands.append(db.decode_message(can_id, data))
-    n = len(tr)
+    n = len(tr["u"])
     assert len(states) >= n and len(commands) >= n
     x1 = np.array([s["Angle"] for s in states[:n]])
     x2 = np.array([s["Rate"] for s in states[:n]])
@@ -327,18 +327,27 @@ def test_realtime_over_udp_on_a_user_dbc_without_e2e_passes_and_its_mcap_frames_
     assert contents.attachments["hil.dbc"] == (DATA / "actuator.dbc").read_bytes()
     crit = contents.summary["criteria"]
     assert [(c["passed"], c["skipped"]) for c in crit] == [(True, False)] * 3
-    cycles = [c for c in contents.cycles if c.get("stepped")]
-    assert len(cycles) >= 950  # real time: a loaded machine overruns a few cycles
-    tx = [(f["id"], bytes.fromhex(f["data"])) for f in contents.frames if f["direction"] == "tx"]
     rx = [(f["id"], bytes.fromhex(f["data"])) for f in contents.frames if f["direction"] == "rx" and f["reject"] is None]
+    tx = [(f["id"], bytes.fromhex(f["data"])) for f in contents.frames if f["direction"] == "tx"]
+    check_realtime_dump(rx + tx, DATA / "actuator.dbc", contents.cycles)
     db = cantools.database.load_file(DATA / "actuator.dbc")
-    # Each stepped cycle used the newest state before it and sent one command: pair them in order.
-    states = [db.decode_message(i, d) for i, d in rx if i == STATE_ID]
-    commands = [db.decode_message(i, d) for i, d in tx if i == COMMAND_ID]
-    x1 = {round(s["Angle"], 6) for s in states}
-    assert all(round(c["x1"], 6) in x1 for c in cycles)
-    u = np.array([c["Torque"] for c in commands[: len(contents.cycles)]])
-    logged_u = np.array([c["u"] for c in contents.cycles])
-    assert np.max(np.abs(u - logged_u[: len(u)])) <= half(TORQUE)
     faults = [db.decode_message(i, d) for i, d in rx if i == FAULT_ID]
     assert len(faults) >= 990 and all(f["Fault"] == 0.0 for f in faults)  # paper_eq22: 0 before 10 s
+
+
+def check_realtime_dump(frames: list[tuple[int, bytes]], dbc: Path, cycles: list[dict], min_stepped: int = 950) -> None:
+    """Frames of a real-time run decoded by plain cantools match the logged cycles: each
+    stepped cycle's x1, x2 is a state on the bus, and the commands are the cycles' u in order
+    (one per cycle after INIT). No E2E: equal frames are not copies, nothing is dropped."""
+    db = cantools.database.load_file(dbc)
+    states = {
+        (round(m["Angle"], 6), round(m["Rate"], 6))
+        for m in (db.decode_message(i, d) for i, d in frames if i == STATE_ID)
+    }
+    stepped = [c for c in cycles if c.get("stepped")]
+    assert len(stepped) >= min_stepped  # real time: a loaded machine overruns a few cycles
+    assert all((round(c["x1"], 6), round(c["x2"], 6)) in states for c in stepped)
+    u = np.array([db.decode_message(i, d)["Torque"] for i, d in frames if i == COMMAND_ID])
+    logged = np.array([c["u"] for c in cycles if c["mode"] != "INIT"])
+    assert len(u) >= len(logged)  # and the shutdown's safe command
+    assert np.max(np.abs(u[: len(logged)] - logged)) <= half(TORQUE)
