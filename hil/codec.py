@@ -20,11 +20,15 @@ DBC cannot express:
 * **Not-a-number marker.** The most negative raw value of each signed value signal
   (-2^(n-1): -2^23, -2^19, -2^15, -2^13) is reserved: NaN and +-inf are sent as that marker and
   the decoder rejects the frame as ``"non_finite"``.
-* **Receiver checks** (``Decoder.decode``), in this order: unknown or extended id,
+* **Receiver checks** (``Decoder.decode``), in this order: unknown id (an extended id
+  only where the layout has one),
   wrong length, bad CRC, non-finite value, mode outside the DBC value table, value
   outside its plausible limits, then the alive counter (``hil.e2e``: repeated, wrong
   sequence, not yet synchronised), then the change since the last accepted value
   (``hil.plausibility``). Counters skipped within the window are counted as lost.
+
+A user DBC (a scenario's ``[hil.dbc]``, ``hil.dbcmap``) is another layout for the same
+``Encoder`` and ``Decoder``: its own ids, signals and ranges, E2E in its own signals or none.
 
 A re-send is sending the same ``EncodedFrame`` again (no new counter). The receiver
 rejects the copy as ``"stale"`` (AUTOSAR's REPEATED) once the original has been
@@ -78,6 +82,7 @@ __all__ = [
     "FaultTruth",
     "FrameIds",
     "FrameLayout",
+    "LayoutSource",
     "PlantState",
     "ValueSignal",
     "crc8_j1850",
