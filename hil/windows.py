@@ -54,6 +54,7 @@ class WindowFigures:
     def __init__(self, start: float | None, end: float | None, lateness: bool = True):
         self.start, self.end = start, end
         self.samples = 0  # trace samples (cycles that used a state)
+        self.fault_samples = 0  # of those, with a known true fault (a user DBC may carry none)
         self._max_abs_y = -math.inf
         self._sum_y2 = 0.0
         self._max_abs_x2 = -math.inf
@@ -76,6 +77,7 @@ class WindowFigures:
         y, x2, u = cols["x1"][m], cols["x2"][m], cols["u"][m]
         err = cols["fault_estimate"][m] - cols["f"][m]
         self.samples += n
+        self.fault_samples += int(np.count_nonzero(np.isfinite(cols["f"][m])))
         self._max_abs_y = _max(self._max_abs_y, np.abs(y))
         self._sum_y2 += float(np.sum(y * y))
         self._max_abs_x2 = _max(self._max_abs_x2, np.abs(x2))
@@ -100,6 +102,11 @@ class WindowFigures:
         self._max_state_age = _max(self._max_state_age, ages)
         if self.lateness is not None:
             self.lateness.extend(cols["lateness"][m].tolist())
+
+    @property
+    def knows_fault(self) -> bool:
+        """Whether the fault-error metrics mean anything here (no samples: NaN says so itself)."""
+        return self.fault_samples > 0 or self.samples == 0
 
     def value(self, metric: str) -> float:
         """A metric of ``hil.config.METRICS`` over this window (the count metrics are the run's)."""
