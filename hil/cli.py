@@ -14,9 +14,10 @@ from typing import NoReturn
 from firmware_model import CONTROLLERS, ModelError, ParamError
 from hil import __version__
 from hil.busopts import add_bus_arguments
-from hil.errors import UserError
+from hil.errors import BusDown, UserError
 from hil.exitcodes import (
     ALL_SKIPPED,
+    BUS_DOWN,
     EPILOG,
     FAILED,
     INTERRUPTED,
@@ -312,7 +313,7 @@ def _logged(rec, sc, work, total: int | None = None):
         return logged_run(rec, work, on_cycle)
 
 
-def _finish(sc, outcome, rec, allow_skip: bool) -> int:
+def _finish(sc, outcome, rec, allow_skip: bool, bus: object) -> int:
     from hil.runlog import close_run_log
     from hil.runner import evaluate_run, summarize
 
@@ -324,6 +325,9 @@ def _finish(sc, outcome, rec, allow_skip: bool) -> int:
         print(f"log: {rec.path}")
     if outcome.interrupted:
         return INTERRUPTED
+    if outcome.bus_down:
+        print(f"hil: error: bus '{bus}' {outcome.bus_down}", file=sys.stderr)
+        return BUS_DOWN
     if not passed:
         return FAILED
     if not results:
@@ -364,7 +368,7 @@ def _control(args: argparse.Namespace) -> int:
         )
     finally:
         bus.shutdown()
-    return _finish(sc, outcome, rec, args.allow_skip)
+    return _finish(sc, outcome, rec, args.allow_skip, spec)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -388,7 +392,7 @@ def _run(args: argparse.Namespace) -> int:
         lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
         steps_for(sc, duration),
     )
-    code = _finish(sc, outcome, rec, args.allow_skip)
+    code = _finish(sc, outcome, rec, args.allow_skip, spec)
     if plant_code not in (0, -15) and code in (OK, ALL_SKIPPED):
         print(f"hil: the plant emulator exited with code {plant_code}", file=sys.stderr)
         return FAILED
@@ -673,6 +677,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except BusDown as exc:  # hil plant: its bus stayed down (hil run/control say it in _finish)
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return BUS_DOWN
     except (UserError, ParamError, ModelError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -71,6 +71,7 @@ _HIL_FIELDS = {
         "float", lambda v: abs(v) <= 10_000, "a clock error in ppm, -10000..10000", default=0.0
     ),
     "peer_timeout": Field("float", positive, "a time in s > 0", default=5.0),
+    "bus_down_timeout": Field("float", positive, "a time in s > 0", default=5.0),
     "resend_interval": Field("float", positive, "a time in s > 0", default=0.05),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=40),
     "e2e_profile": Field(
@@ -120,6 +121,7 @@ class HilSettings:
     ready_timeout: float = 120.0
     plant_clock_ppm: float = 0.0  # the plant emulator's clock error (real time), for testing
     peer_timeout: float = 5.0
+    bus_down_timeout: float = 5.0  # s with nothing sent or received before a run gives up
     resend_interval: float = 0.05
     max_resends: int = 40
     e2e_profile: str = DEFAULT_PROFILE

@@ -21,6 +21,14 @@ cycles it returns to RUN without a derivative kick. In lockstep the age is the p
 logical time (the cycle answers the newest state: age 0), so no pause of either process
 can put it in SAFE; wall-clock time there only bounds the wait for a silent peer.
 
+Bus faults (the interface down, bus-off): the port drops what it cannot send and counts
+it, so the loop goes on; no valid state arrives, and the watchdog puts the node in SAFE
+as for lost frames, and RUN again after ``recover_cycles`` fresh states once the bus is
+back. A bus with nothing sent or received for longer than ``bus_down_timeout`` ends the
+run: the loop stops (``bus_down`` says why), the summary and the log are still written,
+and the CLI exits with code 4. In lockstep the peer timeout only counts while the bus is
+up: a down bus is the bus-down limit's business, not a lost peer's.
+
 No absurd command is ever sent: when the firmware model fails (a user model raises, Q is
 0) or computes a u that is not finite or lies outside ``command_limits`` (the plant would
 refuse it), the node restores the firmware state from before that step, enters SAFE and
@@ -60,6 +68,7 @@ class ControllerOptions:
     recover_cycles: int = 5
     start_timeout: float = 10.0  # s to wait for the first state
     peer_timeout: float = 5.0  # s without a state before a lockstep run gives up
+    bus_down_timeout: float = 5.0  # s with nothing through the bus before the run ends
     phase: float = 0.5  # real time: cycles run this fraction of Ts after the plant's states
     safe_command: float = 0.0
     command_limits: tuple[float, float] = (-math.inf, math.inf)  # a computed u outside is a fault
@@ -118,6 +127,7 @@ class ControllerNode:
         self._overrun_drain = False  # states replaced while catching up after an overrun
         self._last_u = options.safe_command
         self._last_cmd: EncodedFrame | None = None
+        self.bus_down: str | None = None  # why the run ended on a down bus
 
     # ------------------------------------------------------------------ helpers
     def _event(self, kind: str, message: str) -> None:
@@ -163,16 +173,32 @@ class ControllerNode:
                 self.on_fault_truth({"step": r.value.step, "f": r.value.f, "timestamp": r.time})
         return False
 
+    def _bus_gone(self) -> bool:
+        """True (and ``bus_down`` set) once the bus has been down longer than allowed."""
+        if self.bus_down is None:
+            down = self.port.down_for()
+            if down > self.opt.bus_down_timeout:
+                self.bus_down = f"down for {down:.1f} s ({self.port.down_reason})"
+                self._event("bus_down_timeout", f"bus {self.bus_down}: the run ends")
+        return self.bus_down is not None
+
     def _wait_state(self, timeout: float, what: str) -> None:
+        """Wait for a fresh state; ``PeerLost`` after ``timeout`` s of silence on a working bus.
+
+        Returns without one when ``stop`` is set or the bus is gone (``_bus_gone``).
+        """
         end = self.clock.now() + timeout
-        while not self.stop.is_set():
-            remaining = end - self.clock.now()
+        while not self.stop.is_set() and not self._bus_gone():
+            now = self.clock.now()
+            if self.port.down_for() > 0.0:
+                end = max(end, now + timeout)  # silence while the bus is down is not the peer's
+            remaining = end - now
             if remaining <= 0:
                 break
             r = self.port.receive(min(remaining, 0.1))
             if r is not None and self._absorb(r):
                 return
-        if not self.stop.is_set():
+        if not self.stop.is_set() and self.bus_down is None:
             raise PeerLost(
                 f"no PlantState received for {timeout:g} s ({what}); is the plant running on this bus?"
             )
@@ -294,6 +320,9 @@ class ControllerNode:
             if gc_was_enabled:
                 gc.enable()
             self._shutdown()
+        if self.bus_down is not None:
+            unsent = self.port.down_for() > 0.0
+            self.bus_down += "; the run ended with the safe command " + ("unsent" if unsent else "sent")
         return self.stats
 
     def _shutdown(self) -> None:
@@ -312,7 +341,7 @@ class ControllerNode:
             if not self._latest_new:
                 self._busy(False)
                 self._wait_state(opt.start_timeout if k == 0 else opt.peer_timeout, f"lockstep cycle {k}")
-                if self.stop.is_set():
+                if self.stop.is_set() or self.bus_down is not None:
                     break
             self._busy(True)
             now = self.clock.now()
@@ -339,7 +368,7 @@ class ControllerNode:
         opt = self.opt
         ts = opt.ts
         self._wait_state(opt.start_timeout, "start of the real-time run")
-        if self.stop.is_set():
+        if self.stop.is_set() or self.bus_down is not None:
             return
         while (r := self.port.receive(0.0)) is not None:  # states queued while starting up
             self._absorb(r)
@@ -350,7 +379,7 @@ class ControllerNode:
         if deadline < now:
             deadline += math.ceil((now - deadline) / ts) * ts
         k = 0
-        while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set():
+        while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set() and not self._bus_gone():
             self._busy(False)
             self._receive_until(deadline - getattr(self.clock, "spin", 0.0))
             wake = self.clock.sleep_until(deadline)

@@ -7,6 +7,10 @@ class UserError(Exception):
     """A mistake in what the user asked for: a bad file, value, bus name or option."""
 
 
+class BusDown(UserError):
+    """The bus went down mid-run and did not come back in time: one line, exit code 4."""
+
+
 class ConfigError(UserError):
     """A configuration file is unreadable or invalid; the message names file and key."""
 

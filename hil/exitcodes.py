@@ -16,12 +16,14 @@ OK = 0
 FAILED = 1  # a criterion failed, or the plant emulator did (hil test: or a scenario's run)
 USAGE = 2  # usage, configuration or bus error: one line on stderr
 ALL_SKIPPED = 3  # every criterion was skipped: nothing was checked
+BUS_DOWN = 4  # the bus went down mid-run and did not come back within [hil] bus_down_timeout
 INTERRUPTED = 130  # SIGINT/SIGTERM, after the safe command
 
 EPILOG = (
     "Exit codes: 0 pass, 1 a criterion failed (or the plant emulator did; in hil test, or a "
     "scenario's run), 2 usage, configuration or bus error, 3 every criterion was skipped (nothing "
-    "was checked; --allow-skip makes it 0), 130 interrupted."
+    "was checked; --allow-skip makes it 0), 4 the bus went down and stayed down longer than [hil] "
+    "bus_down_timeout (summary and log still written), 130 interrupted."
 )
 
 

@@ -12,6 +12,11 @@ recovered by re-sending the same state frame, same counter, every ``resend_inter
 (the first state goes out twice at once: its copy confirms the new sequence, see ``hil.e2e``),
 at most ``max_resends`` times (waiting ``start_timeout`` for the very first answer);
 then the run ends with ``PeerLost``, never a hang.
+
+Bus faults: a state the port cannot send is dropped; without commands the watchdog applies
+the safe command meanwhile. A bus with nothing sent or received for ``bus_down_timeout``
+(None: no limit) ends the run with ``BusDown``; the re-send budget of lockstep only counts
+while the bus is up.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from dataclasses import dataclass
 from hil.clock import MonotonicClock
 from hil.codec import ActuatorCommand, EncodedFrame, FaultTruth, PlantState
 from hil.controller_node import PeerLost
+from hil.errors import BusDown
 from hil.plant import PlantSimulator
 from hil.port import Port
 
@@ -39,6 +45,7 @@ class PlantOptions:
     start_timeout: float = 10.0
     parent_pid: int | None = None  # stop when this process is gone
     clock_ppm: float = 0.0  # real time: this plant's clock runs fast (+) or slow (-) by this much
+    bus_down_timeout: float | None = 5.0  # s with nothing through the bus before the run ends
 
     @property
     def period(self) -> float:
@@ -80,6 +87,12 @@ class PlantNode:
 
     def _parent_gone(self) -> bool:
         return self.opt.parent_pid is not None and os.getppid() != self.opt.parent_pid
+
+    def _check_bus(self) -> None:
+        limit = self.opt.bus_down_timeout
+        down = self.port.down_for()
+        if limit is not None and down > limit:
+            raise BusDown(f"plant: bus down for {down:.1f} s ({self.port.down_reason})")
 
     def _publish(self) -> EncodedFrame:
         p = self.plant
@@ -125,9 +138,11 @@ class PlantNode:
             while True:
                 if self.stop.is_set() or self._parent_gone():
                     return
+                self._check_bus()
                 start = self.clock.now()
                 arrived, cmd = self._take(opt.resend_interval)
-                waited += self.clock.now() - start
+                if self.port.down_for() == 0.0:  # a down bus is not a silent peer
+                    waited += self.clock.now() - start
                 if cmd is not None and cmd.ack_alive == frame.alive:
                     break
                 if waited >= patience:
@@ -160,6 +175,7 @@ class PlantNode:
                     self._take(remaining)  # keeps the newest valid command
                 if self.stop.is_set() or self._parent_gone():
                     return
+                self._check_bus()
                 fresh = self._cmd is not None and self.clock.now() - self._cmd_time <= opt.command_age_limit
                 self._safe = not fresh or (self._cmd is not None and self._cmd.safe)
                 u = self._commanded(self._cmd) if fresh and self._cmd is not None else opt.safe_command

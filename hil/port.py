@@ -47,15 +47,112 @@ class Received:
 
 
 class Port(Protocol):
-    """What a node sees of its transport: typed values in and out, counts of both."""
+    """What a node sees of its transport: typed values in and out, counts of both.
+
+    A bus fault (the interface down, bus-off) is not an error of the port's methods: a
+    failed send is dropped, a failed receive returns None; ``down_for`` says for how long
+    nothing has gone through, and ``down_reason`` why, so that the node decides when to give up.
+    """
 
     sent: int
     received: int
+    down_reason: str
 
     def receive(self, timeout: float) -> Received | None: ...
     def send(self, value: Any) -> EncodedFrame: ...
     def resend(self, frame: EncodedFrame) -> None: ...
     def close(self) -> None: ...
+    def down_for(self) -> float: ...
+
+
+# linux/can/error.h: the error class is in the error frame's id, details in its data.
+CAN_ERR_TX_TIMEOUT = 0x001
+CAN_ERR_LOSTARB = 0x002
+CAN_ERR_CRTL = 0x004  # controller problem, data[1]:
+CAN_ERR_CRTL_RX_OVERFLOW = 0x01
+CAN_ERR_CRTL_TX_OVERFLOW = 0x02
+CAN_ERR_CRTL_RX_WARNING = 0x04
+CAN_ERR_CRTL_TX_WARNING = 0x08
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+CAN_ERR_PROT = 0x008
+CAN_ERR_TRX = 0x010
+CAN_ERR_ACK = 0x020
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_BUSERROR = 0x080
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CNT = 0x200  # data[6]/data[7]: tx/rx error counters
+_ERR_CLASSES = (
+    (CAN_ERR_TX_TIMEOUT, "tx timeout"),
+    (CAN_ERR_LOSTARB, "lost arbitration"),
+    (CAN_ERR_CRTL, "controller problem"),
+    (CAN_ERR_PROT, "protocol violation"),
+    (CAN_ERR_TRX, "transceiver status"),
+    (CAN_ERR_ACK, "no ack"),
+    (CAN_ERR_BUSOFF, "bus-off"),
+    (CAN_ERR_BUSERROR, "bus error"),
+    (CAN_ERR_RESTARTED, "controller restarted"),
+)
+_CRTL_FLAGS = (
+    (CAN_ERR_CRTL_RX_OVERFLOW, "rx overflow"),
+    (CAN_ERR_CRTL_TX_OVERFLOW, "tx overflow"),
+    (CAN_ERR_CRTL_RX_WARNING, "rx warning"),
+    (CAN_ERR_CRTL_TX_WARNING, "tx warning"),
+    (CAN_ERR_CRTL_RX_PASSIVE, "rx passive"),
+    (CAN_ERR_CRTL_TX_PASSIVE, "tx passive"),
+    (CAN_ERR_CRTL_ACTIVE, "active again"),
+)
+ERROR_FRAME_KINDS = ("bus_off", "error_passive", "restarted", "error_frame")
+
+
+def decode_error_frame(msg: can.Message) -> tuple[str, str]:
+    """(kind, description) of an error frame: kind is one of ``ERROR_FRAME_KINDS``.
+
+    python-can (socketcan) gives the error class in ``arbitration_id`` (the id without
+    CAN_ERR_FLAG) and the details in ``data`` as linux/can/error.h lays them out; another
+    interface's error frames decode as far as they follow the same layout.
+    """
+    cls = msg.arbitration_id
+    data = bytes(msg.data).ljust(8, b"\0")
+    parts = []
+    for bit, name in _ERR_CLASSES:
+        if cls & bit:
+            if bit == CAN_ERR_CRTL:
+                flags = [f for b, f in _CRTL_FLAGS if data[1] & b]
+                name += f" ({', '.join(flags)})" if flags else ""
+            parts.append(name)
+    if cls & CAN_ERR_CNT:
+        parts.append(f"tx errors {data[6]}, rx errors {data[7]}")
+    text = f"error frame 0x{cls:03X}: " + ("; ".join(parts) or "no error class")
+    passive = cls & CAN_ERR_CRTL and data[1] & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE)
+    if cls & CAN_ERR_BUSOFF:
+        return "bus_off", text
+    if passive:
+        return "error_passive", text
+    if cls & CAN_ERR_RESTARTED:
+        return "restarted", text
+    return "error_frame", text
+
+
+class EventLimiter:
+    """At most one event per ``interval`` s for each kind; the ones held back are counted
+    and said with the next (an error-frame storm must not flood the log)."""
+
+    def __init__(self, interval: float = 1.0):
+        self.interval = interval
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def __call__(self, kind: str, now: float, message: str) -> str | None:
+        """The message to report now (with the count held back), or None to hold it back."""
+        last = self._last.get(kind)
+        if last is not None and now - last < self.interval:
+            self._held[kind] = self._held.get(kind, 0) + 1
+            return None
+        self._last[kind] = now
+        held = self._held.pop(kind, 0)
+        return f"{message} (+{held} more since the last)" if held else message
 
 
 @dataclass(frozen=True)
@@ -96,6 +193,7 @@ class CanPort:
         on_event: FrameHook | None = None,
         dbc_path: Path | str = DEFAULT_DBC,
         kernel_filter: bool = True,
+        sleep: Callable[[float], None] = time.sleep,
     ):
         ids = ids or FrameIds()
         self.bus = bus
@@ -108,8 +206,15 @@ class CanPort:
         self.on_frame = on_frame
         self.on_event = on_event
         self.clock = clock
+        self.sleep = sleep
         self.sent = 0
         self.received = 0
+        self.bus_errors = 0  # sends and receives that failed (bus down, bus-off, queue full)
+        self.bus_downs = 0  # times the bus went down (up -> down)
+        self.error_frames = dict.fromkeys(ERROR_FRAME_KINDS, 0)
+        self.down_reason = ""  # why the bus went down, while it is
+        self._down_since: float | None = None
+        self._limit = EventLimiter()
         if kernel_filter:
             bus.set_filters(id_filters(ids, self.accepts))
 
@@ -134,6 +239,42 @@ class CanPort:
         else:
             message = f"babbling on 0x{can_id:X} ({kind}) ended"
         self.on_event({"time": now, "kind": "babbling", "message": message})
+
+    def _bus_event(self, kind: str, now: float, message: str) -> None:
+        if self.on_event is not None and (shown := self._limit(kind, now, message)) is not None:
+            self.on_event({"time": now, "kind": kind, "message": shown})
+
+    def _down(self, reason: str) -> None:
+        """The bus is down or in error: the first time since it was up, say so."""
+        if self._down_since is not None:
+            return
+        now = self.clock()
+        self._down_since, self.down_reason = now, reason
+        self.bus_downs += 1
+        self._bus_event("bus_down", now, f"bus down: {reason}")
+
+    def _failed(self, reason: str) -> None:
+        self.bus_errors += 1
+        self._down(reason)
+
+    def _up(self) -> None:
+        """A send went through or a frame came: the bus works (again)."""
+        if self._down_since is None:
+            return
+        now = self.clock()
+        self._bus_event("bus_up", now, f"bus up again after {now - self._down_since:.3f} s ({self.down_reason})")
+        self._down_since, self.down_reason = None, ""
+
+    def down_for(self) -> float:
+        """Seconds since the bus went down (nothing sent or received since); 0 while it is up."""
+        return self.clock() - self._down_since if self._down_since is not None else 0.0
+
+    def _error_frame(self, msg: can.Message, now: float) -> None:
+        kind, text = decode_error_frame(msg)
+        self.error_frames[kind] += 1
+        self._bus_event(kind, now, text)
+        if kind == "bus_off":
+            self._down(text)  # up again with the next frame or send that goes through
 
     def _log(self, msg: can.Message, direction: str, kind: str | None, reject: str | None) -> None:
         if self.on_frame is not None:
@@ -164,6 +305,7 @@ class CanPort:
         """Next accepted value (or duplicate) within ``timeout`` s; None when none came."""
         deadline = self.clock() + timeout
         late = 0
+        failures = 0
         while True:
             remaining = deadline - self.clock()
             if remaining <= 0.0:
@@ -172,6 +314,16 @@ class CanPort:
                     return None
             try:
                 msg = self.bus.recv(max(0.0, remaining))
+            except can.CanOperationError as exc:
+                # SocketCAN reports an interface going down once per socket (ENETDOWN), then
+                # recv blocks as usual: go on waiting, frames flow again once it is up. A bus
+                # that keeps failing at once is waited out, not polled in a busy loop.
+                self._failed(f"receive failed: {exc}")
+                failures += 1
+                if failures > 1:
+                    self.sleep(max(0.0, deadline - self.clock()))
+                    return None
+                continue
             except can.CanError as exc:
                 raise BusError(f"bus error while receiving: {exc}") from None
             if msg is None:
@@ -179,7 +331,9 @@ class CanPort:
             now = self._arrival(msg)
             if msg.is_error_frame:
                 self._log(msg, "rx", None, "error_frame")
+                self._error_frame(msg, now)
                 continue
+            self._up()
             if not msg.is_extended_id and msg.arbitration_id in self._own_ids:
                 continue
             self.received += 1
@@ -206,11 +360,17 @@ class CanPort:
         return frame
 
     def resend(self, frame: EncodedFrame) -> None:
+        """Send ``frame``; on a bus fault it is dropped (counted, not retried: the E2E counter
+        of the next frame tells the receiver one was lost)."""
         msg = frame.to_message(time.time())
         try:
             self.bus.send(msg)
+        except can.CanOperationError as exc:
+            self._failed(f"send failed: {exc}")
+            return
         except can.CanError as exc:
             raise BusError(f"bus error while sending 0x{frame.arbitration_id:X}: {exc}") from None
+        self._up()
         self.sent += 1
         self._log(msg, "tx", frame.kind, None)
 

@@ -71,6 +71,11 @@ def steps_for(scenario: Scenario, duration: float | None) -> int:
     return round((duration if duration is not None else scenario.duration) / scenario.ts)
 
 
+PARENT_BUS_GRACE = 2.0
+"""s a plant under ``hil run`` waits on a down bus beyond ``bus_down_timeout``: the
+controller's limit ends the run (with its summary and log), then the plant."""
+
+
 def plant_node(
     scenario: Scenario,
     bus,
@@ -103,6 +108,7 @@ def plant_node(
         start_timeout=h.start_timeout,
         parent_pid=parent_pid,
         clock_ppm=h.plant_clock_ppm,
+        bus_down_timeout=h.bus_down_timeout + (PARENT_BUS_GRACE if parent_pid is not None else 0.0),
     )
     return PlantNode(plant, port, opts, stop=stop)
 
@@ -188,6 +194,7 @@ class ControlOutcome:
     trace: Trace
     interrupted: bool = False
     warnings: list[str] = field(default_factory=list)
+    bus_down: str | None = None  # the run ended on a bus down too long: why (ControllerNode.bus_down)
 
 
 def control(
@@ -233,6 +240,7 @@ def control(
         recover_cycles=h.recover_cycles,
         start_timeout=h.start_timeout,
         peer_timeout=h.peer_timeout,
+        bus_down_timeout=h.bus_down_timeout,
         safe_command=h.safe_command,
         command_limits=h.plausibility.u,
     )
@@ -264,7 +272,9 @@ def control(
     trace = Trace.from_cycle_records(
         records, f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
     )
-    return ControlOutcome(stats, records, port, trace, interrupted=stop.is_set(), warnings=warnings)
+    return ControlOutcome(
+        stats, records, port, trace, interrupted=stop.is_set(), warnings=warnings, bus_down=node.bus_down
+    )
 
 
 def _pct(values: list[float]) -> str:
@@ -344,6 +354,16 @@ def summarize(
         )
     if st.command_faults:
         lines.append(f"command faults: {st.command_faults} computed commands withheld (SAFE instead)")
+    port = outcome.port
+    errors = {k: n for k, n in port.error_frames.items() if n}
+    if port.bus_downs or errors:
+        lines.append(
+            f"bus faults: down {port.bus_downs} time(s), {port.bus_errors} failed sends/receives"
+            + "".join(f", {k} {n}" for k, n in errors.items())
+            + " (see the log's events)"
+        )
+    if outcome.bus_down:
+        lines.append(f"run ended: bus {outcome.bus_down}")
     if outcome.interrupted:
         lines.append("run interrupted: safe command sent")
     data = {
@@ -355,6 +375,12 @@ def summarize(
             "received": outcome.port.received,
             **dec,
             "babbling_onsets": sum(outcome.port.babbling.values()),
+        },
+        "bus": {
+            "downs": outcome.port.bus_downs,
+            "errors": outcome.port.bus_errors,
+            "error_frames": dict(outcome.port.error_frames),
+            "ended_down": outcome.bus_down,
         },
         "phases": [row.__dict__ for row in phase_table(tr, scenario.fault.phases(scenario.duration))],
         "interrupted": outcome.interrupted,
@@ -575,7 +601,7 @@ def run_hil(
         early = plant.exited_early()
         if outcome.interrupted and early is not None and early != 0:
             raise UserError(f"the plant emulator exited with code {early} before the run ended")
-        if outcome.interrupted:
+        if outcome.interrupted or outcome.bus_down:
             plant.terminate()
         code = plant.stop()
     finally:

@@ -118,6 +118,8 @@ def run_scenario(
     run = ScenarioRun(scenario, results, text, seconds=seconds, interrupted=outcome.interrupted)
     if outcome.interrupted:
         run.error, run.error_type = "interrupted", "Interrupted"
+    elif outcome.bus_down:  # an error of this scenario's run (exit 1), as a plant that failed is
+        run.error, run.error_type = f"bus {outcome.bus_down}", "BusDown"
     elif plant_code not in (0, -15):  # -15: the plant ended by our SIGTERM after the run
         run.error, run.error_type = f"the plant emulator exited with code {plant_code}", "PlantExit"
     elif not passed and all(r.passed for r in results):

@@ -65,6 +65,12 @@ class ScriptedPlantPort:
     def close(self) -> None:
         """Nothing to release."""
 
+    down_reason = ""
+
+    def down_for(self) -> float:
+        """This scripted bus never goes down (tests/test_bus_faults.py has one that does)."""
+        return 0.0
+
     def commands(self) -> list[tuple[float, ActuatorCommand]]:
         return [(t, v) for t, v in self.sent if isinstance(v, ActuatorCommand)]
 

@@ -132,6 +132,11 @@ class CommandPort:
     def close(self):
         """Nothing to release."""
 
+    down_reason = ""
+
+    def down_for(self):
+        return 0.0
+
 
 def test_plant_applies_safe_command_and_flags_it_when_commands_stop(sec52):
     clock = FakeClock()
