@@ -262,7 +262,9 @@ class CanPort:
         if self._down_since is None:
             return
         now = self.clock()
-        self._bus_event("bus_up", now, f"bus up again after {now - self._down_since:.3f} s ({self.down_reason})")
+        self._bus_event(
+            "bus_up", now, f"bus up again after {now - self._down_since:.3f} s ({self.down_reason})"
+        )
         self._down_since, self.down_reason = None, ""
 
     def down_for(self) -> float:

@@ -255,9 +255,15 @@ def test_error_frames_decode_by_linux_can_error_h():
         "restarted",
         "error frame 0x100: controller restarted",
     )
-    assert decode_error_frame(error_frame(0x20 | 0x80)) == ("error_frame", "error frame 0x0A0: no ack; bus error")
+    assert decode_error_frame(error_frame(0x20 | 0x80)) == (
+        "error_frame",
+        "error frame 0x0A0: no ack; bus error",
+    )
     warning = error_frame(CAN_ERR_CRTL, bytes([0, 0x08, 0, 0, 0, 0, 0, 0]))
-    assert decode_error_frame(warning) == ("error_frame", "error frame 0x004: controller problem (tx warning)")
+    assert decode_error_frame(warning) == (
+        "error_frame",
+        "error frame 0x004: controller problem (tx warning)",
+    )
 
 
 def test_error_frames_on_the_bus_are_counted_per_kind_and_their_events_rate_limited():

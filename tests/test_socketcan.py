@@ -14,6 +14,7 @@ import re
 import shutil
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
@@ -239,3 +240,145 @@ def test_lockstep_over_vcan0_flooded_by_cangen_stays_bit_identical_and_candump_s
         assert can_id == "123"
         modes.append(str(db.decode_message(0x123, bytes.fromhex(data))["Mode"]))
     assert modes.count("RUN") == 200 and modes[-1] == "STOPPED"
+
+
+# ------------------------------------------------------------------ bus faults
+
+BUS_FAULT_TS = 0.05  # the emulated guest cannot keep a real-time loop at 0.01 s
+BUS_DOWN_TIMEOUT = 3.0
+
+
+def bus_fault_scenario(tmp_path: Path) -> Path:
+    """Sec. 5.2 in real time at Ts = 0.05 s for 20 s, with criteria a SAFE gap cannot break."""
+    text = SEC52.read_text().split("# Pass criteria")[0]
+    for old, new in (("duration = 30.0", "duration = 20.0"), ("ts = 0.01 ", "ts = 0.05 "), ("substeps = 10 ", "substeps = 50 ")):  # fmt: skip
+        assert old in text
+        text = text.replace(old, new)
+    text += f"""
+[[criteria]]
+metric = "max_abs_x2"
+start = 0.0
+end = 20.0
+max = 5.0
+controller = "anneftcs"
+
+[[criteria]]
+metric = "max_abs_y"
+start = 15.0
+end = 20.0
+max = 0.5
+controller = "anneftcs"
+
+[hil]
+bus_down_timeout = {BUS_DOWN_TIMEOUT}
+"""
+    path = tmp_path / "ts05.toml"
+    path.write_text(text)
+    return path
+
+
+def _link(state: str) -> None:
+    subprocess.run(["ip", "link", "set", "vcan0", state], check=True, timeout=30)
+
+
+def _after_status_frames(count: int) -> float:
+    """Block until ``count`` ControllerStatus frames went by on vcan0 (the loop runs); time.monotonic()."""
+    import time
+
+    bus = can.Bus(interface="socketcan", channel="vcan0", can_filters=[{"can_id": 0x123, "can_mask": 0x7FF}])
+    try:
+        seen = 0
+        end = time.monotonic() + 300
+        while seen < count:
+            assert time.monotonic() < end, f"only {seen} status frames on vcan0 in 300 s"
+            if bus.recv(1.0) is not None:
+                seen += 1
+        return time.monotonic()
+    finally:
+        bus.shutdown()
+
+
+@dataclass
+class FaultRun:
+    code: int
+    stdout: str
+    stderr: str
+    down_at: float  # time.monotonic() of ip link set vcan0 down
+    ended: float  # and of the process having ended
+    log: Path
+
+
+def _bus_fault_run(tmp_path: Path, down_for: float | None) -> FaultRun:
+    """``hil run`` of the Ts = 0.05 scenario; 5 s into its loop vcan0 goes down for ``down_for``
+    s (None: for good)."""
+    import time
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    log = tmp_path / "run.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hil", "run", str(bus_fault_scenario(tmp_path)), "--bus", "socketcan:vcan0", "--log", str(log)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        _after_status_frames(100)
+        down_at = time.monotonic()
+        _link("down")
+        if down_for is not None:
+            time.sleep(down_for)
+            _link("up")
+        out, err = proc.communicate(timeout=300)
+        ended = time.monotonic()
+    finally:
+        _link("up")  # the next tests need vcan0
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert "Traceback" not in err, err
+    return FaultRun(proc.returncode, out, err, down_at, ended, log)
+
+
+def test_realtime_run_over_vcan0_rides_out_the_link_down_for_half_a_second_safe_then_run_again(tmp_path):
+    run = _bus_fault_run(tmp_path, 0.5)
+    assert run.code == 0, run.stdout + run.stderr
+    assert "bus faults: down 1 time(s)" in run.stdout
+    assert "hil plant: warning: bus down:" in run.stderr and "hil plant: warning: bus up again" in run.stderr
+    contents = read_log(run.log)
+    assert contents.complete and contents.summary is not None
+    events = contents.events
+    downs = [e for e in events if e["kind"] == "bus_down"]
+    ups = [e for e in events if e["kind"] == "bus_up"]
+    assert len(downs) == 1 and len(ups) == 1, events
+    assert "Network is down" in downs[0]["message"]
+    t_down, t_up = downs[0]["time"], ups[0]["time"]
+    assert 0.4 < t_up - t_down < 1.5
+    cycles = contents.cycles
+    after = [c for c in cycles if c["deadline"] > t_down]
+    first_safe = next(i for i, c in enumerate(after) if c["mode"] == "SAFE")
+    # SAFE in the 3rd cycle without a fresh state (the watchdog: newest state > 3 Ts old)
+    assert sum(1 for c in after[: first_safe + 1] if not c["stepped"]) <= 3, after[: first_safe + 1]
+    assert any(c["mode"] == "RUN" for c in cycles if c["deadline"] > t_up)
+    assert cycles[-1]["mode"] == "RUN"
+    bus = contents.summary["bus"]
+    assert bus["downs"] == 1 and bus["errors"] >= 2 and bus["ended_down"] is None
+
+
+def test_realtime_run_over_vcan0_down_for_good_ends_within_bus_down_timeout_with_exit_4(tmp_path):
+    run = _bus_fault_run(tmp_path, None)
+    assert run.code == 4, run.stdout + run.stderr
+    assert run.ended - run.down_at < BUS_DOWN_TIMEOUT + 30  # the limit, then closing up under emulation
+    errors = [line for line in run.stderr.splitlines() if line.startswith("hil: error:")]
+    assert len(errors) == 1 and re.fullmatch(
+        rf"hil: error: bus 'socketcan:vcan0' down for {BUS_DOWN_TIMEOUT:.1f} s \(\w+ failed: .*Network is down"
+        r".*\); the run ended with the safe command unsent",
+        errors[0],
+    ), run.stderr
+    assert "run ended: bus down for" in run.stdout  # the summary is printed
+    contents = read_log(run.log)
+    assert contents.complete and contents.summary is not None
+    bus = contents.summary["bus"]
+    assert bus["ended_down"].startswith(f"down for {BUS_DOWN_TIMEOUT:.1f} s (")
+    assert bus["ended_down"].endswith("the run ended with the safe command unsent")
+    (limit,) = [e for e in contents.events if e["kind"] == "bus_down_timeout"]
+    (down,) = [e for e in contents.events if e["kind"] == "bus_down"]
+    assert BUS_DOWN_TIMEOUT < limit["time"] - down["time"] <= BUS_DOWN_TIMEOUT + 4 * BUS_FAULT_TS
