@@ -180,6 +180,19 @@ class CanPort:
     kernel drops the rest of a busy bus before Python sees a frame (interfaces with hardware
     filters drop them there, the others in python-can), so frames on other ids are neither
     counted nor logged. Without it, every frame on the bus is read, counted and logged.
+
+    Bus faults (``can.CanOperationError`` of a send or receive, a bus-off error frame) are
+    counted in ``bus_errors``/``error_frames`` and reported as ``bus_down``/``bus_up`` and
+    error-frame events; the port goes on, ``down_for()`` tells the node how long nothing has
+    gone through. What python-can's socketcan bus does (python-can 4.6, Linux 6.1, vcan0 in
+    the QEMU guest): after ``ip link set vcan0 down`` a blocked ``recv`` raises "Error
+    receiving: Network is down [Error Code 100]" once per socket, then blocks and returns
+    None as usual; every ``send`` raises "Failed to transmit: Network is down" at once; after
+    ``up`` the same socket works again, but a socket that did not notice the down reports
+    the old ENETDOWN once, on its next ``recv`` or ``send`` (that frame is not sent). vcan
+    never fills its queue (20,000 sends in a row went through) and makes no error frames,
+    but it passes error frames that user space sends (CAN_ERR_FLAG) to other sockets.
+    Other errors (``can.CanError`` that is not an operation error) end the run (``BusError``).
     """
 
     def __init__(
