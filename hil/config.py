@@ -105,6 +105,7 @@ class HilSettings:
     ready_timeout: float = 120.0
     plant_clock_ppm: float = 0.0  # the plant emulator's clock error (real time), for testing
     peer_timeout: float = 5.0
+    bus_down_timeout: float = 5.0  # s with nothing sent or received before a run gives up
     resend_interval: float = 0.05
     max_resends: int = 40
     e2e_profile: str = DEFAULT_PROFILE
@@ -151,6 +152,7 @@ _HIL_FIELDS = {
         "float", lambda v: abs(v) <= 10_000, "a clock error in ppm, -10000..10000", default=HilSettings.plant_clock_ppm
     ),
     "peer_timeout": Field("float", positive, "a time in s > 0", default=HilSettings.peer_timeout),
+    "bus_down_timeout": Field("float", positive, "a time in s > 0", default=HilSettings.bus_down_timeout),
     "resend_interval": Field("float", positive, "a time in s > 0", default=HilSettings.resend_interval),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=HilSettings.max_resends),
     "e2e_profile": Field(

@@ -77,6 +77,11 @@ def steps_for(scenario: Scenario, duration: float | None) -> int:
     return round((duration if duration is not None else scenario.duration) / scenario.ts)
 
 
+PARENT_BUS_GRACE = 2.0
+"""s a plant under ``hil run`` waits on a down bus beyond ``bus_down_timeout``: the
+controller's limit ends the run (with its summary and log), then the plant."""
+
+
 def plant_node(
     scenario: Scenario,
     bus,
@@ -99,7 +104,15 @@ def plant_node(
         kernel_filter=kernel_filter,
     )
     opts = PlantOptions(
-        ts=scenario.ts, steps=steps, lockstep=lockstep, parent_pid=parent_pid, **from_settings(h, PlantOptions)
+        ts=scenario.ts,
+        steps=steps,
+        lockstep=lockstep,
+        parent_pid=parent_pid,
+        **{
+            **from_settings(h, PlantOptions),
+            # A child of hil run waits longer, so the controller's limit ends the run first.
+            "bus_down_timeout": h.bus_down_timeout + (PARENT_BUS_GRACE if parent_pid is not None else 0.0),
+        },
     )
     return PlantNode(plant, port, opts, stop=stop)
 
@@ -192,6 +205,7 @@ class ControlOutcome:
     trace: Trace | None = None
     interrupted: bool = False
     warnings: list[str] = field(default_factory=list)
+    bus_down: str | None = None  # the run ended on a bus down too long: why (ControllerNode.bus_down)
 
 
 def control(
@@ -270,7 +284,9 @@ def control(
     windows.flush()
     label = f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
     trace = Trace.from_cycle_records(records, label) if records is not None else None
-    return ControlOutcome(stats, windows, port, label, trace, interrupted=stop.is_set(), warnings=warnings)
+    return ControlOutcome(
+        stats, windows, port, label, trace, interrupted=stop.is_set(), warnings=warnings, bus_down=node.bus_down
+    )
 
 
 def timing_summary(stats: ControllerStats) -> dict[str, Any]:
@@ -337,6 +353,16 @@ def summarize(
         )
     if st.command_faults:
         lines.append(f"command faults: {st.command_faults} computed commands withheld (SAFE instead)")
+    port = outcome.port
+    errors = {k: n for k, n in port.error_frames.items() if n}
+    if port.bus_downs or errors:
+        lines.append(
+            f"bus faults: down {port.bus_downs} time(s), {port.bus_errors} failed sends/receives"
+            + "".join(f", {k} {n}" for k, n in errors.items())
+            + " (see the log's events)"
+        )
+    if outcome.bus_down:
+        lines.append(f"run ended: bus {outcome.bus_down}")
     if outcome.interrupted:
         lines.append("run interrupted: safe command sent")
     data = {
@@ -348,6 +374,12 @@ def summarize(
             "received": outcome.port.received,
             **dec,
             "babbling_onsets": sum(outcome.port.babbling.values()),
+        },
+        "bus": {
+            "downs": outcome.port.bus_downs,
+            "errors": outcome.port.bus_errors,
+            "error_frames": dict(outcome.port.error_frames),
+            "ended_down": outcome.bus_down,
         },
         "phases": [row.__dict__ for row in phases],
         "interrupted": outcome.interrupted,
@@ -573,7 +605,7 @@ def run_hil(
         early = plant.exited_early()
         if outcome.interrupted and early is not None and early != 0:
             raise UserError(f"the plant emulator exited with code {early} before the run ended")
-        if outcome.interrupted:
+        if outcome.interrupted or outcome.bus_down:
             plant.terminate()
         code = plant.stop()
     finally:
