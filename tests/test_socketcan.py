@@ -256,11 +256,21 @@ def test_a_user_dbc_run_over_vcan0_recorded_by_candump_decodes_with_cantools_to_
     frame, cantools decodes them from the user DBC alone (no hil code), and they match the
     log's x1, x2 and u within the signals' resolution."""
     candump = _tool("candump")
-    dump = subprocess.Popen([candump, "-L", "vcan0"], stdout=subprocess.PIPE, text=True)
+    path = DATA / scenario
+    if not lockstep:
+        # The emulated guest cannot keep a real-time loop at Ts = 0.01 s: 0.05 s, as elsewhere.
+        text = path.read_text().replace('file = "actuator.dbc"', f'file = "{DATA / "actuator.dbc"}"')
+        for old, new in (("ts = 0.01 ", "ts = 0.05 "), ("substeps = 10 ", "substeps = 50 ")):
+            assert old in text
+            text = text.replace(old, new)
+        path = tmp_path / scenario
+        path.write_text(text)
+    # A large socket buffer (-r): candump, descheduled in a slow guest, must not drop frames.
+    dump = subprocess.Popen([candump, "-L", "-r", "16777216", "vcan0"], stdout=subprocess.PIPE, text=True)
     log = tmp_path / "user.mcap"
     try:
         proc = hil_cli(
-            "run", str(DATA / scenario), "--bus", "socketcan:vcan0", *(["--lockstep"] if lockstep else []),
+            "run", str(path), "--bus", "socketcan:vcan0", *(["--lockstep"] if lockstep else []),
             "--duration", "10", "--log", str(log), cwd=tmp_path,
         )  # fmt: skip
     finally:
@@ -281,7 +291,7 @@ def test_a_user_dbc_run_over_vcan0_recorded_by_candump_decodes_with_cantools_to_
         trace = {k: np.array([c[k] for c in cycles]) for k in ("x1", "x2", "u")}
         check_dump_matches_trace(frames, dbc, trace)
     else:
-        check_realtime_dump(frames, dbc, contents.cycles, min_stepped=500)
+        check_realtime_dump(frames, dbc, contents.cycles, min_stepped=150)  # of 200 cycles
 
 
 # ------------------------------------------------------------------ bus faults
