@@ -14,6 +14,7 @@ import pytest
 from hil.cli import main
 from tests.conftest import CONFIGS
 from tests.netns_guard import require_private_netns
+from tests.procs import plant_children
 
 SEC52 = str(CONFIGS / "paper_sec5_2.toml")
 
@@ -69,20 +70,6 @@ def test_auto_bus_without_vcan0_says_why_and_how_to_create_it(capsys):
     assert "no vcan0" in err and "ip link add dev vcan0 type vcan" in err
 
 
-def _plant_children(parent: int) -> list[int]:
-    found = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if b"plant" in cmd and b"--parent-pid" in cmd and str(parent).encode() in cmd:
-            found.append(int(d.name))
-    return found
-
-
 def _start_run(extra: list[str]) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "hil", "run", SEC52, "--bus", "udp", "--no-log", *extra],
@@ -95,7 +82,7 @@ def _start_run(extra: list[str]) -> subprocess.Popen:
 def _wait_for_child(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        kids = _plant_children(proc.pid)
+        kids = plant_children(proc.pid)
         if kids:
             return kids[0]
         time.sleep(0.05)

@@ -19,6 +19,7 @@ from hil.logfile import read_log
 from hil.simulate import simulate
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
+from tests.procs import plant_children
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -103,15 +104,9 @@ def test_flood_of_random_frames_on_state_and_command_ids_reaches_neither_node(tm
 def _plant_child(parent: int, timeout: float = 60.0) -> int:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        for d in Path("/proc").iterdir():
-            if not d.name.isdigit():
-                continue
-            try:
-                cmd = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"plant" in cmd and b"--parent-pid" in cmd and str(parent).encode() in cmd:
-                return int(d.name)
+        kids = plant_children(parent)
+        if kids:
+            return kids[0]
         time.sleep(0.02)
     raise AssertionError("plant child never started")
 
