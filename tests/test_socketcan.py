@@ -263,10 +263,15 @@ def test_a_user_dbc_run_over_vcan0_recorded_by_candump_decodes_with_cantools_to_
         for old, new in (("ts = 0.01 ", "ts = 0.05 "), ("substeps = 10 ", "substeps = 50 ")):
             assert old in text
             text = text.replace(old, new)
+        # Five times the period: five times the change per sample a state may show.
+        text += "\n[hil.plausibility]\ndx1 = 5.0\ndx2 = 5.0\ndu = 100.0\n"
         path = tmp_path / scenario
         path.write_text(text)
-    # A large socket buffer (-r): candump, descheduled in a slow guest, must not drop frames.
-    dump = subprocess.Popen([candump, "-L", "-r", "16777216", "vcan0"], stdout=subprocess.PIPE, text=True)
+    # Into a file, not a pipe nobody reads during the run (candump would block on a full pipe
+    # and its socket drop frames), with a large socket buffer for a descheduled candump.
+    dump_file = tmp_path / "candump.log"
+    with open(dump_file, "w") as out:
+        dump = subprocess.Popen([candump, "-L", "-r", "16777216", "vcan0"], stdout=out, text=True)
     log = tmp_path / "user.mcap"
     try:
         proc = hil_cli(
@@ -275,7 +280,8 @@ def test_a_user_dbc_run_over_vcan0_recorded_by_candump_decodes_with_cantools_to_
         )  # fmt: skip
     finally:
         dump.terminate()
-        dumped = dump.communicate(timeout=30)[0]
+        dump.wait(timeout=30)
+    dumped = dump_file.read_text()
     # Real time in an emulated guest may miss a deadline and so a criterion (exit 1); what
     # is on the bus must match the log all the same.
     assert proc.returncode in ((0,) if lockstep else (0, 1)), proc.stdout + proc.stderr
