@@ -34,6 +34,7 @@ from hil.logfile import read_log
 from hil.runner import run_hil, summarize
 from hil.simulate import simulate
 from tests.conftest import CONFIGS
+from tests.test_codec import in_range, out_of_range  # the same value strategies
 
 EPS = 1e-9
 LAYOUT = frame_layout(CRC16_DBC)
@@ -56,13 +57,6 @@ def roundtrip(value):
     return frame, result
 
 
-def in_range(limit: float) -> st.SearchStrategy[float]:
-    return st.floats(min_value=-limit, max_value=limit, allow_nan=False)
-
-
-def out_of_range(limit: float, resolution: float) -> st.SearchStrategy[float]:
-    beyond = st.floats(min_value=limit + resolution, allow_infinity=False, allow_nan=False)
-    return st.one_of(beyond, beyond.map(lambda v: -v))
 
 
 def flip(data: bytes, *bits: int) -> bytes:
