@@ -91,7 +91,7 @@ class BusSpec:
     bitrate: int | None = None
     fd: bool = False
     data_bitrate: int | None = None
-    kernel_filter: bool = True  # nodes read only their own ids (see hil.port.CanPort)
+    kernel_filter: bool = True  # nodes read only their own ids (see hil.links.can.CanPort)
     # Read from python-can's configuration: the --bus text (which a plant child re-reads in
     # the same environment) and the further settings found there.
     origin: str = ""

@@ -46,10 +46,10 @@ from typing import Any
 
 from firmware_model import Controller
 from hil.clock import MonotonicClock
-from hil.codec import ActuatorCommand, ControllerStatus, EncodedFrame
+from hil.codec import ActuatorCommand, ControllerStatus
 from hil.config import HilSettings
 from hil.errors import UserError
-from hil.port import Port, Received
+from hil.links.base import Port, Received, Sent
 from hil.stats import Distribution
 from hil.supervisor import Supervisor, SupervisorSettings
 from hil.trace import cycle_record
@@ -132,7 +132,7 @@ class ControllerNode:
         self._cycle = 0
         self._overrun_drain = False  # states replaced while catching up after an overrun
         self._last_u = options.safe_command
-        self._last_cmd: EncodedFrame | None = None
+        self._last_cmd: Sent | None = None
         self.bus_down: str | None = None  # why the run ended on a down bus
 
     # ------------------------------------------------------------------ helpers

@@ -27,12 +27,12 @@ import threading
 from dataclasses import dataclass
 
 from hil.clock import MonotonicClock
-from hil.codec import ActuatorCommand, EncodedFrame, FaultTruth, PlantState
+from hil.codec import ActuatorCommand, FaultTruth, PlantState
 from hil.config import HilSettings
 from hil.controller_node import PeerLost
 from hil.errors import BusDown
+from hil.links.base import Port, Sent
 from hil.plant import PlantSimulator
-from hil.port import Port
 
 APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
 
@@ -102,7 +102,7 @@ class PlantNode:
         if limit is not None and down > limit:
             raise BusDown(f"plant: bus down for {down:.1f} s ({self.port.down_reason})")
 
-    def _publish(self) -> EncodedFrame:
+    def _publish(self) -> Sent:
         p = self.plant
         self.port.send(FaultTruth(p.fault_now(), p.k & 0xFFFFFF))
         return self.port.send(PlantState(p.x1, p.x2, safe=self._safe))

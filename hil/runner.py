@@ -21,6 +21,7 @@ from hil.codec import FrameIds
 from hil.config import HilSettings, Scenario
 from hil.controller_node import ControllerNode, ControllerOptions, ControllerStats
 from hil.errors import UserError
+from hil.links.can import CanPort, ReceiveSettings
 from hil.metrics import (
     CriterionResult,
     RunFigures,
@@ -33,7 +34,6 @@ from hil.metrics import (
 )
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
-from hil.port import CanPort, ReceiveSettings
 from hil.trace import Trace
 from hil.windows import CycleWindows
 

@@ -6,7 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 from hil.codec import ActuatorCommand, ControllerStatus, Encoder, FaultTruth, PlantState
-from hil.port import Received
+from hil.links.base import Received
 
 
 class FakeClock:

@@ -22,9 +22,7 @@ from hil.codec import ActuatorCommand, Encoder, FaultTruth, PlantState
 from hil.controller_node import ControllerNode, ControllerOptions
 from hil.errors import BusDown
 from hil.exitcodes import BUS_DOWN, EPILOG
-from hil.plant import PlantSimulator
-from hil.plant_node import PlantNode, PlantOptions
-from hil.port import (
+from hil.links.can import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CNT,
     CAN_ERR_CRTL,
@@ -33,6 +31,8 @@ from hil.port import (
     CanPort,
     decode_error_frame,
 )
+from hil.plant import PlantSimulator
+from hil.plant_node import PlantNode, PlantOptions
 from tests.fakes import FakeClock
 
 TS = 0.01

@@ -299,7 +299,7 @@ def test_fuzz_nothing_is_accepted_that_the_genuine_sender_did_not_send_in_order(
 def test_a_flood_cannot_hold_a_node_inside_receive_past_its_deadline():
     import can
 
-    from hil.port import CanPort
+    from hil.links.can import CanPort
 
     flooder = can.Bus(interface="virtual", channel="flood-receive")
     node_bus = can.Bus(interface="virtual", channel="flood-receive")

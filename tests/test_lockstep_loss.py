@@ -7,9 +7,9 @@ import threading
 import can
 
 from hil.controller_node import ControllerNode, ControllerOptions
+from hil.links.can import CanPort
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
-from hil.port import CanPort
 from hil.simulate import simulate
 
 

@@ -20,9 +20,9 @@ from hil.bus import parse_bus_spec
 from hil.cli import main
 from hil.codec import ActuatorCommand, ControllerStatus, Decoder, Encoder, FaultTruth, PlantState, crc8_j1850
 from hil.config import load_scenario
+from hil.links.can import CanPort, id_filters
 from hil.logfile import read_log
 from hil.plausibility import PlausibilitySettings
-from hil.port import CanPort, id_filters
 from hil.runner import run_hil, summarize
 from hil.simulate import simulate
 from tests.netns_guard import require_private_netns

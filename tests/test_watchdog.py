@@ -9,9 +9,9 @@ import pytest
 
 from hil.codec import ActuatorCommand, PlantState
 from hil.controller_node import ControllerNode, ControllerOptions, PeerLost
+from hil.links.base import Received
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
-from hil.port import Received
 from tests.fakes import FakeClock, ScriptedPlantPort
 
 TS = 0.01

@@ -1,16 +1,11 @@
-"""The transport seen by the plant and controller nodes: typed values in, typed values out.
-
-A node never touches frames: it sends ``PlantState``/``ActuatorCommand``/... values and
-receives validated ones. ``CanPort`` does that over python-can with the frame codec;
-another transport (MAVLink) implements the same ``Port`` protocol.
-"""
+"""CAN transport: values over a python-can bus through the E2E frame codec (``CanPort``)."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import can
 
@@ -18,9 +13,9 @@ from hil import e2e
 from hil.babble import BabbleMonitor, BabbleSettings
 from hil.bus import BusError
 from hil.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, FrameIds, LayoutSource
+from hil.links.base import EventLimiter, FrameHook, Received
 from hil.plausibility import PlausibilitySettings
 
-FrameHook = Callable[[dict[str, Any]], None]
 STANDARD_ID_MASK = 0x7FF  # every bit of an 11-bit id: a filter matches that one id
 EXTENDED_ID_MASK = 0x1FFFFFFF  # every bit of a 29-bit id
 
@@ -34,37 +29,6 @@ def id_filters(ids: FrameIds, kinds: Iterable[str]) -> list[dict[str, Any]]:
         {"can_id": can_id, "can_mask": EXTENDED_ID_MASK if ext else STANDARD_ID_MASK, "extended": ext}
         for can_id, ext in keys
     ]
-
-
-@dataclass(frozen=True)
-class Received:
-    """A value that passed every check, with its alive counter and arrival time."""
-
-    kind: str
-    value: Any
-    alive: int
-    lost: int
-    time: float  # monotonic arrival time, s
-    duplicate: bool = False  # a re-sent copy of the last accepted frame (value is None)
-
-
-class Port(Protocol):
-    """What a node sees of its transport: typed values in and out, counts of both.
-
-    A bus fault (the interface down, bus-off) is not an error of the port's methods: a
-    failed send is dropped, a failed receive returns None; ``down_for`` says for how long
-    nothing has gone through, and ``down_reason`` why, so that the node decides when to give up.
-    """
-
-    sent: int
-    received: int
-    down_reason: str
-
-    def receive(self, timeout: float) -> Received | None: ...
-    def send(self, value: Any) -> EncodedFrame | None: ...
-    def resend(self, frame: EncodedFrame) -> None: ...
-    def close(self) -> None: ...
-    def down_for(self) -> float: ...
 
 
 # linux/can/error.h: the error class is in the error frame's id, details in its data.
@@ -135,26 +99,6 @@ def decode_error_frame(msg: can.Message) -> tuple[str, str]:
     if cls & CAN_ERR_RESTARTED:
         return "restarted", text
     return "error_frame", text
-
-
-class EventLimiter:
-    """At most one event per ``interval`` s for each kind; the ones held back are counted
-    and said with the next (an error-frame storm must not flood the log)."""
-
-    def __init__(self, interval: float = 1.0):
-        self.interval = interval
-        self._last: dict[str, float] = {}
-        self._held: dict[str, int] = {}
-
-    def __call__(self, kind: str, now: float, message: str) -> str | None:
-        """The message to report now (with the count held back), or None to hold it back."""
-        last = self._last.get(kind)
-        if last is not None and now - last < self.interval:
-            self._held[kind] = self._held.get(kind, 0) + 1
-            return None
-        self._last[kind] = now
-        held = self._held.pop(kind, 0)
-        return f"{message} (+{held} more since the last)" if held else message
 
 
 @dataclass(frozen=True)
