@@ -2,7 +2,7 @@
 
     python benchmarks/bench_e2e.py [--quick]
 
-The receiver is a ``Decoder`` set up as ``hil.runner.receive_settings(scenario, lockstep,
+The receiver is a ``Decoder`` set up as ``hil.links.open.receive_settings(scenario, lockstep,
 KINDS)`` builds it from the default ``[hil]`` settings (Sec. 5.2 scenario), in real time
 and in lockstep. It follows a live genuine stream of each kind (it has accepted a frame of
 typical value); a purely random 8-byte frame then arrives on that kind's id while the
@@ -52,7 +52,7 @@ from hil.codec import (
 from hil.config import Scenario, load_scenario
 from hil.e2e import COUNTER_MODULO
 from hil.plausibility import PlausibilitySettings
-from hil.runner import frame_ids, receive_settings
+from hil.links.open import receive_settings
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
@@ -187,7 +187,7 @@ class LiveReceiver:
         self.sc = scenario(profile)
         self.kind, self.lockstep = kind, lockstep
         self.layout = frame_layout(self.sc.hil.dbc_path)
-        self.enc = Encoder(frame_ids(self.sc), self.sc.hil.dbc_path)
+        self.enc = Encoder(self.sc.hil.frame_ids(), self.sc.hil.dbc_path)
         self.can_id = getattr(self.enc.ids, kind)
         self._done: dict[str, int] = {}
         self._k = 0
@@ -197,7 +197,7 @@ class LiveReceiver:
         if self._k:
             self._done = self.counts
         rs = receive_settings(self.sc, self.lockstep, KINDS)
-        self.dec = Decoder(frame_ids(self.sc), self.sc.hil.dbc_path, rs.sequence, rs.plausibility)
+        self.dec = Decoder(self.sc.hil.frame_ids(), self.sc.hil.dbc_path, rs.sequence, rs.plausibility)
         period = self.sc.hil.resend_interval if self.lockstep else self.sc.ts
         for i in range(3):  # a new sequence needs sync_frames (2) of them; the third is in sequence
             self.now = i * period
@@ -291,7 +291,7 @@ def decode_times(profile: str) -> tuple[float, float]:
     """Median ``Decoder.decode`` time (us) of a genuine frame in sequence and of a random one."""
     sc = scenario(profile)
     rs = receive_settings(sc, False, KINDS)
-    enc = Encoder(frame_ids(sc), sc.hil.dbc_path)
+    enc = Encoder(sc.hil.frame_ids(), sc.hil.dbc_path)
     frames = [enc.encode(PlantState(1.0 + 1e-3 * i, -1.0)) for i in range(20_000)]
     rand = [os.urandom(8) for _ in range(20_000)]
 
@@ -305,9 +305,9 @@ def decode_times(profile: str) -> tuple[float, float]:
         return statistics.median(times) / 1e3
 
     genuine_us = median_us(
-        [f.data for f in frames], Decoder(frame_ids(sc), sc.hil.dbc_path, rs.sequence, rs.plausibility)
+        [f.data for f in frames], Decoder(sc.hil.frame_ids(), sc.hil.dbc_path, rs.sequence, rs.plausibility)
     )
-    random_us = median_us(rand, Decoder(frame_ids(sc), sc.hil.dbc_path, rs.sequence, rs.plausibility))
+    random_us = median_us(rand, Decoder(sc.hil.frame_ids(), sc.hil.dbc_path, rs.sequence, rs.plausibility))
     return genuine_us, random_us
 
 

@@ -17,11 +17,28 @@ def add_bus_arguments(p: argparse.ArgumentParser, default: str) -> None:
         "kvaser:0, slcan:/dev/ttyACM0, socketcand:CHANNEL@HOST[:PORT]); INTERFACE alone or "
         "config[:CONTEXT] to use python-can's configuration; auto (vcan0 if present, else "
         "in-process virtual), udp[:GROUP] (private network namespace only) or virtual[:NAME]; "
+        "mavlink[:ENDPOINT] for MAVLink 2 (ENDPOINT a pymavlink connection string: udpin:HOST:PORT, "
+        "udpout:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, /dev/ttyUSB0,921600; default plant "
+        "udpout:127.0.0.1:14560, controller udpin:127.0.0.1:14560; for hil run the controller's); "
         f"default {default}",
     )
     p.add_argument("--bitrate", type=int, metavar="N", help="bit/s, passed to python-can as bitrate=N")
     p.add_argument("--fd", action="store_true", help="open the bus for CAN FD (frames stay classic CAN)")
     p.add_argument("--data-bitrate", type=int, metavar="N", help="with --fd: bit/s of the CAN FD data phase")
+    mav = p.add_argument_group("MAVLink (--bus mavlink)")
+    mav.add_argument(
+        "--gcs",
+        metavar="ENDPOINT",
+        help="where the vehicle (plant) mirrors HEARTBEAT and ATTITUDE for a ground station "
+        "(default udpout:127.0.0.1:14550, where QGroundControl and MAVProxy listen)",
+    )
+    mav.add_argument("--no-gcs", action="store_true", help="no ground-station mirror")
+    mav.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow an endpoint that is not loopback on an unsigned link (anyone on that network "
+        "could then send states or commands)",
+    )
     p.add_argument(
         "--no-filter",
         action="store_true",

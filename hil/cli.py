@@ -191,9 +191,9 @@ def _plot_format(path: str) -> None:
 
 
 def _bus(args: argparse.Namespace):
-    from hil.bus import spec_from_args
+    from hil.links.open import link_spec_from_args
 
-    spec = spec_from_args(args)
+    spec = link_spec_from_args(args)
     if spec.notice and getattr(args, "parent_pid", None) is None:  # a plant child: its parent said it
         print(spec.notice, file=sys.stderr)
     return spec
@@ -249,9 +249,13 @@ def _scenario(args: argparse.Namespace):
     _cpu(args, check_allowed=getattr(args, "parent_pid", None) is None)
     sc = load_scenario(args.config)
     _check_duration(args, sc)
-    if getattr(args, "lockstep", False):
+    if getattr(args, "lockstep", False) and not _is_mavlink(args):  # CAN lockstep needs acks in the layout
         sc.hil.check_lockstep(sc.path)
     return sc
+
+
+def _is_mavlink(args: argparse.Namespace) -> bool:
+    return getattr(args, "bus", "").partition(":")[0] == "mavlink"
 
 
 def _plant(args: argparse.Namespace) -> int:
@@ -345,7 +349,7 @@ def _finish(sc, outcome, rec, allow_skip: bool, bus: object) -> int:
 def _control(args: argparse.Namespace) -> int:
     import threading
 
-    from hil.bus import open_bus
+    from hil.links.open import open_link
     from hil.runner import control, install_stop_signals, steps_for
 
     sc = _scenario(args)
@@ -353,7 +357,7 @@ def _control(args: argparse.Namespace) -> int:
     spec = _bus(args)
     stop = threading.Event()
     install_stop_signals(stop)
-    bus = open_bus(spec)
+    link = open_link(spec, "controller", sc)
     rec = _open_log(args, sc, "control", bus=spec.describe(), lockstep=str(args.lockstep))
     try:
         cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
@@ -362,24 +366,23 @@ def _control(args: argparse.Namespace) -> int:
             sc,
             lambda hooks: control(
                 sc,
-                bus,
+                link,
                 args.lockstep,
                 cycles,
                 stop,
                 args.realtime,
                 args.cpu,
-                kernel_filter=spec.kernel_filter,
                 **hooks,
             ),
             cycles,
         )
     finally:
-        bus.shutdown()
+        link.shutdown()
     return _finish(sc, outcome, rec, args.allow_skip, spec)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from hil.bus import preflight
+    from hil.links.open import preflight
     from hil.runner import run_hil, steps_for
 
     sc = _with_plant_clock(_scenario(args), args.plant_clock_ppm)
@@ -407,14 +410,15 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _test(args: argparse.Namespace) -> int:
-    from hil.bus import preflight
+    from hil.links.open import preflight
     from hil.junit import check_writable, write_junit
     from hil.suite import format_table, load_scenarios, run_suite, suite_exit_code
 
     duration = _duration(args)
     scenarios = load_scenarios(args.paths)  # all of them, before anything runs
     for sc in scenarios:  # hil test runs in lockstep
-        sc.hil.check_lockstep(sc.path)
+        if not _is_mavlink(args):
+            sc.hil.check_lockstep(sc.path)
     junit = Path(args.junit) if args.junit else None
     if junit is not None:
         check_writable(junit)

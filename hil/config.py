@@ -90,7 +90,7 @@ _BABBLING_FIELDS = {
     "factor": Field("float", lambda v: v >= 1.0, "a number >= 1", default=BabbleSettings.factor),
 }
 _ID_KEYS = ("plant_state", "actuator_command", "fault_truth", "controller_status")
-_SECTIONS = ("run", "plant", "fault", "controller", "criteria", "hil")
+_SECTIONS = ("run", "plant", "fault", "controller", "criteria", "hil", "mavlink")
 
 
 @dataclass(frozen=True)
@@ -218,6 +218,7 @@ class Scenario:
     controller_tables: Mapping[str, Mapping[str, Any]]
     criteria: tuple[Criterion, ...] = field(default_factory=tuple)
     hil: HilSettings = field(default_factory=HilSettings)
+    mavlink: Any = None  # hil.links.mavcodec.MavlinkSettings of a [mavlink] table; None: defaults
 
     @property
     def n_samples(self) -> int:
@@ -506,7 +507,19 @@ def scenario_from_dict(
         if not isinstance(item, Mapping):
             raise ConfigError(path, where, f"expected a table, got {item!r}")
         criteria.append(_criterion(path, where, item))
+    mavlink = None
+    if "mavlink" in doc:
+        from hil.links.mavcodec import MavlinkSettings  # pymavlink only for scenarios that use it
+
+        table = doc["mavlink"]
+        if not isinstance(table, Mapping):
+            raise ConfigError(path, "[mavlink]", f"expected a table, got {table!r}")
+        try:
+            mavlink = MavlinkSettings.from_table(table, path.parent)
+        except ValueError as exc:
+            raise ConfigError(path, "[mavlink]", str(exc)) from None
     return Scenario(
+        mavlink=mavlink,
         hil=_hil_settings(path, doc.get("hil", {})),
         path=path,
         text=text,

@@ -15,17 +15,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from hil.bus import BusSpec, open_bus
 from hil.clock import MonotonicClock, die_with_parent, enable_realtime
-from hil.codec import FrameIds
 from hil.config import HilSettings, Scenario
 from hil.controller_node import ControllerNode, ControllerOptions, ControllerStats
 from hil.errors import UserError
-from hil.links.can import CanPort, ReceiveSettings
+from hil.links.base import Port
+from hil.links.open import Link, LinkSpec, open_link
 from hil.metrics import (
     CriterionResult,
     RunFigures,
     evaluate,
+    rejected_count,
     format_criteria,
     format_phase_table,
     judged_windows,
@@ -39,20 +39,6 @@ from hil.windows import CycleWindows
 
 Hook = Callable[[dict[str, Any]], None]
 READY = b"ready\n"  # what the plant child writes on its ready pipe
-
-
-def frame_ids(scenario: Scenario) -> FrameIds:
-    return scenario.hil.frame_ids()
-
-
-def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...]) -> ReceiveSettings:
-    """What a node's port refuses: the scenario's counter, plausibility and babbling settings.
-
-    A lockstep sender's longest silence is its re-send interval; a real-time one's is Ts.
-    """
-    h = scenario.hil
-    period = h.resend_interval if lockstep else scenario.ts
-    return ReceiveSettings(h.e2e.sequence(kinds, lockstep, period), h.plausibility, h.babbling)
 
 
 def _warn_event(who: str) -> Hook:
@@ -84,25 +70,15 @@ controller's limit ends the run (with its summary and log), then the plant."""
 
 def plant_node(
     scenario: Scenario,
-    bus,
+    link: Link,
     lockstep: bool,
     steps: int,
     parent_pid: int | None = None,
     stop: threading.Event | None = None,
-    kernel_filter: bool = True,
 ) -> PlantNode:
     h = scenario.hil
     plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
-    accepts = ("actuator_command",)
-    port = CanPort(
-        bus,
-        accepts=accepts,
-        ids=frame_ids(scenario),
-        receive=receive_settings(scenario, lockstep, accepts),
-        on_event=_warn_event("hil plant"),
-        dbc_path=scenario.hil.layout,
-        kernel_filter=kernel_filter,
-    )
+    port = link.port(scenario, "plant", lockstep, on_event=_warn_event("hil plant"))
     opts = PlantOptions(
         ts=scenario.ts,
         steps=steps,
@@ -150,7 +126,7 @@ def signal_ready(fd: int | None) -> None:
 
 def run_plant_process(
     scenario: Scenario,
-    spec: BusSpec,
+    spec: LinkSpec,
     lockstep: bool,
     duration: float | None,
     parent_pid: int | None,
@@ -165,25 +141,16 @@ def run_plant_process(
         print(f"hil plant: warning: {w}", file=sys.stderr)
     stop = threading.Event()
     install_stop_signals(stop)
-    bus = open_bus(spec)
+    link = open_link(spec, "plant", scenario)
     try:
-        node = plant_node(
-            scenario,
-            bus,
-            lockstep,
-            steps_for(scenario, duration),
-            parent_pid,
-            stop,
-            kernel_filter=spec.kernel_filter,
-        )
+        node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), parent_pid, stop)
         signal_ready(ready_fd)
         stats = node.run()
     finally:
-        bus.shutdown()
-    dec = node.port.decoder
+        link.shutdown()
     print(
         f"plant: {stats.steps} steps, {stats.commands} commands, {stats.safe_steps} safe steps, "
-        f"{stats.resends} re-sends, {dec.rejected_total} frames rejected, "
+        f"{stats.resends} re-sends, {rejected_count(node.port.stats)} frames rejected, "
         f"{sum(node.port.babbling.values())} babbling onsets",
         file=sys.stderr,
     )
@@ -200,7 +167,7 @@ class ControlOutcome:
 
     stats: ControllerStats
     windows: CycleWindows
-    port: CanPort
+    port: Port
     label: str
     trace: Trace | None = None
     interrupted: bool = False
@@ -210,7 +177,7 @@ class ControlOutcome:
 
 def control(
     scenario: Scenario,
-    bus,
+    link: Link,
     lockstep: bool,
     cycles: int | None,
     stop: threading.Event,
@@ -222,7 +189,6 @@ def control(
     on_fault_truth: Hook | None = None,
     on_busy: Callable[[bool], None] | None = None,
     on_ready: Callable[[], None] | None = None,
-    kernel_filter: bool = True,
     keep_trace: bool = False,
 ) -> ControlOutcome:
     """Run the controller node on ``bus`` and collect what the summary needs.
@@ -235,17 +201,7 @@ def control(
     for w in warnings:
         print(f"hil: warning: {w}", file=sys.stderr)
     h = scenario.hil
-    accepts = ("plant_state", "fault_truth")
-    port = CanPort(
-        bus,
-        accepts=accepts,
-        ids=frame_ids(scenario),
-        on_frame=on_frame,
-        receive=receive_settings(scenario, lockstep, accepts),
-        on_event=on_event,
-        dbc_path=scenario.hil.layout,
-        kernel_filter=kernel_filter,
-    )
+    port = link.port(scenario, "controller", lockstep, on_frame=on_frame, on_event=on_event)
     opts = ControllerOptions(
         ts=scenario.ts,
         cycles=cycles,
@@ -306,7 +262,7 @@ def timing_summary(stats: ControllerStats) -> dict[str, Any]:
 
 def run_figures(scenario: Scenario, outcome: ControlOutcome) -> RunFigures:
     """The run-level counts (loop, decoder) the count metrics use."""
-    return RunFigures.of(outcome.stats, outcome.port.decoder.stats, scenario.ts)
+    return RunFigures.of(outcome.stats, outcome.port.stats, scenario.ts)
 
 
 def evaluate_run(scenario: Scenario, outcome: ControlOutcome) -> list[CriterionResult]:
@@ -338,13 +294,14 @@ def summarize(
         f"compute time:  {st.compute.describe_ms()}",
         f"state age:     {st.state_age.describe_ms()}",
     ]
-    dec = outcome.port.decoder.stats
+    dec = outcome.port.stats
     rejected = {k: v for k, v in rejected_by_reason(dec).items() if v}
     lines.append(
         f"frames: sent {outcome.port.sent}, received {outcome.port.received} "
         f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
         + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
-        + f"; {dec['sync']} held back while synchronising)"
+        + (f"; {dec['sync']} held back while synchronising" if "sync" in dec else "")
+        + ")"
     )
     babbling = {k: n for k, n in outcome.port.babbling.items() if n}
     if babbling:
@@ -393,7 +350,7 @@ class PlantProcess:
     def __init__(
         self,
         scenario: Scenario,
-        spec: BusSpec,
+        spec: LinkSpec,
         lockstep: bool,
         duration: float | None,
         realtime: bool = False,
@@ -407,15 +364,8 @@ class PlantProcess:
         self._ready_r: int | None = None
         self._ready_timeout = scenario.hil.ready_timeout
         if spec.in_process:
-            bus = open_bus(spec)
-            node = plant_node(
-                scenario,
-                bus,
-                lockstep,
-                steps_for(scenario, duration),
-                stop=self._stop,
-                kernel_filter=spec.kernel_filter,
-            )
+            link = open_link(spec, "plant", scenario)
+            node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), stop=self._stop)
 
             def target() -> None:
                 try:
@@ -423,7 +373,7 @@ class PlantProcess:
                 except BaseException as exc:  # reported by the parent after the run
                     self.error = exc
                 finally:
-                    bus.shutdown()
+                    link.shutdown()
 
             self._thread = threading.Thread(target=target, name="hil-plant", daemon=True)
         else:
@@ -546,7 +496,7 @@ def watch_plant(plant: PlantProcess, stop: threading.Event, done: threading.Even
 
 def run_hil(
     scenario: Scenario,
-    spec: BusSpec,
+    spec: LinkSpec,
     lockstep: bool,
     duration: float | None,
     realtime: bool = False,
@@ -559,7 +509,7 @@ def run_hil(
     ``keep_trace``: as for ``control``.
     """
     stop = threading.Event()
-    bus = open_bus(spec)  # listen before the plant starts talking
+    link = open_link(spec, "controller", scenario)  # listen before the plant starts talking
     # With --realtime the plant gets the same treatment, on the next CPU when one is named.
     plant_cpu = (cpu + 1) % (os.cpu_count() or 1) if cpu is not None else None
     plant = PlantProcess(scenario, spec, lockstep, duration, realtime and not spec.in_process, plant_cpu)
@@ -579,14 +529,13 @@ def run_hil(
         try:
             outcome = control(
                 scenario,
-                bus,
+                link,
                 lockstep,
                 steps_for(scenario, duration),
                 stop,
                 realtime,
                 cpu,
                 on_ready=start_plant,
-                kernel_filter=spec.kernel_filter,
                 keep_trace=keep_trace,
                 **(hooks or {}),
             )
@@ -612,7 +561,7 @@ def run_hil(
         restore_signals(previous)
         done.set()
         plant.terminate()
-        bus.shutdown()
+        link.shutdown()
     if plant.error is not None:
         raise plant.error
     return outcome, code

@@ -9,7 +9,7 @@ hides its interface plugins).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -53,6 +53,21 @@ class Port(Protocol):
     sent: int
     received: int
     down_reason: str
+    # Transport faults, for the summary: times down, failed sends/receives, error frames by kind.
+    bus_downs: int
+    bus_errors: int
+    error_frames: dict[str, int]
+
+    @property
+    def stats(self) -> Mapping[str, int]:
+        """Counts of what came in: ``accepted``, ``lost`` (missed sequence numbers), and one per
+        reject reason (``hil.metrics.rejected_by_reason`` takes all but accepted/lost/sync)."""
+        ...
+
+    @property
+    def babbling(self) -> Mapping[str, int]:
+        """Onsets of babbling (a sender faster than it should be) per value kind."""
+        ...
 
     def receive(self, timeout: float) -> Received | None: ...
     def send(self, value: Any) -> Sent | None: ...

@@ -179,6 +179,11 @@ class CanPort:
             bus.set_filters(id_filters(ids, self.accepts))
 
     @property
+    def stats(self) -> dict[str, int]:
+        """Accepted, lost, held back (sync) and rejected frames by reason (the decoder's counts)."""
+        return self.decoder.stats
+
+    @property
     def babbling(self) -> dict[str, int]:
         """Babbling onsets per accepted frame kind."""
         return {kind: m.onsets for kind, m in self._monitors.items()}

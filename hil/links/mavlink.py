@@ -1,0 +1,254 @@
+"""MAVLink transport: the nodes' values over a MAVLink 2 connection (``MavlinkPort``).
+
+The same ``Port`` as over CAN (``hil.links.base``): the plant emulator is the vehicle, the
+controller its flight controller, and neither knows which transport it has. What CAN does
+with E2E counters, MAVLink does with the sample index each message carries (the state's
+``time_usec`` = k Ts, PX4's simulator interface: the simulator owns time): an answer names
+the state it answers, a repeated index is a re-sent copy, an older one is stale.
+
+Around the values the port keeps the MAVLink manners: a HEARTBEAT every second; a peer
+silent for ``peer_lost_after`` s is lost (an event, then ``down_for`` grows and the node's
+``bus_down_timeout`` ends the run, as for a CAN bus that went down); the vehicle mirrors
+its attitude to a ground-station endpoint (``gcs``) so that QGroundControl, MAVProxy or
+MAVSDK show the loop live. Every packet in and out goes to ``on_frame`` (the MCAP's
+``/mavlink/frames``), rejected ones with their reason.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from hil.links.base import EventLimiter, FrameHook, Received
+from hil.links.mavcodec import Decoded, MavlinkCodec
+from hil.links.mavconn import Pipe
+
+HEARTBEAT_INTERVAL = 1.0  # s, as MAVLink asks of every component
+PEER_LOST_AFTER = 3.0  # s of silence before the peer is lost (three missed heartbeats)
+RESYNC_BACKWARD = 1000  # an index this far back is a restarted peer, not a stale copy
+
+
+@dataclass(frozen=True)
+class MavSent:
+    """The packets of one value: re-sent as they are (same index, so the answer still matches)."""
+
+    kind: str
+    alive: int
+    packets: tuple[bytes, ...]
+
+
+class MavlinkPort:
+    """Values over a MAVLink byte pipe (``hil.links.mavconn.Pipe``) through ``MavlinkCodec``.
+
+    ``accepts`` lists the value kinds this node consumes. ``gcs``: a second pipe (the
+    vehicle's ground-station mirror) that gets HEARTBEAT and ATTITUDE; what comes back on it
+    is read and dropped (only the loop's peer may send values).
+    """
+
+    DRAIN_AFTER_DEADLINE = 64  # packets still taken once the timeout has passed (see CanPort)
+
+    def __init__(
+        self,
+        pipe: Pipe,
+        codec: MavlinkCodec,
+        accepts: Iterable[str],
+        on_frame: FrameHook | None = None,
+        on_event: FrameHook | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        gcs: Pipe | None = None,
+        peer_lost_after: float = PEER_LOST_AFTER,
+    ):
+        self.pipe = pipe
+        self.codec = codec
+        self.accepts = frozenset(accepts)
+        self.on_frame = on_frame
+        self.on_event = on_event
+        self.clock = clock
+        self.gcs = gcs
+        self.peer_lost_after = peer_lost_after
+        self.sent = 0
+        self.received = 0
+        self.unsent = 0  # packets that could not go out (no peer yet, peer gone)
+        self.down_reason = ""
+        self.accepted = 0
+        self.lost = 0
+        self.peer_losses = 0
+        self._pending: deque[tuple[Decoded, float]] = deque()
+        self._last_index: dict[str, int] = {}
+        self._state_index = 0  # the vehicle's sample index: one per new PlantState
+        self._heard: float | None = None  # last packet from the peer
+        self._lost = False
+        self._next_heartbeat = self.clock()
+        self._limit = EventLimiter()
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _event(self, kind: str, message: str) -> None:
+        if self.on_event is not None and (shown := self._limit(kind, self.clock(), message)) is not None:
+            self.on_event({"time": self.clock(), "kind": kind, "message": shown})
+
+    def _log(self, d: Decoded | None, raw: bytes, direction: str, kind: str | None, reject: str | None,
+             msgid: int | None = None, name: str = "") -> None:
+        if self.on_frame is None:
+            return
+        self.on_frame(
+            {
+                "timestamp": time.time(),
+                "msgid": d.msgid if d is not None else msgid,
+                "name": d.name if d is not None else name,
+                "sysid": d.sysid if d is not None else self.codec.sysid,
+                "compid": d.compid if d is not None else self.codec.compid,
+                "data": raw.hex(),
+                "direction": direction,
+                "kind": kind,
+                "reject": reject,
+            }
+        )
+
+    def _write(self, pipe: Pipe, packets: Iterable[tuple[str, bytes]] | Iterable[bytes], log: bool = True) -> bool:
+        ok = True
+        for item in packets:
+            kind, raw = item if isinstance(item, tuple) else (None, item)
+            if pipe.write(raw):
+                if log and pipe is self.pipe:
+                    self.sent += 1
+                    self._log(None, raw, "tx", kind, None, *self.codec.describe(raw))
+            else:
+                ok = False
+                if pipe is self.pipe:
+                    self.unsent += 1
+        return ok
+
+    def _tick(self, now: float) -> None:
+        """Heartbeats when due; the ground-station side drained; the peer's silence judged."""
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + HEARTBEAT_INTERVAL
+            self._write(self.pipe, self.codec.heartbeat())
+            if self.gcs is not None:
+                self._write(self.gcs, self.codec.heartbeat(), log=False)
+        if self.gcs is not None:
+            while self.gcs.read():
+                pass  # a ground station's requests: nothing here for it to set
+        if self._heard is not None and not self._lost and now - self._heard > self.peer_lost_after:
+            self._lost = True
+            self.peer_losses += 1
+            self.down_reason = f"no MAVLink message from the peer for {self.peer_lost_after:g} s"
+            self._event("peer_lost", f"peer lost: {self.down_reason}")
+
+    def _heard_peer(self, now: float) -> None:
+        if self._lost:
+            self._event("peer_back", f"peer back after {now - self._heard:.3f} s")  # type: ignore[operator]
+            self._lost, self.down_reason = False, ""
+        self._heard = now
+
+    def down_for(self) -> float:
+        """Seconds since the peer was lost (silent past ``peer_lost_after``); 0 while it talks."""
+        if not self._lost or self._heard is None:
+            return 0.0
+        return self.clock() - self._heard - self.peer_lost_after
+
+    # ------------------------------------------------------------------ receive
+    def _take(self, d: Decoded, now: float) -> Received | None:
+        self.received += 1
+        if d.reject is not None:
+            self._log(d, d.raw, "rx", d.kind, d.reject)
+            return None
+        self._heard_peer(now)
+        if d.kind not in self.accepts or d.value is None:
+            self._log(d, d.raw, "rx", d.kind, None)
+            return None
+        seq = d.index if d.kind != "actuator_command" else d.value.cycle
+        last = self._last_index.get(d.kind)
+        if last is not None and seq == last:
+            self._log(d, d.raw, "rx", d.kind, "repeated")
+            return Received(d.kind, None, d.index, 0, now, duplicate=True)
+        if last is not None and last - RESYNC_BACKWARD < seq < last:
+            self.codec.stats["stale"] = self.codec.stats.get("stale", 0) + 1
+            self._log(d, d.raw, "rx", d.kind, "stale")
+            return None
+        lost = seq - last - 1 if last is not None and seq > last else 0
+        if last is not None and seq < last:
+            self._event("mavlink_sync", f"{d.kind}: index went back from {last} to {seq}: a restarted peer")
+        self._last_index[d.kind] = seq
+        self.accepted += 1
+        self.lost += lost
+        self._log(d, d.raw, "rx", d.kind, None)
+        return Received(d.kind, d.value, d.index, lost, now)
+
+    def receive(self, timeout: float) -> Received | None:
+        """Next accepted value (or duplicate) within ``timeout`` s; None when none came."""
+        deadline = self.clock() + timeout
+        late = 0
+        while True:
+            now = self.clock()
+            self._tick(now)
+            while self._pending:
+                d, arrived = self._pending.popleft()
+                r = self._take(d, arrived)
+                if r is not None:
+                    return r
+            remaining = deadline - now
+            if remaining <= 0.0:
+                late += 1
+                if late > self.DRAIN_AFTER_DEADLINE:
+                    return None
+            wait = min(max(0.0, remaining), max(0.0, self._next_heartbeat - now))
+            if not self.pipe.wait_readable(wait):
+                if remaining <= 0.0:
+                    return None
+                continue
+            data = self.pipe.read()
+            arrived = self.clock()
+            for d in self.codec.feed(data):
+                self._pending.append((d, arrived))
+
+    # ------------------------------------------------------------------ send
+    def send(self, value: Any) -> MavSent | None:
+        """Send ``value`` (the vehicle's states also to the ground station); None if it has no packet."""
+        kind = type(value).__name__
+        index = 0
+        if kind == "PlantState":
+            index = self._state_index
+            self._state_index += 1
+        elif kind == "ActuatorCommand":
+            index = value.ack_alive
+        packets = self.codec.encode(value, index)
+        if not packets:
+            return None
+        sent = MavSent(packets[0][0], index, tuple(raw for _, raw in packets))
+        self._tick(self.clock())
+        self._write(self.pipe, packets)
+        if kind == "PlantState" and self.gcs is not None:
+            self._write(self.gcs, self.codec.telemetry(value, index), log=False)
+        return sent
+
+    def resend(self, sent: MavSent) -> None:  # type: ignore[override]
+        self._write(self.pipe, [(sent.kind, raw) for raw in sent.packets])
+
+    def close(self) -> None:
+        self.pipe.close()
+        if self.gcs is not None:
+            self.gcs.close()
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """``accepted``, ``lost`` and rejected packets by reason (the codec's and stale indices)."""
+        return {"accepted": self.accepted, "lost": self.lost, **self.codec.stats}
+
+    @property
+    def babbling(self) -> dict[str, int]:
+        return {}  # MAVLink has no per-id sender to judge; floods show as rejects
+
+    @property
+    def bus_downs(self) -> int:
+        return self.peer_losses
+
+    @property
+    def bus_errors(self) -> int:
+        return self.unsent
+
+    @property
+    def error_frames(self) -> dict[str, int]:
+        return {}

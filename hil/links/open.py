@@ -1,0 +1,173 @@
+"""Which transport a ``--bus`` names, opening it for a node, and the node's port on it.
+
+``--bus mavlink[:ENDPOINT]`` is a MAVLink link (``MavlinkSpec``); anything else a python-can
+bus (``hil.bus.BusSpec``). The runner asks ``open_link(spec, role)`` for an opened link and
+the link for its node's ``Port``: nothing above this module knows which transport it has.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from hil.bus import BusSpec, open_bus, spec_from_args
+from hil.config import Scenario
+from hil.links.base import FrameHook, Port
+from hil.links.mavconn import Endpoint, check_exposure, parse_endpoint
+
+PLANT_ENDPOINT = "udpout:127.0.0.1:14560"  # the vehicle speaks first ...
+CONTROLLER_ENDPOINT = "udpin:127.0.0.1:14560"  # ... so that udpin learns where to answer
+GCS_ENDPOINT = "udpout:127.0.0.1:14550"  # where QGroundControl and MAVProxy listen by default
+ROLES = ("plant", "controller")
+ACCEPTS = {"plant": ("actuator_command",), "controller": ("plant_state", "fault_truth")}
+
+
+@dataclass(frozen=True)
+class MavlinkSpec:
+    """A MAVLink link: the endpoint given (None: the role's default) and the vehicle's GCS mirror."""
+
+    endpoint: Endpoint | None = None
+    gcs: Endpoint | None = field(default_factory=lambda: parse_endpoint(GCS_ENDPOINT))
+    insecure: bool = False
+    notice: str = ""
+    in_process = False  # the plant runs as a process, as over udp
+    kernel_filter = True
+
+    def __str__(self) -> str:
+        return "mavlink" if self.endpoint is None else f"mavlink:{self.endpoint}"
+
+    def describe(self) -> str:
+        gcs = f"gcs {self.gcs}" if self.gcs is not None else "no gcs"
+        return f"{self} ({gcs}{', insecure' if self.insecure else ''})"
+
+    def for_role(self, role: str) -> Endpoint:
+        """The endpoint a node of ``role`` opens (a ``hil run`` plant gets the counterpart)."""
+        if self.endpoint is None:
+            return parse_endpoint(PLANT_ENDPOINT if role == "plant" else CONTROLLER_ENDPOINT)
+        return self.endpoint
+
+    def plant_side(self) -> MavlinkSpec:
+        """The spec a ``hil run`` gives its plant child: the endpoint that talks to the controller's."""
+        return MavlinkSpec(
+            self.for_role("controller").counterpart() if self.endpoint is not None else None,
+            self.gcs,
+            self.insecure,
+        )
+
+    def cli_args(self) -> list[str]:
+        """The ``hil plant`` arguments that open the plant's side of this link in a child process."""
+        side = self.plant_side()
+        args = ["--bus", str(side)]
+        args += ["--gcs", str(side.gcs)] if side.gcs is not None else ["--no-gcs"]
+        return args + (["--insecure"] if side.insecure else [])
+
+
+LinkSpec = BusSpec | MavlinkSpec
+
+
+def link_spec_from_args(args: argparse.Namespace) -> LinkSpec:
+    """The link a command line names (``hil.busopts.add_bus_arguments``)."""
+    kind, _, rest = args.bus.partition(":")
+    if kind != "mavlink":
+        return spec_from_args(args)
+    gcs = None if getattr(args, "no_gcs", False) else parse_endpoint(getattr(args, "gcs", None) or GCS_ENDPOINT)
+    return MavlinkSpec(parse_endpoint(rest) if rest else None, gcs, bool(getattr(args, "insecure", False)))
+
+
+class Link(Protocol):
+    """An opened transport for one node."""
+
+    def port(self, scenario: Scenario, role: str, lockstep: bool, on_frame: FrameHook | None,
+             on_event: FrameHook | None) -> Port: ...
+    def shutdown(self) -> None: ...
+
+
+class CanLink:
+    """A python-can bus; every node's port reads the ids of its own kinds (kernel filters)."""
+
+    def __init__(self, spec: BusSpec):
+        self.spec = spec
+        self.bus = open_bus(spec)
+
+    def port(self, scenario: Scenario, role: str, lockstep: bool, on_frame: FrameHook | None = None,
+             on_event: FrameHook | None = None) -> Port:
+        from hil.links.can import CanPort
+
+        accepts = ACCEPTS[role]
+        return CanPort(
+            self.bus,
+            accepts=accepts,
+            ids=scenario.hil.frame_ids(),
+            on_frame=on_frame,
+            receive=receive_settings(scenario, lockstep, accepts),
+            on_event=on_event,
+            dbc_path=scenario.hil.layout,
+            kernel_filter=self.spec.kernel_filter,
+        )
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...]) -> Any:
+    """What a CAN node's port refuses: the scenario's counter, plausibility and babbling settings.
+
+    A lockstep sender's longest silence is its re-send interval; a real-time one's is Ts.
+    """
+    from hil.links.can import ReceiveSettings
+
+    h = scenario.hil
+    period = h.resend_interval if lockstep else scenario.ts
+    return ReceiveSettings(h.e2e.sequence(kinds, lockstep, period), h.plausibility, h.babbling)
+
+
+class MavlinkLink:
+    """A MAVLink endpoint (and, for the vehicle, its ground-station mirror)."""
+
+    def __init__(self, spec: MavlinkSpec, role: str, scenario: Scenario):
+        from hil.links.mavcodec import MavlinkSettings
+        from hil.links.mavconn import Pipe
+
+        self.spec = spec
+        self.settings = scenario.mavlink if scenario.mavlink is not None else MavlinkSettings()
+        endpoint = spec.for_role(role)
+        signed = self.settings.signing_key_file is not None
+        check_exposure(endpoint, signed, spec.insecure)
+        gcs = spec.gcs if role == "plant" else None
+        if gcs is not None:
+            check_exposure(gcs, signed, spec.insecure)
+        self.pipe = Pipe(endpoint)
+        try:
+            self.gcs = Pipe(gcs) if gcs is not None else None
+        except BaseException:
+            self.pipe.close()
+            raise
+
+    def port(self, scenario: Scenario, role: str, lockstep: bool, on_frame: FrameHook | None = None,
+             on_event: FrameHook | None = None) -> Port:
+        from hil.links.mavcodec import MavlinkCodec
+        from hil.links.mavlink import MavlinkPort
+
+        codec = MavlinkCodec(self.settings, role, scenario.ts, lockstep=lockstep)
+        return MavlinkPort(self.pipe, codec, ACCEPTS[role], on_frame=on_frame, on_event=on_event, gcs=self.gcs)
+
+    def shutdown(self) -> None:
+        self.pipe.close()
+        if self.gcs is not None:
+            self.gcs.close()
+
+
+def preflight(spec: LinkSpec) -> None:
+    """What ``hil.bus.preflight`` checks of a CAN bus before a plant process starts; MAVLink: nothing."""
+    if isinstance(spec, BusSpec):
+        from hil.bus import preflight as can_preflight
+
+        can_preflight(spec)
+
+
+def open_link(spec: LinkSpec, role: str, scenario: Scenario) -> Link:
+    """Open ``spec`` for a node of ``role`` ("plant" or "controller")."""
+    if isinstance(spec, MavlinkSpec):
+        return MavlinkLink(spec, role, scenario)
+    return CanLink(spec)
