@@ -51,8 +51,8 @@ from hil.codec import (
 )
 from hil.config import Scenario, load_scenario
 from hil.e2e import COUNTER_MODULO
-from hil.plausibility import PlausibilitySettings
 from hil.links.open import receive_settings
+from hil.plausibility import PlausibilitySettings
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"

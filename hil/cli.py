@@ -410,8 +410,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _test(args: argparse.Namespace) -> int:
-    from hil.links.open import preflight
     from hil.junit import check_writable, write_junit
+    from hil.links.open import preflight
     from hil.suite import format_table, load_scenarios, run_suite, suite_exit_code
 
     duration = _duration(args)

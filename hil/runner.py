@@ -25,12 +25,12 @@ from hil.metrics import (
     CriterionResult,
     RunFigures,
     evaluate,
-    rejected_count,
     format_criteria,
     format_phase_table,
     judged_windows,
     phase_table,
     rejected_by_reason,
+    rejected_count,
 )
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
