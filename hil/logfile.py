@@ -27,6 +27,7 @@ from hil.recorder import (
     TOPIC_EVENTS,
     TOPIC_FAULT_TRUTH,
     TOPIC_FRAMES,
+    TOPIC_MAVLINK,
     TOPIC_SUMMARY,
     LogError,
 )
@@ -44,6 +45,7 @@ class LogContents:
     path: str
     cycles: list[dict] = field(default_factory=list)
     frames: list[dict] = field(default_factory=list)
+    mavlink: list[dict] = field(default_factory=list)  # /mavlink/frames
     fault_truth: list[dict] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)
     summary: dict | None = None
@@ -59,6 +61,7 @@ class LogContents:
 _LISTS = {
     TOPIC_CYCLE: "cycles",
     TOPIC_FRAMES: "frames",
+    TOPIC_MAVLINK: "mavlink",
     TOPIC_FAULT_TRUTH: "fault_truth",
     TOPIC_EVENTS: "events",
 }

@@ -5,6 +5,8 @@ Channels are JSON encoded with JSON-schema schemas, so Foxglove (and Lichtblick)
 plot them without a plugin. Topics and the keys of their records:
 
 * ``/can/frames`` (``hil.CanFrame``): ``timestamp, id, dlc, data, direction, kind, reject``
+* ``/mavlink/frames`` (``hil.MavlinkFrame``): ``timestamp, msgid, name, sysid, compid, data,
+  direction, kind, reject`` (every MAVLink packet in and out, raw bytes as hex)
 * ``/hil/cycle`` (``hil.Cycle``): see ``CYCLE_FIELDS``
 * ``/hil/fault_truth`` (``hil.FaultTruth``): ``step, f, timestamp``
 * ``/hil/events`` (``hil.Event``): ``time, kind, message``
@@ -59,6 +61,7 @@ __all__ = [
     "TOPIC_EVENTS",
     "TOPIC_FAULT_TRUTH",
     "TOPIC_FRAMES",
+    "TOPIC_MAVLINK",
     "TOPIC_SUMMARY",
     "LogError",
     "Recorder",
@@ -71,14 +74,16 @@ class LogError(UserError):
 
 
 TOPIC_FRAMES: Final = "/can/frames"
+TOPIC_MAVLINK: Final = "/mavlink/frames"
 TOPIC_CYCLE: Final = "/hil/cycle"
 TOPIC_FAULT_TRUTH: Final = "/hil/fault_truth"
 TOPIC_EVENTS: Final = "/hil/events"
 TOPIC_SUMMARY: Final = "/hil/summary"
-TOPICS: Final = (TOPIC_FRAMES, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY)
+TOPICS: Final = (TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY)
 
 SCHEMA_NAMES: Final = {
     TOPIC_FRAMES: "hil.CanFrame",
+    TOPIC_MAVLINK: "hil.MavlinkFrame",
     TOPIC_CYCLE: "hil.Cycle",
     TOPIC_FAULT_TRUTH: "hil.FaultTruth",
     TOPIC_EVENTS: "hil.Event",
@@ -97,6 +102,17 @@ CAN_FRAME_FIELDS: Final = {
     "direction": ("string", "rx (seen on the bus) or tx (sent by the bridge)"),
     "kind": ("string", "frame kind (plant_state, actuator_command, ...); null if unknown"),
     "reject": ("string", "why the decoder rejected the frame; null if accepted or sent"),
+}
+MAVLINK_FRAME_FIELDS: Final = {
+    "timestamp": ("number", "wall-clock time the packet was read or written, s"),
+    "msgid": ("integer", "MAVLink message id; null for bytes that are no packet"),
+    "name": ("string", "MAVLink message name (HIL_STATE_QUATERNION, ...)"),
+    "sysid": ("integer", "system id of the sender"),
+    "compid": ("integer", "component id of the sender"),
+    "data": ("string", "the whole packet (header, payload, checksum, signature) as lowercase hex"),
+    "direction": ("string", "rx (received) or tx (sent by the bridge)"),
+    "kind": ("string", "value kind (plant_state, actuator_command, ...); null if none"),
+    "reject": ("string", "why the packet was refused; null if accepted or sent"),
 }
 CYCLE_FIELDS: Final = {
     "cycle": ("integer", "control cycle number"),
@@ -134,6 +150,7 @@ EVENT_FIELDS: Final = {
 }
 _FIELDS: Final = {
     TOPIC_FRAMES: CAN_FRAME_FIELDS,
+    TOPIC_MAVLINK: MAVLINK_FRAME_FIELDS,
     TOPIC_CYCLE: CYCLE_FIELDS,
     TOPIC_FAULT_TRUTH: FAULT_TRUTH_FIELDS,
     TOPIC_EVENTS: EVENT_FIELDS,
@@ -320,7 +337,7 @@ class Recorder:
             raise ValueError("split_cycles and split_bytes must be >= 1")
         self.base = Path(path)
         self.dropped = 0
-        self.counts: dict[str, int] = dict.fromkeys(TOPICS, 0)
+        self.counts: dict[str, int] = {t: 0 for t in TOPICS if t != TOPIC_MAVLINK}  # MAVLink: once used
         self.encode_errors = 0
         self._queue: collections.deque = collections.deque()
         self._capacity = queue_size
@@ -410,9 +427,10 @@ class Recorder:
     # --- hot path (caller's thread) ----------------------------------------------------
 
     def frame(self, rec: Mapping[str, Any]) -> None:
-        """Enqueue a ``/can/frames`` record (every frame seen or sent)."""
+        """Enqueue a ``/can/frames`` record (every frame seen or sent), or a ``/mavlink/frames``
+        one (a record with a ``msgid``: the transport's port says which it is)."""
         if len(self._queue) < self._capacity:
-            self._queue.append((TOPIC_FRAMES, time.time_ns(), rec))
+            self._queue.append((TOPIC_MAVLINK if "msgid" in rec else TOPIC_FRAMES, time.time_ns(), rec))
         else:
             self._overflow()
 
@@ -458,7 +476,7 @@ class Recorder:
             self.encode_errors += 1
             return
         self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
-        self.counts[topic] += 1
+        self.counts[topic] = self.counts.get(topic, 0) + 1
         self._file_counts[topic] += 1
         if topic == TOPIC_CYCLE:
             self._cycle_written(rec)
@@ -497,7 +515,9 @@ class Recorder:
         """Write the file's summary (``summary`` plus what the file holds) and finish it."""
         out = dict(summary)
         out["log_dropped"] = self.dropped
-        out["log_counts"] = {t: n for t, n in self._file_counts.items() if t != TOPIC_SUMMARY}
+        # A run that did not use MAVLink has no /mavlink/frames count (logs from before it had none).
+        unused = {TOPIC_SUMMARY} | ({TOPIC_MAVLINK} if not self._file_counts[TOPIC_MAVLINK] else set())
+        out["log_counts"] = {t: n for t, n in self._file_counts.items() if t not in unused}
         if self.encode_errors:
             out["log_encode_errors"] = self.encode_errors
         if self.split:
