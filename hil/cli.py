@@ -104,7 +104,7 @@ def _sim(args: argparse.Namespace) -> int:
                 if len(scenarios) > 1 or len(names) > 1:
                     raise UserError("--log takes one config and one controller (no --compare)")
                 rec = open_run_log(
-                    sc, Path(args.log), controller=name, bus="none (simulation)", codec=str(args.codec)
+                    sc, Path(args.log), controller=name, bus="none (simulation)", codec=str(args.codec or False)
                 )
                 try:
                     trace = simulate(
@@ -626,7 +626,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--compare", action="store_true", help="run both ANNEFTCS and ISMC on the same plant and fault"
     )
-    sim.add_argument("--codec", action="store_true", help="pass states and commands through the CAN codec")
+    sim.add_argument(
+        "--codec",
+        nargs="?",
+        const="can",
+        choices=("can", "mavlink"),
+        help="pass states and commands through a transport's codec, as on the link: can (the "
+        "default when given alone: the scenario's frame layout) or mavlink (float32, the roll "
+        "quaternion, u_scale); a HIL run in lockstep is bit-identical to it",
+    )
     sim.add_argument("--out", metavar="FILE.csv", help="write every sample to CSV")
     sim.add_argument("--plot", metavar="FILE.png", help="draw fault, y, x2, u, s over time (paper Fig. 3)")
     sim.add_argument("--log", metavar="FILE.mcap", help="write an MCAP log in the layout of a HIL run")

@@ -1,8 +1,9 @@
 """The offline closed loop: plant simulator and firmware controller, no bus.
 
-With ``codec=True`` states and commands pass through the CAN frame encoder and
-decoder on their way, exactly as on the bus, so that a HIL run can be compared to
-the bit with a simulation that leaves out only the transport.
+With ``codec="can"`` (or True) states and commands pass through the CAN frame encoder and
+decoder on their way, exactly as on the bus, with ``codec="mavlink"`` through the MAVLink
+codec (float32, the roll quaternion, ``u_scale``), so that a HIL run can be compared to the
+bit with a simulation that leaves out only the transport.
 """
 
 from __future__ import annotations
@@ -58,10 +59,47 @@ def _codec_channels(
     return state_channel, command_channel
 
 
+def _mavlink_channels(
+    scenario: Scenario, clock: Callable[[], float], on_frame: Hook | None
+) -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
+    from hil.codec import ActuatorCommand, PlantState
+    from hil.links.mavcodec import MavlinkCodec, MavlinkSettings
+
+    settings = scenario.mavlink if scenario.mavlink is not None else MavlinkSettings()
+    # The two ends' codecs, as on the link: the vehicle's packets decoded by the controller's.
+    ends = {role: MavlinkCodec(settings, role, scenario.ts) for role in ("plant", "controller")}
+
+    def through(value, sender: str, receiver: str):
+        (kind, raw), *_ = ends[sender].encode(value)
+        (d,) = ends[receiver].feed(raw, datagram=True)
+        if on_frame is not None:
+            on_frame(
+                {
+                    "timestamp": clock(), "msgid": d.msgid, "name": d.name, "sysid": d.sysid,
+                    "compid": d.compid, "data": raw.hex(), "direction": "tx", "kind": kind, "reject": None,
+                }
+            )  # fmt: skip
+        if d.reject is not None:  # only a non-finite value can be refused here, and the plant catches those
+            raise RuntimeError(f"codec refused {value}: {d.reject}")
+        return d.value
+
+    def state_channel(x1: float, x2: float) -> tuple[float, float]:
+        value = through(PlantState(x1, x2), "plant", "controller")
+        return value.x1, value.x2
+
+    def command_channel(u: float) -> float:
+        return through(ActuatorCommand(u, 0, 0), "controller", "plant").u
+
+    return state_channel, command_channel
+
+
+CODECS = {"can": _codec_channels, "mavlink": _mavlink_channels}
+
+
 def simulate(
     scenario: Scenario,
     controller: str | None = None,
-    codec: bool = False,
+    codec: bool | str = False,
     progress: Callable[[int, int], None] | None = None,
     on_cycle: Hook | None = None,
     on_frame: Hook | None = None,
@@ -74,8 +112,10 @@ def simulate(
     name = controller or scenario.controller
     ctrl = scenario.build_controller(name)
     plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
+    if codec is True:
+        codec = "can"
     state_channel, command_channel = (
-        _codec_channels(scenario, lambda: plant.t, on_frame) if codec else (None, None)
+        CODECS[codec](scenario, lambda: plant.t, on_frame) if codec else (None, None)
     )
     n = scenario.n_samples
     rows = []
@@ -105,5 +145,5 @@ def simulate(
             raise PlantModelError(f"{scenario.path}: [plant]: {exc}") from exc
         if progress is not None and (k + 1) % 500 == 0:
             progress(k + 1, n)
-    label = f"{name} ({scenario.path.stem}{', codec' if codec else ''})"
+    label = f"{name} ({scenario.path.stem}{f', {codec} codec' if codec else ''})"
     return Trace.from_rows(label, rows, {"controller": name, "scenario": str(scenario.path)})

@@ -23,7 +23,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from hil.links.base import EventLimiter, FrameHook, Received
-from hil.links.mavcodec import Decoded, MavlinkCodec
+from pymavlink.dialects.v20 import common as mavlink
+
+from hil.links.mavcodec import REJECT_REASONS, Decoded, MavlinkCodec
 from hil.links.mavconn import Pipe
 
 HEARTBEAT_INTERVAL = 1.0  # s, as MAVLink asks of every component
@@ -33,11 +35,23 @@ RESYNC_BACKWARD = 1000  # an index this far back is a restarted peer, not a stal
 
 @dataclass(frozen=True)
 class MavSent:
-    """The packets of one value: re-sent as they are (same index, so the answer still matches)."""
+    """One value sent, and the sample index it went with: a re-send encodes it again with the
+    same index (the answer still matches), but as a new packet (a signed stream refuses a
+    byte-identical copy as replayed)."""
 
     kind: str
-    alive: int
-    packets: tuple[bytes, ...]
+    alive: int  # the index's 4-bit alive counter, what an answer's ack_alive gives back
+    value: Any
+    index: int
+
+
+def _describe(raw: bytes) -> tuple[int | None, str, int | None, int | None]:
+    """msgid, name, sysid and compid from a MAVLink 2 packet's header."""
+    if len(raw) < 10 or raw[0] != 0xFD:
+        return None, "", None, None
+    msgid = int.from_bytes(raw[7:10], "little")
+    cls = mavlink.mavlink_map.get(msgid)
+    return msgid, cls.msgname if cls is not None else "", raw[5], raw[6]
 
 
 class MavlinkPort:
@@ -78,28 +92,28 @@ class MavlinkPort:
         self.peer_losses = 0
         self._pending: deque[tuple[Decoded, float]] = deque()
         self._last_index: dict[str, int] = {}
-        self._state_index = 0  # the vehicle's sample index: one per new PlantState
         self._heard: float | None = None  # last packet from the peer
         self._lost = False
         self._next_heartbeat = self.clock()
         self._limit = EventLimiter()
+        self._datagram = pipe.endpoint.kind in ("udpin", "udpout")  # a packet never spans two
 
     # ------------------------------------------------------------------ bookkeeping
     def _event(self, kind: str, message: str) -> None:
         if self.on_event is not None and (shown := self._limit(kind, self.clock(), message)) is not None:
             self.on_event({"time": self.clock(), "kind": kind, "message": shown})
 
-    def _log(self, d: Decoded | None, raw: bytes, direction: str, kind: str | None, reject: str | None,
-             msgid: int | None = None, name: str = "") -> None:
+    def _log(self, d: Decoded | None, raw: bytes, direction: str, kind: str | None, reject: str | None) -> None:
         if self.on_frame is None:
             return
+        msgid, name, sysid, compid = (d.msgid, d.name, d.sysid, d.compid) if d is not None else _describe(raw)
         self.on_frame(
             {
                 "timestamp": time.time(),
-                "msgid": d.msgid if d is not None else msgid,
-                "name": d.name if d is not None else name,
-                "sysid": d.sysid if d is not None else self.codec.sysid,
-                "compid": d.compid if d is not None else self.codec.compid,
+                "msgid": msgid,
+                "name": name,
+                "sysid": sysid,
+                "compid": compid,
                 "data": raw.hex(),
                 "direction": direction,
                 "kind": kind,
@@ -114,7 +128,7 @@ class MavlinkPort:
             if pipe.write(raw):
                 if log and pipe is self.pipe:
                     self.sent += 1
-                    self._log(None, raw, "tx", kind, None, *self.codec.describe(raw))
+                    self._log(None, raw, "tx", kind, None)
             else:
                 ok = False
                 if pipe is self.pipe:
@@ -163,7 +177,7 @@ class MavlinkPort:
         last = self._last_index.get(d.kind)
         if last is not None and seq == last:
             self._log(d, d.raw, "rx", d.kind, "repeated")
-            return Received(d.kind, None, d.index, 0, now, duplicate=True)
+            return Received(d.kind, None, d.alive, 0, now, duplicate=True)
         if last is not None and last - RESYNC_BACKWARD < seq < last:
             self.codec.stats["stale"] = self.codec.stats.get("stale", 0) + 1
             self._log(d, d.raw, "rx", d.kind, "stale")
@@ -175,7 +189,7 @@ class MavlinkPort:
         self.accepted += 1
         self.lost += lost
         self._log(d, d.raw, "rx", d.kind, None)
-        return Received(d.kind, d.value, d.index, lost, now)
+        return Received(d.kind, d.value, d.alive, lost, now)
 
     def receive(self, timeout: float) -> Received | None:
         """Next accepted value (or duplicate) within ``timeout`` s; None when none came."""
@@ -201,31 +215,22 @@ class MavlinkPort:
                 continue
             data = self.pipe.read()
             arrived = self.clock()
-            for d in self.codec.feed(data):
+            for d in self.codec.feed(data, datagram=self._datagram):
                 self._pending.append((d, arrived))
 
     # ------------------------------------------------------------------ send
-    def send(self, value: Any) -> MavSent | None:
-        """Send ``value`` (the vehicle's states also to the ground station); None if it has no packet."""
-        kind = type(value).__name__
-        index = 0
-        if kind == "PlantState":
-            index = self._state_index
-            self._state_index += 1
-        elif kind == "ActuatorCommand":
-            index = value.ack_alive
-        packets = self.codec.encode(value, index)
-        if not packets:
-            return None
-        sent = MavSent(packets[0][0], index, tuple(raw for _, raw in packets))
+    def send(self, value: Any) -> MavSent:
+        """Send ``value`` (the vehicle's states also to the ground station as ATTITUDE)."""
+        packets = self.codec.encode(value)
+        index = self.codec.last_index
         self._tick(self.clock())
         self._write(self.pipe, packets)
-        if kind == "PlantState" and self.gcs is not None:
+        if self.gcs is not None and packets[0][0] == "plant_state":
             self._write(self.gcs, self.codec.telemetry(value, index), log=False)
-        return sent
+        return MavSent(packets[0][0], index & 0xF, value, index)
 
     def resend(self, sent: MavSent) -> None:  # type: ignore[override]
-        self._write(self.pipe, [(sent.kind, raw) for raw in sent.packets])
+        self._write(self.pipe, self.codec.encode(sent.value, sent.index))
 
     def close(self) -> None:
         self.pipe.close()
@@ -235,7 +240,8 @@ class MavlinkPort:
     @property
     def stats(self) -> dict[str, int]:
         """``accepted``, ``lost`` and rejected packets by reason (the codec's and stale indices)."""
-        return {"accepted": self.accepted, "lost": self.lost, **self.codec.stats}
+        rejected = {reason: self.codec.stats.get(reason, 0) for reason in (*REJECT_REASONS, "stale")}
+        return {"accepted": self.accepted, "lost": self.lost, **rejected}
 
     @property
     def babbling(self) -> dict[str, int]:
