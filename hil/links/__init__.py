@@ -1,0 +1,1 @@
+"""Transports behind one neutral port interface: CAN and MAVLink."""
