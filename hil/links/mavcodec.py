@@ -84,11 +84,15 @@ Precision through the codec (float32 on the wire; measured over a 20001-point sw
 ==========================  ===============  ================
 quantity                    sweep            max abs error
 ==========================  ===============  ================
-x1 (quaternion, float32)    |x1| <= 1 rad    6.0e-08 rad
-x1                          |x1| <= 3 rad    2.4e-07 rad
+x1 (quaternion, float32)    |x1| <= 1 rad    5.2e-08 rad
+x1                          |x1| <= 3 rad    8.4e-08 rad
 x2 (rollspeed, float32)     |x2| <= 10       4.8e-07
 u (controls[0], scale 100)  |u| <= 100       3.0e-06
 ==========================  ===============  ================
+
+Cost (CPython 3.11, timeit median per call): encode a state 8.5 us, a command 6.4 us, a
+status (3 packets) 21 us; ``feed`` of one state packet 29 us, of a command 22 us; signed:
+encode 9.7 us, feed 32 us.
 
 ``round_state`` and ``round_command`` give exactly (bit for bit) what decode(encode(...))
 gives, for ``hil sim --codec mavlink``.
@@ -191,6 +195,8 @@ def _f32(x: float) -> float:
 
 def _clip_f32(x: float) -> tuple[float, bool]:
     """``x`` clipped into the float32 range (struct refuses larger): value, saturated."""
+    if math.isinf(x):
+        return x, False
     if x > _FLT_MAX:
         return _FLT_MAX, True
     if x < -_FLT_MAX:
@@ -372,7 +378,11 @@ class MavlinkSettings:
             or not (math.isfinite(self.u_scale) and self.u_scale > 0)
         ):
             raise ValueError(f"u_scale = {self.u_scale!r}: expected a finite number > 0")
-        if isinstance(self.link_id, bool) or not isinstance(self.link_id, int) or not 0 <= self.link_id <= 255:
+        if (
+            isinstance(self.link_id, bool)
+            or not isinstance(self.link_id, int)
+            or not 0 <= self.link_id <= 255
+        ):
             raise ValueError(f"link_id = {self.link_id!r}: expected an integer 0..255")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError("signing_key: expected 32 bytes")
@@ -384,14 +394,20 @@ class MavlinkSettings:
         allowed = {f.name for f in fields(cls)} - {"signing_key"}
         for key in table:
             if key not in allowed:
-                raise ValueError(f"[mavlink]: unknown key {key!r}; expected one of {', '.join(sorted(allowed))}")
+                raise ValueError(
+                    f"[mavlink]: unknown key {key!r}; expected one of {', '.join(sorted(allowed))}"
+                )
         values = dict(table)
         key_file = values.get("signing_key_file")
         if key_file is not None:
             if not isinstance(key_file, str | Path) or not str(key_file):
                 raise ValueError(f"signing_key_file = {key_file!r}: expected a file name")
             values["signing_key_file"] = Path(base_dir) / Path(key_file).expanduser()
-        if "u_scale" in values and isinstance(values["u_scale"], int) and not isinstance(values["u_scale"], bool):
+        if (
+            "u_scale" in values
+            and isinstance(values["u_scale"], int)
+            and not isinstance(values["u_scale"], bool)
+        ):
             values["u_scale"] = float(values["u_scale"])
         return cls(**values)
 
@@ -664,7 +680,9 @@ class MavlinkCodec:
             self._buf.clear()
             self._run = _Run()
             self.stats["garbage"] += 1
-            out.append(Decoded("garbage", None, None, None, f"internal error: {exc!r}", b"", reject="garbage"))
+            out.append(
+                Decoded("garbage", None, None, None, f"internal error: {exc!r}", b"", reject="garbage")
+            )
         return out
 
     def _scan(self, data: bytes, datagram: bool, out: list[Decoded]) -> None:
@@ -761,7 +779,9 @@ class MavlinkCodec:
             msg = self._parser.decode(bytearray(packet))
         except mavlink.MAVError as exc:
             # Only the replay check is left to fail here (CRC and signature passed above).
-            return refuse("replayed" if key is not None and "signature" in exc.message.lower() else "invalid_value")
+            return refuse(
+                "replayed" if key is not None and "signature" in exc.message.lower() else "invalid_value"
+            )
         except Exception:
             return refuse("invalid_value")
         if sysid != self.peer[0]:
@@ -785,7 +805,7 @@ class MavlinkCodec:
         lockstep = kind == "actuator_command" and bool(flags & _CMD_LOCKSTEP)
         return Decoded(
             kind, value, index, msgid, name, packet, sysid, compid, None, seq, signed, flags, saturated, lockstep, msg
-        )
+        )  # fmt: skip
 
     def _refuse(
         self,
