@@ -544,6 +544,7 @@ class MavlinkCodec:
         self._last_k = 0  # index of the last PlantState encoded
         self._answered: dict[int, int] = {}  # alive (k mod 16) -> k, of states decoded
         self._last_ack = 0  # the state index the last command answered
+        self._last_index = 0  # of the last state or command encoded
         self._mode = "INIT"  # the last ControllerStatus's mode (controller heartbeat)
         self._overruns = 0
         self._states = 0  # PlantStates encoded (vehicle heartbeat: armed once they flow)
@@ -553,6 +554,11 @@ class MavlinkCodec:
     def __repr__(self) -> str:
         signing = "signed" if self._key is not None else "unsigned"
         return f"MavlinkCodec({self.settings!r}, role={self.role!r}, ts_us={self.ts_us}, {signing})"
+
+    @property
+    def last_index(self) -> int:
+        """The sample index of the last state or command encoded (a re-send encodes it again)."""
+        return self._last_index
 
     @property
     def signing(self) -> bool:
@@ -585,13 +591,14 @@ class MavlinkCodec:
         if isinstance(value, PlantState):
             k = self._next_k if index is None else index
             self._next_k, self._last_k = k + 1, k
+            self._last_index = k
             self._states += 1
             self._last_safe = value.safe
             return [self._pack("plant_state", self._state_message(value, k))]
         if isinstance(value, ActuatorCommand):
             if index is None:
                 index = self._answered.get(value.ack_alive, value.ack_alive)
-            self._last_ack = index
+            self._last_ack = self._last_index = index
             return [self._pack("actuator_command", self._command_message(value, index))]
         if isinstance(value, ControllerStatus):
             self._mode, self._overruns = value.mode, value.overruns
