@@ -22,9 +22,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from hil.links.base import EventLimiter, FrameHook, Received
 from pymavlink.dialects.v20 import common as mavlink
 
+from hil.links.base import EventLimiter, FrameHook, Received
 from hil.links.mavcodec import REJECT_REASONS, Decoded, MavlinkCodec
 from hil.links.mavconn import Pipe
 
