@@ -6,6 +6,7 @@ here cannot meet another process's."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import subprocess
 import sys
@@ -56,7 +57,9 @@ def test_mavlink_codec_sim_differs_from_plain_sim_only_by_float32_rounding(sec52
 
 
 def test_lockstep_over_tcp_gives_the_same_loop_as_udp(sec52, sim_mavlink):
-    outcome, plant_code = run_hil(sec52, spec("tcpin:127.0.0.1:14571"), lockstep=True, duration=3.0, keep_trace=True)
+    outcome, plant_code = run_hil(
+        sec52, spec("tcpin:127.0.0.1:14571"), lockstep=True, duration=3.0, keep_trace=True
+    )
     assert plant_code == 0 and outcome.stats.cycles == 300
     assert outcome.trace["u"].tobytes() == sim_mavlink["u"][:300].tobytes()
 
@@ -94,10 +97,8 @@ def test_vehicle_mirrors_heartbeat_and_attitude_to_the_gcs_endpoint_with_roll_eq
 
     def collect():
         while not done.is_set():
-            try:
+            with contextlib.suppress(TimeoutError):
                 got.append(gcs.recv(65535))
-            except TimeoutError:
-                pass
 
     t = threading.Thread(target=collect)
     t.start()
@@ -133,8 +134,12 @@ def test_heartbeats_go_out_once_a_second_from_both_nodes(sec52, tmp_path):
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     frames = read_log(log).mavlink
-    tx = [f for f in frames if f["name"] == "HEARTBEAT" and f["direction"] == "tx" and f["kind"] == "heartbeat"]
-    rx = [f for f in frames if f["name"] == "HEARTBEAT" and f["direction"] == "rx" and f["kind"] == "heartbeat"]
+    tx = [
+        f for f in frames if f["name"] == "HEARTBEAT" and f["direction"] == "tx" and f["kind"] == "heartbeat"
+    ]
+    rx = [
+        f for f in frames if f["name"] == "HEARTBEAT" and f["direction"] == "rx" and f["kind"] == "heartbeat"
+    ]
     assert 3 <= len(tx) <= 6  # the controller's own, at 1 Hz over ~4 s (udpin: none before the first state)
     assert 3 <= len(rx) <= 6  # the vehicle's
     assert all(f["sysid"] == 1 and f["compid"] == 1 for f in rx)
@@ -142,7 +147,7 @@ def test_heartbeats_go_out_once_a_second_from_both_nodes(sec52, tmp_path):
 
 def test_non_loopback_endpoint_without_signing_is_refused_unless_insecure():
     ep = parse_endpoint("udpin:0.0.0.0:14560")
-    with pytest.raises(EndpointError, match="not a loopback address.*--insecure"):
+    with pytest.raises(EndpointError, match=r"not a loopback address.*--insecure"):
         check_exposure(ep, signed=False, insecure=False)
     check_exposure(ep, signed=True, insecure=False)
     check_exposure(ep, signed=False, insecure=True)

@@ -88,10 +88,14 @@ def parse_endpoint(text: str) -> Endpoint:
     if sep and kind in ("udpin", "udpout", "udp", "tcp", "tcpin"):
         host, sep2, port = rest.rpartition(":")
         if not sep2 or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise EndpointError(f"mavlink endpoint {text!r}: expected {kind}:HOST:PORT, e.g. {kind}:127.0.0.1:14560")
+            raise EndpointError(
+                f"mavlink endpoint {text!r}: expected {kind}:HOST:PORT, e.g. {kind}:127.0.0.1:14560"
+            )
         return Endpoint("udpin" if kind == "udp" else kind, host.strip("[]"), int(port))
     device = rest if kind == "serial" and sep else text
-    device, _, baud = device.replace(":", ",", 1).partition(",") if kind == "serial" else device.partition(",")
+    device, _, baud = (
+        device.replace(":", ",", 1).partition(",") if kind == "serial" else device.partition(",")
+    )
     if not device.startswith("/"):
         raise EndpointError(
             f"mavlink endpoint {text!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "

@@ -103,7 +103,9 @@ class MavlinkPort:
         if self.on_event is not None and (shown := self._limit(kind, self.clock(), message)) is not None:
             self.on_event({"time": self.clock(), "kind": kind, "message": shown})
 
-    def _log(self, d: Decoded | None, raw: bytes, direction: str, kind: str | None, reject: str | None) -> None:
+    def _log(
+        self, d: Decoded | None, raw: bytes, direction: str, kind: str | None, reject: str | None
+    ) -> None:
         if self.on_frame is None:
             return
         msgid, name, sysid, compid = (d.msgid, d.name, d.sysid, d.compid) if d is not None else _describe(raw)
@@ -121,7 +123,9 @@ class MavlinkPort:
             }
         )
 
-    def _write(self, pipe: Pipe, packets: Iterable[tuple[str, bytes]] | Iterable[bytes], log: bool = True) -> bool:
+    def _write(
+        self, pipe: Pipe, packets: Iterable[tuple[str, bytes]] | Iterable[bytes], log: bool = True
+    ) -> bool:
         ok = True
         for item in packets:
             kind, raw = item if isinstance(item, tuple) else (None, item)

@@ -71,15 +71,23 @@ def link_spec_from_args(args: argparse.Namespace) -> LinkSpec:
     kind, _, rest = args.bus.partition(":")
     if kind != "mavlink":
         return spec_from_args(args)
-    gcs = None if getattr(args, "no_gcs", False) else parse_endpoint(getattr(args, "gcs", None) or GCS_ENDPOINT)
+    gcs = (
+        None if getattr(args, "no_gcs", False) else parse_endpoint(getattr(args, "gcs", None) or GCS_ENDPOINT)
+    )
     return MavlinkSpec(parse_endpoint(rest) if rest else None, gcs, bool(getattr(args, "insecure", False)))
 
 
 class Link(Protocol):
     """An opened transport for one node."""
 
-    def port(self, scenario: Scenario, role: str, lockstep: bool, on_frame: FrameHook | None,
-             on_event: FrameHook | None) -> Port: ...
+    def port(
+        self,
+        scenario: Scenario,
+        role: str,
+        lockstep: bool,
+        on_frame: FrameHook | None,
+        on_event: FrameHook | None,
+    ) -> Port: ...
     def shutdown(self) -> None: ...
 
 
@@ -90,8 +98,14 @@ class CanLink:
         self.spec = spec
         self.bus = open_bus(spec)
 
-    def port(self, scenario: Scenario, role: str, lockstep: bool, on_frame: FrameHook | None = None,
-             on_event: FrameHook | None = None) -> Port:
+    def port(
+        self,
+        scenario: Scenario,
+        role: str,
+        lockstep: bool,
+        on_frame: FrameHook | None = None,
+        on_event: FrameHook | None = None,
+    ) -> Port:
         from hil.links.can import CanPort
 
         accepts = ACCEPTS[role]
@@ -144,13 +158,21 @@ class MavlinkLink:
             self.pipe.close()
             raise
 
-    def port(self, scenario: Scenario, role: str, lockstep: bool, on_frame: FrameHook | None = None,
-             on_event: FrameHook | None = None) -> Port:
+    def port(
+        self,
+        scenario: Scenario,
+        role: str,
+        lockstep: bool,
+        on_frame: FrameHook | None = None,
+        on_event: FrameHook | None = None,
+    ) -> Port:
         from hil.links.mavcodec import MavlinkCodec
         from hil.links.mavlink import MavlinkPort
 
         codec = MavlinkCodec(self.settings, role, scenario.ts, lockstep=lockstep)
-        return MavlinkPort(self.pipe, codec, ACCEPTS[role], on_frame=on_frame, on_event=on_event, gcs=self.gcs)
+        return MavlinkPort(
+            self.pipe, codec, ACCEPTS[role], on_frame=on_frame, on_event=on_event, gcs=self.gcs
+        )
 
     def shutdown(self) -> None:
         self.pipe.close()
