@@ -396,12 +396,8 @@ class Recorder:
             self._writer.start(profile="", library=f"hil/{hil.__version__}")
             self._channels: dict[str, int] = {}
             for topic in TOPICS:
-                schema_id = self._writer.register_schema(
-                    name=SCHEMA_NAMES[topic], encoding=SchemaEncoding.JSONSchema, data=_schema(topic)
-                )
-                self._channels[topic] = self._writer.register_channel(
-                    topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
-                )
+                if topic != TOPIC_MAVLINK:  # registered with its first packet: CAN logs stay as they were
+                    self._register(topic)
             now = time.time_ns()
             for name, data in self._attachments.items():
                 try:
@@ -468,6 +464,15 @@ class Recorder:
 
     # --- writer thread -----------------------------------------------------------------
 
+    def _register(self, topic: str) -> int:
+        schema_id = self._writer.register_schema(
+            name=SCHEMA_NAMES[topic], encoding=SchemaEncoding.JSONSchema, data=_schema(topic)
+        )
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
+        )
+        return self._channels[topic]
+
     def _write(self, item: tuple[str, int, Any]) -> None:
         topic, log_time, rec = item
         try:
@@ -475,6 +480,8 @@ class Recorder:
         except Exception:
             self.encode_errors += 1
             return
+        if topic not in self._channels:
+            self._register(topic)
         self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
         self.counts[topic] = self.counts.get(topic, 0) + 1
         self._file_counts[topic] += 1
