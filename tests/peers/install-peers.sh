@@ -1,3 +1,5 @@
+#!/usr/bin/env bash
+set -euo pipefail
 # MAVLink peers for tests/peers: pymavlink, MAVProxy without its GUI stack, MAVSDK's native binding.
 python3 -c 'import pymavlink' 2>/dev/null || python3 -m pip install -q 'pymavlink==2.4.50'
 python3 -c 'import serial' 2>/dev/null || python3 -m pip install -q 'pyserial>=3.5'
