@@ -72,6 +72,7 @@ async def probe(args) -> dict:
             except Exception as e:  # TelemetryError: e.g. the vehicle did not ack
                 out["set_rate"] = {"hz": args.set_rate, "result": f"{type(e).__name__}: {e}"}
         stamps: list[float] = []
+        pairs: list[tuple[int, float]] = []
         max_err = 0.0
         first_update = None
         sub = telemetry.subscribe_attitude_euler()
@@ -90,6 +91,7 @@ async def probe(args) -> dict:
                 except TimeoutError:
                     break
                 stamps.append(angle.timestamp_us / 1e6)
+                pairs.append((angle.timestamp_us, angle.roll_deg))
                 err = abs(angle.roll_deg - math.degrees(roll_of(angle.timestamp_us / 1e6)))
                 max_err = max(max_err, err)
         except TimeoutError:
@@ -104,6 +106,9 @@ async def probe(args) -> dict:
         out["roll_max_err_deg"] = round(max_err, 6) if n else None
         out["ok"] = n > 0
         out["logs"] = logs[-20:]
+        if args.dump:
+            with open(args.dump, "w") as fh:
+                json.dump(pairs, fh)
     out["total_s"] = round(time.monotonic() - t0, 3)
     return out
 
@@ -115,6 +120,7 @@ def main() -> int:
     ap.add_argument("--discover-timeout", type=float, default=10.0)
     ap.add_argument("--set-rate", type=float, default=None,
                     help="call telemetry.set_rate_attitude_euler(HZ) first (the vehicle must ack it)")
+    ap.add_argument("--dump", help="write every update's [timestamp_us, roll_deg] to this JSON file")
     ap.add_argument("--verbose", action="store_true", help="let MAVSDK print its own log")
     args = ap.parse_args()
     if "127.0.0.1" not in args.url:
