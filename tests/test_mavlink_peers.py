@@ -113,7 +113,7 @@ def test_mavsdk_discovers_the_vehicle_and_gets_attitude_at_100_hz_with_roll_equa
              "--duration", "8", "--allow-skip", "--log", str(log)),
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
-    out, err = probe.communicate(timeout=60)
+    out, _ = probe.communicate(timeout=60)
     assert run.returncode == 0, run.stderr
     result = json.loads(out.strip().splitlines()[-1])
     assert result["ok"], result
