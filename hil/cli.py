@@ -104,7 +104,11 @@ def _sim(args: argparse.Namespace) -> int:
                 if len(scenarios) > 1 or len(names) > 1:
                     raise UserError("--log takes one config and one controller (no --compare)")
                 rec = open_run_log(
-                    sc, Path(args.log), controller=name, bus="none (simulation)", codec=str(args.codec or False)
+                    sc,
+                    Path(args.log),
+                    controller=name,
+                    bus="none (simulation)",
+                    codec=str(args.codec or False),
                 )
                 try:
                     trace = simulate(
@@ -264,7 +268,14 @@ def _plant(args: argparse.Namespace) -> int:
     sc = _with_plant_clock(_scenario(args), args.clock_ppm)
     with _naming_file(sc):
         return run_plant_process(
-            sc, _bus(args), args.lockstep, args.duration, args.parent_pid, args.realtime, args.cpu, args.ready_fd
+            sc,
+            _bus(args),
+            args.lockstep,
+            args.duration,
+            args.parent_pid,
+            args.realtime,
+            args.cpu,
+            args.ready_fd,
         )
 
 
@@ -536,7 +547,7 @@ def _report(args: argparse.Namespace) -> int:
         for _seg, contents, _gap in read_in_order(logset, lambda path: _read_log(str(path)), problems):
             check_cycles(contents, NEEDS)
             cycles += contents.cycles
-            frames += contents.frames
+            frames += contents.frames + contents.mavlink  # the run's transport filled one of them
             complete = complete and contents.complete
             first = first or contents
         for why in problems:
@@ -559,13 +570,23 @@ def _report(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from hil.export import export_log
 
-    suffix = {"csv": ".csv", "asc": ".asc", "blf": ".blf", "log": ".log"}.get(args.format, "")
+    suffix = {"csv": ".csv", "asc": ".asc", "blf": ".blf", "log": ".log", "tlog": ".tlog"}.get(
+        args.format, ""
+    )
     out = Path(args.out) if args.out else Path(args.log).with_suffix(suffix)
     _writable_file("-o" if args.out else "default output", out, [args.log])
     contents = _read_log(args.log)  # any record exports, as it is
     export_log(contents, args.format, out)
-    n = len(contents.cycles) if args.format == "csv" else len(contents.frames)
-    print(f"wrote {out} ({n} {'cycles' if args.format == 'csv' else 'frames'})")
+    if args.format == "csv":
+        print(f"wrote {out} ({len(contents.cycles)} cycles)")
+    elif args.format == "tlog":
+        from hil.export import tlog_packets
+
+        n = len(tlog_packets(contents))
+        left = len(contents.mavlink) - n
+        print(f"wrote {out} ({n} MAVLink packets" + (f"; {left} framing rejects left out)" if left else ")"))
+    else:
+        print(f"wrote {out} ({len(contents.frames)} frames)")
     return 0
 
 
@@ -750,7 +771,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Write to DIR: fig3.png (fault, y, x2, u, s; several logs overlaid), lateness.png "
         "(wake-lateness histogram), modes.png (mode timeline), metrics.md and metrics.json (per fault "
         "phase: max |y|, RMS y, RMS fault-estimate error, total variation of u; frame and timing "
-        "statistics).",
+        "statistics). The frame statistics count the transport the run used: CAN frames, or MAVLink "
+        "packets (then also per message name), received, sent, accepted and rejected by reason.",
     )
     rep.add_argument(
         "logs",
@@ -763,13 +785,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     ex = sub.add_parser(
         "export",
-        help="cycle records to CSV, raw frames to ASC / BLF / candump log",
+        help="cycle records to CSV, raw CAN frames to ASC / BLF / candump log, MAVLink packets to tlog",
         description="Export a log for other tools: 'csv' writes the cycle records; 'asc' (Vector ASC), "
-        "'blf' (Vector BLF) and 'log' (can-utils candump) write every raw frame through python-can's "
-        "own writers, in recorded order.",
+        "'blf' (Vector BLF) and 'log' (can-utils candump) write every raw CAN frame through python-can's "
+        "own writers, in recorded order; 'tlog' writes the MAVLink packets as a telemetry log "
+        "(QGroundControl, MAVProxy, pymavlink's mavlogdump.py, MAVExplorer): each an 8-byte big-endian "
+        "microsecond UNIX timestamp (when the bridge read or wrote it), then its bytes, in recorded "
+        "order. The tlog holds every packet sent and every packet received, refused ones included "
+        "(bad signature, other system, bad value, ...: still packets a reader can decode), but not "
+        "the receive rejects that are no packet (garbage, truncated, bad_crc: a tlog cannot mark them "
+        "and a reader would lose the next packet over them). A log without CAN frames (for "
+        "asc/blf/log) or MAVLink packets (for tlog) is an error, exit 2: nothing is written.",
     )
     ex.add_argument("log", metavar="LOG.mcap")
-    ex.add_argument("--format", required=True, choices=("csv", "asc", "blf", "log"))
+    ex.add_argument("--format", required=True, choices=("csv", "asc", "blf", "log", "tlog"))
     ex.add_argument("-o", "--out", metavar="FILE", help="output file (default: next to the log)")
     ex.set_defaults(func=_export)
     return parser

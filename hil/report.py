@@ -22,15 +22,41 @@ MODE_LEVELS = {"INIT": 0, "RUN": 1, "SAFE": 2, "STOPPED": 3}
 NEEDS = ("t", "stepped", "mode", "lateness", "compute", "state_age")
 
 
+def transport_of(frames: Sequence[Mapping[str, Any]]) -> str:
+    """``can``, ``mavlink`` (or ``can+mavlink``) by the records' keys, ``none`` without any.
+
+    A ``/mavlink/frames`` record has a ``msgid`` (the recorder sorts them by that key too),
+    a ``/can/frames`` one an ``id``; the report takes whichever topic the run's log filled.
+    """
+    kinds = {"mavlink" if "msgid" in f else "can" for f in frames}
+    return "+".join(sorted(kinds)) or "none"
+
+
 def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Frames (CAN) or packets (MAVLink) received, sent, accepted and rejected by reason.
+
+    Counted from the log's own records, so a rejected one counts whatever refused it (the
+    codec, or the port: ``stale``, ``repeated``). For MAVLink, ``accepted`` is every received
+    packet not refused, heartbeats and other messages included (the run summary's
+    ``accepted`` counts the values the node took), and ``messages`` counts packets per
+    message name and direction.
+    """
     rx = [f for f in frames if f["direction"] == "rx"]
     rejected = Counter(f["reject"] for f in rx if f.get("reject"))
-    return {
+    out: dict[str, Any] = {
+        "transport": transport_of(frames),
         "received": len(rx),
         "sent": sum(1 for f in frames if f["direction"] == "tx"),
         "accepted": len(rx) - sum(rejected.values()),
         "rejected": dict(sorted(rejected.items())),
     }
+    if "mavlink" in out["transport"]:
+        names = Counter((f.get("name") or "(no packet)", f["direction"]) for f in frames if "msgid" in f)
+        out["messages"] = {
+            name: {d: names[(name, d)] for d in ("rx", "tx") if names[(name, d)]}
+            for name in sorted({n for n, _ in names})
+        }
+    return out
 
 
 def timing_stats(cycles: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -71,11 +97,19 @@ def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
             )
         f = m["frames"]
         rej = ", ".join(f"{k} {v}" for k, v in f["rejected"].items()) or "none"
+        # CAN keeps the line it always had ("Frames: ..."); MAVLink counts packets.
+        what = {"mavlink": "MAVLink packets", "can+mavlink": "Frames and MAVLink packets"}.get(
+            f.get("transport", "can"), "Frames"
+        )
         out += [
             "",
-            f"Frames: received {f['received']}, sent {f['sent']}, accepted {f['accepted']}, rejected: {rej}.",
+            f"{what}: received {f['received']}, sent {f['sent']}, accepted {f['accepted']}, rejected: {rej}.",
             "",
         ]
+        if f.get("messages"):
+            out += ["| MAVLink message | received | sent |", "|---|---|---|"]
+            out += [f"| {n} | {c.get('rx', 0)} | {c.get('tx', 0)} |" for n, c in f["messages"].items()]
+            out.append("")
         t = m["timing"]
         out += [
             f"Cycles: {t['cycles']} ({t['stepped']} with a fresh state, {t['safe_cycles']} in SAFE).",
@@ -135,7 +169,10 @@ def write_report(
     ],
     out_dir: Path,
 ) -> dict[str, Path]:
-    """``logs``: (label, cycles, frames, phases) per log. Writes figures, Markdown and JSON."""
+    """``logs``: (label, cycles, frames, phases) per log. Writes figures, Markdown and JSON.
+
+    ``frames``: the log's ``/can/frames`` or ``/mavlink/frames`` records (``frame_stats``).
+    """
     if not any(cycles for _, cycles, _, _ in logs):
         raise UserError("no cycle records in the log(s): nothing to report")
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -85,4 +85,4 @@ def test_unknown_format_is_one_line_user_error_listing_formats(contents, tmp_pat
         export_log(contents, "pcap", tmp_path / "x.pcap")
     msg = str(err.value)
     assert "\n" not in msg and "'pcap'" in msg
-    assert all(f in msg for f in FORMATS) and set(FORMATS) == {"csv", "asc", "blf", "log"}
+    assert all(f in msg for f in FORMATS) and set(FORMATS) == {"csv", "asc", "blf", "log", "tlog"}
