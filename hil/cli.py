@@ -775,9 +775,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warnings(quiet: bool) -> None:
+    """hil's own warnings (a signing key file others can read, ...) as one ``hil: warning:``
+    line, not Python's two-line dump; none in a ``hil run`` plant child (its parent said it)."""
+    import warnings
+
+    show = warnings.showwarning
+
+    def one_line(message, category, filename, lineno, file=None, line=None):
+        if not category.__module__.startswith("hil."):
+            return show(message, category, filename, lineno, file, line)
+        if not quiet:
+            print(f"hil: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = one_line
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _one_line_warnings(quiet=getattr(args, "parent_pid", None) is not None)
     try:
         return args.func(args)
     except BusDown as exc:  # hil plant: its bus stayed down (hil run/control say it in _finish)

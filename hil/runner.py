@@ -17,7 +17,7 @@ from typing import Any
 
 from hil.clock import MonotonicClock, die_with_parent, enable_realtime
 from hil.config import HilSettings, Scenario
-from hil.controller_node import ControllerNode, ControllerOptions, ControllerStats
+from hil.controller_node import ControllerNode, ControllerOptions, ControllerStats, PeerLost
 from hil.errors import UserError
 from hil.links.base import Port
 from hil.links.open import Link, LinkSpec, open_link
@@ -235,6 +235,11 @@ def control(
     sys.setswitchinterval(min(switch, 0.0002))
     try:
         stats = node.run(on_ready)
+    except PeerLost as exc:
+        hint = getattr(port, "silence_hint", lambda: "")()  # e.g. every packet had a bad signature
+        if hint:
+            raise PeerLost(f"{exc} {hint}") from None
+        raise
     finally:
         sys.setswitchinterval(switch)
     windows.flush()

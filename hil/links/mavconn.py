@@ -7,8 +7,10 @@ parses and packs them with the v20 dialect's own ``MAVLink`` object.
 
 Endpoints, spelled as pymavlink's connection strings:
 
-* ``udpin:HOST:PORT`` — listen on HOST:PORT; replies go to whoever sent last (as pymavlink's
-  ``udpin``: nothing can be sent before something was received);
+* ``udpin:HOST:PORT`` — listen on HOST:PORT; replies go to the address of the last packet
+  the codec *accepted* (``Pipe.answer``: from the expected sysid/compid, signed when the
+  link is), not to whoever sent last as pymavlink's ``udpin`` does: a stray or hostile
+  sender cannot steal the answers. Nothing can be sent before a packet was accepted;
 * ``udpout:HOST:PORT`` — send to HOST:PORT; replies come back to the local port;
 * ``tcp:HOST:PORT`` — connect (retried until the open timeout); ``tcpin:HOST:PORT`` — listen
   and take one client at a time;
@@ -126,6 +128,7 @@ class Pipe:
         self._listen: socket.socket | None = None
         self._fd: int | None = None
         self._peer: tuple | None = None  # udp: where replies go
+        self.source: tuple | None = None  # udp: the sender of the datagram ``read`` returned last
         try:
             self._open()
         except OSError as exc:
@@ -211,9 +214,7 @@ class Pipe:
                 return os.read(self._fd, 4096)
             assert self._sock is not None
             if self.endpoint.kind in ("udpin", "udpout"):
-                data, addr = self._sock.recvfrom(65535)
-                if self.endpoint.kind == "udpin":
-                    self._peer = addr
+                data, self.source = self._sock.recvfrom(65535)
                 return data
             data = self._sock.recv(65536)
         except (BlockingIOError, InterruptedError):
@@ -227,6 +228,11 @@ class Pipe:
         if not data and self.endpoint.kind in ("tcp", "tcpin"):
             self._drop_tcp()
         return data
+
+    def answer(self, source: tuple | None) -> None:
+        """udpin: send from now on to ``source`` (the sender of a packet the codec accepted)."""
+        if self.endpoint.kind == "udpin" and source is not None:
+            self._peer = source
 
     def _drop_tcp(self) -> None:
         """The tcp peer closed: a tcpin endpoint waits for the next client."""

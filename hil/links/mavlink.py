@@ -220,14 +220,18 @@ class MavlinkPort:
             data = self.pipe.read()
             arrived = self.clock()
             for d in self.codec.feed(data, datagram=self._datagram):
+                if d.reject is None:  # from the peer (and signed, on a signed link): answer there
+                    self.pipe.answer(self.pipe.source)
                 self._pending.append((d, arrived))
 
     # ------------------------------------------------------------------ send
     def send(self, value: Any) -> MavSent:
         """Send ``value`` (the vehicle's states also to the ground station as ATTITUDE)."""
+        # A due heartbeat first: encoded after the value but sent before it, it would carry the
+        # newer signing timestamp, and the peer would refuse the value as replayed.
+        self._tick(self.clock())
         packets = self.codec.encode(value)
         index = self.codec.last_index
-        self._tick(self.clock())
         self._write(self.pipe, packets)
         if self.gcs is not None and packets[0][0] == "plant_state":
             self._write(self.gcs, self.codec.telemetry(value, index), log=False)
@@ -246,6 +250,20 @@ class MavlinkPort:
         """``accepted``, ``lost`` and rejected packets by reason (the codec's and stale indices)."""
         rejected = {reason: self.codec.stats.get(reason, 0) for reason in (*REJECT_REASONS, "stale")}
         return {"accepted": self.accepted, "lost": self.lost, **rejected}
+
+    def silence_hint(self) -> str:
+        """Why no value came through although packets did: the rejects, with what to check."""
+        rejected = {r: n for r, n in self.codec.stats.items() if r in REJECT_REASONS and n}
+        if not rejected or self.accepted:
+            return ""
+        text = ", ".join(f"{r} {n}" for r, n in rejected.items())
+        if "bad_signature" in rejected or "replayed" in rejected:
+            why = "the peer signs with another key: give both ends the same [mavlink] signing_key_file"
+        elif "unsigned" in rejected:
+            why = "the peer does not sign: give it the same [mavlink] signing_key_file"
+        else:
+            why = "check the peer's [mavlink] sysid/compid and Ts"
+        return f"{sum(rejected.values())} MAVLink packets received, all rejected ({text}): {why}"
 
     @property
     def babbling(self) -> dict[str, int]:

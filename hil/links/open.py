@@ -13,6 +13,7 @@ from typing import Any, Protocol
 
 from hil.bus import BusSpec, open_bus, spec_from_args
 from hil.config import Scenario
+from hil.errors import UserError
 from hil.links.base import FrameHook, Port
 from hil.links.mavconn import Endpoint, check_exposure, parse_endpoint
 
@@ -140,13 +141,20 @@ class MavlinkLink:
     """A MAVLink endpoint (and, for the vehicle, its ground-station mirror)."""
 
     def __init__(self, spec: MavlinkSpec, role: str, scenario: Scenario):
+        from dataclasses import replace
+
         from hil.links.mavcodec import MavlinkSettings
         from hil.links.mavconn import Pipe
 
         self.spec = spec
-        self.settings = scenario.mavlink if scenario.mavlink is not None else MavlinkSettings()
+        settings = scenario.mavlink if scenario.mavlink is not None else MavlinkSettings()
+        try:  # read once, here: one warning for a key file others can read, one line if unusable
+            key = settings.key()
+        except ValueError as exc:
+            raise UserError(f"{scenario.path}: [mavlink]: {exc}") from None
+        self.settings = replace(settings, signing_key=key) if key is not None else settings
         endpoint = spec.for_role(role)
-        signed = self.settings.signing_key_file is not None
+        signed = key is not None
         check_exposure(endpoint, signed, spec.insecure)
         gcs = spec.gcs if role == "plant" else None
         if gcs is not None:
