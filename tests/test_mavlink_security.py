@@ -92,7 +92,15 @@ def signed_run(request, tmp_path_factory):
     text, _, data = summarize(sc, outcome)
     close_run_log(rec, data)
     key = load_signing_key(d / "key")
-    return {"sc": sc, "outcome": outcome, "code": code, "log": log, "secret": secret, "key": key, "text": text}
+    return {
+        "sc": sc,
+        "outcome": outcome,
+        "code": code,
+        "log": log,
+        "secret": secret,
+        "key": key,
+        "text": text,
+    }
 
 
 def test_signed_lockstep_run_is_bit_identical_to_the_sim_and_every_logged_packet_is_signed(
@@ -223,7 +231,7 @@ def test_plant_switching_to_a_wrong_key_mid_run_puts_the_controller_in_safe_with
                                 commands += 1
                                 if after_run is None:
                                     after_run = 0
-        out, err = _wait(ctrl, 60)
+        _, err = _wait(ctrl, 60)
     finally:
         sock.close()
         ctrl.kill()
@@ -247,11 +255,13 @@ def test_plant_switching_to_a_wrong_key_mid_run_puts_the_controller_in_safe_with
 
 
 @pytest.mark.parametrize("command", ["control", "plant", "run"])
-def test_group_readable_key_file_draws_exactly_one_warning_line_naming_it_and_chmod_600(
-    tmp_path, command
-):
+def test_group_readable_key_file_draws_exactly_one_warning_line_naming_it_and_chmod_600(tmp_path, command):
     sc = write_scenario(tmp_path, PASSPHRASE, "start_timeout = 1.0", mode=0o644)
-    bus = {"control": "udpin:127.0.0.1:14631", "plant": "udpout:127.0.0.1:14632", "run": "udpin:127.0.0.1:14633"}
+    bus = {
+        "control": "udpin:127.0.0.1:14631",
+        "plant": "udpout:127.0.0.1:14632",
+        "run": "udpin:127.0.0.1:14633",
+    }
     args = ["--bus", f"mavlink:{bus[command]}", "--duration", "0.5"]
     if command == "plant":
         args.append("--no-gcs")
@@ -292,8 +302,10 @@ def _hostile_datagrams(rng: random.Random) -> dict[str, list[bytes]]:
     other = MavlinkCodec(MavlinkSettings(vehicle_sysid=2), "plant", 0.01)
     state = PlantState(0.5, -0.25, False)
     noise = bytes(b for b in range(256) if b not in (0xFD, 0xFE))  # no magic: one garbage run each
-    out: dict[str, list[bytes]] = {k: [] for k in ("garbage", "truncated", "bad_crc", "mavlink1", "other_system")}
-    for i in range(23):
+    out: dict[str, list[bytes]] = {
+        k: [] for k in ("garbage", "truncated", "bad_crc", "mavlink1", "other_system")
+    }
+    for _ in range(23):
         out["garbage"].append(bytes(rng.choice(noise) for _ in range(rng.randint(1, 300))))
     for i in range(17):
         [(_, raw)] = peer.encode(state, 5000 + i)
@@ -303,7 +315,9 @@ def _hostile_datagrams(rng: random.Random) -> dict[str, list[bytes]]:
         b = bytearray(raw)
         b[-1 - rng.randint(0, 1)] ^= 0xFF  # one of the two CRC bytes
         out["bad_crc"].append(bytes(b))
-    hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, 3, 3)
+    hb = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, 3, 3
+    )
     for i in range(13):
         mav = mavlink.MAVLink(None, 1, 1)
         mav.seq = i
@@ -447,7 +461,7 @@ def test_lockstep_over_a_serial_pty_pair_is_bit_identical_to_the_sim(sec52, sim_
                     "--duration", "2", "--no-gcs"),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        out, err = _wait(ctrl, 90)
+        _, err = _wait(ctrl, 90)
         _, perr = _wait(plant, 30)
     finally:
         stop.set()
