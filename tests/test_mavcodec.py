@@ -476,3 +476,44 @@ def test_from_table_resolves_key_file_and_names_unknown_keys(tmp_path: Path):
         MavlinkSettings.from_table({"controller_sysid": 0}, tmp_path)
     with pytest.raises(ValueError, match="same sysid and compid"):
         MavlinkSettings(controller_compid=1)
+
+
+def test_fast_unpack_equals_pymavlink_decode_for_every_common_message():
+    """Unsigned packets skip ``MAVLink.decode`` (which re-checks the CRC in pure Python): the
+    fields must come out the same for every message of the dialect, truncated payloads too."""
+    import random
+    import struct
+
+    from hil.links.mavcodec import _unpack
+
+    parser = mavlink.MAVLink(None, 2, 2)
+    rng = random.Random(1)
+    checked = 0
+    for msgid, cls in mavlink.mavlink_map.items():
+        for _ in range(10):
+            payload = bytes(rng.getrandbits(8) for _ in range(cls.unpacker.size))
+            if rng.random() < 0.5:
+                payload = payload.rstrip(b"\0")  # MAVLink 2 drops trailing zero bytes
+            buf = bytearray(bytes([0xFD, len(payload), 0, 0, 7, 1, 1]) + msgid.to_bytes(3, "little") + payload)
+            crc = mavlink.x25crc(buf[1:])
+            crc.accumulate(struct.pack("B", cls.crc_extra))
+            buf += struct.pack("<H", crc.crc)
+            ref, got = parser.decode(bytearray(buf)), _unpack(cls, bytes(buf))
+            for name in cls.fieldnames:
+                a, b = getattr(ref, name), getattr(got, name)
+                pairs = zip(a, b, strict=True) if isinstance(a, list) else [(a, b)]
+                assert all(x == y or (x != x and y != y) for x, y in pairs), (cls.msgname, name)
+            checked += 1
+    assert checked == 10 * len(mavlink.mavlink_map) >= 2000
+
+
+def test_native_crc_and_the_pure_python_fallback_agree():
+    from fastcrc.crc16 import mcrf4xx
+
+    from hil.links.mavcodec import _x25
+
+    rng = random.Random(3)
+    for n in range(0, 300, 7):
+        data = bytes(rng.getrandbits(8) for _ in range(n))
+        assert mcrf4xx(b"\x8c", mcrf4xx(data)) == _x25(b"\x8c", _x25(data))
+    assert _x25(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value

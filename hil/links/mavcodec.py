@@ -274,10 +274,18 @@ def _x25(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
     return crc
 
 
+try:  # pymavlink's own dependency: the same CRC in native code, ~20x faster per packet
+    from fastcrc.crc16 import mcrf4xx as _native_x25
+except ImportError:  # pragma: no cover - pymavlink falls back likewise
+    _native_x25 = None
+
+
 def _crc_ok(packet: bytes, header_len: int, payload_len: int, crc_extra: int) -> bool:
     end = header_len + payload_len
-    crc = _x25(memoryview(packet)[1:end])
-    crc = _x25(bytes((crc_extra,)), crc)
+    if _native_x25 is not None:
+        crc = _native_x25(bytes((crc_extra,)), _native_x25(memoryview(packet)[1:end]))
+    else:
+        crc = _x25(bytes((crc_extra,)), _x25(memoryview(packet)[1:end]))
     return packet[end] | (packet[end + 1] << 8) == crc
 
 
@@ -461,6 +469,46 @@ class Decoded:
         """The CAN-style 4-bit alive counter of this sample: index mod 16 (an ActuatorCommand's
         ``ack_alive`` answers a state's)."""
         return None if self.index is None else self.index & 0xF
+
+
+def _field_slices(msgtype: Any) -> tuple[tuple[int, int, bool], ...]:
+    """(start, length, whole) in the unpacked wire tuple of each constructor argument of
+    ``msgtype``: pymavlink's own ``orders``/``lengths``, worked out once instead of per packet."""
+    starts, at = [], 0
+    for n in msgtype.lengths:
+        starts.append(at)
+        at += n
+    return tuple(
+        (starts[o], msgtype.lengths[o], msgtype.lengths[o] == 1)
+        for o in msgtype.orders
+    )
+
+
+_SLICES: dict[int, tuple[tuple[int, int, bool], ...]] = {}
+
+
+def _unpack(msgtype: Any, packet: bytes) -> Any:
+    """The message of an unsigned MAVLink 2 packet whose framing and CRC were checked here.
+
+    What ``MAVLink.decode`` does after its own header, CRC and signature checks (done here
+    already): zero-pad the truncated payload, unpack with the dialect's struct, put the fields
+    in constructor order, strip strings. Half the cost of a decode, which re-checks the CRC in
+    pure Python. Signed packets still go through ``decode``: its replay protection keeps
+    each stream's last timestamp.
+    """
+    unpacker = msgtype.unpacker
+    payload = packet[10 : 10 + packet[1]]
+    if len(payload) < unpacker.size:
+        payload = payload + bytes(unpacker.size - len(payload))
+    t = unpacker.unpack(payload)
+    slices = _SLICES.get(msgtype.id)
+    if slices is None:
+        slices = _SLICES[msgtype.id] = _field_slices(msgtype)
+    args = []
+    for start, n, whole in slices:
+        v = t[start] if whole else list(t[start : start + n])
+        args.append(v.rstrip(b"\x00") if isinstance(v, bytes) else v)
+    return msgtype(*args)
 
 
 class _Reject(Exception):
@@ -783,7 +831,7 @@ class MavlinkCodec:
             if hashlib.sha256(key + packet[:-6]).digest()[:6] != packet[-6:]:
                 return refuse("bad_signature")
         try:
-            msg = self._parser.decode(bytearray(packet))
+            msg = self._parser.decode(bytearray(packet)) if signed else _unpack(cls, packet)
         except mavlink.MAVError as exc:
             # Only the replay check is left to fail here (CRC and signature passed above).
             return refuse(
