@@ -369,13 +369,16 @@ def _hil_settings(path: Path, table: Any) -> HilSettings:
         path, "plausibility", v.pop("plausibility"), _PLAUSIBILITY_FIELDS, PlausibilitySettings
     )
     babbling = _subtable(path, "babbling", v.pop("babbling"), _BABBLING_FIELDS, BabbleSettings)
-    dbc = _user_dbc(path, table, v.pop("dbc"))
+    dbc = _user_dbc(path, table, v.pop("dbc"), v["safe_command"])
     _check_representable(path, plausibility, v["e2e_profile"], dbc)
     return HilSettings(ids=dict(ids), e2e=e2e, plausibility=plausibility, babbling=babbling, dbc=dbc, **v)
 
 
-def _user_dbc(path: Path, hil: Mapping[str, Any], table: Mapping[str, Any] | None) -> DbcMapping | None:
-    """The ``[hil.dbc]`` mapping, every name checked against the DBC (``hil.dbcmap``)."""
+def _user_dbc(
+    path: Path, hil: Mapping[str, Any], table: Mapping[str, Any] | None, safe_command: float
+) -> DbcMapping | None:
+    """The ``[hil.dbc]`` mapping, every name checked against the DBC (``hil.dbcmap``);
+    ``safe_command`` tells safe commands of a layout without a safe flag."""
     if table is None:
         return None
     for key, why in (("e2e_profile", "its protection"), ("ids", "its ids")):
@@ -384,7 +387,7 @@ def _user_dbc(path: Path, hil: Mapping[str, Any], table: Mapping[str, Any] | Non
     from hil.dbcmap import MappingError, mapping_from_table
 
     try:
-        return mapping_from_table(path.resolve().parent, table)
+        return mapping_from_table(path.resolve().parent, table, safe_command)
     except MappingError as exc:
         raise ConfigError(path, f"[hil.dbc] {exc.key}", str(exc)) from None
 

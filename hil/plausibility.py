@@ -13,7 +13,8 @@ sender gone wrong. Two checks, both from ``[hil.plausibility]``:
 
 Commands with the safe flag are exempt from the change-per-sample check of u, and so is
 the first command after one (the plant applies its own safe command for them, and leaving
-SAFE is a legitimate jump). A new sequence (re-synchronisation) is checked against the
+SAFE is a legitimate jump). A user DBC without a safe flag signal marks as safe a command
+whose value is the safe command (``hil.dbcmap``), so entering SAFE is not refused there. A new sequence (re-synchronisation) is checked against the
 limits only: after a gap the previous value says little.
 """
 

@@ -9,6 +9,7 @@ the built-in CRC and alive counter in its own signals.
 from __future__ import annotations
 
 import math
+import threading
 from pathlib import Path
 
 import can
@@ -16,6 +17,7 @@ import cantools
 import numpy as np
 import pytest
 
+from firmware_model import Anneftcs
 from hil.bus import parse_bus_spec
 from hil.cli import main
 from hil.codec import ActuatorCommand, ControllerStatus, Decoder, Encoder, FaultTruth, PlantState, crc8_j1850
@@ -23,7 +25,7 @@ from hil.config import load_scenario
 from hil.logfile import read_log
 from hil.plausibility import PlausibilitySettings
 from hil.port import CanPort, id_filters
-from hil.runner import run_hil, summarize
+from hil.runner import control, plant_node, run_hil, summarize
 from hil.simulate import simulate
 from tests.netns_guard import require_private_netns
 
@@ -197,12 +199,21 @@ def scenario_text(**changes: str | None) -> str:
         ({"x1": "Angel"}, "[hil.dbc] x1: message 'RollState' of actuator.dbc has no signal 'Angel' (signals: Angle, Rate, Health)"),
         ({"u": "Torq"}, "[hil.dbc] u: message 'AileronCmd' of actuator.dbc has no signal 'Torq' (signals: Torque, Enable)"),
         ({"e2e": "crc"}, "[hil.dbc] e2e: expected one of 'none', 'hil', got 'crc'"),
-        ({"colour": "red"}, "[hil.dbc] colour: unknown key; expected one of file, state, x1, x2, command, u, e2e, crc, alive, ack, fault, f, step"),
+        ({"colour": "red"}, "[hil.dbc] colour: unknown key; expected one of file, state, x1, x2, command, u, e2e, crc, alive, ack, fault, f, step, command_safe, state_safe, status, mode, fault_estimate, s, overruns"),
         ({"x2": None}, "[hil.dbc] x2: missing value"),
         ({"e2e": "hil"}, '[hil.dbc] crc: missing value: e2e = "hil" needs the names of its crc and alive signals'),
         ({"ack": "Enable"}, '[hil.dbc] ack: only with e2e = "hil" (now "none")'),
         ({"fault": "FaultLog", "f": "Fault"}, "[hil.dbc] step: missing value: FaultTruth needs all of fault, f, step"),
         ({"fault": "FaultLog", "f": "Fault", "step": "Fault"}, "[hil.dbc] step: message 'FaultLog' of actuator.dbc: signal 'Fault' must be an unsigned 24-bit integer (hil counts plant samples modulo 2^24)"),
+        ({"command_safe": "Safe"}, "[hil.dbc] command_safe: message 'AileronCmd' of actuator.dbc has no signal 'Safe' (signals: Torque, Enable)"),
+        ({"state_safe": "Healthy"}, "[hil.dbc] state_safe: message 'RollState' of actuator.dbc has no signal 'Healthy' (signals: Angle, Rate, Health)"),
+        ({"command_safe": "Torque"}, "[hil.dbc] command_safe: message 'AileronCmd' of actuator.dbc: signal 'Torque' already carries another value"),
+        ({"status": "Status"}, "[hil.dbc] status: actuator.dbc has no message 'Status' (messages: AileronCmd, FaultLog, RollState)"),
+        ({"mode": "Health"}, "[hil.dbc] mode: only with 'status' (the message carrying ControllerStatus)"),
+        ({"status": "FaultLog", "mode": "Mode"}, "[hil.dbc] mode: message 'FaultLog' of actuator.dbc has no signal 'Mode' (signals: Fault, Sample)"),
+        ({"status": "FaultLog", "mode": "Fault"}, "[hil.dbc] mode: message 'FaultLog' of actuator.dbc: signal 'Fault' must be an integer signal"),
+        ({"status": "FaultLog", "fault_estimate": "Faults"}, "[hil.dbc] fault_estimate: message 'FaultLog' of actuator.dbc has no signal 'Faults' (signals: Fault, Sample)"),
+        ({"status": "RollState"}, "[hil.dbc] command: state, command, fault and status must name different messages"),
     ],
 )  # fmt: skip
 def test_every_bad_name_is_one_config_line_naming_file_message_and_signal(tmp_path, capsys, changes, expected):
@@ -353,3 +364,165 @@ def check_realtime_dump(frames: list[tuple[int, bytes]], dbc: Path, cycles: list
     logged = np.array([c["u"] for c in cycles if c["mode"] != "INIT"])
     assert len(u) >= len(logged)  # and the shutdown's safe command
     assert np.max(np.abs(u[: len(logged)] - logged)) <= half(TORQUE)
+
+
+# --------------------------------------------------------------------------- safe flags, ControllerStatus
+
+STATUS_DBC = DATA / "actuator_status.dbc"  # actuator_e2e.dbc + Failsafe, SafeCmd, RollCtrlStatus
+STATUS_ID = 166
+STATUS_KEYS = (
+    'command_safe = "SafeCmd"\nstate_safe = "Failsafe"\nstatus = "RollCtrlStatus"\n'
+    'mode = "CtrlMode"\nfault_estimate = "FaultEst"\ns = "Surface"\noverruns = "Overruns"\n'
+)
+FAULT_EST, SURFACE = 0.001, 0.01
+
+
+def status_scenario(tmp_path: Path, keys: str = STATUS_KEYS, dbc: Path = STATUS_DBC):
+    """actuator_e2e.toml on actuator_status.dbc, with the safe flags and ControllerStatus mapped."""
+    text = E2E.read_text().replace('file = "actuator_e2e.dbc"', f'file = "{dbc}"\n{keys}')
+    path = tmp_path / "status.toml"
+    path.write_text(text)
+    return load_scenario(path)
+
+
+def test_safe_flags_and_controller_status_go_in_the_users_signals(tmp_path):
+    sc = status_scenario(tmp_path)
+    assert sc.hil.frame_ids().controller_status == STATUS_ID
+    enc, dec = codec(sc)
+    db = cantools.database.load_file(STATUS_DBC)
+    for safe in (False, True):
+        frame, res = through(enc, dec, PlantState(0.5, -0.25, safe=safe))
+        assert res.ok and res.value.safe is safe and db.decode_message(STATE_ID, frame.data)["Failsafe"] == safe
+        frame, res = through(enc, dec, ActuatorCommand(0.0 if safe else 3.5, 0, 0, safe=safe))
+        assert res.ok and res.value.safe is safe and db.decode_message(COMMAND_ID, frame.data)["SafeCmd"] == safe
+    frame, res = through(enc, dec, ActuatorCommand(0.0, 0, 0))  # the flag says: not safe, whatever u
+    assert res.ok and not res.value.safe
+    for mode, raw in (("INIT", 0), ("RUN", 5), ("SAFE", 9), ("STOPPED", 15)):
+        frame, res = through(enc, dec, ControllerStatus(mode, -1.2345, 42.424, 7))
+        got = db.decode_message(STATUS_ID, frame.data, decode_choices=False)
+        assert got["CtrlMode"] == raw and str(db.decode_message(STATUS_ID, frame.data)["CtrlMode"]) == mode
+        assert abs(got["FaultEst"] + 1.2345) <= half(FAULT_EST) and abs(got["Surface"] - 42.424) <= half(SURFACE)
+        assert got["Overruns"] == 7 and got["Spare"] == 0
+        assert res.ok and res.value.mode == mode and res.value.overruns == 7
+    frame = enc.encode(ControllerStatus("SAFE", math.nan, 1e9, 1000))  # NaN: the initial value; beyond: the edge
+    got = db.decode_message(STATUS_ID, frame.data)
+    assert frame.saturated and (got["FaultEst"], got["Surface"], got["Overruns"]) == (0, 300, 255)
+
+
+def test_without_a_safe_flag_the_safe_command_to_the_bit_is_safe_and_exempt_from_du(plain):
+    enc, dec = codec(plain, plausibility=PlausibilitySettings())  # du = 20
+    _, res = through(enc, dec, ActuatorCommand(-25.0, 0, 0))
+    assert res.ok and not res.value.safe
+    _, res = through(enc, dec, ActuatorCommand(0.0, 0, 1))  # a jump of 25 > du: the safe command
+    assert res.ok and res.value.safe and res.value.u == 0.0
+    _, res = through(enc, dec, ActuatorCommand(-25.0, 0, 2))  # leaving SAFE: exempt too
+    assert res.ok and not res.value.safe
+    _, res = through(enc, dec, ActuatorCommand(TORQUE, 0, 3))  # one resolution off: checked
+    assert res.reject == "implausible" and dec.stats["implausible"] == 1
+
+
+def test_a_safe_command_a_user_signal_cannot_carry_exactly_needs_a_safe_flag(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    text = scenario_text(file=str(DATA / "actuator.dbc")).replace("[hil.dbc]", "[hil]\nsafe_command = 0.0004\n[hil.dbc]")
+    path.write_text(text)
+    assert main(["sim", str(path)]) == 2
+    assert capsys.readouterr().err == (
+        f"hil: error: {path}: [hil.dbc] command_safe: missing value: message 'AileronCmd' of "
+        "actuator.dbc: signal 'Torque' cannot carry the safe command 0.0004 exactly (nearest "
+        "0.0), so a safe command cannot be told by its value; name a safe flag signal or put "
+        "[hil] safe_command on the signal's grid\n"
+    )
+    path.write_text(text + 'command_safe = "Enable"\n')
+    assert main(["sim", str(path)]) == 0
+
+
+def test_a_mode_signal_without_a_value_table_uses_the_builtin_numbering_and_one_lacking_a_mode_is_an_error(tmp_path, capsys):
+    dbc = tmp_path / "status.dbc"
+    text = STATUS_DBC.read_text()
+    dbc.write_text(text.replace('VAL_ 166 CtrlMode 0 "INIT" 5 "RUN" 9 "SAFE" 15 "STOPPED" ;\n', ""))
+    sc = status_scenario(tmp_path, dbc=dbc)
+    frame = Encoder(sc.hil.frame_ids(), sc.hil.layout).encode(ControllerStatus("SAFE", 0.0, 0.0, 0))
+    assert cantools.database.load_file(dbc).decode_message(STATUS_ID, frame.data)["CtrlMode"] == 2
+    dbc = tmp_path / "status_off.dbc"  # another file: a layout is read once per mapping
+    dbc.write_text(text.replace('15 "STOPPED"', '15 "OFF"'))
+    path = tmp_path / "s.toml"
+    path.write_text(E2E.read_text().replace('file = "actuator_e2e.dbc"', f'file = "{dbc}"\n{STATUS_KEYS}'))
+    assert main(["sim", str(path)]) == 2
+    assert capsys.readouterr().err == (
+        f"hil: error: {path}: [hil.dbc] mode: message 'RollCtrlStatus' of status_off.dbc: "
+        "signal 'CtrlMode': its value table has no STOPPED (it must name the modes INIT, RUN, SAFE, STOPPED)\n"
+    )
+
+
+class FailsOnce(Anneftcs):
+    """Fails on its ``at``-th step (a command fault: the node enters SAFE), else ANNEFTCS."""
+
+    def __init__(self, params, at: int) -> None:
+        super().__init__(params)
+        self.at, self.steps = at, 0
+
+    def step(self, *args, **kwargs):
+        self.steps += 1
+        if self.steps == self.at:
+            raise RuntimeError("injected model failure")
+        return super().step(*args, **kwargs)
+
+
+def lockstep_with_a_command_fault(sc, monkeypatch, channel: str, cycles: int = 200, at: int = 3):
+    """A lockstep run over the virtual bus whose controller faults on its ``at``-th step."""
+    build = type(sc).build_controller
+    monkeypatch.setattr(type(sc), "build_controller", lambda self, name=None: FailsOnce(build(self, name).params, at))
+    frames: list[can.Message] = []
+    with (
+        can.Bus(interface="virtual", channel=channel) as controller_bus,
+        can.Bus(interface="virtual", channel=channel) as plant_bus,
+        can.Bus(interface="virtual", channel=channel) as spy,
+    ):
+        plant = plant_node(sc, plant_bus, True, cycles)
+        thread = threading.Thread(target=plant.run, daemon=True)
+        thread.start()
+        records: list[dict] = []
+        outcome = control(sc, controller_bus, True, cycles, threading.Event(), on_cycle=records.append)
+        thread.join(10.0)
+        while (msg := spy.recv(0.0)) is not None:  # the virtual bus kept every frame for the spy
+            frames.append(msg)
+    assert not thread.is_alive()
+    return outcome, plant, records, frames
+
+
+@pytest.mark.parametrize("keys", [STATUS_KEYS, ""], ids=["safe flag signals", "no safe flag"])
+def test_a_lockstep_run_entering_safe_has_its_safe_commands_accepted_by_the_plant(tmp_path, monkeypatch, keys):
+    sc = status_scenario(tmp_path, keys) if keys else load_scenario(E2E)
+    outcome, plant, records, frames = lockstep_with_a_command_fault(sc, monkeypatch, f"user-safe-{bool(keys)}")
+    modes = [r["mode"] for r in records]
+    assert modes[:2] == ["RUN"] * 2 and modes[2:7] == ["SAFE"] * 5 and modes[7:] == ["RUN"] * 193
+    assert outcome.stats.command_faults == 1 and outcome.stats.safe_cycles == 5
+    assert abs(records[1]["u"]) > sc.hil.plausibility.du  # the jump to the safe command: > du
+    stats = plant.port.decoder.stats
+    assert stats["implausible"] == 0 and stats["accepted"] == 200
+    assert plant.port.decoder.rejected_total == stats["sync"] == 1  # the first command: its copy confirms
+    assert plant.stats.steps == 200 and plant.stats.resends == 0
+    applied = list(plant.applied)
+    assert applied[2:7] == [0.0] * 5 and all(abs(a - r["u"]) <= half(TORQUE) for a, r in zip(applied[:2], records))
+    sent = [bytes(m.data) for m in frames if m.arbitration_id == COMMAND_ID]
+    commands = [d for i, d in enumerate(sent) if i == 0 or d != sent[i - 1]]  # no copies
+    assert len(commands) == 201  # and the shutdown's safe command
+    if keys:
+        db = cantools.database.load_file(STATUS_DBC)
+        flags = [db.decode_message(COMMAND_ID, d)["SafeCmd"] for d in commands]
+        assert flags == [0, 0, 1, 1, 1, 1, 1] + [0] * 193 + [1]
+    assert not any(m.arbitration_id == STATUS_ID for m in frames) or keys
+
+
+def test_status_frames_of_a_user_dbc_run_decode_with_cantools_to_the_logged_mode_and_fault_estimate(tmp_path, monkeypatch):
+    sc = status_scenario(tmp_path)
+    _, _, records, frames = lockstep_with_a_command_fault(sc, monkeypatch, "user-status")
+    db = cantools.database.load_file(STATUS_DBC)  # the DBC alone: no hil code in the decoding
+    status = [db.decode_message(STATUS_ID, bytes(m.data)) for m in frames if m.arbitration_id == STATUS_ID]
+    assert len(status) == len(records) + 1  # one per cycle, and STOPPED at the end
+    assert [str(st["CtrlMode"]) for st in status] == [r["mode"] for r in records] + ["STOPPED"]
+    est = np.array([st["FaultEst"] for st in status[:-1]])
+    logged = np.array([r["fault_estimate"] for r in records])
+    assert np.all(np.abs(logged) < 30) and np.max(np.abs(est - logged)) <= half(FAULT_EST)
+    assert np.max(np.abs(logged)) > 0.1  # the estimate moves: the comparison means something
+    assert [st["Overruns"] for st in status] == [0] * len(status)
