@@ -22,13 +22,20 @@ the controller knows only x1(k), x2(k), its own past values and the nominal G, Q
   ``d_hat(k) = (x1(k) - x1(k-1)) / Ts - (x2(k) + x2(k-1)) / 2``: the trapezoidal mean
   of x2 over the period makes it second-order accurate for a smooth fault. It is the
   third network input, delayed one sample as in eq. (23): ``z(k) = [x1, x2, d_hat(k-1)]``.
+* **A gap.** When the previous sample is ``periods`` plant periods back (``step(...,
+  periods=n)``: samples in between were lost), the differences and the trapezoid are
+  taken over ``n Ts``, the time that really passed: ``x1'(k) = (x1(k) - x1(k-n)) / (n Ts)``,
+  ``d_hat(k) = x1'(k) - (x2(k) + x2(k-n)) / 2``. Still the exact means of the derivatives
+  over the interval (the held command makes the state smooth across it); only the
+  trapezoid loses accuracy as n grows, so the caller restarts the history beyond a few.
 * **No consecutive previous sample** (after ``reset()`` or ``restart_history()``,
   e.g. when the bridge leaves its safe state) there is nothing to difference. The
   surface is then taken from its closed-loop identity (A3), ``s = c1 f + u2``, with
   the last fault estimate for f; this is what s would measure under the law, and it
   avoids the derivative kick a stale difference would give.
 * **Integration** of u2 and W is forward Euler: the update uses only sample-k
-  quantities and takes effect from sample k+1, so u(k) is not delayed by a solve.
+  quantities and takes effect from sample k+1, so u(k) is not delayed by a solve. It is
+  one controller period per step, also after a gap (see ``step``).
 * Optional **projection** of W onto ``||W|| <= M`` (the set Omega_f of eq. 6) and
   optional **saturation** ``|u| <= u_max``; both are off by default, as in the paper.
 """
@@ -159,15 +166,29 @@ class Anneftcs:
         """Forget the previous sample (the next one is not consecutive); keep what was learnt."""
         self._state = self._state._replace(prev_x1=None, prev_x2=None)
 
-    def step(self, x1: float, x2: float, adapt: bool = True) -> float:
+    def step(self, x1: float, x2: float, adapt: bool = True, periods: int = 1) -> float:
         """One sample period: return the command u(k) for the sampled state.
 
         With ``adapt=False`` the command is computed but neither W nor u2 is updated
-        (the safe state freezes learning on data it does not trust).
+        (the safe state freezes learning on data it does not trust). ``periods`` is the
+        number of plant periods since the previous sample (1: consecutive; 2 after one
+        lost sample): the differences are taken over ``periods * Ts``. ``periods = 1``
+        computes exactly what it always did, to the bit.
         """
         p = self.params
         st = self._state
         ts = p.ts
+        # Differences span the time between the two samples. The integrators (u2, W) do not:
+        # they advance one controller period per step, as in every other step. Over the gap
+        # the controller did not step and the plant held the previous command, whose u2 was
+        # already decided; integrating n Ts now would extrapolate this sample's s and phi
+        # back over periods the controller never saw, and change u by up to n times a usual
+        # step at once (a jump the plant's du check exists to refuse).
+        span = ts
+        if periods != 1:
+            if periods < 1:
+                raise ValueError(f"periods = {periods}: expected a whole number >= 1")
+            span = ts * periods
         z = (x1, x2, st.d_hat)
         phi = p.rbf.basis(z)
         weights = st.weights
@@ -179,8 +200,8 @@ class Anneftcs:
             d_hat = st.d_hat
             s = p.c1 * d_hat + st.u2
         else:
-            dx1 = (x1 - st.prev_x1) / ts
-            dx2 = (x2 - st.prev_x2) / ts
+            dx1 = (x1 - st.prev_x1) / span
+            dx2 = (x2 - st.prev_x2) / span
             d_hat = dx1 - 0.5 * (x2 + st.prev_x2)
             s = p.c1 * dx1 + dx2 + fhat + p.c2 * x1
 

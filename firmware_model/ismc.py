@@ -5,7 +5,9 @@
 
 with A = G and B = Q of the nominal model. The integral is forward Euler,
 ``eta(k+1) = eta(k) + Ts x1(k)``, starting from zero, so s(0) = x2(0) + c1 x1(0) and
-the controller has a reaching phase, as in the reference. The true sign of eq. (11)
+the controller has a reaching phase, as in the reference. ISMC differences nothing, so a
+gap in the samples (``step(..., periods=n)``) changes nothing in s; the integral advances
+one controller period per step, as ANNEFTCS's integrators do. The true sign of eq. (11)
 is the default (that is the baseline's chattering); ``sign = "smooth"`` selects eq. (24).
 """
 
@@ -80,7 +82,13 @@ class Ismc:
     def restart_history(self) -> None:
         """ISMC keeps no previous sample; nothing to forget."""
 
-    def step(self, x1: float, x2: float, adapt: bool = True) -> float:
+    def step(self, x1: float, x2: float, adapt: bool = True, periods: int = 1) -> float:
+        """One sample period: the command u(k). ``periods`` (plant periods since the
+        previous sample) is accepted for the same interface as ANNEFTCS and not used: the
+        integral is forward Euler over one controller period per step, also after a gap (the
+        lost samples' x1 is unknown, and n Ts x1(k) would extrapolate this one over them)."""
+        if periods < 1:
+            raise ValueError(f"periods = {periods}: expected a whole number >= 1")
         p = self.params
         eta = self._state.integral_x1
         s = x2 + p.c1 * x1 + p.c2 * eta

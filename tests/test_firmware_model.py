@@ -140,6 +140,46 @@ def test_measured_surface_uses_backward_differences():
     assert d.fault_estimate == pytest.approx(0.02 / 0.01 - 0.05, rel=1e-12)
 
 
+def test_a_step_after_a_2_period_gap_differences_over_2_ts_and_integrates_one_period():
+    ctrl = make()
+    ctrl.step(0.5, 0.1)
+    w_before, u2_before = ctrl.state.weights, ctrl.state.u2
+    ctrl.step(0.54, -0.1, periods=2)  # the sample between was lost
+    d = ctrl.diagnostics
+    h = 2 * 0.01
+    dx1, dx2 = (0.54 - 0.5) / h, (-0.1 - 0.1) / h  # 2.0 and -10.0
+    assert d.s == pytest.approx(12 * dx1 + dx2 + d.fhat + 36 * 0.54, rel=1e-12)
+    assert d.s == pytest.approx(12 * 2.0 - 10.0 + d.fhat + 19.44, rel=1e-12)
+    assert d.fault_estimate == pytest.approx(dx1 - 0.5 * (-0.1 + 0.1), rel=1e-12) and d.fault_estimate == pytest.approx(2.0)
+    # the integrators advance one controller period (Ts), not the gap
+    phi = ctrl.params.rbf.basis((0.54, -0.1, 0.0))
+    expected_w = [w + 0.01 * 0.2 * d.s * p for w, p in zip(w_before, phi)]
+    assert list(ctrl.state.weights) == pytest.approx(expected_w, rel=1e-12)
+    assert ctrl.state.u2 == pytest.approx(u2_before + 0.01 * (-12 * d.fhat - 15 * smooth_sign(d.s, 0.05)))
+
+
+@pytest.mark.parametrize("controller", ["anneftcs", "ismc"])
+def test_periods_1_is_bit_identical_to_the_default_and_below_1_is_refused(controller):
+    build = {
+        "anneftcs": make,
+        "ismc": lambda: Ismc(IsmcParams.from_table({"c1": 5.0, "c2": 6.0, "k": 3.0}, 0.01, SYSTEM_21)),
+    }[controller]
+    a, b = build(), build()
+    for k in range(50):
+        x1, x2 = 0.5 * math.cos(0.1 * k), -0.3 * math.sin(0.07 * k)
+        assert a.step(x1, x2) == b.step(x1, x2, True, 1)
+        assert a.diagnostics == b.diagnostics and a.state == b.state
+    with pytest.raises(ValueError, match="periods = 0"):
+        b.step(0.1, 0.1, periods=0)
+
+
+def test_ismc_ignores_a_gap_its_integral_advances_one_period():
+    a, b = (Ismc(IsmcParams.from_table({"c1": 5.0, "c2": 6.0, "k": 3.0}, 0.01, SYSTEM_21)) for _ in range(2))
+    a.step(0.5, 0.1)
+    b.step(0.5, 0.1)
+    assert a.step(0.4, 0.0, periods=2) == b.step(0.4, 0.0) and a.state == b.state
+
+
 def test_frozen_adaptation_keeps_weights_and_integrator():
     ctrl = make()
     run(ctrl, 20)
@@ -288,7 +328,7 @@ def test_controller_never_sees_true_fault_step_signature():
     import inspect
 
     for cls in (Anneftcs, Ismc):
-        assert list(inspect.signature(cls.step).parameters) == ["self", "x1", "x2", "adapt"]
+        assert list(inspect.signature(cls.step).parameters) == ["self", "x1", "x2", "adapt", "periods"]
 
 
 def test_params_are_separate_from_state():
