@@ -17,7 +17,16 @@ Modes come from ``hil.supervisor.Supervisor``. Watchdog: when the newest valid s
 older than ``max_state_age`` the node enters SAFE: it sends the safe command (0) and
 freezes adaptation. Fresh states then step the controller with ``adapt=False``
 (restarting its derivative history on the first), so that after ``recover_cycles`` fresh
-cycles it returns to RUN without a derivative kick. In lockstep the age is the plant's
+cycles it returns to RUN without a derivative kick.
+
+A gap in the states: the firmware differences consecutive samples, so the node tells it
+how many plant periods lie between the state it uses and the one it used last (the
+4-bit alive-counter delta; ``step(..., periods=n)``), and the differences span the time
+that really passed. Up to ``max_periods`` (the E2E window ``[hil.e2e] max_delta``, 3 in
+real time; 1 in lockstep, where a lost state is re-sent) that is exact enough; beyond it,
+after the node entered SAFE, after a command fault, or when the arrival times say the
+counter wrapped, the history restarts instead. The cycle record says which (``periods``,
+``restart``), so that replay steps the firmware the same way. In lockstep the age is the plant's
 logical time (the cycle answers the newest state: age 0), so no pause of either process
 can put it in SAFE; wall-clock time there only bounds the wait for a silent peer.
 
@@ -48,6 +57,7 @@ from firmware_model import Controller
 from hil.clock import MonotonicClock
 from hil.codec import ActuatorCommand, ControllerStatus, EncodedFrame
 from hil.config import HilSettings
+from hil.e2e import E2ESettings
 from hil.errors import UserError
 from hil.port import Port, Received
 from hil.stats import Distribution
@@ -77,6 +87,8 @@ class ControllerOptions:
     phase: float = 0.5  # real time: cycles run this fraction of Ts after the plant's states
     safe_command: float = HilSettings.safe_command
     command_limits: tuple[float, float] = (-math.inf, math.inf)  # a computed u outside is a fault
+    # Largest gap (alive-counter delta) the firmware differences over; beyond it, restart.
+    max_periods: int = E2ESettings.max_delta
 
     @property
     def state_age_limit(self) -> float:
@@ -127,6 +139,8 @@ class ControllerNode:
         self._latest_new = False
         self._fault: Received | None = None
         self._used_alive: int | None = None  # counter of the last state the firmware learnt from
+        self._used_time = 0.0  # its arrival time
+        self._safe_since_used = False  # the node entered SAFE after that state
         self._answered = 0  # counter of the newest state answered (AckAlive)
         self._step0 = 0
         self._cycle = 0
@@ -209,6 +223,20 @@ class ControllerNode:
                 f"no PlantState received for {timeout:g} s ({what}); is the plant running on this bus?"
             )
 
+    def _periods(self, state: Received) -> int | None:
+        """Plant periods since the state the firmware last used; None: restart its history."""
+        if self._used_alive is None:
+            return None
+        delta = (state.alive - self._used_alive) & 0xF
+        if delta == 1:
+            return 1
+        if not 2 <= delta <= self.opt.max_periods or self._safe_since_used:
+            return None
+        # The counter wraps at 16: a gap of 16 + delta periods shows in the arrival times.
+        if state.time - self._used_time > (delta + 0.5) * self.opt.ts:
+            return None
+        return delta
+
     # ------------------------------------------------------------------ one cycle
     def cycle(self, k: int, deadline: float, wake: float) -> dict[str, Any]:
         """update -> write for cycle ``k`` (the read already happened)."""
@@ -218,26 +246,30 @@ class ControllerNode:
         age = self.clock.now() - state.time if state is not None else None
         # Lockstep: the plant's logical time; the cycle answers the newest state (age 0).
         watchdog_age = (0.0 if fresh else age) if opt.lockstep else age
-        was_init = self.mode == "INIT"
+        was_init, was_safe = self.mode == "INIT", self.mode == "SAFE"
         self._changed(self.supervisor.cycle(fresh, watchdog_age))
+        if self.mode == "SAFE" and not was_safe:
+            self._safe_since_used = True
         if was_init and self.mode == "RUN":
             # Cycle k answers plant sample step0 + k: FaultTruth comes with the first state, if at all.
             self._step0 = self._fault.value.step - k if self._fault is not None else 0
 
         stepped = restart = adapt = faulted = False
         x1 = x2 = None
+        periods: int | None = None
         if fresh and state is not None and self.mode in ("RUN", "SAFE"):
             x1, x2 = state.value.x1, state.value.x2
             self._answered = state.alive
-            consecutive = self._used_alive is not None and (state.alive - self._used_alive) & 0xF == 1
-            if not consecutive:
+            periods = self._periods(state)
+            if periods is None:
                 self.ctrl.restart_history()
                 restart = True
+                periods = 1
             adapt = self.mode == "RUN"
             before = self.ctrl.state
             u_ctrl: float | None = None
             try:
-                u_ctrl = self.ctrl.step(x1, x2, adapt)
+                u_ctrl = self.ctrl.step(x1, x2, adapt, periods)
                 why = self._command_fault(u_ctrl, None)
             except Exception as exc:  # a user model may raise anything; the loop must go on, safely
                 why = self._command_fault(None, exc)
@@ -252,7 +284,8 @@ class ControllerNode:
                 self._event("command_fault", why)
                 self._changed(self.supervisor.command_fault(why))
             else:
-                self._used_alive = state.alive
+                self._used_alive, self._used_time = state.alive, state.time
+                self._safe_since_used = False
                 if adapt:
                     self._last_u = u_ctrl  # type: ignore[assignment]
         if self.mode == "SAFE":
@@ -294,6 +327,7 @@ class ControllerNode:
             adapt=adapt,
             restart=restart,
             command_fault=faulted,
+            periods=periods,
         )
         st = self.stats
         st.cycles += 1

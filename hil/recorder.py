@@ -121,6 +121,11 @@ CYCLE_FIELDS: Final = {
     "adapt": ("boolean", "adaptation was enabled this cycle"),
     "restart": ("boolean", "the controller was restarted this cycle"),
     "command_fault": ("boolean", "the computed command failed its checks: step undone, SAFE"),
+    "periods": (
+        "integer",
+        "plant periods the firmware's differences spanned (1, or more after lost states); "
+        "null if no state was used or the log predates the field (read as 1)",
+    ),
 }
 FAULT_TRUTH_FIELDS: Final = {
     "step": ("integer", "plant step"),

@@ -2,7 +2,8 @@
 recorded inputs cycle by cycle, and compare with what was recorded.
 
 A cycle's inputs are the state the controller used (x1, x2) and what the node asked of
-the firmware model (restart the derivative history? adapt?). Its outputs are the
+the firmware model (restart the derivative history? adapt? over how many plant periods
+to difference: ``periods``, 1 where a log predates the field, as its runs always used 1). Its outputs are the
 firmware diagnostics (u1, u2, s, fhat, fault estimate) and the command sent, which
 the node derives from the mode: the firmware command in RUN, the held last command on a
 RUN cycle without a fresh state, the safe command in SAFE. Equal to the bit on every
@@ -100,7 +101,7 @@ def _same(a: float | None, b: float) -> bool:
 
 
 def _inputs(rec: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: rec.get(k) for k in ("x1", "x2", "mode", "adapt", "restart")}
+    return {k: rec.get(k) for k in ("x1", "x2", "mode", "adapt", "restart", "periods")}
 
 
 class Replayer:
@@ -148,7 +149,7 @@ class Replayer:
                 ctrl.restart_history()
             before = ctrl.state
             try:
-                u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"])
+                u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"], rec.get("periods") or 1)
             except Exception:
                 if not rec.get("command_fault"):
                     raise  # the replayed model fails where the recorded one did not

@@ -251,6 +251,7 @@ def control(
         cycles=cycles,
         lockstep=lockstep,
         command_limits=h.plausibility.u,
+        max_periods=h.e2e.max_delta_lockstep if lockstep else h.e2e.max_delta,
         **from_settings(h, ControllerOptions),
     )
     windows = CycleWindows(*judged_windows(scenario, scenario.controller))

@@ -96,7 +96,7 @@ def simulate(
                 cycle_record(
                     cycle=k, t=t, plant_step=k, deadline=t, wake=t, compute=0.0, state_age=0.0,
                     x1=x1, x2=x2, f=f, u=u, diagnostics=d, mode="RUN", stepped=True, adapt=True,
-                    restart=k == 0,
+                    restart=k == 0, periods=1,
                 )
             )  # fmt: skip
         try:

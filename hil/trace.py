@@ -33,15 +33,19 @@ def cycle_record(
     adapt: bool,
     restart: bool,
     command_fault: bool = False,
+    periods: int | None = None,
 ) -> dict[str, Any]:
-    """One control cycle as logged (``/hil/cycle``) and replayed; the one place its layout is made."""
+    """One control cycle as logged (``/hil/cycle``) and replayed; the one place its layout is made.
+
+    ``periods``: the plant periods the firmware's differences spanned (``step(...,
+    periods)``), None when no state was used."""
     d = diagnostics
     return {
         "cycle": cycle, "t": t, "plant_step": plant_step, "deadline": deadline, "wake": wake,
         "lateness": wake - deadline, "compute": compute, "state_age": state_age, "x1": x1, "x2": x2,
         "f": f, "u": u, "u1": d.u1, "u2": d.u2, "s": d.s, "fhat": d.fhat,
         "fault_estimate": d.fault_estimate, "mode": mode, "stepped": stepped, "adapt": adapt,
-        "restart": restart, "command_fault": command_fault,
+        "restart": restart, "command_fault": command_fault, "periods": periods,
     }  # fmt: skip
 
 

@@ -212,7 +212,7 @@ def test_schemas_are_json_schemas_foxglove_can_parse(sample_log):
         for prop in doc["properties"].values():
             assert prop["type"] in {"number", "integer", "string", "boolean"}
     cycle_props = json.loads(by_topic["/hil/cycle"][1].data)["properties"]
-    assert list(cycle_props) == list(CYCLE_FIELDS) and len(cycle_props) == 22
+    assert list(cycle_props) == list(CYCLE_FIELDS) and len(cycle_props) == 23
     assert cycle_props["stepped"]["type"] == "boolean" and cycle_props["mode"]["type"] == "string"
     assert summary.statistics.message_count == 2000 + 500 + 500 + 4 + 1
     assert summary.statistics.chunk_count > 10  # 8 KiB chunks
@@ -472,10 +472,26 @@ def test_file_without_summary_and_footer_reads_everything_with_a_warning(sample_
     assert "unfinished" in log.warning
 
 
+def _chunk_data_near_middle(raw: bytes) -> int:
+    """Offset of a byte in the compressed records of the first chunk from the middle of the
+    file on (MCAP records: opcode u8, length u64; a chunk's records follow its header), so
+    that the flip hits CRC-protected data whatever the layout (a MessageIndex is not)."""
+    pos = 8  # magic
+    while pos < len(raw) - 8:
+        op, length = raw[pos], int.from_bytes(raw[pos + 1 : pos + 9], "little")
+        if op == 0x06 and pos + 9 + length > len(raw) // 2:  # Chunk
+            p = pos + 9 + 8 + 8 + 8 + 4  # start, end, uncompressed size, CRC
+            p += 4 + int.from_bytes(raw[p : p + 4], "little")  # compression name
+            records = int.from_bytes(raw[p : p + 8], "little")
+            return p + 8 + records // 2
+        pos += 9 + length
+    raise AssertionError("no chunk after the middle of the file")
+
+
 def test_flipped_byte_in_a_chunk_stops_there_as_damaged(sample_log, tmp_path):
     path, w = sample_log
     raw = bytearray(path.read_bytes())
-    pos = len(raw) // 2
+    pos = _chunk_data_near_middle(raw)
     raw[pos] ^= 0xFF
     p = tmp_path / "flipped.mcap"
     p.write_bytes(bytes(raw))

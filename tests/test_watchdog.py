@@ -12,6 +12,7 @@ from hil.controller_node import ControllerNode, ControllerOptions, PeerLost
 from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
 from hil.port import Received
+from hil.replay import replay
 from tests.fakes import FakeClock, ScriptedPlantPort
 
 TS = 0.01
@@ -82,11 +83,40 @@ def test_states_resuming_bring_run_back_after_recover_cycles_without_derivative_
     assert node.stats.mode_changes >= 3
 
 
-def test_a_lost_state_restarts_the_derivative_instead_of_differencing_over_2_periods(sec52):
-    _node, _port, records = run_node(sec52, lambda k: None if k == 50 else trajectory(k), cycles=80)
-    r51 = next(r for r in records if r["cycle"] == 51)
-    assert r51["restart"] and r51["mode"] == "RUN"
-    assert all(not r["restart"] for r in records if 1 <= r["cycle"] < 50)
+def test_a_lost_state_is_differenced_over_2_periods_not_restarted_and_replays_bit_exact(sec52):
+    node, _port, records = run_node(sec52, lambda k: None if k == 50 else trajectory(k), cycles=80)
+    by = {r["cycle"]: r for r in records}
+    assert not by[50]["stepped"] and by[50]["periods"] is None  # no fresh state: the held command
+    assert by[51]["periods"] == 2 and not by[51]["restart"] and by[51]["mode"] == "RUN"
+    assert [r["cycle"] for r in records if r["restart"]] == [0]  # only the first state
+    assert [r["cycle"] for r in records if r["stepped"] and r["periods"] != 1] == [51]
+    assert node.stats.safe_cycles == 0
+    # The firmware's differences spanned 2 Ts: s and the fault estimate as by hand.
+    (x1a, x2a), (x1b, x2b) = trajectory(49), trajectory(51)
+    c = sec52.controller_tables["anneftcs"]
+    dx1, dx2 = (x1b - x1a) / (2 * TS), (x2b - x2a) / (2 * TS)
+    assert by[51]["fault_estimate"] == pytest.approx(dx1 - 0.5 * (x2a + x2b), rel=1e-12)
+    assert by[51]["s"] == pytest.approx(c["c1"] * dx1 + dx2 + by[51]["fhat"] + c["c2"] * x1b, rel=1e-12)
+    # no kick: s continues as if nothing was lost
+    assert abs(by[51]["s"] - by[49]["s"]) <= 0.1 * abs(by[49]["s"]) + 0.01
+    result = replay(sec52, records)
+    assert result.ok and result.identical == result.cycles == 80
+
+
+def test_a_gap_beyond_the_e2e_window_or_after_safe_restarts_the_history(sec52):
+    lost = {30, 31, 32, 33}  # delta 5 > max_periods 3
+    _node, _port, records = run_node(sec52, lambda k: None if k in lost else trajectory(k), cycles=60)
+    by = {r["cycle"]: r for r in records}
+    assert by[34]["restart"] and by[34]["periods"] == 1
+    _node, _port, records = run_node(
+        sec52, lambda k: None if k in {30, 31} else trajectory(k), cycles=60, max_state_age=0.015
+    )
+    by = {r["cycle"]: r for r in records}
+    assert by[31]["mode"] == "SAFE" and by[32]["restart"]  # a gap of 3, but SAFE came between
+    _node, _port, records = run_node(
+        sec52, lambda k: None if k in {30, 31} else trajectory(k), cycles=60, max_periods=2
+    )
+    assert {r["cycle"] for r in records if r["restart"]} == {0, 32}
 
 
 def test_lockstep_controller_gives_up_with_clear_error_when_plant_is_lost(sec52):
