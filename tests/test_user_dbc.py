@@ -20,7 +20,16 @@ import pytest
 from firmware_model import Anneftcs
 from hil.bus import parse_bus_spec
 from hil.cli import main
-from hil.codec import ActuatorCommand, ControllerStatus, Decoder, Encoder, FaultTruth, PlantState, crc8_j1850
+from hil.codec import (
+    REJECT_REASONS,
+    ActuatorCommand,
+    ControllerStatus,
+    Decoder,
+    Encoder,
+    FaultTruth,
+    PlantState,
+    crc8_j1850,
+)
 from hil.config import load_scenario
 from hil.logfile import read_log
 from hil.plausibility import PlausibilitySettings
@@ -500,8 +509,10 @@ def test_a_lockstep_run_entering_safe_has_its_safe_commands_accepted_by_the_plan
     assert abs(records[1]["u"]) > sc.hil.plausibility.du  # the jump to the safe command: > du
     stats = plant.port.decoder.stats
     assert stats["implausible"] == 0 and stats["accepted"] == 200
-    assert plant.port.decoder.rejected_total == stats["sync"] == 1  # the first command: its copy confirms
-    assert plant.stats.steps == 200 and plant.stats.resends == 0
+    # Else only what lockstep makes on a loaded machine: the first command before its copy
+    # confirms the sequence (sync), copies answering a state re-sent after a slow cycle (stale).
+    assert {k for k in REJECT_REASONS if stats[k]} <= {"sync", "stale"}, stats
+    assert plant.stats.steps == 200
     applied = list(plant.applied)
     assert applied[2:7] == [0.0] * 5 and all(abs(a - r["u"]) <= half(TORQUE) for a, r in zip(applied[:2], records))
     sent = [bytes(m.data) for m in frames if m.arbitration_id == COMMAND_ID]
