@@ -95,9 +95,14 @@ class Link(Protocol):
 class CanLink:
     """A python-can bus; every node's port reads the ids of its own kinds (kernel filters)."""
 
-    def __init__(self, spec: BusSpec):
+    def __init__(self, spec: BusSpec, bus: Any = None):
         self.spec = spec
-        self.bus = open_bus(spec)
+        self.bus = bus if bus is not None else open_bus(spec)
+
+    @classmethod
+    def wrap(cls, bus: Any, kernel_filter: bool = True) -> CanLink:
+        """A link over a python-can bus opened elsewhere (tests, embedding applications)."""
+        return cls(BusSpec(str(bus.channel_info), None, kernel_filter=kernel_filter), bus)
 
     def port(
         self,
