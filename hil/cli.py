@@ -662,6 +662,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_allow_skip(sim)
     sim.set_defaults(func=_sim)
 
+    from hil.campaign.sweep import add_parser as add_sweep_parser  # numpy-free until it runs
+
+    add_sweep_parser(sub, CONFIG_HELP)
+
     run = sub.add_parser(
         "run",
         help="closed-loop HIL run: plant emulator process + controller over a CAN bus",

@@ -1,0 +1,110 @@
+"""The task of one run, executed in a worker process (local pool or Dask worker).
+
+``run_one`` is a module-level function of plain values (scenario text, its path, the
+overrides, the seed) returning a flat dict, so it pickles by reference and any worker that
+can import ``hil`` runs it; nothing of the parent process (open files, parsed objects) is
+needed. The row's metrics are those ``hil sim`` prints: the phase table and the criteria.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from hil.campaign.grid import apply_overrides, run_id
+from hil.config import Scenario, scenario_from_dict
+from hil.errors import ConfigError, UserError
+
+#: Columns every row has, before its parameters; ``elapsed``/``elapsed_simulate`` come last.
+HEAD = ("run_id", "seed")
+STATUS = ("error", "passed")
+TIMING = ("elapsed", "elapsed_simulate")
+
+
+@functools.lru_cache(maxsize=8)
+def _parsed(text: str) -> dict[str, Any]:
+    """The scenario document, parsed once per worker for all of its runs."""
+    return tomllib.loads(text)
+
+
+def build_scenario(text: str, path: str | Path, overrides: Mapping[str, Any]) -> Scenario:
+    """The scenario of ``text`` with ``overrides`` applied, validated as a file would be.
+
+    A ``ConfigError`` is prefixed with the keys set, so that a refused value is traced to
+    the ``--set`` that gave it.
+    """
+    path = Path(path)
+    doc = apply_overrides(_parsed(text), overrides)
+    try:
+        return scenario_from_dict(path, doc, text.encode(), model_dir=path.parent.absolute())
+    except ConfigError as exc:
+        given = ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+        raise UserError(f"--set {given}: {exc}") from None
+
+
+def _span(start: float | None, end: float | None) -> str:
+    if start is None and end is None:
+        return ""
+    return f"@{start or 0:g}-{'end' if end is None else f'{end:g}'}"
+
+
+def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
+    """Every phase-table figure per fault phase and every criterion's value and verdict.
+
+    Columns: ``<metric>@<start>-<end>`` (e.g. ``max_abs_y@10-20``; a criterion over a fault
+    phase shares its column, as it is the same number), ``pass:<metric>@<window><limit>``
+    per criterion, and ``passed`` (all held). Criteria a simulation cannot measure (bus and
+    timing metrics, windows beyond the run) get no columns.
+    """
+    from hil.metrics import PHASE_METRICS, evaluate, phase_table
+
+    row: dict[str, Any] = {}
+    for ph in phase_table(trace, scenario.fault.phases(scenario.duration)):
+        for m in PHASE_METRICS:
+            row[f"{m}{_span(ph.start, ph.end)}"] = float(getattr(ph, m))
+    # As hil sim judges, except that a criterion whose window lies beyond a swept-short
+    # run.duration is not measured (as in a shortened HIL run) instead of failing on nothing.
+    T = scenario.duration
+    criteria = [
+        c for c in scenario.criteria_for(scenario.controller)
+        if not ((c.end is not None and c.end > T + 1e-9) or (c.start is not None and c.start >= T - 1e-9))
+    ]  # fmt: skip
+    results = evaluate(trace, criteria)
+    for r in results:
+        if r.skipped:
+            continue
+        c = r.criterion
+        name = f"{c.metric}{_span(c.start, c.end)}"
+        row[name] = float(r.value)
+        row[f"pass:{name}{c.limit().replace(' ', '')}"] = bool(r.passed)
+    row["passed"] = all(r.passed for r in results)
+    return row
+
+
+def run_one(text: str, path: str, overrides: Mapping[str, Any], seed: int | None) -> dict[str, Any]:
+    """Simulate the scenario with ``overrides``; one flat row of results.
+
+    A run that fails (the plant diverges, a controller refuses a state) is a result of the
+    study, not a crash of it: its row carries ``error`` and no metrics. The parent checked
+    every run's overrides before starting, so a ``ConfigError`` here would be a bug.
+    """
+    from hil.simulate import simulate
+
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"run_id": run_id(overrides, seed), "seed": seed, **overrides}
+    sim_s = float("nan")
+    try:
+        scenario = build_scenario(text, path, overrides)
+        t1 = time.perf_counter()
+        trace = simulate(scenario)
+        sim_s = time.perf_counter() - t1
+        row.update({"error": "", **measure(scenario, trace)})
+    except Exception as exc:  # recorded in the row; the other runs go on
+        row.update({"error": f"{type(exc).__name__}: {exc}".splitlines()[0], "passed": False})
+    row["elapsed"] = time.perf_counter() - t0
+    row["elapsed_simulate"] = sim_s
+    return row
