@@ -249,11 +249,11 @@ def test_a_real_dask_cluster_gives_the_same_table_as_the_pool(grid_run, short, t
         assert len(dask_rows) == 9 and _same(dask_rows, pool_rows)
         assert all(r["elapsed_simulate"] > 0 for r in dask_rows)
         assert json.loads((out / "sweep.json").read_text())["keys"] == [K, LR]
-    finally:
+    finally:  # the workers first, while the scheduler can still take their goodbye
         for p in reversed(procs):
             p.terminate()
-        for p in procs:
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
+                p.wait()
