@@ -17,13 +17,14 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 from firmware_model import BUILTIN_MODELS, CONTROLLERS, Controller, NominalModel, make_controller
-from firmware_model.params import Field, ParamError, positive, read_table
+from firmware_model.params import Field, ParamError, non_negative, positive, read_table
 from hil.babble import BabbleSettings
 from hil.e2e import E2ESettings
 from hil.errors import ConfigError
 from hil.faults import FaultProfile, profile_from_table
 from hil.plausibility import PlausibilitySettings
 from hil.profiles import CONFIGS_DIR, DEFAULT_PROFILE, PROFILES
+from hil.realism import Realism
 
 if TYPE_CHECKING:
     from hil.codec import FrameIds
@@ -57,6 +58,21 @@ _PLANT_FIELDS = {
     "model": Field("str", None, "a built-in model name or 'module:attribute'", default=""),
     "g": Field("str", None, "'module:function' computing G(x1, x2)", default=""),
     "q": Field("str", None, "'module:function' computing Q(x1, x2)", default=""),
+    "realism": Field("table", None, "a table of plant-realism settings (hil.realism)", default=None),
+}
+_NON_NEGATIVE = "a number >= 0"
+# [plant.realism]: how the true plant, its actuator and its sensor differ from the ideal.
+_REALISM_FIELDS = {
+    "model": Field("str", None, "a built-in model name or 'module:attribute' (the true plant)", default=""),
+    "input_gain": Field("float", positive, "a factor > 0 on Q (1: nominal)", default=Realism.input_gain),
+    "g_scale": Field("float", None, "a factor on G (1: nominal)", default=Realism.g_scale),
+    "noise_std": Field("float", non_negative, _NON_NEGATIVE, default=0.0),
+    "noise_std_x1": Field("optional_float", non_negative, f"{_NON_NEGATIVE} (default noise_std)", default=None),
+    "noise_std_x2": Field("optional_float", non_negative, f"{_NON_NEGATIVE} (default noise_std)", default=None),
+    "seed": Field("int", lambda v: v >= 0, "a whole number >= 0", default=Realism.seed),
+    "delay": Field("int", lambda v: 0 <= v <= 1000, "a whole number of samples 0..1000", default=Realism.delay),
+    "u_limit": Field("optional_float", positive, "a command limit |u| > 0", default=Realism.u_limit),
+    "du_limit": Field("optional_float", positive, "a rate limit |du/dt| > 0, per second", default=Realism.du_limit),
 }
 _CRITERION_FIELDS = {
     "metric": Field("str", lambda v: v in METRICS, f"one of {', '.join(METRICS)}"),
@@ -219,6 +235,7 @@ class Scenario:
     criteria: tuple[Criterion, ...] = field(default_factory=tuple)
     hil: HilSettings = field(default_factory=HilSettings)
     mavlink: Any = None  # hil.links.mavcodec.MavlinkSettings of a [mavlink] table; None: defaults
+    realism: Realism = field(default_factory=Realism)  # [plant.realism]; default: the ideal plant
 
     @property
     def n_samples(self) -> int:
@@ -307,19 +324,7 @@ def _resolve_model(
         raise ConfigError(path, "[plant]", "give either 'model' or both 'g' and 'q', not both")
     try:
         if model:
-            if model in BUILTIN_MODELS:
-                return model, BUILTIN_MODELS[model]
-            if ":" not in model:
-                raise ValueError(f"unknown model {model!r}; built-in models: {', '.join(BUILTIN_MODELS)}")
-            obj = resolve_object(model, search_dir)
-            if not isinstance(obj, NominalModel) and callable(obj):
-                try:
-                    obj = obj()
-                except Exception as exc:
-                    raise ValueError(f"calling {model}() raised {type(exc).__name__}: {exc}") from None
-            if not isinstance(obj, NominalModel):
-                raise ValueError(f"{model!r} is not a firmware_model.NominalModel nor a factory of one")
-            return model, obj
+            return model, _model_named(model, search_dir)
         if g and q:
             G, Q = resolve_object(g, search_dir), resolve_object(q, search_dir)
             if not (callable(G) and callable(Q)):
@@ -328,6 +333,45 @@ def _resolve_model(
     except ValueError as exc:
         raise ConfigError(path, "[plant] model", str(exc)) from None
     raise ConfigError(path, "[plant]", "missing value: expected 'model' or both 'g' and 'q'")
+
+
+def _model_named(model: str, search_dir: Path | None) -> NominalModel:
+    """A built-in model or the ``NominalModel`` (or factory of one) ``'module:attribute'`` names."""
+    if model in BUILTIN_MODELS:
+        return BUILTIN_MODELS[model]
+    if ":" not in model:
+        raise ValueError(f"unknown model {model!r}; built-in models: {', '.join(BUILTIN_MODELS)}")
+    obj = resolve_object(model, search_dir)
+    if not isinstance(obj, NominalModel) and callable(obj):
+        try:
+            obj = obj()
+        except Exception as exc:
+            raise ValueError(f"calling {model}() raised {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, NominalModel):
+        raise ValueError(f"{model!r} is not a firmware_model.NominalModel nor a factory of one")
+    return obj
+
+
+def _realism(path: Path, plant: Mapping[str, Any], search_dir: Path | None) -> Realism:
+    """The ``[plant.realism]`` table (absent: the ideal plant); ``model`` resolved as ``[plant] model``."""
+    table = plant.get("realism")
+    if table is None:
+        return Realism()
+    where = "[plant.realism]"
+    if not isinstance(table, Mapping):
+        raise ConfigError(path, where, f"expected a table, got {table!r}")
+    v = _checked(path, where, lambda: read_table(table, _REALISM_FIELDS))
+    model = None
+    if v["model"]:
+        try:
+            model = _model_named(v["model"], search_dir)
+        except ValueError as exc:
+            raise ConfigError(path, f"{where} model", str(exc)) from None
+    std = v.pop("noise_std")
+    for key in ("noise_std_x1", "noise_std_x2"):
+        if v[key] is None:
+            v[key] = std
+    return Realism(model_spec=v.pop("model"), model=model, **v)
 
 
 def _criterion(path: Path, where: str, item: Mapping[str, Any]) -> Criterion:
@@ -485,6 +529,7 @@ def scenario_from_dict(
             f"{run['duration']} s is too long for ts = {run['ts']} s (the number of samples overflows)",
         )
     model_spec, model = _resolve_model(path, _section(path, doc, "plant"), model_dir)
+    realism = _realism(path, _section(path, doc, "plant"), model_dir)
     fault = _checked(path, "[fault]", lambda: profile_from_table(_section(path, doc, "fault")))
     tables = _section(path, doc, "controller")
     for name, table in tables.items():
@@ -519,6 +564,7 @@ def scenario_from_dict(
         except ValueError as exc:
             raise ConfigError(path, "[mavlink]", str(exc)) from None
     return Scenario(
+        realism=realism,
         mavlink=mavlink,
         hil=_hil_settings(path, doc.get("hil", {})),
         path=path,

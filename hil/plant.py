@@ -67,6 +67,10 @@ class PlantSimulator:
     def fault_now(self) -> float:
         return self.fault(self.t)
 
+    def measured(self) -> tuple[float, float]:
+        """The state a controller is sent: the true one (an ideal sensor; see hil.realism)."""
+        return self.x1, self.x2
+
     def advance(self, u: float) -> None:
         """Integrate from sample k to k+1 holding the command ``u``."""
         G, Q, f = self.model.G, self.model.Q, self.fault

@@ -33,6 +33,7 @@ from hil.controller_node import PeerLost
 from hil.errors import BusDown
 from hil.links.base import Port, Sent
 from hil.plant import PlantSimulator
+from hil.realism import RealisticPlant
 
 APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
 
@@ -75,7 +76,7 @@ class PlantStats:
 class PlantNode:
     def __init__(
         self,
-        plant: PlantSimulator,
+        plant: PlantSimulator | RealisticPlant,
         port: Port,
         options: PlantOptions,
         clock: MonotonicClock | None = None,
@@ -105,7 +106,8 @@ class PlantNode:
     def _publish(self) -> Sent:
         p = self.plant
         self.port.send(FaultTruth(p.fault_now(), p.k & 0xFFFFFF))
-        return self.port.send(PlantState(p.x1, p.x2, safe=self._safe))
+        x1, x2 = p.measured()  # with [plant.realism]: noisy and delayed, as the sensor reports it
+        return self.port.send(PlantState(x1, x2, safe=self._safe))
 
     def _take(self, timeout: float) -> tuple[bool, ActuatorCommand | None]:
         """Wait up to ``timeout`` for one frame: (anything arrived?, the new command if any)."""

@@ -32,8 +32,8 @@ from hil.metrics import (
     rejected_by_reason,
     rejected_count,
 )
-from hil.plant import PlantSimulator
 from hil.plant_node import PlantNode, PlantOptions
+from hil.realism import build_plant
 from hil.trace import Trace
 from hil.windows import CycleWindows
 
@@ -77,7 +77,7 @@ def plant_node(
     stop: threading.Event | None = None,
 ) -> PlantNode:
     h = scenario.hil
-    plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
+    plant = build_plant(scenario)  # as hil sim's, [plant.realism] included
     port = link.port(scenario, "plant", lockstep, on_event=_warn_event("hil plant"))
     opts = PlantOptions(
         ts=scenario.ts,

@@ -11,11 +11,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from firmware_model import ModelError
 from hil.config import Scenario
 from hil.errors import UserError
-from hil.plant import PlantModelError, PlantSimulator
-from hil.trace import Trace, cycle_record
+from hil.plant import PlantModelError
+from hil.realism import build_plant
+from hil.trace import REALISM_COLUMNS, Trace, cycle_record
 
 Hook = Callable[[dict[str, Any]], None]
 
@@ -108,10 +111,16 @@ def simulate(
 
     ``on_cycle`` receives cycle records in the layout of the HIL loop's (so logs of
     simulations replay and report alike); ``on_frame`` the frames of the codec, if any.
+
+    With ``[plant.realism]`` the columns x1, x2 are the measurement the controller got (as
+    in a HIL run's trace) and the trace has ``REALISM_COLUMNS`` too: the true state (what
+    the criteria judge) and the command the actuator applied. Without it the trace is as
+    it always was, bit for bit.
     """
     name = controller or scenario.controller
     ctrl = scenario.build_controller(name)
-    plant = PlantSimulator(scenario.model, scenario.fault, scenario.x0, scenario.ts, scenario.substeps)
+    plant = build_plant(scenario)  # the emulator's plant too (hil.runner.plant_node)
+    realistic = scenario.realism.active
     if codec is True:
         codec = "can"
     state_channel, command_channel = (
@@ -119,8 +128,9 @@ def simulate(
     )
     n = scenario.n_samples
     rows = []
+    truth: list[tuple[float, float, float]] = []  # x1_true, x2_true, u_applied per sample
     for k in range(n):
-        x1, x2 = plant.x1, plant.x2
+        x1, x2 = plant.measured()
         if state_channel is not None:
             x1, x2 = state_channel(x1, x2)
         try:
@@ -139,11 +149,21 @@ def simulate(
                     restart=k == 0,
                 )
             )  # fmt: skip
+        x1_true, x2_true = plant.x1, plant.x2
         try:
             plant.advance(command_channel(u) if command_channel is not None else u)
         except PlantModelError as exc:
             raise PlantModelError(f"{scenario.path}: [plant]: {exc}") from exc
+        if realistic:
+            truth.append((x1_true, x2_true, plant.u_applied))
         if progress is not None and (k + 1) % 500 == 0:
             progress(k + 1, n)
     label = f"{name} ({scenario.path.stem}{f', {codec} codec' if codec else ''})"
-    return Trace.from_rows(label, rows, {"controller": name, "scenario": str(scenario.path)})
+    meta: dict[str, object] = {"controller": name, "scenario": str(scenario.path)}
+    trace = Trace.from_rows(label, rows, meta)
+    if not realistic:
+        return trace
+    meta["realism"] = scenario.realism.describe()
+    extra = np.asarray(truth, dtype=float).reshape(-1, len(REALISM_COLUMNS))
+    columns = {c: extra[:, i].copy() for i, c in enumerate(REALISM_COLUMNS)}
+    return Trace(f"{label[:-1]}, {scenario.realism.describe()})", {**trace.data, **columns}, meta)

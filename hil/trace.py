@@ -12,6 +12,10 @@ import numpy as np
 
 #: Column order of every trace and of the CSV export.
 COLUMNS = ("t", "f", "x1", "x2", "u", "s", "fhat", "fault_estimate", "u1", "u2")
+#: Added by a simulation with ``[plant.realism]`` (hil.realism), where x1, x2 are the noisy,
+#: delayed measurement the controller got: the true plant state and the command the
+#: actuator applied (after its rate limit and saturation). Criteria judge the true state.
+REALISM_COLUMNS = ("x1_true", "x2_true", "u_applied")
 
 
 def cycle_record(
@@ -81,10 +85,12 @@ class Trace:
         return cls.from_rows(label, rows)
 
     def write_csv(self, path: str | Path) -> None:
-        """Every sample, full double precision (repr round-trips exactly)."""
+        """Every sample, full double precision (repr round-trips exactly); the realism
+        columns after the usual ones, when the trace has them."""
+        names = COLUMNS + tuple(c for c in REALISM_COLUMNS if c in self.data)
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(COLUMNS)
-            cols = [self.data[c] for c in COLUMNS]
+            w.writerow(names)
+            cols = [self.data[c] for c in names]
             for i in range(len(self)):
                 w.writerow([repr(float(c[i])) for c in cols])

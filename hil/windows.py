@@ -74,7 +74,11 @@ class WindowFigures:
         n = int(np.count_nonzero(m))
         if not n:
             return
-        y, x2, u = cols["x1"][m], cols["x2"][m], cols["u"][m]
+        # The true plant state when the trace has it (a simulation with [plant.realism]):
+        # criteria judge the plant, not the noisy, delayed measurement the controller got.
+        y = cols["x1_true"][m] if "x1_true" in cols else cols["x1"][m]
+        x2 = cols["x2_true"][m] if "x2_true" in cols else cols["x2"][m]
+        u = cols["u"][m]
         err = cols["fault_estimate"][m] - cols["f"][m]
         self.samples += n
         self.fault_samples += int(np.count_nonzero(np.isfinite(cols["f"][m])))
