@@ -496,6 +496,8 @@ def _replay(args: argparse.Namespace) -> int:
     if len(sets) != 1:
         raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
     [logset] = sets
+    if args.closed_loop:
+        return _said(_what_if(logset, args.set or ()))
     n = len(logset.segments)
     problems: list[str] = []
     replayer = None
@@ -530,6 +532,34 @@ def _replay(args: argparse.Namespace) -> int:
     for p in problems:
         print(f"incomplete set: {p}")
     return 0 if result.ok and not problems else 1
+
+
+def _what_if(logset, overrides: Sequence[str]) -> int:
+    """``hil replay --closed-loop``: re-simulate with ``overrides``, criteria beside the recorded run's."""
+    from hil.logset import read_in_order
+    from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
+    from hil.whatif import format_what_if, what_if
+
+    problems: list[str] = []
+    cycles: list[dict] = []
+    first, summary = None, None
+    read = lambda path: _read_log(str(path), {TOPIC_CYCLE, TOPIC_SUMMARY})  # noqa: E731
+    for seg, contents, _gap in read_in_order(logset, read, problems):
+        first = first or (seg, contents)
+        cycles += contents.cycles
+        if contents.summary is not None and "criteria" in contents.summary:
+            summary = contents.summary  # a split log's last file has the run's
+    for why in problems:
+        print(f"hil: warning: {why}", file=sys.stderr)
+    assert first is not None
+    seg, contents = first
+    result = what_if(
+        contents.attachments, seg.path, overrides, contents.metadata.get("controller") or None, summary, cycles
+    )
+    print(format_what_if(result))
+    if not result.rows:
+        print(no_criteria_notice(result.scenario.path, result.controller), file=sys.stderr)
+    return criteria_exit_code(result.results)
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -761,7 +791,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override a config value before replaying, e.g. controller.anneftcs.k=14 (repeatable)",
+        help="override a config value before replaying, e.g. controller.anneftcs.k=14 (repeatable); "
+        "a key the scenario format does not know, or of a controller the run did not use, is refused "
+        "(exit 2), and so are keys that change what the recorded inputs mean (run.ts, run.substeps, "
+        "run.x0, run.duration, run.controller, plant.*, fault.*) unless --closed-loop",
+    )
+    rp.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="what-if: re-simulate plant and fault from the attached scenario with the --set changes "
+        "(as hil sim) and print its criteria beside the recorded run's (from the log's summary, else "
+        "computed from its cycle records); exit 0 when the what-if passes, 1 when a criterion fails, "
+        "3 when every criterion was skipped. Without --set: the recorded scenario as is",
     )
     rp.set_defaults(func=_replay)
 

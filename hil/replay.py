@@ -19,8 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hil.config import Scenario, scenario_from_dict
+from hil.config import Scenario
 from hil.errors import UserError
+from hil.overrides import apply_overrides
 
 CONFIG_ATTACHMENT = "config.toml"
 COMPARED = ("u1", "u2", "s", "fhat", "fault_estimate")
@@ -56,28 +57,20 @@ class ReplayResult:
         return self.divergence is None and self.cycles > 0
 
 
-def _set(doc: dict[str, Any], assignment: str) -> None:
-    key, sep, raw = assignment.partition("=")
-    if not sep or not key:
-        raise UserError(f"--set '{assignment}': expected KEY=VALUE, e.g. controller.anneftcs.k=14")
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    parts = key.split(".")
-    node = doc
-    for p in parts[:-1]:
-        nxt = node.get(p)
-        if not isinstance(nxt, dict):
-            raise UserError(f"--set '{assignment}': the log's config has no table '{p}'")
-        node = nxt
-    node[parts[-1]] = value
-
-
 def scenario_from_log(
-    attachments: Mapping[str, bytes], log_path: Path, overrides: Sequence[str] = ()
+    attachments: Mapping[str, bytes],
+    log_path: Path,
+    overrides: Sequence[str] = (),
+    *,
+    controller: str | None = None,
+    closed_loop: bool = False,
 ) -> Scenario:
-    """The scenario attached to a log, with ``--set KEY=VALUE`` overrides applied."""
+    """The scenario attached to a log, with ``--set KEY=VALUE`` overrides applied.
+
+    The overrides are checked as a replay of the recorded run needs (``hil.overrides``):
+    ``controller`` is the run's (default: the attached config's ``[run] controller``), and
+    keys that change what the recorded inputs mean pass only with ``closed_loop``.
+    """
     text = attachments.get(CONFIG_ATTACHMENT)
     if text is None:
         raise UserError(
@@ -87,9 +80,16 @@ def scenario_from_log(
         doc = tomllib.loads(text.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UserError(f"{log_path}: attached config is not valid TOML ({exc})") from None
-    for o in overrides:
-        _set(doc, o)
-    return scenario_from_dict(Path(f"{log_path}:{CONFIG_ATTACHMENT}"), doc, text)
+    path = Path(f"{log_path}:{CONFIG_ATTACHMENT}")
+    recorded = controller or _recorded_controller(doc)
+    return apply_overrides(doc, overrides, path, text, replay_of=recorded, closed_loop=closed_loop)
+
+
+def _recorded_controller(doc: Mapping[str, Any]) -> str:
+    """The ``[run] controller`` of a parsed config, "" when it has none (validation says so)."""
+    run = doc.get("run")
+    value = run.get("controller") if isinstance(run, Mapping) else None
+    return value if isinstance(value, str) else ""
 
 
 def _same(a: float | None, b: float) -> bool:

@@ -195,12 +195,26 @@ CASES = [
     ),
     # replay and its --set overrides
     case("replay-set-without-equals", "replay", "{log}", "--set", "nonsense", needle="--set 'nonsense'"),
-    case("replay-set-bad-value", "replay", "{log}", "--set", "run.ts=abc", needle="'ts': expected"),
-    case("replay-set-no-such-table", "replay", "{log}", "--set", "no.such.key=1", needle="no table 'no'"),
+    case(
+        "replay-set-bad-value",
+        *("replay", "{log}", "--closed-loop", "--set", "run.ts=abc"),
+        needle="'ts': expected a sample period in s > 0, got 'abc' (after --set run.ts=abc)",
+    ),
+    case(
+        "replay-set-no-such-table",
+        *("replay", "{log}", "--set", "no.such.key=1"),
+        needle="--set no.such.key: unknown key 'no' of the scenario",
+    ),
+    case(
+        "replay-set-plant-without-closed-loop",
+        *("replay", "{log}", "--set", "plant.model=system17"),
+        needle="--set plant.model: changes what the recorded inputs mean",
+    ),
     case(
         "replay-set-model-that-raises",
-        *("replay", "{log}", "--set", "plant.model=tests.custom_plant:MODEL_G_RAISES"),
-        needle="{log}:config.toml: [plant]: model 'custom_g_raises': G(1.0, -1.0) raised RuntimeError",
+        *("replay", "{log}", "--closed-loop", "--set", "plant.model=tests.custom_plant:MODEL_G_RAISES"),
+        needle="{log}:config.toml: [plant]: controller 'anneftcs' at t = 0.00 s: model 'custom_g_raises': "
+        "G(1.0, -1.0) raised RuntimeError",
     ),
     case("replay-not-mcap", "replay", "{sec52}", needle="not an MCAP file"),
     case("replay-record-incomplete", "replay", "{sparse}", needle="cycle record 0 has no field 'stepped'"),
