@@ -38,6 +38,50 @@ the controller knows only x1(k), x2(k), its own past values and the nominal G, Q
   one controller period per step, also after a gap (see ``step``).
 * Optional **projection** of W onto ``||W|| <= M`` (the set Omega_f of eq. 6) and
   optional **saturation** ``|u| <= u_max``; both are off by default, as in the paper.
+
+Beyond the paper (both off by default; off, every step is bit-identical to the paper's law):
+
+* **Leakage** in the weight law (``leakage``, ``leakage_gain``). Under a constant fault
+  (f' = 0) the output obeys ``y'' + c1 y' + c2 y = s + f' - fhat`` (eq. 14), so y settles
+  at ``(s - fhat) / c2``, about ``-fhat / c2`` since s is small (Sec. 5.2: fhat 0.55, s -0.04,
+  y -0.017). Law (A6) moves W only in proportion to s, and with s ~ 0 the weights, hence
+  fhat, stay wherever the fault's transient left them: nothing in (A6) says "no change rate
+  is seen, forget it". (The loop's only equilibrium is fhat = 0, but it is reached through
+  the slow mode of the s-W loop, a time constant of some 12 s on Sec. 5.2.) Leakage is the
+  textbook cure for parameter drift without persistent excitation:
+
+  - ``"sigma"``, the fixed sigma-modification of Ioannou & Kokotovic (1983, *Adaptive
+    Systems with Reduced Models*, Springer LNCIS 47; 1984, "Instability analysis and
+    improvement of robustness of adaptive control", Automatica 20(5)), in the form of
+    Ioannou & Sun, *Robust Adaptive Control* (1996), ch. 8:
+    ``W' = (1/gamma) (s phi(z) - sigma W)``. With s ~ 0 every weight decays at the rate
+    ``sigma / gamma``, so fhat returns to 0, the change rate of a constant fault. The
+    price is a bias of the estimate under a sustained f' (the leak pulls toward 0); on
+    Sec. 5.2 it is outweighed by forgetting the stale estimate (sigma = 2: RMS y over
+    [22, 30) 0.0113, the paper's law 0.0186).
+  - ``"e"``, the e-modification of Narendra & Annaswamy (1987, "A new adaptive law for
+    robust adaptation without persistent excitation", IEEE TAC 32(2), 134-145):
+    ``W' = (1/gamma) (s phi(z) - nu |s| W)``. Its leak scales with |s| and so fades out
+    exactly where the offset lives (s -> 0): what is left depends on where the weights
+    happen to be when |s| dies away, not on nu in any monotone way (Sec. 5.2, mean y over
+    [18, 20) for nu = 0.3, 0.5, 1, 2, 3: +0.0006, +0.0107, +0.0085, -0.0029, -0.0123).
+    Offered for comparison and for its boundedness property, not as the offset's cure.
+
+  Discretised like (A6), forward Euler: ``W(k+1) = r W(k) + Ts (1/gamma) s phi`` with
+  ``r = 1 - Ts (1/gamma) sigma`` (sigma) or ``1 - Ts (1/gamma) nu |s|`` (e), and r held at
+  ``>= 0``: the continuous leak ``exp(-rate Ts)`` lies in (0, 1], and a negative r would
+  flip the weights' sign instead of shrinking them (e-mod under a large |s|).
+* **Anti-windup** of the u2 integrator under ``u_max`` (``anti_windup``,
+  ``anti_windup_time``), after Astrom & Rundqwist (1989, "Integrator windup and how to
+  avoid it", Proc. American Control Conference, 1693-1698) and Astrom & Hagglund (2006,
+  *Advanced PID Control*, ISA, ch. 3, integrator windup). With ``v = u1 + u2`` the command
+  before saturation and ``v_sat = Q u_sat`` what the plant actually gets, the law of u2
+  (10) keeps integrating while ``v != v_sat`` and must later unwind what it piled up (on
+  Sec. 5.2 with u_max = 12: |u2| reaches 415 and the loop is lost). ``"conditional"`` (conditional integration,
+  clamping) holds u2 on a saturated step whose increment would push v further beyond the
+  limit; ``"back_calculation"`` adds ``(v_sat - v) / Tt`` to u2', pulling v back to the
+  limit with the tracking time ``Tt = anti_windup_time`` (``Tt >= Ts``: ``Tt = Ts`` resets
+  u2 to the limit in one step). Both act only on saturated steps.
 """
 
 from __future__ import annotations
@@ -52,6 +96,9 @@ from firmware_model.params import Field, ParamError, non_negative, positive, rea
 from firmware_model.plant_models import ModelError, NominalModel
 from firmware_model.rbf import RbfLayout, initial_weights
 from firmware_model.sign import SIGN_FUNCTIONS
+
+LEAKAGES = ("none", "sigma", "e")
+ANTI_WINDUPS = ("none", "conditional", "back_calculation")
 
 _FIELDS: dict[str, Field] = {
     "c1": Field("float", positive, "a number > 0"),
@@ -68,6 +115,14 @@ _FIELDS: dict[str, Field] = {
     "weight_init_max": Field("float", non_negative, "a number >= 0", default=0.001),
     "weight_bound": Field("optional_float", positive, "a number > 0 (omit for none)", default=None),
     "u_max": Field("optional_float", positive, "a number > 0 (omit for none)", default=None),
+    "leakage": Field("str", lambda v: v in LEAKAGES, "'none', 'sigma' or 'e'", default="none"),
+    "leakage_gain": Field(
+        "float", non_negative, "a number >= 0 (sigma, or nu of e-modification)", default=0.0
+    ),
+    "anti_windup": Field(
+        "str", lambda v: v in ANTI_WINDUPS, "'none', 'conditional' or 'back_calculation'", default="none"
+    ),
+    "anti_windup_time": Field("float", positive, "a number > 0 (s, the tracking time Tt)", default=0.1),
 }
 
 
@@ -88,6 +143,35 @@ class AnneftcsParams:
     weight_init_max: float
     weight_bound: float | None
     u_max: float | None
+    # Beyond the paper (see the module docstring); the defaults are the paper's law.
+    leakage: str = "none"
+    leakage_gain: float = 0.0
+    anti_windup: str = "none"
+    anti_windup_time: float = 0.1
+
+    def __post_init__(self) -> None:
+        """Refuse option combinations that would silently do nothing or go unstable."""
+        if self.leakage not in LEAKAGES:
+            raise ParamError("leakage", "'none', 'sigma' or 'e'", self.leakage)
+        if self.leakage != "none" and not self.leakage_gain > 0.0:
+            raise ParamError(
+                "leakage_gain", f"a number > 0 with leakage = '{self.leakage}'", self.leakage_gain
+            )
+        if self.leakage == "sigma" and not self.ts * self.learning_rate * self.leakage_gain < 1.0:
+            # The per-step factor 1 - Ts (1/gamma) sigma would be <= 0: no memory, or a sign flip.
+            limit = 1.0 / (self.ts * self.learning_rate)
+            raise ParamError(
+                "leakage_gain", f"a number < 1 / (ts learning_rate) = {limit:g}", self.leakage_gain
+            )
+        if self.anti_windup not in ANTI_WINDUPS:
+            raise ParamError("anti_windup", "'none', 'conditional' or 'back_calculation'", self.anti_windup)
+        if self.anti_windup != "none" and self.u_max is None:
+            raise ParamError(
+                "anti_windup", "'none' unless u_max is set (nothing saturates)", self.anti_windup
+            )
+        if self.anti_windup == "back_calculation" and not self.anti_windup_time >= self.ts:
+            # Forward Euler of u2' = (v_sat - v) / Tt overshoots the limit for Tt < Ts.
+            raise ParamError("anti_windup_time", f"a number >= ts = {self.ts} (s)", self.anti_windup_time)
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], ts: float, model: NominalModel) -> AnneftcsParams:
@@ -113,6 +197,10 @@ class AnneftcsParams:
             weight_init_max=v["weight_init_max"],
             weight_bound=v["weight_bound"],
             u_max=v["u_max"],
+            leakage=v["leakage"],
+            leakage_gain=v["leakage_gain"],
+            anti_windup=v["anti_windup"],
+            anti_windup_time=v["anti_windup_time"],
         )
 
 
@@ -136,6 +224,19 @@ class Anneftcs:
     def __init__(self, params: AnneftcsParams):
         self.params = params
         self._sgn = SIGN_FUNCTIONS[params.sign]
+        # Per-step leak factors, worked out once: Ts (1/gamma) sigma for sigma-modification,
+        # Ts (1/gamma) nu (times |s| each step) for e-modification; None for the paper's law.
+        leak_rate = params.ts * params.learning_rate * params.leakage_gain
+        self._sigma_keep: float | None = None
+        self._e_rate: float | None = None
+        if params.leakage == "sigma":
+            self._sigma_keep = 1.0 - leak_rate  # in (0, 1): checked in AnneftcsParams
+        elif params.leakage == "e":
+            self._e_rate = leak_rate
+        self._aw_conditional = params.anti_windup == "conditional"
+        self._aw_back_gain: float | None = (
+            1.0 / params.anti_windup_time if params.anti_windup == "back_calculation" else None
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -226,7 +327,8 @@ class Anneftcs:
         if not usable:
             raise ModelError.unusable(model, x1, x2, g, q)
         u1 = -g - p.c1 * x2 - fhat - p.c2 * x1
-        u = (u1 + st.u2) / q
+        v = u1 + st.u2
+        u = v / q
         saturated = False
         if p.u_max is not None and abs(u) > p.u_max:
             u = math.copysign(p.u_max, u)
@@ -234,13 +336,28 @@ class Anneftcs:
 
         if adapt:
             gain = ts * p.learning_rate * s
-            new_w = [w + gain * ph for w, ph in zip(weights, phi)]
+            if self._sigma_keep is not None:  # sigma-modification: W' = (1/gamma)(s phi - sigma W)
+                keep = self._sigma_keep
+                new_w = [keep * w + gain * ph for w, ph in zip(weights, phi)]
+            elif self._e_rate is not None:  # e-modification: W' = (1/gamma)(s phi - nu |s| W)
+                keep = max(0.0, 1.0 - self._e_rate * abs(s))
+                new_w = [keep * w + gain * ph for w, ph in zip(weights, phi)]
+            else:  # the paper's (A6)
+                new_w = [w + gain * ph for w, ph in zip(weights, phi)]
             if p.weight_bound is not None:
                 norm = math.sqrt(sum(w * w for w in new_w))
                 if norm > p.weight_bound:
                     factor = p.weight_bound / norm
                     new_w = [w * factor for w in new_w]
-            u2_next = st.u2 + ts * (-p.c1 * fhat - p.k * self._sgn(s, p.delta))
+            du2 = -p.c1 * fhat - p.k * self._sgn(s, p.delta)
+            if saturated:
+                # v - q u is how far the unsaturated command lies beyond what the plant gets.
+                if self._aw_conditional:
+                    if du2 * (v - q * u) > 0.0:  # integrating would wind further into the limit
+                        du2 = 0.0
+                elif self._aw_back_gain is not None:
+                    du2 += (q * u - v) * self._aw_back_gain
+            u2_next = st.u2 + ts * du2
             self._state = AnneftcsState(tuple(new_w), u2_next, d_hat, x1, x2)
         else:
             self._state = AnneftcsState(weights, st.u2, d_hat, x1, x2)
