@@ -537,29 +537,48 @@ def _report(args: argparse.Namespace) -> int:
     from hil.logfile import check_cycles
     from hil.logset import read_in_order
     from hil.replay import scenario_from_log
-    from hil.report import NEEDS, write_report
+    from hil.report import NEEDS, ReportLog, log_start_ns, write_report
 
     logs = []
     for logset in _log_sets(args.logs):
         cycles: list[dict] = []
         frames: list[dict] = []
+        events: list[dict] = []
+        summary = None
         complete, first, problems = True, None, []
         for _seg, contents, _gap in read_in_order(logset, lambda path: _read_log(str(path)), problems):
             check_cycles(contents, NEEDS)
             cycles += contents.cycles
             frames += contents.frames + contents.mavlink  # the run's transport filled one of them
+            events += contents.events
+            # a split run's earlier files hold only their own counts; the last one the run's summary
+            if contents.summary and any(not k.startswith("log_") for k in contents.summary):
+                summary = contents.summary
             complete = complete and contents.complete
             first = first or contents
         for why in problems:
             print(f"hil: warning: {why}", file=sys.stderr)
         phases = [(0.0, cycles[-1]["t"] + 1e-9)] if cycles else []
+        sc = None
         try:
             sc = scenario_from_log(first.attachments, logset.paths[0])
             phases = sc.fault.phases(sc.duration)
         except UserError as exc:
             print(f"hil: warning: {exc}; reporting the whole run as one phase", file=sys.stderr)
         label = logset.label + ("" if complete and not problems else " (unfinished)")
-        logs.append((label, cycles, frames, phases))
+        logs.append(
+            ReportLog(
+                label,
+                cycles,
+                frames,
+                phases,
+                metadata=first.metadata,
+                events=events,
+                summary=summary,
+                scenario=sc,
+                start_ns=log_start_ns(logset.paths[0]),
+            )
+        )
     with _writing(f"-o {args.out}"):
         files = write_report(logs, Path(args.out))
     for name, f in files.items():
@@ -768,11 +787,18 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser(
         "report",
         help="figures and metrics of one or more logs",
-        description="Write to DIR: fig3.png (fault, y, x2, u, s; several logs overlaid), lateness.png "
-        "(wake-lateness histogram), modes.png (mode timeline), metrics.md and metrics.json (per fault "
-        "phase: max |y|, RMS y, RMS fault-estimate error, total variation of u; frame and timing "
-        "statistics). The frame statistics count the transport the run used: CAN frames, or MAVLink "
-        "packets (then also per message name), received, sent, accepted and rejected by reason.",
+        description="Write to DIR: fig3.png (fault f with each run's fault estimate, y, x2, u, s; several "
+        "logs overlaid), fault.png (fault estimate over f; fhat over f', f' analytic from the attached "
+        "scenario's fault profile, else by differences of the recorded f), modes.png (mode timeline), "
+        "lateness.png (wake-lateness histogram); every time plot shades SAFE cycles and marks overrun "
+        "(skipped) cycles in red; legends name scenario, bus and mode (lockstep / real time / sim) from "
+        "the log's metadata. metrics.md and metrics.json: PASS/FAIL of every criterion (the run "
+        "summary's, else evaluated from the cycles with the attached scenario), overruns, SAFE cycles, "
+        "lost and rejected frames by reason, per fault phase max |y|, RMS y, RMS fault-estimate error, "
+        "total variation of u, frame and timing statistics, and the events. The frame statistics count "
+        "the transport the run used: CAN frames, or MAVLink packets (then also per message name). "
+        "report.html: all of it in one self-contained page (figures embedded, no external resources) "
+        "for CI artefacts.",
     )
     rep.add_argument(
         "logs",
