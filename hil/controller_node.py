@@ -239,11 +239,17 @@ class ControllerNode:
 
     # ------------------------------------------------------------------ one cycle
     def cycle(self, k: int, deadline: float, wake: float) -> dict[str, Any]:
-        """update -> write for cycle ``k`` (the read already happened)."""
+        """update -> write for cycle ``k`` (the read already happened).
+
+        The clock is read once, at the start: that ``now`` is the cycle's time for the
+        state age (the watchdog's input) and is recorded, so that ``hil replay --frames``
+        gives a replayed node the very same time (``hil.framereplay``).
+        """
         opt = self.opt
+        now = self.clock.now()
         state = self._latest
         fresh, self._latest_new = self._latest_new, False
-        age = self.clock.now() - state.time if state is not None else None
+        age = now - state.time if state is not None else None
         # Lockstep: the plant's logical time; the cycle answers the newest state (age 0).
         watchdog_age = (0.0 if fresh else age) if opt.lockstep else age
         was_init, was_safe = self.mode == "INIT", self.mode == "SAFE"
@@ -329,6 +335,7 @@ class ControllerNode:
             command_fault=faulted,
             periods=periods,
         )
+        rec["now"] = now
         st = self.stats
         st.cycles += 1
         st.lateness.add(wake - deadline)

@@ -4,9 +4,10 @@ cycle, fault sample and event.
 Channels are JSON encoded with JSON-schema schemas, so Foxglove (and Lichtblick) open and
 plot them without a plugin. Topics and the keys of their records:
 
-* ``/can/frames`` (``hil.CanFrame``): ``timestamp, id, dlc, data, direction, kind, reject``
+* ``/can/frames`` (``hil.CanFrame``): ``timestamp, id, dlc, data, direction, kind, reject,
+  extended, mono, arrival``
 * ``/mavlink/frames`` (``hil.MavlinkFrame``): ``timestamp, msgid, name, sysid, compid, data,
-  direction, kind, reject`` (every MAVLink packet in and out, raw bytes as hex)
+  direction, kind, reject, mono, arrival`` (every MAVLink packet in and out, raw bytes as hex)
 * ``/hil/cycle`` (``hil.Cycle``): see ``CYCLE_FIELDS``
 * ``/hil/fault_truth`` (``hil.FaultTruth``): ``step, f, timestamp``
 * ``/hil/events`` (``hil.Event``): ``time, kind, message``
@@ -102,6 +103,16 @@ CAN_FRAME_FIELDS: Final = {
     "direction": ("string", "rx (seen on the bus) or tx (sent by the bridge)"),
     "kind": ("string", "frame kind (plant_state, actuator_command, ...); null if unknown"),
     "reject": ("string", "why the decoder rejected the frame; null if accepted or sent"),
+    "extended": ("boolean", "29-bit identifier (else 11-bit)"),
+    "mono": (
+        "number",
+        "the node's monotonic clock when its port read (rx) or sent (tx) the frame, s: "
+        "which cycle's decision it entered (hil replay --frames)",
+    ),
+    "arrival": (
+        "number",
+        "rx: the monotonic arrival time the port's checks used (kernel timestamp when sane), s",
+    ),
 }
 MAVLINK_FRAME_FIELDS: Final = {
     "timestamp": ("number", "wall-clock time the packet was read or written, s"),
@@ -113,6 +124,12 @@ MAVLINK_FRAME_FIELDS: Final = {
     "direction": ("string", "rx (received) or tx (sent by the bridge)"),
     "kind": ("string", "value kind (plant_state, actuator_command, ...); null if none"),
     "reject": ("string", "why the packet was refused; null if accepted or sent"),
+    "mono": (
+        "number",
+        "the node's monotonic clock when its port took (rx) or wrote (tx) the packet, s: "
+        "which cycle's decision it entered (hil replay --frames)",
+    ),
+    "arrival": ("number", "rx: the monotonic time the port read the packet's datagram, s"),
 }
 CYCLE_FIELDS: Final = {
     "cycle": ("integer", "control cycle number"),
@@ -141,6 +158,11 @@ CYCLE_FIELDS: Final = {
         "integer",
         "plant periods the firmware's differences spanned (1, or more after lost states); "
         "null if no state was used or the log predates the field (read as 1)",
+    ),
+    "now": (
+        "number",
+        "the node's monotonic clock at the start of the cycle, s: the time the state age is "
+        "measured at (hil replay --frames)",
     ),
 }
 FAULT_TRUTH_FIELDS: Final = {

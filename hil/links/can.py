@@ -101,6 +101,14 @@ def decode_error_frame(msg: can.Message) -> tuple[str, str]:
     return "error_frame", text
 
 
+def bus_arrival(msg: can.Message, read: float) -> float:
+    """Monotonic arrival time of ``msg`` read at monotonic ``read``: the bus timestamp
+    (kernel receive time on SocketCAN, wall clock) moved onto the monotonic clock when sane
+    (under a second old), else the read time."""
+    delay = time.time() - msg.timestamp
+    return read - delay if 0.0 <= delay < 1.0 else read
+
+
 @dataclass(frozen=True)
 class ReceiveSettings:
     """Everything a receiver refuses, in one place: counters, plausibility, babbling."""
@@ -154,6 +162,7 @@ class CanPort:
         dbc_path: LayoutSource = DEFAULT_DBC,
         kernel_filter: bool = True,
         sleep: Callable[[float], None] = time.sleep,
+        arrival: Callable[[can.Message, float], float] | None = None,
     ):
         ids = ids or Encoder(dbc_path=dbc_path).ids
         self.bus = bus
@@ -167,6 +176,8 @@ class CanPort:
         self.on_event = on_event
         self.clock = clock
         self.sleep = sleep
+        # A replay gives the recorded arrival times back (hil.framereplay): nothing recomputed.
+        self.arrival = arrival or bus_arrival
         self.sent = 0
         self.received = 0
         self.bus_errors = 0  # sends and receives that failed (bus down, bus-off, queue full)
@@ -243,25 +254,33 @@ class CanPort:
         if kind == "bus_off":
             self._down(text)  # up again with the next frame or send that goes through
 
-    def _log(self, msg: can.Message, direction: str, kind: str | None, reject: str | None) -> None:
+    def _log(
+        self,
+        msg: can.Message,
+        direction: str,
+        kind: str | None,
+        reject: str | None,
+        mono: float,
+        arrival: float | None = None,
+    ) -> None:
+        """One ``/can/frames`` record; ``mono`` (when the port read or sent it) and ``arrival``
+        (the time its checks used) let ``hil replay --frames`` feed a node the same frames
+        before the same cycles at the same times."""
         if self.on_frame is not None:
-            self.on_frame(
-                {
-                    "timestamp": float(msg.timestamp),
-                    "id": msg.arbitration_id,
-                    "dlc": msg.dlc,
-                    "data": bytes(msg.data).hex(),
-                    "direction": direction,
-                    "kind": kind,
-                    "reject": reject,
-                }
-            )
-
-    def _arrival(self, msg: can.Message) -> float:
-        """Monotonic arrival time: the bus timestamp (kernel receive time on SocketCAN) when sane."""
-        now = self.clock()
-        delay = time.time() - msg.timestamp
-        return now - delay if 0.0 <= delay < 1.0 else now
+            rec = {
+                "timestamp": float(msg.timestamp),
+                "id": msg.arbitration_id,
+                "dlc": msg.dlc,
+                "data": bytes(msg.data).hex(),
+                "direction": direction,
+                "kind": kind,
+                "reject": reject,
+                "extended": msg.is_extended_id,
+                "mono": mono,
+            }
+            if arrival is not None:
+                rec["arrival"] = arrival
+            self.on_frame(rec)
 
     DRAIN_AFTER_DEADLINE = 64
     """Frames still taken from the queue once ``timeout`` has passed. A flood faster than a
@@ -295,9 +314,10 @@ class CanPort:
                 raise BusError(f"bus error while receiving: {exc}") from None
             if msg is None:
                 return None
-            now = self._arrival(msg)
+            read = self.clock()
+            now = self.arrival(msg, read)
             if msg.is_error_frame:
-                self._log(msg, "rx", None, "error_frame")
+                self._log(msg, "rx", None, "error_frame", read, now)
                 self._error_frame(msg, now)
                 continue
             self._up()
@@ -305,7 +325,7 @@ class CanPort:
                 continue
             self.received += 1
             res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
-            self._log(msg, "rx", res.kind, res.reject)
+            self._log(msg, "rx", res.kind, res.reject, read, now)
             if res.kind is not None:
                 self._watch(res.kind, now, res.ok, res.reject == "stale")
             if res.status == e2e.ADOPTED and self.on_event is not None:
@@ -341,7 +361,8 @@ class CanPort:
             raise BusError(f"bus error while sending 0x{frame.arbitration_id:X}: {exc}") from None
         self._up()
         self.sent += 1
-        self._log(msg, "tx", frame.kind, None)
+        if self.on_frame is not None:
+            self._log(msg, "tx", frame.kind, None, self.clock())
 
     def close(self) -> None:
         self.bus.shutdown()

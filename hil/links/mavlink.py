@@ -74,6 +74,7 @@ class MavlinkPort:
         clock: Callable[[], float] = time.monotonic,
         gcs: Pipe | None = None,
         peer_lost_after: float = PEER_LOST_AFTER,
+        arrival: Callable[[], float] | None = None,
     ):
         self.pipe = pipe
         self.codec = codec
@@ -81,6 +82,8 @@ class MavlinkPort:
         self.on_frame = on_frame
         self.on_event = on_event
         self.clock = clock
+        # When the data just read arrived: the clock, or a replay's recorded time (hil.framereplay).
+        self.arrival = arrival or clock
         self.gcs = gcs
         self.peer_lost_after = peer_lost_after
         self.sent = 0
@@ -104,24 +107,35 @@ class MavlinkPort:
             self.on_event({"time": self.clock(), "kind": kind, "message": shown})
 
     def _log(
-        self, d: Decoded | None, raw: bytes, direction: str, kind: str | None, reject: str | None
+        self,
+        d: Decoded | None,
+        raw: bytes,
+        direction: str,
+        kind: str | None,
+        reject: str | None,
+        arrival: float | None = None,
     ) -> None:
+        """One ``/mavlink/frames`` record; ``mono`` (when the port took or wrote the packet) and
+        ``arrival`` (rx) let ``hil replay --frames`` feed a node the same packets before the
+        same cycles at the same times."""
         if self.on_frame is None:
             return
         msgid, name, sysid, compid = (d.msgid, d.name, d.sysid, d.compid) if d is not None else _describe(raw)
-        self.on_frame(
-            {
-                "timestamp": time.time(),
-                "msgid": msgid,
-                "name": name,
-                "sysid": sysid,
-                "compid": compid,
-                "data": raw.hex(),
-                "direction": direction,
-                "kind": kind,
-                "reject": reject,
-            }
-        )
+        rec = {
+            "timestamp": time.time(),
+            "msgid": msgid,
+            "name": name,
+            "sysid": sysid,
+            "compid": compid,
+            "data": raw.hex(),
+            "direction": direction,
+            "kind": kind,
+            "reject": reject,
+            "mono": self.clock(),
+        }
+        if arrival is not None:
+            rec["arrival"] = arrival
+        self.on_frame(rec)
 
     def _write(
         self, pipe: Pipe, packets: Iterable[tuple[str, bytes]] | Iterable[bytes], log: bool = True
@@ -171,20 +185,20 @@ class MavlinkPort:
     def _take(self, d: Decoded, now: float) -> Received | None:
         self.received += 1
         if d.reject is not None:
-            self._log(d, d.raw, "rx", d.kind, d.reject)
+            self._log(d, d.raw, "rx", d.kind, d.reject, now)
             return None
         self._heard_peer(now)
         if d.kind not in self.accepts or d.value is None:
-            self._log(d, d.raw, "rx", d.kind, None)
+            self._log(d, d.raw, "rx", d.kind, None, now)
             return None
         seq = d.index if d.kind != "actuator_command" else d.value.cycle
         last = self._last_index.get(d.kind)
         if last is not None and seq == last:
-            self._log(d, d.raw, "rx", d.kind, "repeated")
+            self._log(d, d.raw, "rx", d.kind, "repeated", now)
             return Received(d.kind, None, d.alive, 0, now, duplicate=True)
         if last is not None and last - RESYNC_BACKWARD < seq < last:
             self.codec.stats["stale"] = self.codec.stats.get("stale", 0) + 1
-            self._log(d, d.raw, "rx", d.kind, "stale")
+            self._log(d, d.raw, "rx", d.kind, "stale", now)
             return None
         lost = seq - last - 1 if last is not None and seq > last else 0
         if last is not None and seq < last:
@@ -192,7 +206,7 @@ class MavlinkPort:
         self._last_index[d.kind] = seq
         self.accepted += 1
         self.lost += lost
-        self._log(d, d.raw, "rx", d.kind, None)
+        self._log(d, d.raw, "rx", d.kind, None, now)
         return Received(d.kind, d.value, d.alive, lost, now)
 
     def receive(self, timeout: float) -> Received | None:
@@ -218,7 +232,7 @@ class MavlinkPort:
                     return None
                 continue
             data = self.pipe.read()
-            arrived = self.clock()
+            arrived = self.arrival()
             for d in self.codec.feed(data, datagram=self._datagram):
                 if d.reject is None:  # from the peer (and signed, on a signed link): answer there
                     self.pipe.answer(self.pipe.source)
