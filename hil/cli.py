@@ -485,6 +485,51 @@ def _log_sets(args: Sequence[str]):
     return group([Segment.of(p, read_metadata(p)) for p in expand(args)])
 
 
+def _replay_frames(args: argparse.Namespace, logset) -> int:
+    """``hil replay --frames``: the node's whole decision chain from the recorded frames."""
+    from hil.framereplay import FramesMissing, frame_replay
+    from hil.logset import read_in_order
+    from hil.progress import ProgressBar
+    from hil.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
+
+    topics = {TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY}
+    problems: list[str] = []
+    cycles: list[dict] = []
+    frames: list[dict] = []
+    mavlink: list[dict] = []
+    first = last = None
+    for _seg, contents, gap in read_in_order(logset, lambda path: _read_log(str(path), topics), problems):
+        if gap:
+            break  # the node's state after missing files is unknown
+        first = first or contents
+        last = contents
+        cycles += contents.cycles
+        frames += contents.frames
+        mavlink += contents.mavlink
+    assert first is not None and last is not None
+    try:
+        result = frame_replay(
+            cycles,
+            frames,
+            mavlink,
+            first.attachments,
+            first.metadata,
+            logset.paths[0],
+            args.set or (),
+            complete=last.complete and not problems,
+            summary=last.summary,
+            progress=ProgressBar("replay --frames"),
+        )
+    except FramesMissing as exc:
+        raise UserError(str(exc)) from None
+    unfinished = "" if last.complete else " (log unfinished: replayed the cycles it holds)"
+    files = "" if len(logset.segments) == 1 else f" in {len(logset.segments)} files"
+    print(f"{result.describe()}{files}{unfinished}")
+    for p in problems:
+        print(f"incomplete set: {p}")
+    return 0 if result.ok and not problems else 1
+
+
 def _replay(args: argparse.Namespace) -> int:
     from hil.logfile import check_cycles
     from hil.logset import read_in_order
@@ -496,6 +541,8 @@ def _replay(args: argparse.Namespace) -> int:
     if len(sets) != 1:
         raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
     [logset] = sets
+    if getattr(args, "frames", False):
+        return _replay_frames(args, logset)
     n = len(logset.segments)
     problems: list[str] = []
     replayer = None
@@ -762,6 +809,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         metavar="KEY=VALUE",
         help="override a config value before replaying, e.g. controller.anneftcs.k=14 (repeatable)",
+    )
+    rp.add_argument(
+        "--frames",
+        action="store_true",
+        help="replay the whole decision chain from the raw frames: the log's received frames through the "
+        "node's own port (E2E, plausibility), supervisor and firmware, its sent frames compared byte for byte "
+        "('N/N commands byte-identical, modes identical'); about 30x real time. Without it: the firmware "
+        "model alone, from the cycle records (several hundred times real time)",
     )
     rp.set_defaults(func=_replay)
 
