@@ -67,9 +67,11 @@ def _set(doc: dict[str, Any], assignment: str) -> None:
     parts = key.split(".")
     node = doc
     for p in parts[:-1]:
-        nxt = node.get(p)
+        # A table the config leaves out takes its defaults: create it (e.g. --set hil.max_state_age=...);
+        # the config's own checks refuse a name that is no table.
+        nxt = node.setdefault(p, {})
         if not isinstance(nxt, dict):
-            raise UserError(f"--set '{assignment}': the log's config has no table '{p}'")
+            raise UserError(f"--set '{assignment}': '{p}' in the log's config is no table")
         node = nxt
     node[parts[-1]] = value
 
