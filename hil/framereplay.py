@@ -27,8 +27,12 @@ as the loop counts them: the status frames carry the count.
 
 MAVLink specifics: heartbeats are sent on the wall clock, once a second, and each packet
 has a sequence byte, so the replayed port sends a heartbeat where the recorded stream has
-one (the bytes of the heartbeat are compared too); a signed stream's signing timestamps
-start where the recorded ones did (each packet adds one).
+one (the bytes of the heartbeat are compared too). A packet the port encoded but could
+not send (a heartbeat before the peer was heard, a command while it was gone) used a
+sequence number (and a signed stream's signing timestamp) and left no record: where the
+next recorded packet's sequence number (timestamp) is ahead of the replayed port's, the
+port adopts it (``FrameReplayResult.unsent`` counts such gaps); the packets are then
+compared byte for byte, checksum and signature included.
 
 What this proves: from the frames that reached the controller, its software (decoder,
 supervisor, firmware) computed exactly the frames it sent. What it cannot: anything about
@@ -215,10 +219,13 @@ class ReplayMavlinkPort(MavlinkPort):
     """
 
     heartbeat_due: Callable[[], bool] = staticmethod(lambda: False)  # type: ignore[assignment]
+    sync_sequence: Callable[[], None] = staticmethod(lambda: None)  # type: ignore[assignment]
 
     def _tick(self, now: float) -> None:
+        self.sync_sequence()
         while self.heartbeat_due():
             self._write(self.pipe, self.codec.heartbeat())
+            self.sync_sequence()
 
 
 @dataclass(frozen=True)
@@ -259,6 +266,7 @@ class FrameReplayResult:
     frames_in: int = 0
     frames_out: int = 0  # frames the log holds as sent
     transport: str = "can"
+    unsent: int = 0  # MAVLink: packets encoded but not sent in the run (adopted sequence gaps)
     difference: FrameDifference | None = None
     notes: list[str] = field(default_factory=list)
 
@@ -355,6 +363,7 @@ class FrameReplay:
         self._tx_at = 0  # first recorded tx frame of the cycle being compared
         self._sent_base = 0  # first replayed frame of that cycle
         self._phase_end = -math.inf  # recorded frames sent before this time belong to the cycle replayed
+        self.unsent = 0  # MAVLink: packets the run encoded but could not send (sequence gaps)
         if transport == "mavlink":
             from dataclasses import replace
 
@@ -372,6 +381,7 @@ class FrameReplay:
                 self.link, self.codec, accepts, clock=self.clock, arrival=self.link.arrival
             )
             mport.heartbeat_due = self._heartbeat_due  # type: ignore[method-assign]
+            mport.sync_sequence = self._sync_sequence  # type: ignore[method-assign]
             self.port: CanPort | MavlinkPort = mport
         else:
             self.link = ReplayBus(self.clock)
@@ -406,6 +416,25 @@ class FrameReplay:
         rec = self._tx[at]
         return rec.get("kind") == "heartbeat" and rec["mono"] < self._phase_end
 
+    def _sync_sequence(self) -> None:
+        """Adopt the sequence number (and signing timestamp) of the next recorded packet when it
+        is ahead: packets encoded but never sent in the run (see the module doc)."""
+        at = self._tx_at + len(self.link.sent) - self._sent_base
+        if at >= len(self._tx):
+            return
+        raw = bytes.fromhex(self._tx[at]["data"])
+        if len(raw) < 10 or raw[0] != 0xFD:
+            return
+        mav = self.codec._mav  # the codec's own packer: hil.links.mavcodec keeps it private
+        gap = (raw[4] - mav.seq) & 0xFF
+        if gap:
+            mav.seq = raw[4]
+            self.unsent += gap
+        if raw[2] & 0x01 and len(raw) >= 13:  # MAVLINK_IFLAG_SIGNED
+            stamp = int.from_bytes(raw[-12:-6], "little")
+            if stamp > mav.signing.timestamp:
+                mav.signing.timestamp = stamp
+
     def _feed(self, frames: Sequence[Mapping[str, Any]]) -> None:
         """Hand ``frames`` to the port and let the node take all of them, in order."""
         link, port, node = self.link, self.port, self.node
@@ -419,14 +448,15 @@ class FrameReplay:
                 return
 
     def _align_signing(self, tx: Sequence[Mapping[str, Any]]) -> None:
-        """A signed MAVLink stream: start the signing timestamps where the run's started."""
+        """A signed MAVLink stream: the checker's clock starts where the run's did (else the
+        recorded packets are older than the replay's wall clock and refused as replayed)."""
         codec = getattr(self, "codec", None)
         if codec is None or not codec.signing or not tx:
             return
         raw = bytes.fromhex(tx[0]["data"])
         if raw[0] == 0xFD and raw[2] & 0x01:  # MAVLINK_IFLAG_SIGNED
             start = int.from_bytes(raw[-12:-6], "little")
-            codec._mav.signing.timestamp = start  # the codec's own signer and checker
+            codec._mav.signing.timestamp = start  # the codec's own signer and checker (private)
             codec._parser.signing.timestamp = start
 
     # ------------------------------------------------------------------ the replay
@@ -492,6 +522,7 @@ class FrameReplay:
                     node.stats.overruns = overruns_at_end
                 node._shutdown()
             diff = self._compare(rec, out, next_now, fed, res)
+            res.unsent = self.unsent
             if diff is not None:
                 res.difference = diff
                 return res
