@@ -1,0 +1,89 @@
+"""Frame replay speed (``hil replay --frames``) of the 30 s Sec. 5.2 lockstep log, as a
+real-time factor (30 s of run / replay wall time), next to the cycle-record replay.
+
+    python3 benchmarks/bench_frame_replay.py [--repeats 5] [--log FILE]
+
+The goal was >= 100x. The replay runs the node's own code per cycle: two frames decoded
+(cantools, CRC, E2E), the supervisor, one firmware step, two frames encoded (cantools) and
+compared; "replay" is that alone, "with reading" adds reading the frames and cycles from
+the MCAP file (JSON), as ``hil replay --frames`` does. Best of ``--repeats``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from hil.cli import main
+from hil.framereplay import FrameReplay, scenario_for_frames
+from hil.logfile import read_log
+from hil.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
+from hil.replay import replay, scenario_from_log
+
+ROOT = Path(__file__).resolve().parent.parent
+SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
+TOPICS = {TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY}
+
+
+def make_log(path: Path) -> None:
+    code = main(["run", str(SEC52), "--bus", "virtual:bench-frame-replay", "--lockstep", "--log", str(path)])
+    if code != 0:
+        raise SystemExit(f"the lockstep run failed with exit code {code}")
+
+
+def time_frames(path: Path) -> tuple[float, float, str]:
+    """(replay s, read + replay s, result line)."""
+    t0 = time.perf_counter()
+    contents = read_log(path, TOPICS)
+    t1 = time.perf_counter()
+    sc, tmp = scenario_for_frames(contents.attachments, path)
+    r = FrameReplay(sc, lockstep=contents.metadata.get("lockstep") == "True")
+    t2 = time.perf_counter()
+    result = r.run(contents.cycles, contents.frames, contents.complete)
+    t3 = time.perf_counter()
+    if tmp is not None:
+        tmp.cleanup()
+    if not result.ok:
+        raise SystemExit(f"frame replay differs: {result.describe()}")
+    return t3 - t2, (t1 - t0) + (t3 - t2), result.describe()
+
+
+def time_cycles(path: Path) -> float:
+    contents = read_log(path, {TOPIC_CYCLE, TOPIC_SUMMARY})
+    sc = scenario_from_log(contents.attachments, path)
+    t0 = time.perf_counter()
+    result = replay(sc, contents.cycles)
+    dt = time.perf_counter() - t0
+    assert result.ok
+    return dt
+
+
+def main_bench() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--log", type=Path, help="an existing 30 s Sec. 5.2 lockstep log (else one is made)")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = args.log or Path(tmp) / "sec52-lockstep.mcap"
+        if args.log is None:
+            make_log(path)
+        runs = [time_frames(path) for _ in range(args.repeats)]
+        fast = min(time_cycles(path) for _ in range(args.repeats))
+    duration = 30.0
+    replay_s = min(r[0] for r in runs)
+    total_s = min(r[1] for r in runs)
+    print(f"log: 30 s Sec. 5.2 lockstep, {runs[0][2]}")
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    print(f"frame replay:              {replay_s * 1e3:7.1f} ms = {duration / replay_s:6.0f}x real time "
+          f"({replay_s / 3000 * 1e6:.0f} us per cycle)")  # fmt: skip
+    print(f"frame replay with reading: {total_s * 1e3:7.1f} ms = {duration / total_s:6.0f}x real time")
+    print(f"cycle-record replay:       {fast * 1e3:7.1f} ms = {duration / fast:6.0f}x real time (firmware only)")
+    goal = "met" if duration / replay_s >= 100 else "NOT met"
+    print(f"goal >= 100x (replay alone): {goal}")
+
+
+if __name__ == "__main__":
+    main_bench()
