@@ -311,24 +311,42 @@ def scenario_for_frames(
     from the attached copy would not decode the same, which is said in one line.
     """
     dbc = attachments.get(DBC_ATTACHMENT)
-    probe = scenario_from_log(attachments, log_path, ())
     tmp = None
-    if probe.hil.dbc is not None and dbc is not None:
+    user_dbc = _user_dbc_file(attachments)
+    if user_dbc is not None and dbc is not None:
         tmp = tempfile.TemporaryDirectory(prefix="hil-framereplay-")
-        path = Path(tmp.name) / probe.hil.dbc.file.name
+        path = Path(tmp.name) / Path(user_dbc).name
         path.write_bytes(dbc)
         overrides = (*overrides, f'hil.dbc.file="{path.as_posix()}"')
-    elif dbc is not None and probe.hil.dbc_path.read_bytes() != dbc:
-        raise FramesMissing(
-            f"{log_path}: the attached {DBC_ATTACHMENT} differs from {probe.hil.dbc_path.name} of this hil: "
-            "its frames would not decode the same"
-        )
+    elif dbc is not None:
+        probe = scenario_from_log(attachments, log_path, ())
+        if probe.hil.dbc_path.read_bytes() != dbc:
+            raise FramesMissing(
+                f"{log_path}: the attached {DBC_ATTACHMENT} differs from {probe.hil.dbc_path.name} of this "
+                "hil: its frames would not decode the same"
+            )
     try:
         return scenario_from_log(attachments, log_path, overrides), tmp
     except BaseException:
         if tmp is not None:
             tmp.cleanup()
         raise
+
+
+def _user_dbc_file(attachments: Mapping[str, bytes]) -> str | None:
+    """The ``[hil.dbc] file`` of the attached config, if it names one (read before the
+    scenario is built: the file it names need not exist where the log is replayed)."""
+    import tomllib
+
+    from hil.replay import CONFIG_ATTACHMENT
+
+    try:
+        doc = tomllib.loads(attachments.get(CONFIG_ATTACHMENT, b"").decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return None  # scenario_from_log says what is wrong with it
+    table = doc.get("hil", {}).get("dbc") if isinstance(doc.get("hil"), dict) else None
+    file = table.get("file") if isinstance(table, dict) else None
+    return file if isinstance(file, str) else None
 
 
 def _describe_rx(rec: Mapping[str, Any]) -> str:

@@ -286,3 +286,24 @@ def test_a_log_from_before_frame_replay_is_one_line_exit_2_and_replays_by_cycles
     assert len(err.splitlines()) == 1 and "no 'now'" in err and "replay without --frames" in err
     assert main(["replay", str(old)]) == 0
     assert capsys.readouterr().out.strip() == "500/500 cycles bit-identical"
+
+
+# ------------------------------------------------------------------ a user DBC layout
+
+
+def test_a_user_dbc_run_replays_with_the_dbc_attached_to_its_log(tmp_path, capsys):
+    data = ROOT / "tests" / "data"
+    config = tmp_path / "actuator_e2e.toml"  # with its DBC here, and nowhere once the run is done
+    config.write_bytes((data / "actuator_e2e.toml").read_bytes())
+    (tmp_path / "actuator_e2e.dbc").write_bytes((data / "actuator_e2e.dbc").read_bytes())
+    log = tmp_path / "user.mcap"
+    argv = ["run", str(config), "--bus", "virtual:frame-replay-user", "--lockstep", "--duration", "3",
+            "--allow-skip", "--log", str(log)]  # fmt: skip
+    assert main(argv) == 0
+    (tmp_path / "actuator_e2e.dbc").unlink()
+    capsys.readouterr()
+    contents = read_log(log)
+    assert main(["replay", str(log), "--frames"]) == 0
+    out = capsys.readouterr().out.strip()
+    assert out == _expected_line(contents, contents.frames)
+    assert out.startswith("302/302 commands byte-identical, modes identical (300 cycles")
