@@ -196,7 +196,7 @@ CASES = [
     # replay and its --set overrides
     case("replay-set-without-equals", "replay", "{log}", "--set", "nonsense", needle="--set 'nonsense'"),
     case("replay-set-bad-value", "replay", "{log}", "--set", "run.ts=abc", needle="'ts': expected"),
-    case("replay-set-no-such-table", "replay", "{log}", "--set", "no.such.key=1", needle="no table 'no'"),
+    case("replay-set-no-such-table", "replay", "{log}", "--set", "no.such.key=1", needle="[no]: unknown section"),
     case(
         "replay-set-model-that-raises",
         *("replay", "{log}", "--set", "plant.model=tests.custom_plant:MODEL_G_RAISES"),
