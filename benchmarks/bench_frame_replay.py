@@ -80,7 +80,9 @@ def main_bench() -> None:
     print(f"frame replay:              {replay_s * 1e3:7.1f} ms = {duration / replay_s:6.0f}x real time "
           f"({replay_s / 3000 * 1e6:.0f} us per cycle)")  # fmt: skip
     print(f"frame replay with reading: {total_s * 1e3:7.1f} ms = {duration / total_s:6.0f}x real time")
-    print(f"cycle-record replay:       {fast * 1e3:7.1f} ms = {duration / fast:6.0f}x real time (firmware only)")
+    print(
+        f"cycle-record replay:       {fast * 1e3:7.1f} ms = {duration / fast:6.0f}x real time (firmware only)"
+    )
     goal = "met" if duration / replay_s >= 100 else "NOT met"
     print(f"goal >= 100x (replay alone): {goal}")
 

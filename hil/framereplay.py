@@ -114,7 +114,8 @@ class _NoDistribution:
 
 
 class _Capture:
-    """What the replayed node sends, in order, as (kind or None, bytes)."""
+    """What the replayed node sends, in order: a CAN frame as its id (4 bytes, big-endian)
+    and data, a MAVLink packet as its bytes."""
 
     def __init__(self) -> None:
         self.sent: list[bytes] = []
@@ -297,7 +298,9 @@ def missing_fields(cycles: Sequence[Mapping[str, Any]], frames: Sequence[Mapping
             return f"its frame records have no '{name}' (a log from before frame replay): replay without --frames"
     rx = next((f for f in frames if f["direction"] == "rx"), None)
     if rx is not None and any(name not in rx for name in RX_NEEDS):
-        return "its received frames have no 'arrival' (a log from before frame replay): replay without --frames"
+        return (
+            "its received frames have no 'arrival' (a log from before frame replay): replay without --frames"
+        )
     return None
 
 
@@ -394,9 +397,14 @@ class FrameReplay:
                 raise UserError(f"{scenario.path}: [mavlink]: {exc}") from None
             settings = replace(settings, signing_key=key) if key is not None else settings
             self.codec = MavlinkCodec(settings, "controller", scenario.ts, lockstep=lockstep)
-            self.link: ReplayBus | ReplayPipe = ReplayPipe(self.clock, endpoint_kind)
+            pipe = ReplayPipe(self.clock, endpoint_kind)
+            self.link: ReplayBus | ReplayPipe = pipe
             mport = ReplayMavlinkPort(
-                self.link, self.codec, accepts, clock=self.clock, arrival=self.link.arrival
+                pipe,  # type: ignore[arg-type]
+                self.codec,
+                accepts,
+                clock=self.clock,
+                arrival=pipe.arrival,
             )
             mport.heartbeat_due = self._heartbeat_due  # type: ignore[method-assign]
             mport.sync_sequence = self._sync_sequence  # type: ignore[method-assign]

@@ -99,7 +99,9 @@ def test_lockstep_log_replays_from_its_frames_byte_identical(lockstep_log, capsy
     assert main(["replay", str(lockstep_log), "--frames"]) == 0
     out = capsys.readouterr().out.strip()
     assert out == _expected_line(contents, contents.frames)
-    assert out.startswith(f"{502 + resent}/{502 + resent} commands byte-identical, modes identical (500 cycles")
+    assert out.startswith(
+        f"{502 + resent}/{502 + resent} commands byte-identical, modes identical (500 cycles"
+    )
 
 
 def test_replay_without_frames_still_proves_the_firmware_model(lockstep_log, capsys):
@@ -273,7 +275,9 @@ def test_mavlink_lockstep_log_replays_byte_identical(tmp_path, capsys):
 # ---------------------------------------------------------------------------- old logs
 
 
-def test_a_log_from_before_frame_replay_is_one_line_exit_2_and_replays_by_cycles(lockstep_log, tmp_path, capsys):
+def test_a_log_from_before_frame_replay_is_one_line_exit_2_and_replays_by_cycles(
+    lockstep_log, tmp_path, capsys
+):
     contents = read_log(lockstep_log)
     old = tmp_path / "old.mcap"
     with Recorder(old, attachments=contents.attachments, metadata=contents.metadata) as rec:
