@@ -38,6 +38,8 @@ the controller knows only x1(k), x2(k), its own past values and the nominal G, Q
   one controller period per step, also after a gap (see ``step``).
 * Optional **projection** of W onto ``||W|| <= M`` (the set Omega_f of eq. 6) and
   optional **saturation** ``|u| <= u_max``; both are off by default, as in the paper.
+* ``integrator = false`` (an ablation switch, default true) keeps u2 at 0: no switching
+  term and no integrated estimate, only u1, so a study can tell what u2 contributes.
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ _FIELDS: dict[str, Field] = {
     "weight_init_max": Field("float", non_negative, "a number >= 0", default=0.001),
     "weight_bound": Field("optional_float", positive, "a number > 0 (omit for none)", default=None),
     "u_max": Field("optional_float", positive, "a number > 0 (omit for none)", default=None),
+    "integrator": Field("bool", None, "true or false", default=True),
 }
 
 
@@ -88,6 +91,7 @@ class AnneftcsParams:
     weight_init_max: float
     weight_bound: float | None
     u_max: float | None
+    integrator: bool = True  # False: u2 stays 0 (ablation); a default, so older callers build alike
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], ts: float, model: NominalModel) -> AnneftcsParams:
@@ -113,6 +117,7 @@ class AnneftcsParams:
             weight_init_max=v["weight_init_max"],
             weight_bound=v["weight_bound"],
             u_max=v["u_max"],
+            integrator=v["integrator"],
         )
 
 
@@ -240,7 +245,7 @@ class Anneftcs:
                 if norm > p.weight_bound:
                     factor = p.weight_bound / norm
                     new_w = [w * factor for w in new_w]
-            u2_next = st.u2 + ts * (-p.c1 * fhat - p.k * self._sgn(s, p.delta))
+            u2_next = st.u2 + ts * (-p.c1 * fhat - p.k * self._sgn(s, p.delta)) if p.integrator else 0.0
             self._state = AnneftcsState(tuple(new_w), u2_next, d_hat, x1, x2)
         else:
             self._state = AnneftcsState(weights, st.u2, d_hat, x1, x2)

@@ -20,11 +20,16 @@ INF = math.inf
 
 @dataclass(frozen=True)
 class Piece:
-    """One term of the fault: ``kind`` is constant, step, ramp or sine.
+    """One term of the fault: ``kind`` is constant, step, ramp, sine or chirp.
 
     * constant / step: ``value`` on the window (a step is a constant without end);
     * ramp: ``offset + slope * (t - start)``;
-    * sine: ``offset + amplitude * sin(2 pi (t - start) / period + phase)``.
+    * sine: ``offset + amplitude * sin(2 pi (t - start) / period + phase)``;
+    * chirp: ``offset + amplitude * sin(2 pi (f0 tau + (f1 - f0) tau^2 / (2 T)) + phase)``
+      with ``tau = t - start`` and ``T = end - start``: the frequency (Hz) sweeps linearly
+      from f0 at the start to f1 at the end, so one piece probes a whole band of fault
+      rates (where an estimator of the fault's rate of change stops keeping up). A chirp
+      needs a finite end: the sweep is defined over the piece.
     """
 
     kind: str
@@ -36,6 +41,8 @@ class Piece:
     period: float = 1.0
     phase: float = 0.0
     offset: float = 0.0
+    f0: float = 0.0
+    f1: float = 0.0
 
     def at(self, t: float) -> float:
         if t < self.start or t >= self.end:
@@ -44,6 +51,12 @@ class Piece:
             return self.value
         if self.kind == "ramp":
             return self.offset + self.slope * (t - self.start)
+        if self.kind == "chirp":
+            tau = t - self.start
+            sweep = (self.f1 - self.f0) / (2.0 * (self.end - self.start))
+            return self.offset + self.amplitude * math.sin(
+                2.0 * math.pi * (self.f0 * tau + sweep * tau * tau) + self.phase
+            )
         return self.offset + self.amplitude * math.sin(
             (t - self.start) * (2.0 * math.pi / self.period) + self.phase
         )
@@ -127,6 +140,16 @@ _PIECE_FIELDS: dict[str, dict[str, Field]] = {
         "end": Field("float", lambda v: v > 0, "a number > start"),
         "amplitude": Field("float"),
         "period": Field("float", lambda v: v > 0, "a number > 0"),
+        "phase": Field("float", default=0.0),
+        "offset": Field("float", default=0.0),
+    },
+    "chirp": {
+        "kind": Field("str"),
+        "start": Field("float", lambda v: v >= 0, _TIME),
+        "end": Field("float", lambda v: v > 0, "a number > start"),
+        "amplitude": Field("float"),
+        "f0": Field("float", lambda v: v >= 0, "a frequency >= 0 (Hz)"),
+        "f1": Field("float", lambda v: v >= 0, "a frequency >= 0 (Hz)"),
         "phase": Field("float", default=0.0),
         "offset": Field("float", default=0.0),
     },
