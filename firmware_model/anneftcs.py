@@ -82,6 +82,8 @@ Beyond the paper (both off by default; off, every step is bit-identical to the p
   limit; ``"back_calculation"`` adds ``(v_sat - v) / Tt`` to u2', pulling v back to the
   limit with the tracking time ``Tt = anti_windup_time`` (``Tt >= Ts``: ``Tt = Ts`` resets
   u2 to the limit in one step). Both act only on saturated steps.
+* ``integrator = false`` (an ablation switch, default true) keeps u2 at 0: no switching
+  term and no integrated estimate, only u1, so a study can tell what u2 contributes.
 """
 
 from __future__ import annotations
@@ -123,6 +125,7 @@ _FIELDS: dict[str, Field] = {
         "str", lambda v: v in ANTI_WINDUPS, "'none', 'conditional' or 'back_calculation'", default="none"
     ),
     "anti_windup_time": Field("float", positive, "a number > 0 (s, the tracking time Tt)", default=0.1),
+    "integrator": Field("bool", None, "true or false", default=True),
 }
 
 
@@ -172,6 +175,7 @@ class AnneftcsParams:
         if self.anti_windup == "back_calculation" and not self.anti_windup_time >= self.ts:
             # Forward Euler of u2' = (v_sat - v) / Tt overshoots the limit for Tt < Ts.
             raise ParamError("anti_windup_time", f"a number >= ts = {self.ts} (s)", self.anti_windup_time)
+    integrator: bool = True  # False: u2 stays 0 (ablation); a default, so older callers build alike
 
     @classmethod
     def from_table(cls, table: Mapping[str, Any], ts: float, model: NominalModel) -> AnneftcsParams:
@@ -201,6 +205,7 @@ class AnneftcsParams:
             leakage_gain=v["leakage_gain"],
             anti_windup=v["anti_windup"],
             anti_windup_time=v["anti_windup_time"],
+            integrator=v["integrator"],
         )
 
 
@@ -357,7 +362,7 @@ class Anneftcs:
                         du2 = 0.0
                 elif self._aw_back_gain is not None:
                     du2 += (q * u - v) * self._aw_back_gain
-            u2_next = st.u2 + ts * du2
+            u2_next = st.u2 + ts * du2 if p.integrator else 0.0
             self._state = AnneftcsState(tuple(new_w), u2_next, d_hat, x1, x2)
         else:
             self._state = AnneftcsState(weights, st.u2, d_hat, x1, x2)
