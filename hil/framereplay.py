@@ -54,7 +54,7 @@ from typing import Any
 import can
 
 from hil.config import Scenario
-from hil.controller_node import ControllerNode, ControllerOptions
+from hil.controller_node import ControllerNode
 from hil.errors import UserError
 from hil.links.base import Received
 from hil.links.can import CanPort
@@ -62,7 +62,7 @@ from hil.links.mavlink import MavlinkPort
 from hil.links.open import ACCEPTS, receive_settings
 from hil.replay import scenario_from_log
 from hil.runlog import DBC_ATTACHMENT
-from hil.runner import from_settings
+from hil.runner import controller_options
 
 __all__ = [
     "FrameDifference",
@@ -421,14 +421,7 @@ class FrameReplay:
                 kernel_filter=False,
                 arrival=lambda msg, read: msg.timestamp,
             )
-        opts = ControllerOptions(
-            ts=scenario.ts,
-            cycles=None,
-            lockstep=lockstep,
-            command_limits=h.plausibility.u,
-            max_periods=h.e2e.max_delta_lockstep if lockstep else h.e2e.max_delta,
-            **from_settings(h, ControllerOptions),
-        )
+        opts = controller_options(scenario, lockstep, None)
         self.node = ControllerNode(scenario.build_controller(controller), self.port, opts, clock=self.clock)
         # The replay reports no timing distributions: keeping them would cost a fifth of its time.
         st = self.node.stats

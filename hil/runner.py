@@ -59,6 +59,19 @@ def from_settings(h: HilSettings, options: type) -> dict[str, Any]:
     return {f.name: getattr(h, f.name) for f in dataclasses.fields(options) if hasattr(h, f.name)}
 
 
+def controller_options(scenario: Scenario, lockstep: bool, cycles: int | None) -> ControllerOptions:
+    """The controller node's options from the scenario: the node of a run and of a frame replay."""
+    h = scenario.hil
+    return ControllerOptions(
+        ts=scenario.ts,
+        cycles=cycles,
+        lockstep=lockstep,
+        command_limits=h.plausibility.u,
+        max_periods=h.e2e.max_delta_lockstep if lockstep else h.e2e.max_delta,
+        **from_settings(h, ControllerOptions),
+    )
+
+
 def steps_for(scenario: Scenario, duration: float | None) -> int:
     return round((duration if duration is not None else scenario.duration) / scenario.ts)
 
@@ -200,16 +213,8 @@ def control(
     warnings = enable_realtime(cpu) if realtime else []
     for w in warnings:
         print(f"hil: warning: {w}", file=sys.stderr)
-    h = scenario.hil
     port = link.port(scenario, "controller", lockstep, on_frame=on_frame, on_event=on_event)
-    opts = ControllerOptions(
-        ts=scenario.ts,
-        cycles=cycles,
-        lockstep=lockstep,
-        command_limits=h.plausibility.u,
-        max_periods=h.e2e.max_delta_lockstep if lockstep else h.e2e.max_delta,
-        **from_settings(h, ControllerOptions),
-    )
+    opts = controller_options(scenario, lockstep, cycles)
     windows = CycleWindows(*judged_windows(scenario, scenario.controller))
     records: list[dict[str, Any]] | None = [] if keep_trace else None
 
