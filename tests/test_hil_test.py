@@ -25,6 +25,7 @@ from tests.netns_guard import require_private_netns
 
 SEC51 = CONFIGS / "paper_sec5_1_ismc.toml"
 SEC52 = CONFIGS / "paper_sec5_2.toml"
+TUNED = CONFIGS / "tuned_sec5_2.toml"
 SEC52_HEAD = SEC52.read_text().split("[[criteria]]")[0]  # the scenario without its criteria
 
 
@@ -56,23 +57,30 @@ def test_configs_dir_passes_and_its_junit_is_read_back_by_junitparser(tmp_path, 
     report = tmp_path / "out.xml"
     assert main(["test", str(CONFIGS), "--bus", "virtual:suite", "--junit", str(report)]) == 0
     out, err = capsys.readouterr()
-    assert "total: 8 passed, 0 failed, 0 skipped, 0 run errors; 2 scenario(s)" in out
+    assert "total: 16 passed, 0 failed, 0 skipped, 0 run errors; 3 scenario(s)" in out
     # progress: a line as each scenario starts and as it ends, in sorted order
     progress = [line for line in err.splitlines() if line.startswith("[")]
     assert progress == [
-        f"[1/2] {SEC51}: running (ismc, lockstep, virtual:suite)",
+        f"[1/3] {SEC51}: running (ismc, lockstep, virtual:suite)",
         progress[1],
-        f"[2/2] {SEC52}: running (anneftcs, lockstep, virtual:suite)",
+        f"[2/3] {SEC52}: running (anneftcs, lockstep, virtual:suite)",
         progress[3],
+        f"[3/3] {TUNED}: running (anneftcs, lockstep, virtual:suite)",
+        progress[5],
     ]
-    assert progress[1].startswith(f"[1/2] {SEC51}: PASS: 2 passed, 0 skipped (")
-    assert progress[3].startswith(f"[2/2] {SEC52}: PASS: 6 passed, 0 skipped (")
+    assert progress[1].startswith(f"[1/3] {SEC51}: PASS: 2 passed, 0 skipped (")
+    assert progress[3].startswith(f"[2/3] {SEC52}: PASS: 6 passed, 0 skipped (")
+    assert progress[5].startswith(f"[3/3] {TUNED}: PASS: 8 passed, 0 skipped (")
 
     xml = JUnitXml.fromfile(str(report))
-    assert (xml.tests, xml.failures, xml.errors, xml.skipped) == (8, 0, 0, 0)
+    assert (xml.tests, xml.failures, xml.errors, xml.skipped) == (16, 0, 0, 0)
     suites = list(xml)
-    assert [s.name for s in suites] == [str(SEC51), str(SEC52)]
-    assert [(s.tests, s.failures, s.errors, s.skipped) for s in suites] == [(2, 0, 0, 0), (6, 0, 0, 0)]
+    assert [s.name for s in suites] == [str(SEC51), str(SEC52), str(TUNED)]
+    assert [(s.tests, s.failures, s.errors, s.skipped) for s in suites] == [
+        (2, 0, 0, 0),
+        (6, 0, 0, 0),
+        (8, 0, 0, 0),
+    ]
     assert [c.classname for c in suites[1]] == ["paper_sec5_2"] * 6
     assert [c.name for c in suites[0]] == [
         "max_abs_y over [10, 12) s <= 0.02",
@@ -136,10 +144,10 @@ def test_every_criterion_skipped_exits_3_and_0_with_allow_skip(tmp_path, capsys)
     argv = ["test", str(CONFIGS), "--bus", "virtual", "--duration", "2", "--junit", str(report)]
     assert main(argv) == 3
     out, err = capsys.readouterr()
-    assert "total: 0 passed, 0 failed, 8 skipped, 0 run errors" in out
+    assert "total: 0 passed, 0 failed, 16 skipped, 0 run errors" in out
     assert "every criterion was skipped" in err and "--allow-skip" in err
     xml = JUnitXml.fromfile(str(report))
-    assert (xml.tests, xml.failures, xml.skipped) == (8, 0, 8)
+    assert (xml.tests, xml.failures, xml.skipped) == (16, 0, 16)
     [skipped] = cases(xml)[(str(SEC52), "rms_y over [22, 30) s <= 0.08")].result
     assert isinstance(skipped, Skipped) and skipped.message == "window beyond the end of the run"
     assert main([*argv, "--allow-skip"]) == 0

@@ -28,8 +28,8 @@ from hil.profiles import CONFIGS_DIR, PROFILES
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 
-BUILTIN = ("paper_sec5_1_ismc", "paper_sec5_2")
-PACKAGE_DATA = {"hil.dbc", "hil_crc16.dbc", "paper_sec5_1_ismc.toml", "paper_sec5_2.toml"}
+BUILTIN = ("paper_sec5_1_ismc", "paper_sec5_2", "tuned_sec5_2")
+PACKAGE_DATA = {"hil.dbc", "hil_crc16.dbc", "paper_sec5_1_ismc.toml", "paper_sec5_2.toml", "tuned_sec5_2.toml"}
 # Not part of the package: caches, build output, logs of earlier runs.
 _NOT_SOURCE = shutil.ignore_patterns(
     ".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", ".hypothesis", "runs"
@@ -100,7 +100,7 @@ def test_installed_hil_runs_the_builtin_sec5_2_by_name_from_outside_the_checkout
     assert done.stdout.count("PASS") == 6 and "FAIL" not in done.stdout
 
 
-def test_installed_hil_scenarios_lists_both_builtin_scenarios_in_site_packages(installed):
+def test_installed_hil_scenarios_lists_every_builtin_scenario_in_site_packages(installed):
     done = installed.hil("scenarios")
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
@@ -116,7 +116,7 @@ def test_installed_hil_still_runs_configs_path_from_the_checkout_and_refuses_it_
     assert done.returncode == 2
     assert done.stderr.splitlines() == [
         "hil: error: configs/paper_sec5_2.toml: cannot read file (No such file or directory); "
-        "built-in scenarios: paper_sec5_1_ismc, paper_sec5_2 (hil scenarios)"
+        "built-in scenarios: paper_sec5_1_ismc, paper_sec5_2, tuned_sec5_2 (hil scenarios)"
     ]
 
 
@@ -127,7 +127,7 @@ def test_top_level_configs_is_a_relative_symlink_to_the_package_data():
     assert set(PROFILES.values()) == {CONFIGS_DIR / "hil.dbc", CONFIGS_DIR / "hil_crc16.dbc"}
 
 
-def test_builtin_scenarios_are_the_paper_s_two_with_their_first_comment_line():
+def test_builtin_scenarios_are_the_paper_s_two_and_the_tuned_design_with_their_first_comment_line():
     found = builtin_scenarios()
     assert found == {name: CONFIGS_DIR / f"{name}.toml" for name in BUILTIN}
     assert (
@@ -165,7 +165,7 @@ def test_neither_file_nor_builtin_gives_one_line_error_listing_the_builtin_names
     assert main(["sim", "nosuch"]) == 2
     assert capsys.readouterr().err.splitlines() == [
         "hil: error: nosuch: cannot read file (No such file or directory); "
-        "built-in scenarios: paper_sec5_1_ismc, paper_sec5_2 (hil scenarios)"
+        "built-in scenarios: paper_sec5_1_ismc, paper_sec5_2, tuned_sec5_2 (hil scenarios)"
     ]
 
 
@@ -201,6 +201,8 @@ def test_hil_scenarios_prints_name_description_and_path_and_exits_0(capsys):
         f"                   {CONFIGS_DIR / 'paper_sec5_1_ismc.toml'}",
         "paper_sec5_2       Paper Sec. 5.2: ANNEFTCS on system (21) with fault (22).",
         f"                   {CONFIGS_DIR / 'paper_sec5_2.toml'}",
+        "tuned_sec5_2       A tuned ANNEFTCS design for Sec. 5.2 (system 21, fault 22), found by a study.",
+        f"                   {CONFIGS_DIR / 'tuned_sec5_2.toml'}",
     ]
 
 
