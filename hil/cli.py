@@ -107,6 +107,7 @@ def _sim(args: argparse.Namespace) -> int:
                     sc,
                     Path(args.log),
                     controller=name,
+                    run_kind="sim",
                     bus="none (simulation)",
                     codec=str(args.codec or False),
                 )
@@ -312,7 +313,8 @@ def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
 
     path = Path(args.log) if args.log else default_log_path(sc, kind)
     _writable_file("--log", path, [args.config])
-    return open_run_log(sc, path, split, **extra)
+    run_kind = "lockstep" if getattr(args, "lockstep", False) else "realtime"
+    return open_run_log(sc, path, split, run_kind=run_kind, **extra)
 
 
 def _logged(rec, sc, work, total: int | None = None):

@@ -72,13 +72,26 @@ def _write_csv(contents: LogContents, out: Path) -> None:
             w.writerow([_cell(rec.get(c)) for c in columns])
 
 
+def _simulated(contents: LogContents) -> bool:
+    meta = contents.metadata
+    return meta.get("run_kind") == "sim" or meta.get("bus", "").startswith("none (simulation)")
+
+
+def _frame_time(contents: LogContents, fr: dict) -> float:
+    """A frame's time stamp for the export: its wall-clock time (``wall_time``), as on the bus;
+    a simulation's frames, which never were on one, carry their run time ``t`` instead."""
+    if _simulated(contents) and "t" in fr:
+        return float(fr["t"])
+    return float(fr["wall_time"])
+
+
 def _messages(contents: LogContents) -> list[can.Message]:
     msgs = []
     for i, fr in enumerate(contents.frames):
         try:
             data = bytes.fromhex(fr["data"])
             msg = can.Message(
-                timestamp=float(fr["timestamp"]),
+                timestamp=_frame_time(contents, fr),
                 arbitration_id=int(fr["id"]),
                 is_extended_id=False,
                 dlc=int(fr["dlc"]),
@@ -117,7 +130,7 @@ def tlog_packets(contents: LogContents) -> list[tuple[int, bytes]]:
         if fr.get("direction") == "rx" and fr.get("reject") in FRAMING_REJECTS:
             continue
         try:
-            usec = round(float(fr["timestamp"]) * 1e6)
+            usec = round(_frame_time(contents, fr) * 1e6)
             raw = bytes.fromhex(fr["data"])
             _TLOG_TIME.pack(usec)  # a negative or absurd time is a malformed record
         except (KeyError, TypeError, ValueError, OverflowError, struct.error) as exc:

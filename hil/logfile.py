@@ -4,6 +4,11 @@ The file is read front to back with mcap's streaming reader, chunk by chunk (eac
 CRC-checked), so an unfinished file (no summary section, no footer, maybe a torn last
 chunk) yields everything up to the damage plus a warning saying where reading stopped.
 Only files that are missing, not MCAP, or too short to hold anything are errors.
+
+Records come back as written: a field with no value is absent (``rec.get(name)`` is None),
+as in older logs it was null. Older logs' field names are renamed to the current ones
+(``hil.recorder.RENAMED``: a frame's ``timestamp`` is its ``wall_time``, an event's
+``time`` its ``mono_time``) and their ``hil.Event`` events are read like ``foxglove.Log`` ones.
 """
 
 from __future__ import annotations
@@ -22,6 +27,9 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from hil.recorder import (
     CYCLE_FIELDS,
+    LEGACY_SCHEMA_NAMES,
+    RENAMED,
+    REQUIRED,
     SCHEMA_NAMES,
     TOPIC_CYCLE,
     TOPIC_EVENTS,
@@ -186,7 +194,7 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
             return
         schema = schemas.get(channel.schema_id)
         name = schema.name if schema is not None else "<none>"
-        if name != expected:
+        if name != expected and name != LEGACY_SCHEMA_NAMES.get(topic):
             skipped_schema[(topic, name)] += 1
             return
         if channel.message_encoding != "json":
@@ -202,8 +210,13 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
             return
         if topic == TOPIC_SUMMARY:
             out.summary = rec
-        else:
-            getattr(out, _LISTS[topic]).append(rec)
+            return
+        renamed = RENAMED.get(topic)
+        if renamed is not None and not renamed.keys().isdisjoint(rec):  # a log from before strict logs
+            rec = {renamed.get(k, k): v for k, v in rec.items()}
+            if topic == TOPIC_EVENTS and "name" not in rec:
+                rec["name"] = rec.get("kind")
+        getattr(out, _LISTS[topic]).append(rec)
 
     def on_record(record: Any) -> None:
         if isinstance(record, Message):
@@ -305,11 +318,15 @@ _JSON_TYPES: dict[str, frozenset[type]] = {
     "boolean": frozenset({bool}),
 }
 _NOT_NULL = frozenset({"cycle", "t", "stepped", "adapt", "restart"})
-# Exact types, as json.loads makes them (so True is not taken for an integer); null where allowed.
+# Exact types, as json.loads makes them (so True is not taken for an integer); null where allowed
+# (older logs wrote null where a field now is absent).
 _ACCEPTED: dict[str, frozenset[type]] = {
     name: _JSON_TYPES[typ] | (frozenset() if name in _NOT_NULL else frozenset({type(None)}))
     for name, (typ, _) in CYCLE_FIELDS.items()
 }
+_ALWAYS: frozenset[str] = frozenset(REQUIRED[TOPIC_CYCLE]) - {"wall_time"}
+"""Cycle fields that have a value in every record (older logs lack ``wall_time``); the others
+(``state_age``, ``x1``, ``u1``, ...) are absent when they have none, as null once meant."""
 
 
 def check_cycles(
@@ -319,8 +336,9 @@ def check_cycles(
 
     A field in ``required`` is missing, or one in ``when_stepped`` from a cycle that used a
     state (which must then hold x1 and x2 if they are asked for), or a field of
-    ``CYCLE_FIELDS`` holds a value of the wrong type. Null stands for NaN or "none" and is
-    accepted except where a value must be there. Other fields are left alone.
+    ``CYCLE_FIELDS`` holds a value of the wrong type. A field that may have no value (not
+    always written: see ``hil.recorder.REQUIRED``) may be absent or, in older logs, null: it
+    stands for NaN or "none". Other fields are left alone.
     """
     stepped_needs = (*required, *when_stepped)
     needs_state = "x1" in when_stepped or "x2" in when_stepped
@@ -332,7 +350,7 @@ def check_cycles(
                 raise LogError(f"log {contents.path}: cycle record {i}: '{name}' is {v!r}, expected a {typ}")
         stepped = rec.get("stepped") is True
         for name in stepped_needs if stepped else required:
-            if name not in rec:
+            if name not in rec and name in _ALWAYS:
                 raise LogError(f"log {contents.path}: cycle record {i} has no field '{name}'")
         if stepped and needs_state and (rec.get("x1") is None or rec.get("x2") is None):
             raise LogError(f"log {contents.path}: cycle record {i} used a state but holds no x1, x2")

@@ -4,22 +4,38 @@ cycle, fault sample and event.
 Channels are JSON encoded with JSON-schema schemas, so Foxglove (and Lichtblick) open and
 plot them without a plugin. Topics and the keys of their records:
 
-* ``/can/frames`` (``hil.CanFrame``): ``timestamp, id, dlc, data, direction, kind, reject``
-* ``/mavlink/frames`` (``hil.MavlinkFrame``): ``timestamp, msgid, name, sysid, compid, data,
-  direction, kind, reject`` (every MAVLink packet in and out, raw bytes as hex)
+* ``/can/frames`` (``hil.CanFrame``): see ``CAN_FRAME_FIELDS``
+* ``/mavlink/frames`` (``hil.MavlinkFrame``): see ``MAVLINK_FRAME_FIELDS`` (every MAVLink
+  packet in and out, raw bytes as hex)
 * ``/hil/cycle`` (``hil.Cycle``): see ``CYCLE_FIELDS``
-* ``/hil/fault_truth`` (``hil.FaultTruth``): ``step, f, timestamp``
-* ``/hil/events`` (``hil.Event``): ``time, kind, message``
+* ``/hil/fault_truth`` (``hil.FaultTruth``): see ``FAULT_TRUTH_FIELDS``
+* ``/hil/events`` (``foxglove.Log``, Foxglove's well-known schema, so its Log panel lists
+  them): ``timestamp {sec, nsec}, level, message, name, file, line`` plus hil's own
+  ``kind, t, mono_time, wall_time`` (the schema allows further fields)
 * ``/hil/summary`` (``hil.Summary``): one free-form object, written by ``close``
 
-The real-time loop only appends ``(topic, time.time_ns(), record)`` to a bounded deque
-(well under a microsecond); one writer thread JSON-encodes, writes, and ends the MCAP
-chunk at least every ``chunk_seconds``, flushing the file to the OS each time, so a
-killed process loses at most the last chunk. ``hil.logfile.read_log`` reads such an
-unfinished file back.
+Strict logs: every message is valid against its channel's JSON Schema (draft 2020-12,
+as Foxglove's validator checks it). A field with no value is left out, never ``null``:
+the schemas give one type string per field (Foxglove's parser takes no type arrays) and
+``required`` lists only the fields every record has. JSON has no NaN or infinity
+either (Foxglove's ``JSON.parse`` rejects the whole message), so a non-finite float is
+left out too. Readers take ``rec.get(name)`` is None for all three.
 
-JSON has no NaN or infinity (Foxglove's ``JSON.parse`` rejects the whole message), so
-non-finite floats are written as ``null``, like the values that are not known at all.
+One time base: every record carries ``t``, the run time (s) of the cycle it belongs to
+(a cycle record its own; a frame, event or fault-truth sample the latest cycle's, before
+the first cycle 0; a fault-truth sample its plant step's ``step * ts`` when ``ts`` is
+known), and ``wall_time``, the wall clock (UNIX s) at the record. Monotonic stamps are
+``mono_time`` (events, fault truth) and the cycle's ``deadline``/``wake``. The MCAP
+logTime is the run's clock: in a real-time run (``time_base="wall"``) the wall clock at
+the record, in a lockstep run or a simulation (``time_base="run"``) ``start + t``, with
+``start`` the wall clock when the log was opened: Foxglove then plays the run at its own
+speed however fast it was computed.
+
+The real-time loop only appends ``(topic, time.time_ns(), t, record)`` to a bounded deque
+(well under a microsecond); one writer thread builds the logged record, JSON-encodes,
+writes, and ends the MCAP chunk at least every ``chunk_seconds``, flushing the file to
+the OS each time, so a killed process loses at most the last chunk.
+``hil.logfile.read_log`` reads such an unfinished file back.
 """
 
 from __future__ import annotations
@@ -55,7 +71,13 @@ __all__ = [
     "CYCLE_FIELDS",
     "EVENT_FIELDS",
     "FAULT_TRUTH_FIELDS",
+    "FOXGLOVE_LOG_SCHEMA",
+    "LEGACY_SCHEMA_NAMES",
+    "MAVLINK_FRAME_FIELDS",
+    "RENAMED",
+    "REQUIRED",
     "SCHEMA_NAMES",
+    "TIME_BASES",
     "TOPICS",
     "TOPIC_CYCLE",
     "TOPIC_EVENTS",
@@ -66,6 +88,7 @@ __all__ = [
     "LogError",
     "Recorder",
     "run_metadata",
+    "schema_of",
 ]
 
 
@@ -86,53 +109,71 @@ SCHEMA_NAMES: Final = {
     TOPIC_MAVLINK: "hil.MavlinkFrame",
     TOPIC_CYCLE: "hil.Cycle",
     TOPIC_FAULT_TRUTH: "hil.FaultTruth",
-    TOPIC_EVENTS: "hil.Event",
+    TOPIC_EVENTS: "foxglove.Log",
     TOPIC_SUMMARY: "hil.Summary",
 }
-"""Schema name of each topic; the reader skips messages whose schema name differs."""
+"""Schema name of each topic; the reader skips messages whose schema name differs (and
+takes ``LEGACY_SCHEMA_NAMES`` of older logs)."""
+LEGACY_SCHEMA_NAMES: Final = {TOPIC_EVENTS: "hil.Event"}
+"""Schema names older logs used for a topic: their events predate ``foxglove.Log``."""
+
+TIME_BASES: Final = ("wall", "run")
+"""``Recorder(time_base=...)``: logTime from the wall clock (real time) or ``start + t``."""
+
+_ABSENT: Final = "; absent if none"
+_NON_FINITE: Final = "; absent if none or not finite (JSON has no NaN/inf)"
+_T: Final = (
+    "number",
+    "run time, s: of the cycle the record belongs to (the latest cycle before it; 0 before the "
+    "first). Lockstep and simulated logs: logTime = log start + t",
+)
+_WALL: Final = ("number", "wall clock (UNIX time) at the record, s")
 
 # Field name -> (JSON type, description). Foxglove's JSON-schema parser accepts only a
 # single type string per field (a ["number", "null"] union makes it reject the schema),
-# so a field that may be null says so in its description instead.
+# so a field that may have no value is left out of the record and says so in its
+# description; ``REQUIRED`` lists the fields every record of a topic has.
 CAN_FRAME_FIELDS: Final = {
-    "timestamp": ("number", "bus timestamp of the frame, s"),
+    "t": _T,
+    "wall_time": ("number", "wall clock (UNIX time) of the frame: the kernel's receive time, or when sent, s"),
     "id": ("integer", "11-bit CAN identifier"),
     "dlc": ("integer", "data length code"),
     "data": ("string", "payload as lowercase hex"),
     "direction": ("string", "rx (seen on the bus) or tx (sent by the bridge)"),
-    "kind": ("string", "frame kind (plant_state, actuator_command, ...); null if unknown"),
-    "reject": ("string", "why the decoder rejected the frame; null if accepted or sent"),
+    "kind": ("string", "frame kind (plant_state, actuator_command, ...); absent if unknown"),
+    "reject": ("string", "why the decoder rejected the frame; absent if accepted or sent"),
 }
 MAVLINK_FRAME_FIELDS: Final = {
-    "timestamp": ("number", "wall-clock time the packet was read or written, s"),
-    "msgid": ("integer", "MAVLink message id; null for bytes that are no packet"),
-    "name": ("string", "MAVLink message name (HIL_STATE_QUATERNION, ...)"),
-    "sysid": ("integer", "system id of the sender"),
-    "compid": ("integer", "component id of the sender"),
+    "t": _T,
+    "wall_time": ("number", "wall clock (UNIX time) the packet was read or written, s"),
+    "msgid": ("integer", "MAVLink message id; absent for bytes that are no packet"),
+    "name": ("string", "MAVLink message name (HIL_STATE_QUATERNION, ...)" + _ABSENT),
+    "sysid": ("integer", "system id of the sender" + _ABSENT),
+    "compid": ("integer", "component id of the sender" + _ABSENT),
     "data": ("string", "the whole packet (header, payload, checksum, signature) as lowercase hex"),
     "direction": ("string", "rx (received) or tx (sent by the bridge)"),
-    "kind": ("string", "value kind (plant_state, actuator_command, ...); null if none"),
-    "reject": ("string", "why the packet was refused; null if accepted or sent"),
+    "kind": ("string", "value kind (plant_state, actuator_command, ...); absent if none"),
+    "reject": ("string", "why the packet was refused; absent if accepted or sent"),
 }
 CYCLE_FIELDS: Final = {
     "cycle": ("integer", "control cycle number"),
-    "t": ("number", "controller time, s"),
-    "plant_step": ("integer", "plant step of the state used; null if none yet"),
-    "deadline": ("number", "scheduled wake-up, s"),
-    "wake": ("number", "actual wake-up, s"),
+    "t": ("number", "run time of the cycle (plant step answered x Ts), s"),
+    "plant_step": ("integer", "plant step of the state used; absent if none yet"),
+    "deadline": ("number", "scheduled wake-up, monotonic clock, s"),
+    "wake": ("number", "actual wake-up, monotonic clock, s"),
     "lateness": ("number", "wake - deadline, s"),
     "compute": ("number", "time spent computing the control, s"),
-    "state_age": ("number", "age of the plant state used, s; null if none"),
-    "x1": ("number", "plant state x1 used by the controller; null if none"),
-    "x2": ("number", "plant state x2 used by the controller; null if none"),
-    "f": ("number", "true fault of the plant step, if known; null otherwise"),
+    "state_age": ("number", "age of the plant state used, s; absent if none"),
+    "x1": ("number", "plant state x1 used by the controller; absent if none (SAFE, INIT)"),
+    "x2": ("number", "plant state x2 used by the controller; absent if none (SAFE, INIT)"),
+    "f": ("number", "true fault of the plant step, if known" + _NON_FINITE),
     "u": ("number", "actuator command sent"),
-    "u1": ("number", "nominal control part"),
-    "u2": ("number", "compensating control part"),
-    "s": ("number", "sliding variable"),
-    "fhat": ("number", "fault estimate of the observer/network"),
-    "fault_estimate": ("number", "fault estimate reported in the status frame"),
-    "mode": ("string", "controller mode"),
+    "u1": ("number", "nominal control part" + _NON_FINITE),
+    "u2": ("number", "compensating control part" + _NON_FINITE),
+    "s": ("number", "sliding variable" + _NON_FINITE),
+    "fhat": ("number", "fault estimate of the observer/network" + _NON_FINITE),
+    "fault_estimate": ("number", "fault estimate reported in the status frame" + _NON_FINITE),
+    "mode": ("string", "controller mode (INIT, RUN, SAFE, STOPPED)"),
     "stepped": ("boolean", "the controller stepped this cycle"),
     "adapt": ("boolean", "adaptation was enabled this cycle"),
     "restart": ("boolean", "the controller was restarted this cycle"),
@@ -140,32 +181,91 @@ CYCLE_FIELDS: Final = {
     "periods": (
         "integer",
         "plant periods the firmware's differences spanned (1, or more after lost states); "
-        "null if no state was used or the log predates the field (read as 1)",
+        "absent if no state was used or the log predates the field (read as 1)",
     ),
+    "wall_time": _WALL,
 }
 FAULT_TRUTH_FIELDS: Final = {
     "step": ("integer", "plant step"),
     "f": ("number", "true actuator fault"),
-    "timestamp": ("number", "bus timestamp, s"),
+    "t": ("number", "run time of the plant step (step x Ts), s"),
+    "mono_time": ("number", "monotonic clock when the sample arrived, s"),
+    "wall_time": _WALL,
 }
 EVENT_FIELDS: Final = {
-    "time": ("number", "time of the event, s"),
-    "kind": ("string", "event kind: mode, watchdog, bus_error, overrun, queue_overflow, ..."),
-    "message": ("string", "human-readable description"),
+    "kind": ("string", "event kind: mode, skipped_state, overrun, command_fault, bus_down, ... (= name)"),
+    "t": _T,
+    "mono_time": ("number", "monotonic clock at the event, s"),
+    "wall_time": _WALL,
 }
+"""hil's own fields of an event, next to ``foxglove.Log``'s (not declared in its schema,
+which is Foxglove's verbatim and allows further fields)."""
+
+REQUIRED: Final = {
+    TOPIC_FRAMES: ("t", "wall_time", "id", "dlc", "data", "direction"),
+    TOPIC_MAVLINK: ("t", "wall_time", "data", "direction"),
+    TOPIC_CYCLE: (
+        "cycle", "t", "deadline", "wake", "lateness", "compute", "u", "mode", "stepped", "adapt",
+        "restart", "command_fault", "wall_time",
+    ),
+    TOPIC_FAULT_TRUTH: ("step", "f", "t", "mono_time", "wall_time"),
+}  # fmt: skip
+"""Fields every record of a topic has (the schema's ``required``); the others may be absent."""
+
+#: ``foxglove.Log`` levels by event kind (Foxglove colours and filters the Log panel by them).
+LOG_LEVELS: Final = {"UNKNOWN": 0, "DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
+EVENT_LEVELS: Final = {
+    "mode": 2, "e2e_sync": 2, "mavlink_sync": 2, "bus_up": 2, "peer_back": 2, "restarted": 2,
+    "skipped_state": 3, "babbling": 3, "overrun": 3, "queue_overflow": 3, "error_passive": 3,
+    "error_frame": 3, "watchdog": 3,
+    "command_fault": 4, "bus_down": 4, "bus_down_timeout": 4, "bus_off": 4, "peer_lost": 4,
+}  # fmt: skip
+"""Kinds not listed are WARNING: something a run's reader should look at."""
+DEFAULT_EVENT_LEVEL: Final = LOG_LEVELS["WARNING"]
+
+FOXGLOVE_LOG_SCHEMA: Final = {
+    "$comment": "Generated from Log by @foxglove/message-schemas",
+    "title": "Log",
+    "description": "A log message",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "title": "Time",
+            "properties": {
+                "sec": {"type": "integer", "minimum": 0},
+                "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+            },
+            "description": "Timestamp of log message",
+        },
+        "level": {
+            "title": "LogLevel: Log level",
+            "description": "Log level",
+            "oneOf": [{"title": name, "const": n} for name, n in LOG_LEVELS.items()],
+        },
+        "message": {"type": "string", "description": "Log message"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string", "description": "Filename"},
+        "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+    },
+}
+"""``foxglove.Log`` as foxglove/schemas publishes it (schemas/jsonschema/Log.json), verbatim."""
+
 _FIELDS: Final = {
     TOPIC_FRAMES: CAN_FRAME_FIELDS,
     TOPIC_MAVLINK: MAVLINK_FRAME_FIELDS,
     TOPIC_CYCLE: CYCLE_FIELDS,
     TOPIC_FAULT_TRUTH: FAULT_TRUTH_FIELDS,
-    TOPIC_EVENTS: EVENT_FIELDS,
     TOPIC_SUMMARY: {
         "log_dropped": ("integer", "records the recorder dropped because its queue was full"),
     },
 }
 
 
-def _schema(topic: str) -> bytes:
+def schema_of(topic: str) -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of ``topic``'s messages, as written into the log."""
+    if topic == TOPIC_EVENTS:
+        return json.loads(json.dumps(FOXGLOVE_LOG_SCHEMA))  # a copy: callers may change it
     props = {name: {"type": typ, "description": desc} for name, (typ, desc) in _FIELDS[topic].items()}
     doc: dict[str, Any] = {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -173,9 +273,16 @@ def _schema(topic: str) -> bytes:
         "type": "object",
         "properties": props,
     }
+    required = [name for name in REQUIRED.get(topic, ()) if name in props]
+    if required:
+        doc["required"] = required
     if topic == TOPIC_SUMMARY:
         doc["additionalProperties"] = True
-    return json.dumps(doc, indent=1).encode()
+    return doc
+
+
+def _schema(topic: str) -> bytes:
+    return json.dumps(schema_of(topic), indent=1).encode()
 
 
 # ---------------------------------------------------------------------------------------
@@ -197,7 +304,7 @@ def _jsonable(o: Any) -> Any:
 
 
 def _finite(o: Any, depth: int = 0) -> Any:
-    """Copy of ``o`` with NaN/inf replaced by None (JSON has no such numbers)."""
+    """Copy of ``o`` with NaN/inf replaced by None: the free-form summary, which may hold null."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if o is None or isinstance(o, str | int):
@@ -212,15 +319,66 @@ def _finite(o: Any, depth: int = 0) -> Any:
     return converted if isinstance(converted, str) else _finite(converted, depth + 1)
 
 
+def _strict(o: Any, depth: int = 0) -> Any:
+    """Copy of ``o`` for a strict record: a mapping's None or non-finite values left out.
+
+    A schema types each field with one type (no "null"), so a field without a finite value
+    must be absent. Inside a list a position cannot be left out: None stays there.
+    """
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if o is None or isinstance(o, str | int):
+        return o
+    if depth > 50:
+        return str(o)
+    if isinstance(o, Mapping):
+        out = {}
+        for k, v in o.items():
+            v = _strict(v, depth + 1)
+            if v is not None:
+                out[str(k)] = v
+        return out
+    if isinstance(o, list | tuple | set | frozenset):
+        return [_strict(v, depth + 1) for v in o]
+    converted = _jsonable(o)
+    return converted if isinstance(converted, str) else _strict(converted, depth + 1)
+
+
 _fast_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=_jsonable).encode
 _safe_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=str).encode
 
 
-def _encode(rec: Any) -> bytes:
+def _encode(rec: Any, strict: bool = True) -> bytes:
+    """JSON of ``rec``; ``strict``: None already left out by the caller, non-finite too here."""
     try:
         return _fast_encode(rec).encode()
     except (ValueError, TypeError, RecursionError):  # NaN/inf somewhere, or odd objects
-        return _safe_encode(_finite(rec)).encode()
+        return _safe_encode(_strict(rec) if strict else _finite(rec)).encode()
+
+
+def _run_time(v: Any) -> float | None:
+    """``v`` as a finite float (numpy scalars too), else None: a record's own ``t``."""
+    if v is None or isinstance(v, bool | str):
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+RENAMED: Final = {
+    TOPIC_FRAMES: {"timestamp": "wall_time"},
+    TOPIC_MAVLINK: {"timestamp": "wall_time"},
+    TOPIC_FAULT_TRUTH: {"timestamp": "mono_time"},
+    TOPIC_EVENTS: {"time": "mono_time"},
+}
+"""Old field name -> current, per topic: what the links' hooks still call ``timestamp``
+(CAN frames: the kernel's wall-clock receive time; fault truth: the monotonic arrival) or
+``time`` (events: monotonic), and what logs written before strict logs hold. The
+recorder writes, and ``hil.logfile.read_log`` returns, the current names only."""
+
+_EVENT_OWN: Final = frozenset(FOXGLOVE_LOG_SCHEMA["properties"])
 
 
 def _end_chunk(writer: Writer) -> None:
@@ -320,6 +478,11 @@ class Recorder:
     cycles' counts and timing percentiles) and the next one is opened with
     the same attachments and metadata, so that every file is a whole log. ``paths``
     lists the files written.
+
+    ``time_base`` (``TIME_BASES``): ``"wall"`` for a real-time run (logTime = wall clock at
+    the record), ``"run"`` for lockstep runs and simulations (logTime = the wall clock at
+    ``Recorder(...)`` + the record's run time ``t``), so that Foxglove's timeline is the
+    run's. ``ts`` (the plant period, s) gives a fault-truth sample its step's time.
     """
 
     def __init__(
@@ -333,7 +496,11 @@ class Recorder:
         chunk_size: int = 64 * 1024,
         split_cycles: int | None = None,
         split_bytes: int | None = None,
+        time_base: str = "wall",
+        ts: float | None = None,
     ):
+        if time_base not in TIME_BASES:
+            raise ValueError(f"time_base must be one of {TIME_BASES}, not {time_base!r}")
         if queue_size < 1:
             raise ValueError("queue_size must be >= 1")
         if not chunk_seconds > 0:
@@ -341,6 +508,10 @@ class Recorder:
         if (split_cycles is not None and split_cycles < 1) or (split_bytes is not None and split_bytes < 1):
             raise ValueError("split_cycles and split_bytes must be >= 1")
         self.base = Path(path)
+        self.time_base = time_base
+        self._ts = ts if ts is not None and ts > 0 else None
+        self._start_ns = time.time_ns()  # logTime of run time 0 (time_base "run")
+        self._run_t = 0.0  # writer thread: run time of the latest cycle written
         self.dropped = 0
         self.counts: dict[str, int] = {t: 0 for t in TOPICS if t != TOPIC_MAVLINK}  # MAVLink: once used
         self.encode_errors = 0
@@ -403,7 +574,7 @@ class Recorder:
             for topic in TOPICS:
                 if topic != TOPIC_MAVLINK:  # registered with its first packet: CAN logs stay as they were
                     self._register(topic)
-            now = time.time_ns()
+            now = self._log_time(time.time_ns(), self._run_t)
             for name, data in self._attachments.items():
                 try:
                     data.decode("utf-8")
@@ -478,10 +649,53 @@ class Recorder:
         )
         return self._channels[topic]
 
+    def _log_time(self, wall_ns: int, t: float) -> int:
+        """The MCAP logTime of a record: the run's clock (see the module doc)."""
+        if self.time_base == "wall":
+            return wall_ns
+        return self._start_ns + max(0, round(t * 1e9))
+
+    def _logged(self, topic: str, wall_ns: int, rec: Any) -> tuple[Any, int]:
+        """The record as written, and its logTime: fields with no value left out, ``t`` and
+        ``wall_time`` added, old field names renamed, an event as ``foxglove.Log``."""
+        if topic == TOPIC_SUMMARY or not isinstance(rec, Mapping):
+            return rec, self._log_time(wall_ns, self._run_t)
+        renamed = RENAMED.get(topic)
+        out = {}
+        for k, v in rec.items():
+            if v is not None:
+                out[renamed.get(k, k) if renamed else k] = v
+        t = _run_time(out.get("t"))
+        if t is None:
+            step = out.get("step")
+            if topic == TOPIC_FAULT_TRUTH and self._ts is not None and isinstance(step, int):
+                t = step * self._ts
+            else:
+                t = self._run_t
+        elif topic == TOPIC_CYCLE:
+            self._run_t = t
+        out["t"] = t
+        out.setdefault("wall_time", wall_ns / 1e9)
+        log_time = self._log_time(wall_ns, t)
+        if topic == TOPIC_EVENTS:
+            kind = str(out.get("kind", ""))
+            event = {
+                "timestamp": {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000},
+                "level": EVENT_LEVELS.get(kind, DEFAULT_EVENT_LEVEL),
+                "message": str(out.get("message", "")),
+                "name": kind,
+                "file": "",
+                "line": 0,
+            }
+            event.update((k, v) for k, v in out.items() if k not in _EVENT_OWN)
+            out = event
+        return out, log_time
+
     def _write(self, item: tuple[str, int, Any]) -> None:
-        topic, log_time, rec = item
+        topic, wall_ns, rec = item
         try:
-            data = _encode(rec)
+            rec, log_time = self._logged(topic, wall_ns, rec)
+            data = _encode(rec, strict=topic != TOPIC_SUMMARY)
         except Exception:
             self.encode_errors += 1
             return

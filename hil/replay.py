@@ -93,7 +93,7 @@ def scenario_from_log(
 
 
 def _same(a: float | None, b: float) -> bool:
-    """Equal to the bit, with NaN equal to NaN (logged as null)."""
+    """Equal to the bit, with NaN equal to NaN (left out of the log; null in older logs)."""
     if a == b:
         return True
     a = math.nan if a is None else float(a)
@@ -149,22 +149,23 @@ class Replayer:
                 ctrl.restart_history()
             before = ctrl.state
             try:
-                u_ctrl = ctrl.step(rec["x1"], rec["x2"], rec["adapt"], rec.get("periods") or 1)
+                u_ctrl = ctrl.step(rec.get("x1"), rec.get("x2"), rec["adapt"], rec.get("periods") or 1)
             except Exception:
                 if not rec.get("command_fault"):
                     raise  # the replayed model fails where the recorded one did not
                 u_ctrl = math.nan  # the node caught it the same way: a command fault
             d = ctrl.diagnostics
             for name in COMPARED:
-                if not _same(rec[name], getattr(d, name)):
-                    return Divergence(rec["cycle"], name, rec[name], getattr(d, name), _inputs(rec))
+                # absent (null in older logs): NaN, which a strict log cannot hold
+                if not _same(rec.get(name), getattr(d, name)):
+                    return Divergence(rec["cycle"], name, rec.get(name), getattr(d, name), _inputs(rec))
             if rec.get("command_fault"):
                 ctrl.state = before  # as the node did: the faulty step is undone
             elif rec["adapt"]:
                 self.last_u = u_ctrl
         expected = self.safe if rec["mode"] in ("SAFE", "STOPPED") else self.last_u
-        if not _same(rec["u"], expected):
-            return Divergence(rec["cycle"], "u", rec["u"], expected, _inputs(rec))
+        if not _same(rec.get("u"), expected):
+            return Divergence(rec["cycle"], "u", rec.get("u"), expected, _inputs(rec))
         return None
 
 

@@ -25,10 +25,11 @@ NEEDS = ("t", "stepped", "mode", "lateness", "compute", "state_age")
 def transport_of(frames: Sequence[Mapping[str, Any]]) -> str:
     """``can``, ``mavlink`` (or ``can+mavlink``) by the records' keys, ``none`` without any.
 
-    A ``/mavlink/frames`` record has a ``msgid`` (the recorder sorts them by that key too),
-    a ``/can/frames`` one an ``id``; the report takes whichever topic the run's log filled.
+    A ``/can/frames`` record always has an ``id``, a ``/mavlink/frames`` one never (its
+    ``msgid`` is absent for bytes that are no packet); the report takes whichever topic the
+    run's log filled.
     """
-    kinds = {"mavlink" if "msgid" in f else "can" for f in frames}
+    kinds = {"can" if "id" in f else "mavlink" for f in frames}  # a packet-less MAVLink record has no msgid
     return "+".join(sorted(kinds)) or "none"
 
 
@@ -51,7 +52,7 @@ def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "rejected": dict(sorted(rejected.items())),
     }
     if "mavlink" in out["transport"]:
-        names = Counter((f.get("name") or "(no packet)", f["direction"]) for f in frames if "msgid" in f)
+        names = Counter((f.get("name") or "(no packet)", f["direction"]) for f in frames if "id" not in f)
         out["messages"] = {
             name: {d: names[(name, d)] for d in ("rx", "tx") if names[(name, d)]}
             for name in sorted({n for n, _ in names})

@@ -22,22 +22,35 @@ def default_log_path(scenario: Scenario, kind: str) -> Path:
     return Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario.path.stem}-{kind}.mcap"
 
 
-def open_run_log(scenario: Scenario, path: Path, split: LogSplit | None = None, **extra: object) -> Recorder:
+RUN_KINDS: dict[str, str] = {"sim": "run", "lockstep": "run", "realtime": "wall"}
+"""Run kind -> the recorder's ``time_base``: a lockstep run or a simulation runs faster
+(or slower) than its own clock, so its log's timeline is the run time, not the wall clock."""
+
+
+def open_run_log(
+    scenario: Scenario, path: Path, split: LogSplit | None = None, *, run_kind: str, **extra: object
+) -> Recorder:
     """A recorder with the config and DBC attached and the run's metadata.
 
-    ``split`` (``--log-split``): a set of files; a duration counts the scenario's cycles.
+    ``run_kind`` (a key of ``RUN_KINDS``: ``sim``, ``lockstep``, ``realtime``) sets the log's
+    time base, and is kept in the metadata (``run_kind``). ``split`` (``--log-split``): a set
+    of files; a duration counts the scenario's cycles.
     """
+    if run_kind not in RUN_KINDS:
+        raise ValueError(f"run_kind must be one of {sorted(RUN_KINDS)}, not {run_kind!r}")
     controller = str(extra.get("controller") or scenario.controller)
     seed = scenario.controller_tables.get(controller, {}).get("seed", "")
     if split is not None:
         extra = {**extra, "log_split": split.text}
-    meta = run_metadata({"scenario": str(scenario.path), "seed": seed, **extra})
+    meta = run_metadata({"scenario": str(scenario.path), "seed": seed, "run_kind": run_kind, **extra})
     return Recorder(
         path,
         attachments={CONFIG_ATTACHMENT: scenario.text, DBC_ATTACHMENT: scenario.hil.dbc_path.read_bytes()},
         metadata=meta,
         split_cycles=split.cycles(scenario.ts) if split is not None else None,
         split_bytes=split.size if split is not None else None,
+        time_base=RUN_KINDS[run_kind],
+        ts=scenario.ts,
     )
 
 

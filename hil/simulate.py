@@ -35,7 +35,7 @@ def _codec_channels(
         if on_frame is not None:
             on_frame(
                 {
-                    "timestamp": clock(),
+                    "t": clock(),  # the run time; the recorder adds the wall clock
                     "id": frame.arbitration_id,
                     "dlc": len(frame.data),
                     "data": frame.data.hex(),
@@ -75,7 +75,7 @@ def _mavlink_channels(
         if on_frame is not None:
             on_frame(
                 {
-                    "timestamp": clock(), "msgid": d.msgid, "name": d.name, "sysid": d.sysid,
+                    "t": clock(), "msgid": d.msgid, "name": d.name, "sysid": d.sysid,
                     "compid": d.compid, "data": raw.hex(), "direction": "tx", "kind": kind, "reject": None,
                 }
             )  # fmt: skip

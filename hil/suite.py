@@ -95,7 +95,11 @@ def run_scenario(
     from hil.runlog import close_run_log, logged_run, open_run_log
     from hil.runner import evaluate_run, run_hil, summarize
 
-    rec = open_run_log(scenario, log, bus=str(spec), lockstep="True") if log is not None else None
+    rec = (
+        open_run_log(scenario, log, run_kind="lockstep", bus=str(spec), lockstep="True")
+        if log is not None
+        else None
+    )
     start = time.monotonic()
     try:
         outcome, plant_code = logged_run(

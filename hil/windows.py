@@ -40,11 +40,10 @@ def _cycle_columns(records: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray
     nan = math.nan
     return {
         "t": np.array([r["t"] for r in records], dtype=float),
-        "safe": np.array([r["mode"] == "SAFE" for r in records], dtype=bool),
+        "safe": np.array([r.get("mode") == "SAFE" for r in records], dtype=bool),
         "lateness": np.array([r["lateness"] for r in records], dtype=float),
-        "state_age": np.array(
-            [nan if r["state_age"] is None else r["state_age"] for r in records], dtype=float
-        ),
+        # absent (or null in older logs): no state used
+        "state_age": np.array([nan if r.get("state_age") is None else r["state_age"] for r in records], dtype=float),
     }
 
 
