@@ -282,7 +282,9 @@ def schema_of(topic: str) -> dict[str, Any]:
 
 
 def _schema(topic: str) -> bytes:
-    return json.dumps(schema_of(topic), indent=1).encode()
+    """Compact: the schemas are written twice per file (data and summary section), and a
+    split log's files should stay near their size limit."""
+    return json.dumps(schema_of(topic), separators=(",", ":")).encode()
 
 
 # ---------------------------------------------------------------------------------------
