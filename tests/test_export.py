@@ -56,10 +56,10 @@ def test_frames_read_back_by_python_can_with_same_ids_data_direction_and_order(
     assert all(not m.is_extended_id for m in msgs)
     assert sum(not m.is_rx for m in msgs) == 100  # every 4th frame was sent by the bridge
     # timestamps: ASC stores them relative to the first frame, the others absolute
-    t0 = contents.frames[0]["timestamp"]
+    t0 = contents.frames[0]["wall_time"]
     offset = t0 if fmt == "asc" else 0.0
     for m, f in zip(msgs, contents.frames):
-        assert m.timestamp + offset == pytest.approx(f["timestamp"], abs=2e-5)
+        assert m.timestamp + offset == pytest.approx(f["wall_time"], abs=2e-5)
     # the generic reader picks the same frames by suffix
     assert _got(can.LogReader(out)) == _expected(contents)
 
@@ -67,13 +67,13 @@ def test_frames_read_back_by_python_can_with_same_ids_data_direction_and_order(
 def test_csv_has_a_header_and_one_row_per_cycle_with_every_field(contents, tmp_path):
     out = export_log(contents, "csv", tmp_path / "cycles.csv")
     rows = list(csv.reader(out.open()))
-    assert rows[0] == list(CYCLE_FIELDS) and len(rows[0]) == 23
+    assert rows[0] == list(CYCLE_FIELDS) and len(rows[0]) == 24
     assert len(rows) == 1 + 100
     for row, rec in zip(rows[1:], contents.cycles):
         cells = dict(zip(rows[0], row))
         assert int(cells["cycle"]) == rec["cycle"] and cells["mode"] == rec["mode"]
         for key in ("t", "u", "u1", "u2", "s", "fhat", "fault_estimate", "x1"):
-            if rec[key] is None:
+            if rec.get(key) is None:  # absent: no value
                 assert cells[key] == ""
             else:
                 assert float(cells[key]) == rec[key]  # full precision

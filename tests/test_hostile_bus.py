@@ -88,7 +88,7 @@ def test_flood_of_random_frames_on_state_and_command_ids_reaches_neither_node(tm
     babbling = [e for e in contents.events if e["kind"] == "babbling"]
     assert babbling and "0x120 (plant_state)" in babbling[0]["message"]
     rx = [f for f in contents.frames if f["direction"] == "rx" and f["id"] == 0x120]
-    refused = sum(1 for f in rx if f["reject"] is not None)
+    refused = sum(1 for f in rx if f.get("reject") is not None)
     assert refused > 10_000
     used = [c for c in contents.cycles if c["stepped"]]
     assert len(used) >= 900

@@ -359,8 +359,8 @@ def test_a_recorder_at_a_small_size_limit_writes_whole_files_that_concatenate_ex
     logs = check_set(rec.paths, EXPECTED)
     assert logs[-1].summary["passed"] is True and "passed" not in logs[0].summary
     assert sum(len(log.frames) for log in logs) == len(EXPECTED)
-    # the limit holds up to one chunk and the summary section
-    assert all(p.stat().st_size < 8000 + 2 * 2048 + 4000 for p in rec.paths[:-1])
+    # the limit holds up to one chunk and the summary section (with every schema again: ~5 KB)
+    assert all(p.stat().st_size < 8000 + 2 * 2048 + 6000 for p in rec.paths[:-1])
 
 
 def test_a_recorder_split_on_cycles_cuts_at_multiples_of_the_cycle_count(tmp_path):

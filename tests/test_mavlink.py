@@ -135,10 +135,10 @@ def test_heartbeats_go_out_once_a_second_from_both_nodes(sec52, tmp_path):
     assert out.returncode == 0, out.stderr
     frames = read_log(log).mavlink
     tx = [
-        f for f in frames if f["name"] == "HEARTBEAT" and f["direction"] == "tx" and f["kind"] == "heartbeat"
+        f for f in frames if f.get("name") == "HEARTBEAT" and f["direction"] == "tx" and f.get("kind") == "heartbeat"
     ]
     rx = [
-        f for f in frames if f["name"] == "HEARTBEAT" and f["direction"] == "rx" and f["kind"] == "heartbeat"
+        f for f in frames if f.get("name") == "HEARTBEAT" and f["direction"] == "rx" and f.get("kind") == "heartbeat"
     ]
     assert 3 <= len(tx) <= 6  # the controller's own, at 1 Hz over ~4 s (udpin: none before the first state)
     assert 3 <= len(rx) <= 6  # the vehicle's
@@ -219,4 +219,4 @@ def test_plant_gone_mid_run_is_peer_lost_then_the_run_ends_with_exit_4(sec52, tm
     assert "peer_lost" in kinds and "bus_down_timeout" in kinds
     safe = [e for e in events if e["kind"] == "mode" and "SAFE" in e["message"]]
     lost = next(e for e in events if e["kind"] == "peer_lost")
-    assert safe and safe[0]["time"] < lost["time"]  # the watchdog went SAFE within 3 Ts, long before
+    assert safe and safe[0]["mono_time"] < lost["mono_time"]  # the watchdog went SAFE within 3 Ts, long before

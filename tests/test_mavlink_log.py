@@ -71,7 +71,7 @@ def test_mavlogdump_reads_the_exported_tlog_with_the_mcaps_per_type_counts(
     assert main(["export", str(mav_log), "--format", "tlog", "-o", str(out)]) == 0
     records = contents.mavlink
     assert capsys.readouterr().out.strip() == f"wrote {out} ({len(records)} MAVLink packets)"
-    assert not any(r["reject"] in FRAMING_REJECTS for r in records)  # a clean loop: every record a packet
+    assert not any(r.get("reject") in FRAMING_REJECTS for r in records)  # a clean loop: every record a packet
     expected = Counter(r["name"] for r in records)
     assert expected["HIL_STATE_QUATERNION"] >= 200 and expected["HIL_ACTUATOR_CONTROLS"] >= 200
     assert expected["NAMED_VALUE_FLOAT"] >= 600 and expected["HEARTBEAT"] >= 2
@@ -79,7 +79,7 @@ def test_mavlogdump_reads_the_exported_tlog_with_the_mcaps_per_type_counts(
     # the layout, by hand: big-endian microsecond stamps and the raw bytes, in recorded order
     pairs = _split_tlog(out.read_bytes())
     assert [p.hex() for _, p in pairs] == [r["data"] for r in records]
-    assert [t for t, _ in pairs] == [round(r["timestamp"] * 1e6) for r in records]
+    assert [t for t, _ in pairs] == [round(r["wall_time"] * 1e6) for r in records]
 
     # pymavlink's own reader, as a user would run it
     tool = shutil.which("mavlogdump.py")
@@ -94,7 +94,7 @@ def test_mavlogdump_reads_the_exported_tlog_with_the_mcaps_per_type_counts(
     assert got == expected  # no BAD_DATA, nothing lost, nothing extra
     assert [m["meta"]["type"] for m in lines] == [r["name"] for r in records]
     stamps = [m["meta"]["timestamp"] for m in lines]
-    assert max(abs(a - r["timestamp"]) for a, r in zip(stamps, records)) < 2e-6
+    assert max(abs(a - r["wall_time"]) for a, r in zip(stamps, records)) < 2e-6
     states = [m["data"] for m in lines if m["meta"]["type"] == "HIL_STATE_QUATERNION"]
     assert states[0]["time_usec"] == 0 and states[-1]["time_usec"] == 199 * 10_000  # k Ts, Ts = 10 ms
 
@@ -119,8 +119,8 @@ def test_report_of_a_mavlink_run_counts_its_mavlink_packets(mav_log, contents, t
     assert frames["transport"] == "mavlink"
     assert frames["received"] == len(rx) == contents.summary["frames"]["received"]
     assert frames["sent"] == len(records) - len(rx) == contents.summary["frames"]["sent"]
-    assert frames["rejected"] == dict(Counter(r["reject"] for r in rx if r["reject"]))
-    assert frames["accepted"] == sum(1 for r in rx if r["reject"] is None)
+    assert frames["rejected"] == dict(Counter(r["reject"] for r in rx if r.get("reject")))
+    assert frames["accepted"] == sum(1 for r in rx if r.get("reject") is None)
     names = Counter((r["name"], r["direction"]) for r in records)
     assert frames["messages"]["HIL_STATE_QUATERNION"]["rx"] == names[("HIL_STATE_QUATERNION", "rx")] >= 200
     assert frames["messages"]["HIL_ACTUATOR_CONTROLS"] == {"tx": names[("HIL_ACTUATOR_CONTROLS", "tx")]}

@@ -85,7 +85,7 @@ def signed_run(request, tmp_path_factory):
     log = d / "signed.mcap"
     port = 14601 if request.param == "raw_key" else 14602
     sp = spec(f"udpin:127.0.0.1:{port}")
-    rec = open_run_log(sc, log, bus=sp.describe(), lockstep="True")
+    rec = open_run_log(sc, log, run_kind="lockstep", bus=sp.describe(), lockstep="True")
     outcome, code = logged_run(
         rec, lambda hooks: run_hil(sc, sp, lockstep=True, duration=3.0, keep_trace=True, hooks=hooks)
     )
@@ -121,7 +121,7 @@ def test_signed_lockstep_run_is_bit_identical_to_the_sim_and_every_logged_packet
     assert len(tx) >= 4 * 300 and len(rx) >= 2 * 300  # command + 3 status packets; state + fault truth
     raw = [bytes.fromhex(f["data"]) for f in frames]
     assert sum(1 for p in raw if p[0] == 0xFD and p[2] & 0x01) == len(frames)
-    assert [f["reject"] for f in rx if f["reject"] is not None] == ["repeated"]  # the first state's copy
+    assert [f["reject"] for f in rx if f.get("reject") is not None] == ["repeated"]  # the first state's copy
 
 
 def test_signing_key_appears_nowhere_in_log_summary_or_reprs(signed_run):
@@ -185,7 +185,7 @@ def test_controller_rejects_every_state_of_a_wrongly_signed_plant_and_exits_2_in
     contents = read_log(log)
     rx = [f for f in contents.mavlink if f["direction"] == "rx"]
     assert len(rx) >= 100  # 100 states/s (and fault truths, heartbeats) for 2 s
-    assert sum(f["reject"] == reason for f in rx) == len(rx)  # 0 accepted
+    assert sum(f.get("reject") == reason for f in rx) == len(rx)  # 0 accepted
     assert f"{len(rx)} MAVLink packets received, all rejected ({reason} {len(rx)})" in lines[0]
     assert "signing_key_file" in lines[0]
     assert [e["message"] for e in contents.events if e["kind"] == "mode"] == ["INIT -> STOPPED: run ended"]

@@ -98,6 +98,17 @@ def make_frame(rng: random.Random, i: int) -> dict:
     }
 
 
+def _written(records: list[dict], renamed: dict[str, str] | None = None) -> list[dict]:
+    """What the recorder writes of hook records: no None fields, old names renamed."""
+    renamed = renamed or {}
+    return [{renamed.get(k, k): v for k, v in r.items() if v is not None} for r in records]
+
+
+def _own(records: list[dict], added: tuple[str, ...] = ("t", "wall_time")) -> list[dict]:
+    """Records read back without the fields the recorder adds (run time t, wall_time)."""
+    return [{k: v for k, v in r.items() if k not in added} for r in records]
+
+
 def _bits(o):
     """Floats as their exact bit pattern (so -0.0 != 0.0 and every last bit counts)."""
     if isinstance(o, float):
@@ -149,10 +160,16 @@ def test_round_trip_every_record_bit_equal_with_attachments_and_metadata(sample_
     assert log.complete is True and log.warning is None and log.warnings == []
     assert len(log.cycles) == 500 and len(log.frames) == 2000
     assert len(log.fault_truth) == 500 and len(log.events) == 4
-    assert _bits(log.cycles) == _bits(w["cycles"])
-    assert _bits(log.frames) == _bits(w["frames"])
-    assert _bits(log.fault_truth) == _bits(w["fault_truth"])
-    assert log.events == w["events"]
+    assert _bits(_own(log.cycles, ("wall_time",))) == _bits(_written(w["cycles"]))
+    assert _bits(_own(log.frames, ("t",))) == _bits(_written(w["frames"], {"timestamp": "wall_time"}))
+    assert _bits(_own(log.fault_truth)) == _bits(_written(w["fault_truth"], {"timestamp": "mono_time"}))
+    assert [{k: e[k] for k in ("kind", "message", "mono_time")} for e in log.events] == _written(
+        w["events"], {"time": "mono_time"}
+    )
+    assert [e["name"] for e in log.events] == [e["kind"] for e in w["events"]]
+    # every record carries its run time: a frame, event or fault truth sample the latest cycle's
+    assert [f["t"] for f in log.frames] == [c["t"] for c in w["cycles"] for _ in range(4)]
+    assert all(isinstance(r["wall_time"], float) for r in log.cycles + log.frames + log.events)
     assert log.attachments == ATTACHMENTS
     assert log.metadata == w["meta"]
     for key in ("hil_version", "git_commit", "python", "numpy", "python_can", "mcap", "host"):
@@ -210,9 +227,9 @@ def test_schemas_are_json_schemas_foxglove_can_parse(sample_log):
         doc = json.loads(schema.data)
         assert doc["type"] == "object" and isinstance(doc["properties"], dict)
         for prop in doc["properties"].values():
-            assert prop["type"] in {"number", "integer", "string", "boolean"}
+            assert prop.get("type", "object") in {"number", "integer", "string", "boolean", "object"}
     cycle_props = json.loads(by_topic["/hil/cycle"][1].data)["properties"]
-    assert list(cycle_props) == list(CYCLE_FIELDS) and len(cycle_props) == 23
+    assert list(cycle_props) == list(CYCLE_FIELDS) and len(cycle_props) == 24
     assert cycle_props["stepped"]["type"] == "boolean" and cycle_props["mode"]["type"] == "string"
     assert summary.statistics.message_count == 2000 + 500 + 500 + 4 + 1
     assert summary.statistics.chunk_count > 10  # 8 KiB chunks
@@ -227,8 +244,8 @@ def test_non_finite_and_numpy_values_are_written_as_valid_json(tmp_path):
         rec.cycle({"cycle": np.int64(1), "t": np.float32(0.5), "x1": np.float64("nan"), "u": 1.0})
         rec.event({"time": 1.0, "kind": "note", "message": "bytes", "extra": b"\x01\x02"})
     log = read_log(path)
-    assert log.cycles[0] == {"cycle": 0, "t": 0.0, "x1": None, "x2": None, "u": None, "s": 0.25}
-    assert log.cycles[1] == {"cycle": 1, "t": 0.5, "x1": None, "u": 1.0}
+    # non-finite values are left out, as values that are not known at all
+    assert _own(log.cycles, ("wall_time",)) == [{"cycle": 0, "t": 0.0, "s": 0.25}, {"cycle": 1, "t": 0.5, "u": 1.0}]
     assert log.events[0]["extra"] == "0102"
     trace = cycles_to_trace(log, "nan run")
     assert len(trace) == 2 and trace.label == "nan run"
@@ -447,8 +464,9 @@ def test_file_cut_in_the_middle_of_the_data_reads_a_prefix_with_a_warning(sample
     log = read_log(_cut(path, tmp_path / "half.mcap", size // 2))
     assert isinstance(log, LogContents) and log.complete is False
     assert 50 < len(log.cycles) < 500
-    assert _bits(log.cycles) == _bits(w["cycles"][: len(log.cycles)])
-    assert _bits(log.frames) == _bits(w["frames"][: len(log.frames)])
+    assert _bits(_own(log.cycles, ("wall_time",))) == _bits(_written(w["cycles"][: len(log.cycles)]))
+    frames = _written(w["frames"][: len(log.frames)], {"timestamp": "wall_time"})
+    assert _bits(_own(log.frames, ("t",))) == _bits(frames)
     assert log.attachments == ATTACHMENTS and log.summary is None
     assert "unfinished" in log.warning and "cut off" in log.warning and f"of {size // 2}:" in log.warning
     assert f"read {len(log.cycles)} cycles" in log.warning and "\n" not in log.warning
@@ -498,7 +516,7 @@ def test_flipped_byte_in_a_chunk_stops_there_as_damaged(sample_log, tmp_path):
     log = read_log(p)
     assert log.complete is False and "damaged" in log.warning
     assert len(log.cycles) < 500
-    assert _bits(log.cycles) == _bits(w["cycles"][: len(log.cycles)])
+    assert _bits(_own(log.cycles, ("wall_time",))) == _bits(_written(w["cycles"][: len(log.cycles)]))
 
 
 def test_unknown_topics_and_schemas_are_skipped_with_warnings(tmp_path):
@@ -521,7 +539,7 @@ def test_unknown_topics_and_schemas_are_skipped_with_warnings(tmp_path):
     assert log.complete is True and [c["cycle"] for c in log.cycles] == [0, 1, 2] and log.events == []
     assert log.warnings == [
         "skipped 3 messages on unknown topic /tf",
-        "skipped 3 messages on /hil/events with unknown schema 'other.Thing' (expected 'hil.Event')",
+        "skipped 3 messages on /hil/events with unknown schema 'other.Thing' (expected 'foxglove.Log')",
         "skipped 1 undecodable messages on /hil/cycle",
     ]
     assert log.warning == "; ".join(log.warnings)
@@ -548,7 +566,7 @@ def test_any_truncation_or_byte_flip_is_a_prefix_or_a_log_error(sample_log, tmp_
     if flip is None:  # truncation only: exactly a prefix, and complete only if nothing is cut
         assert log.complete is (len(raw) == path.stat().st_size)
         assert log.complete is (log.warning is None)
-        assert _bits(log.cycles) == _bits(w["cycles"][:n])
+        assert _bits(_own(log.cycles, ("wall_time",))) == _bits(_written(w["cycles"][:n]))
     else:  # a flip may land in a CRC-less part; counts still never exceed what was written
         assert n <= 500 and len(log.frames) <= 2000
 

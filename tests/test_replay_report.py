@@ -51,8 +51,8 @@ def test_log_holds_every_cycle_and_frame_and_the_files_used(hil_log):
     rx = [f for f in contents.frames if f["direction"] == "rx"]
     tx = [f for f in contents.frames if f["direction"] == "tx"]
     resent = contents.summary["timing"]["resent_commands"]  # lockstep recovery under load, usually 0
-    assert sum(1 for f in rx if f["reject"] is None) == 6000
-    assert sum(1 for f in rx if f["reject"] == "stale") == resent
+    assert sum(1 for f in rx if f.get("reject") is None) == 6000  # absent: accepted
+    assert sum(1 for f in rx if f.get("reject") == "stale") == resent
     assert len(tx) == 6003 + resent  # the first command goes out twice (E2E synchronisation)
     assert len(contents.fault_truth) == 3000
     assert contents.attachments["config.toml"] == SEC52.read_bytes()
