@@ -350,7 +350,7 @@ def test_realtime_over_udp_on_a_user_dbc_without_e2e_passes_and_its_mcap_frames_
     assert contents.attachments["hil.dbc"] == (DATA / "actuator.dbc").read_bytes()
     crit = contents.summary["criteria"]
     assert [(c["passed"], c["skipped"]) for c in crit] == [(True, False)] * 3
-    rx = [(f["id"], bytes.fromhex(f["data"])) for f in contents.frames if f["direction"] == "rx" and f["reject"] is None]
+    rx = [(f["id"], bytes.fromhex(f["data"])) for f in contents.frames if f["direction"] == "rx" and f.get("reject") is None]
     tx = [(f["id"], bytes.fromhex(f["data"])) for f in contents.frames if f["direction"] == "tx"]
     check_realtime_dump(rx + tx, DATA / "actuator.dbc", contents.cycles)
     db = cantools.database.load_file(DATA / "actuator.dbc")
