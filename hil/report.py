@@ -81,10 +81,11 @@ class ReportLog:
 def transport_of(frames: Sequence[Mapping[str, Any]]) -> str:
     """``can``, ``mavlink`` (or ``can+mavlink``) by the records' keys, ``none`` without any.
 
-    A ``/mavlink/frames`` record has a ``msgid`` (the recorder sorts them by that key too),
-    a ``/can/frames`` one an ``id``; the report takes whichever topic the run's log filled.
+    A ``/can/frames`` record always has an ``id``, a ``/mavlink/frames`` one never (its
+    ``msgid`` is absent for bytes that are no packet); the report takes whichever topic the
+    run's log filled.
     """
-    kinds = {"mavlink" if "msgid" in f else "can" for f in frames}
+    kinds = {"can" if "id" in f else "mavlink" for f in frames}  # a packet-less MAVLink record has no msgid
     return "+".join(sorted(kinds)) or "none"
 
 
@@ -107,7 +108,7 @@ def frame_stats(frames: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "rejected": dict(sorted(rejected.items())),
     }
     if "mavlink" in out["transport"]:
-        names = Counter((f.get("name") or "(no packet)", f.get("direction")) for f in frames if "msgid" in f)
+        names = Counter((f.get("name") or "(no packet)", f.get("direction")) for f in frames if "id" not in f)
         out["messages"] = {
             name: {d: names[(name, d)] for d in ("rx", "tx") if names[(name, d)]}
             for name in sorted({n for n, _ in names})
@@ -370,8 +371,8 @@ def criteria_results(
 def event_rows(
     events: Sequence[Mapping[str, Any]], cycles: Sequence[Mapping[str, Any]]
 ) -> list[dict[str, Any]]:
-    """Each event with its run time ``t`` [s]: its clock time mapped through the cycles'
-    (wake, t) pairs, as events carry the controller clock's time and plots use run time."""
+    """Each event with its run time ``t`` [s]: the event's own ``t`` where the log has it;
+    else (logs before it) its clock time mapped through the cycles' (wake, t) pairs."""
     pairs = sorted(
         (float(c["wake"]), float(c["t"]))
         for c in cycles
@@ -381,9 +382,9 @@ def event_rows(
     ts = np.asarray([t for _, t in pairs])
     rows = []
     for e in events:
-        clock = e.get("time")
-        t = None
-        if clock is not None and wakes.size:
+        clock = e.get("mono_time", e.get("time"))
+        t = e.get("t")
+        if t is None and clock is not None and wakes.size:
             t = float(np.interp(float(clock), wakes, ts))
         rows.append(
             {"t": t, "time": clock, "kind": str(e.get("kind", "")), "message": str(e.get("message", ""))}

@@ -408,7 +408,7 @@ def test_realtime_run_over_vcan0_rides_out_the_link_down_for_half_a_second_safe_
     ups = [e for e in events if e["kind"] == "bus_up"]
     assert len(downs) == 1 and len(ups) == 1, events
     assert "Network is down" in downs[0]["message"]
-    t_down, t_up = downs[0]["time"], ups[0]["time"]
+    t_down, t_up = downs[0]["mono_time"], ups[0]["mono_time"]
     assert 0.4 < t_up - t_down < 1.5
     cycles = contents.cycles
     after = [c for c in cycles if c["deadline"] > t_down]
@@ -439,4 +439,4 @@ def test_realtime_run_over_vcan0_down_for_good_ends_within_bus_down_timeout_with
     assert bus["ended_down"].endswith("the run ended with the safe command unsent")
     (limit,) = [e for e in contents.events if e["kind"] == "bus_down_timeout"]
     (down,) = [e for e in contents.events if e["kind"] == "bus_down"]
-    assert BUS_DOWN_TIMEOUT < limit["time"] - down["time"] <= BUS_DOWN_TIMEOUT + 4 * BUS_FAULT_TS
+    assert BUS_DOWN_TIMEOUT < limit["mono_time"] - down["mono_time"] <= BUS_DOWN_TIMEOUT + 4 * BUS_FAULT_TS
