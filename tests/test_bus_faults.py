@@ -312,7 +312,7 @@ def test_error_frames_on_the_bus_are_counted_per_kind_and_their_events_rate_limi
         ("bus_up", "bus up again after 0.200 s (error frame 0x040: bus-off)"),
     ]
     assert port.bus_errors == 0 and port.bus_downs == 1  # no send or receive failed
-    assert sum(1 for f in frames if f["reject"] == "error_frame") == 102
+    assert sum(1 for f in frames if f.get("reject") == "error_frame") == 102
 
 
 def test_bus_down_has_its_own_documented_exit_code():

@@ -417,7 +417,7 @@ def test_filters_keep_foreign_frames_from_the_controller_unless_no_filter(sec52,
         stop.set()
         flood.join(5)
     assert code == 0 and outcome.stats.cycles == 50 and outcome.stats.stepped == 50
-    rx = {(f["id"], f["reject"]) for f in frames if f["direction"] == "rx"}
+    rx = {(f["id"], f.get("reject")) for f in frames if f["direction"] == "rx"}
     unknown = outcome.port.decoder.stats["unknown_id"]
     if kernel_filter:
         assert {i for i, _ in rx} == {0x120, 0x122} and unknown == 0

@@ -67,7 +67,7 @@ def test_frames_read_back_by_python_can_with_same_ids_data_direction_and_order(
 def test_csv_has_a_header_and_one_row_per_cycle_with_every_field(contents, tmp_path):
     out = export_log(contents, "csv", tmp_path / "cycles.csv")
     rows = list(csv.reader(out.open()))
-    assert rows[0] == list(CYCLE_FIELDS) and len(rows[0]) == 24
+    assert rows[0] == list(CYCLE_FIELDS) and len(rows[0]) == 25
     assert len(rows) == 1 + 100
     for row, rec in zip(rows[1:], contents.cycles):
         cells = dict(zip(rows[0], row))

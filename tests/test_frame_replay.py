@@ -43,7 +43,7 @@ def _replay(contents: LogContents, *overrides: str) -> FrameReplayResult:
 
 
 def _tx_commands(records: list[dict]) -> int:
-    return sum(1 for f in records if f["direction"] == "tx" and f["kind"] == "actuator_command")
+    return sum(1 for f in records if f["direction"] == "tx" and f.get("kind") == "actuator_command")
 
 
 def _expected_line(contents: LogContents, records: list[dict]) -> str:
@@ -234,7 +234,7 @@ def test_one_bit_changed_in_one_received_state_shows_at_its_cycle(lockstep_log):
     [i] = [
         i
         for i, f in enumerate(frames)
-        if f["direction"] == "rx" and f["kind"] == "plant_state" and f["reject"] is None
+        if f["direction"] == "rx" and f.get("kind") == "plant_state" and f.get("reject") is None
         and before < f["mono"] <= now
     ]  # fmt: skip
     data = bytearray.fromhex(frames[i]["data"])

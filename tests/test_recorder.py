@@ -229,7 +229,7 @@ def test_schemas_are_json_schemas_foxglove_can_parse(sample_log):
         for prop in doc["properties"].values():
             assert prop.get("type", "object") in {"number", "integer", "string", "boolean", "object"}
     cycle_props = json.loads(by_topic["/hil/cycle"][1].data)["properties"]
-    assert list(cycle_props) == list(CYCLE_FIELDS) and len(cycle_props) == 24
+    assert list(cycle_props) == list(CYCLE_FIELDS) and len(cycle_props) == 25
     assert cycle_props["stepped"]["type"] == "boolean" and cycle_props["mode"]["type"] == "string"
     assert summary.statistics.message_count == 2000 + 500 + 500 + 4 + 1
     assert summary.statistics.chunk_count > 10  # 8 KiB chunks

@@ -233,7 +233,7 @@ def test_lockstep_over_vcan0_flooded_by_cangen_stays_bit_identical_and_candump_s
     u = np.array([c["u"] for c in contents.cycles])
     assert u.tobytes() == sim["u"][:200].tobytes()
     rx = [f for f in contents.frames if f["direction"] == "rx" and f["id"] == 0x120]
-    assert sum(1 for f in rx if f["reject"] == "bad_crc") > 100  # the flood reached the controller
+    assert sum(1 for f in rx if f.get("reject") == "bad_crc") > 100  # the flood reached the controller
     plant = re.search(r"(\d+) frames rejected", proc.stderr)
     assert plant is not None and int(plant.group(1)) > 100, proc.stderr  # and the plant
     db = cantools.database.load_file(str(DEFAULT_DBC))
