@@ -388,7 +388,8 @@ class FrameReplay:
         if transport == "mavlink":
             from dataclasses import replace
 
-            from hil.links.mavcodec import MavlinkCodec, MavlinkSettings
+            from hil.links.mavcodec import MavlinkSettings
+            from hil.links.open import mavlink_codec
 
             settings = scenario.mavlink if scenario.mavlink is not None else MavlinkSettings()
             try:
@@ -396,7 +397,7 @@ class FrameReplay:
             except ValueError as exc:
                 raise UserError(f"{scenario.path}: [mavlink]: {exc}") from None
             settings = replace(settings, signing_key=key) if key is not None else settings
-            self.codec = MavlinkCodec(settings, "controller", scenario.ts, lockstep=lockstep)
+            self.codec = mavlink_codec(settings, "controller", scenario.ts, lockstep)
             pipe = ReplayPipe(self.clock, endpoint_kind)
             self.link: ReplayBus | ReplayPipe = pipe
             mport = ReplayMavlinkPort(

@@ -494,7 +494,9 @@ def test_fast_unpack_equals_pymavlink_decode_for_every_common_message():
             payload = bytes(rng.getrandbits(8) for _ in range(cls.unpacker.size))
             if rng.random() < 0.5:
                 payload = payload.rstrip(b"\0")  # MAVLink 2 drops trailing zero bytes
-            buf = bytearray(bytes([0xFD, len(payload), 0, 0, 7, 1, 1]) + msgid.to_bytes(3, "little") + payload)
+            buf = bytearray(
+                bytes([0xFD, len(payload), 0, 0, 7, 1, 1]) + msgid.to_bytes(3, "little") + payload
+            )
             crc = mavlink.x25crc(buf[1:])
             crc.accumulate(struct.pack("B", cls.crc_extra))
             buf += struct.pack("<H", crc.crc)
@@ -517,3 +519,23 @@ def test_native_crc_and_the_pure_python_fallback_agree():
         data = bytes(rng.getrandbits(8) for _ in range(n))
         assert mcrf4xx(b"\x8c", mcrf4xx(data)) == _x25(b"\x8c", _x25(data))
     assert _x25(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
+
+
+def test_a_plant_codec_checks_but_does_not_unpack_the_controller_status_it_drops():
+    plant = MavlinkCodec(MavlinkSettings(), "plant", 0.01, values=("actuator_command",))
+    ctrl = MavlinkCodec(MavlinkSettings(), "controller", 0.01)
+    stranger = MavlinkCodec(MavlinkSettings(controller_sysid=7), "controller", 0.01)
+    status = b"".join(raw for _, raw in ctrl.encode(ControllerStatus("RUN", 0.5, -0.1, 3)))
+    command = ctrl.encode(ActuatorCommand(12.5, 0, 4))[0][1]
+    out = plant.feed(status + command, datagram=True)
+    assert [(d.kind, d.value is None, d.reject) for d in out] == [
+        ("other", True, None), ("other", True, None), ("heartbeat", True, None),
+        ("actuator_command", False, None),
+    ]  # fmt: skip
+    assert out[3].value.u == pytest.approx(12.5, abs=1e-5) and out[3].value.cycle == 4
+    assert plant.stats["accepted"] == 4
+    # the sender is still checked on what is not unpacked
+    foreign = plant.feed(
+        b"".join(raw for _, raw in stranger.encode(ControllerStatus("RUN", 0.5, 0.0, 0))), datagram=True
+    )
+    assert [d.reject for d in foreign] == ["other_system"] * 3 and plant.stats["other_system"] == 3

@@ -174,6 +174,13 @@ _STATUS_OF_MODE: Final = {
 }
 _MODE_OF_STATUS: Final = {v: k for k, v in _STATUS_OF_MODE.items()}
 
+_MSGIDS_OF_KIND: Final = {
+    "plant_state": (mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,),
+    "actuator_command": (mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,),
+    "fault_truth": (mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,),
+    "controller_status": (mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, mavlink.MAVLINK_MSG_ID_HEARTBEAT),
+}
+
 _NAME_FHAT: Final = "fhat"
 _NAME_S: Final = "s"
 _NAME_F_TRUE: Final = "f_true"
@@ -556,6 +563,7 @@ class MavlinkCodec:
         ts: float,
         plausibility: PlausibilitySettings | None = None,
         lockstep: bool = False,
+        values: tuple[str, ...] | None = None,
     ) -> None:
         if role not in ("plant", "controller"):
             raise ValueError(f"role = {role!r}: expected 'plant' or 'controller'")
@@ -567,6 +575,10 @@ class MavlinkCodec:
         self.ts_us = ts_us
         self.plausibility = plausibility
         self.lockstep = lockstep
+        # Messages this end unpacks: those of the value kinds it takes (None: all). The others
+        # (a plant gets the controller's status, three packets a cycle) are checked for framing,
+        # CRC, signature and sender, which is all a receiver that drops them needs.
+        self._unpacks = None if values is None else frozenset(m for v in values for m in _MSGIDS_OF_KIND[v])
         if role == "plant":
             own = (settings.vehicle_sysid, settings.vehicle_compid)
             self.peer = (settings.controller_sysid, settings.controller_compid)
@@ -830,6 +842,16 @@ class MavlinkCodec:
                 return refuse("unsigned")
             if hashlib.sha256(key + packet[:-6]).digest()[:6] != packet[-6:]:
                 return refuse("bad_signature")
+        if self._unpacks is not None and msgid not in self._unpacks and not signed:
+            # Not a value this end takes: the sender's ids are all that is left to check (a
+            # signed packet still goes through decode, whose replay check keeps the stream's time).
+            if sysid != self.peer[0]:
+                return refuse("other_system")
+            if compid != self.peer[1]:
+                return refuse("other_component")
+            self.stats["accepted"] += 1
+            kind = "heartbeat" if msgid == mavlink.MAVLINK_MSG_ID_HEARTBEAT else "other"
+            return Decoded(kind, None, None, msgid, name, packet, sysid, compid, None, seq, signed)
         try:
             msg = self._parser.decode(bytearray(packet)) if signed else _unpack(cls, packet)
         except mavlink.MAVError as exc:

@@ -179,10 +179,9 @@ class MavlinkLink:
         on_frame: FrameHook | None = None,
         on_event: FrameHook | None = None,
     ) -> Port:
-        from hil.links.mavcodec import MavlinkCodec
         from hil.links.mavlink import MavlinkPort
 
-        codec = MavlinkCodec(self.settings, role, scenario.ts, lockstep=lockstep)
+        codec = mavlink_codec(self.settings, role, scenario.ts, lockstep)
         return MavlinkPort(
             self.pipe, codec, ACCEPTS[role], on_frame=on_frame, on_event=on_event, gcs=self.gcs
         )
@@ -191,6 +190,13 @@ class MavlinkLink:
         self.pipe.close()
         if self.gcs is not None:
             self.gcs.close()
+
+
+def mavlink_codec(settings: Any, role: str, ts: float, lockstep: bool) -> Any:
+    """The codec of a node of ``role``, as its port (and a frame replay of it) uses it."""
+    from hil.links.mavcodec import MavlinkCodec
+
+    return MavlinkCodec(settings, role, ts, lockstep=lockstep, values=ACCEPTS[role])  # type: ignore[arg-type]
 
 
 def preflight(spec: LinkSpec) -> None:
