@@ -41,6 +41,11 @@ ACCEPTING: Final = frozenset((OK, OKSOMELOST, ADOPTED))
 COUNTER_MODULO: Final = 16
 
 
+LOCKSTEP_SILENCE_PERIODS = 20
+"""Re-send intervals (1 s at the default 0.05 s) a lockstep reference must be silent before
+another sequence of a control frame is adopted (see ``E2ESettings.sequence``)."""
+
+
 @dataclass(frozen=True)
 class SequenceSettings:
     """How one receiver judges one frame kind's alive counter."""
@@ -150,7 +155,12 @@ class E2ESettings:
         """Per-kind rules for a receiver whose senders send every ``period`` s.
 
         Control frames use the mode's window, need ``sync_frames`` frames of a new sequence,
-        and adopt one only once the old has been silent for as long as the window spans.
+        and adopt one only once the old has been silent for as long as the window spans; in
+        lockstep for ``LOCKSTEP_SILENCE_PERIODS`` re-send intervals: there a silent sender is
+        normal (it waits for the other node, for as long as a slow machine makes it), and a
+        flood of random frames on the id must not get two forged frames adopted in the waits
+        (measured in the emulated guest: a 200 frames/s cangen flood did, in about one run of
+        five, at a silence of one interval).
         Informative frames (never used for control) accept the real-time window in both
         modes, as lockstep does not re-send them, and their very first frame is used at
         once, so that a log has the fault truth of the first cycle.
@@ -159,7 +169,8 @@ class E2ESettings:
         for kind in kinds:
             control = kind in CONTROL_KINDS
             delta = self.max_delta_lockstep if control and lockstep else self.max_delta
+            silence = (LOCKSTEP_SILENCE_PERIODS if control and lockstep else delta) * period
             out[kind] = SequenceSettings(
-                delta, self.sync_frames, silence=delta * period, initial_sync=None if control else 1
+                delta, self.sync_frames, silence=silence, initial_sync=None if control else 1
             )
         return out
