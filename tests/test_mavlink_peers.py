@@ -49,7 +49,7 @@ def _stop_group(proc: subprocess.Popen) -> None:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     except ProcessLookupError:
-        pass
+        pass  # it had already exited
 
 
 def test_lockstep_loop_through_mavproxy_router_equals_the_direct_loop(sec52, tmp_path):

@@ -15,7 +15,10 @@ The paper's design stays the default and still gives its figures.
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import pytest
@@ -24,21 +27,27 @@ from hil.campaign.runs import build_scenario
 from hil.cli import main
 from hil.metrics import evaluate, metric
 from hil.simulate import simulate
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, ROOT
 
 TUNED = CONFIGS / "tuned_sec5_2.toml"
 PAPER = CONFIGS / "paper_sec5_2.toml"
 
-NOISE = {"plant.realism.noise_std": 1e-3, "plant.realism.seed": 7}
-CASES: dict[str, dict[str, Any]] = {
-    "nominal": {},
-    "gain 0.8": {"plant.realism.input_gain": 0.8},
-    "gain 1.2": {"plant.realism.input_gain": 1.2},
-    "noise 1e-3": dict(NOISE),
-    "delay 1": {"plant.realism.delay": 1},
-    "gain 0.8 + noise + delay": {"plant.realism.input_gain": 0.8, **NOISE, "plant.realism.delay": 1},
-    "gain 1.2 + noise + delay": {"plant.realism.input_gain": 1.2, **NOISE, "plant.realism.delay": 1},
-}
+
+
+def _study() -> ModuleType:
+    """benchmarks/tune_sec5_2.py as a module (benchmarks/ is no package): the robustness cases
+    and the goals are the study's, written once there."""
+    spec = importlib.util.spec_from_file_location("tune_sec5_2_bench", ROOT / "benchmarks" / "tune_sec5_2.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+_STUDY = _study()
+CASES: dict[str, dict[str, Any]] = _STUDY.CASES
+PEAK_MAX, RMS_MAX, TV_FACTOR = _STUDY.PEAK_MAX, _STUDY.RMS_MAX, _STUDY.TV_FACTOR
 
 #: TV(u) over [0, 30) of the paper's design in each case (benchmarks/tune_sec5_2.py).
 PAPER_TV = {
@@ -50,7 +59,6 @@ PAPER_TV = {
     "gain 0.8 + noise + delay": 547.2252,
     "gain 1.2 + noise + delay": 473.6326,
 }
-PEAK_MAX, RMS_MAX, TV_FACTOR = 0.2, 0.015, 2.0
 
 #: The tuned design's figures (peak, RMS, TV) per case, as the README table gives them.
 TUNED_FIGURES: dict[str, tuple[float, float, float]] = {

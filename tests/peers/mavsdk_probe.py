@@ -95,7 +95,7 @@ async def probe(args) -> dict:
                 err = abs(angle.roll_deg - math.degrees(roll_of(angle.timestamp_us / 1e6)))
                 max_err = max(max_err, err)
         except TimeoutError:
-            pass
+            pass  # no first update within --discover-timeout: 0 updates, reported below (ok false)
         finally:
             await sub.aclose()
         n = len(stamps)

@@ -54,7 +54,7 @@ def _stop(proc: subprocess.Popen) -> None:
         kill(signal.SIGKILL)
         proc.wait()
     except ProcessLookupError:
-        pass
+        pass  # it had already exited
 
 
 def main() -> int:
