@@ -128,6 +128,14 @@ _T: Final = (
     "first). Lockstep and simulated logs: logTime = log start + t",
 )
 _WALL: Final = ("number", "wall clock (UNIX time) at the record, s")
+# What both transports' frame records say alike.
+_KIND: Final = ("string", "value kind (plant_state, actuator_command, ...); absent if unknown")
+_REJECT: Final = ("string", "why the receiver refused it; absent if accepted or sent")
+_MONO: Final = (
+    "number",
+    "the node's monotonic clock when its port read (rx) or sent (tx) it, s: which cycle's "
+    "decision it entered (hil replay --frames)",
+)
 
 # Field name -> (JSON type, description). Foxglove's JSON-schema parser accepts only a
 # single type string per field (a ["number", "null"] union makes it reject the schema),
@@ -140,14 +148,10 @@ CAN_FRAME_FIELDS: Final = {
     "dlc": ("integer", "data length code"),
     "data": ("string", "payload as lowercase hex"),
     "direction": ("string", "rx (seen on the bus) or tx (sent by the bridge)"),
-    "kind": ("string", "frame kind (plant_state, actuator_command, ...); absent if unknown"),
-    "reject": ("string", "why the decoder rejected the frame; absent if accepted or sent"),
+    "kind": _KIND,
+    "reject": _REJECT,
     "extended": ("boolean", "29-bit identifier (else 11-bit)"),
-    "mono": (
-        "number",
-        "the node's monotonic clock when its port read (rx) or sent (tx) the frame, s: "
-        "which cycle's decision it entered (hil replay --frames)",
-    ),
+    "mono": _MONO,
     "arrival": (
         "number",
         "rx: the monotonic arrival time the port's checks used (kernel timestamp when sane), s",
@@ -162,13 +166,9 @@ MAVLINK_FRAME_FIELDS: Final = {
     "compid": ("integer", "component id of the sender" + _ABSENT),
     "data": ("string", "the whole packet (header, payload, checksum, signature) as lowercase hex"),
     "direction": ("string", "rx (received) or tx (sent by the bridge)"),
-    "kind": ("string", "value kind (plant_state, actuator_command, ...); absent if none"),
-    "reject": ("string", "why the packet was refused; absent if accepted or sent"),
-    "mono": (
-        "number",
-        "the node's monotonic clock when its port took (rx) or wrote (tx) the packet, s: "
-        "which cycle's decision it entered (hil replay --frames)",
-    ),
+    "kind": _KIND,
+    "reject": _REJECT,
+    "mono": _MONO,
     "arrival": ("number", "rx: the monotonic time the port read the packet's datagram, s"),
 }
 CYCLE_FIELDS: Final = {
