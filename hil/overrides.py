@@ -21,6 +21,7 @@ Every refusal is a ``UserError``: one line naming the key and why, exit code 2.
 
 from __future__ import annotations
 
+import copy
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -173,16 +174,33 @@ def check_replay(o: Override, controller: str, closed_loop: bool) -> None:
             )
 
 
+def set_dotted(doc: dict[str, Any], key: str, value: Any) -> None:
+    """Write ``value`` at the dotted ``key`` of a parsed scenario, in place: tables the file
+    lacks (left to their defaults, e.g. ``[hil.e2e]``) are created, a number indexes an array
+    of tables (``criteria.0.max``); ``UserError`` when the key walks through a value."""
+    node: Any = doc
+    parts = key.split(".")
+    for i, part in enumerate(parts):
+        where = ".".join(parts[:i]) or "the scenario"
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise UserError(f"--set {key}: {where} is an array of {len(node)}; expected an index 0..{len(node) - 1}")
+            idx: Any = int(part)
+        elif isinstance(node, dict):
+            idx = part
+        else:
+            raise UserError(f"--set {key}: {where} is a value ({node!r}), not a table")
+        if i == len(parts) - 1:
+            node[idx] = copy.deepcopy(value)
+        else:
+            if isinstance(node, dict) and part not in node:
+                node[part] = {}
+            node = node[idx]
+
+
 def set_value(doc: dict[str, Any], o: Override) -> None:
     """Write ``o`` into ``doc``, creating the tables on its way that the file lacks."""
-    node = doc
-    for i, p in enumerate(o.parts[:-1]):
-        nxt = node.setdefault(p, {})
-        if not isinstance(nxt, dict):
-            where = ".".join(o.parts[: i + 1])
-            raise UserError(f"--set {o.key}: '{where}' is {nxt!r} in the config, not a table")
-        node = nxt
-    node[o.parts[-1]] = o.value
+    set_dotted(doc, o.key, o.value)
 
 
 def apply_overrides(

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from hil.errors import UserError
+from hil.overrides import set_dotted
 
 if TYPE_CHECKING:  # numpy is imported where values are drawn: `hil --help` stays quick
     import numpy as np
@@ -232,29 +233,8 @@ def plan(params: Sequence[Param], monte_carlo: int | None = None, seed: int = 0)
 
 
 def apply_overrides(doc: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """A deep copy of the parsed scenario with each dotted key set; ``UserError`` if a key
-    walks through something that is not a table (or an array of tables, by index)."""
+    """A deep copy of the parsed scenario with each dotted key set (``hil.overrides.set_dotted``)."""
     out = copy.deepcopy(dict(doc))
     for key, value in overrides.items():
-        node: Any = out
-        parts = key.split(".")
-        for i, part in enumerate(parts):
-            last = i == len(parts) - 1
-            where = ".".join(parts[:i]) or "the scenario"
-            if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    raise UserError(
-                        f"--set {key}: {where} is an array of {len(node)}; expected an index 0..{len(node) - 1}"
-                    )
-                idx: Any = int(part)
-            elif isinstance(node, dict):
-                idx = part
-            else:
-                raise UserError(f"--set {key}: {where} is a value ({node!r}), not a table")
-            if last:
-                node[idx] = copy.deepcopy(value)
-            else:
-                if isinstance(node, dict) and part not in node:
-                    node[part] = {}  # a table the file leaves to its defaults, e.g. [hil.e2e]
-                node = node[idx]
+        set_dotted(out, key, value)
     return out
