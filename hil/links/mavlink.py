@@ -160,9 +160,11 @@ class MavlinkPort:
             self._write(self.pipe, self.codec.heartbeat())
             if self.gcs is not None:
                 self._write(self.gcs, self.codec.heartbeat(), log=False)
-        if self.gcs is not None:
-            while self.gcs.read():
-                pass  # a ground station's requests: nothing here for it to set
+                # A ground station's requests (a few a second: MAVSDK's HOME_POSITION, PING)
+                # have nothing here to set: dropped once a second, not on every receive, so
+                # the loop's hot path makes no extra system call for them.
+                while self.gcs.read():
+                    continue
         if self._heard is not None and not self._lost and now - self._heard > self.peer_lost_after:
             self._lost = True
             self.peer_losses += 1
