@@ -111,12 +111,14 @@ REJECT_REASONS: Final = (
     "non_finite",
     "invalid_value",
     "implausible",
+    "unexpected",
     "stale",
     "wrong_sequence",
     "sync",
 )
 """Values of ``DecodeResult.reject``, in the order the decoder checks them (``implausible``
-also comes after the counter check, for the change since the last accepted value)."""
+also comes after the counter check, for the change since the last accepted value;
+``unexpected``: a value the receiver said it does not wait for, see ``Decoder.expect``)."""
 
 _FRAME_LENGTH: Final = 8
 _FLAG_SATURATED: Final = 0x1
@@ -722,7 +724,18 @@ class Decoder:
         self._arrivals = dict.fromkeys(KINDS, 0)  # the counter of a layout without one
         self.plausibility = plausibility
         self._last: dict[str, FrameValue | None] = dict.fromkeys(KINDS)
+        self._expect: dict[str, Callable[[Any], bool]] = {}
         self.stats: dict[str, int] = dict.fromkeys(("accepted", *REJECT_REASONS, "lost"), 0)
+
+    def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
+        """Take only values of ``kind`` for which ``check`` holds (None: all again); the others
+        are refused as ``unexpected`` before the counter check, so they neither move the
+        reference nor build a candidate sequence. A lockstep plant waits for the one command
+        that answers its state: a forged frame must also guess that to count at all."""
+        if check is None:
+            self._expect.pop(kind, None)
+        else:
+            self._expect[kind] = check
 
     @property
     def rejected_total(self) -> int:
@@ -766,6 +779,9 @@ class Decoder:
         plaus = self.plausibility
         if plaus is not None and not within_limits(plaus, kind, value):
             return self._reject(kind, "implausible", alive)
+        check = self._expect.get(kind)
+        if check is not None and not check(value):
+            return self._reject(kind, "unexpected", alive)
         seq = self._seq[kind]
         verdict = seq.check(alive, data, now) if counted else e2e.Verdict(e2e.OK)
         status = verdict.status

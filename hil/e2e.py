@@ -21,6 +21,12 @@ accepted reference frame discards the candidate. At start there is no reference,
 first sequence needs only its confirmations, ``initial_sync`` of them (``SYNC`` is the
 status of the frames that build it). A genuine sender that restarted (new counter) is thus followed again after a
 few frames, while foreign frames interleaved with a live genuine stream never are.
+
+A byte-identical repeat of the reference also refreshes its time: its sender is alive (a
+lockstep sender re-sends while it waits), so a flood cannot use those waits to get a
+sequence adopted. With ``by_repeat`` only a byte-identical copy of the candidate's latest
+frame confirms it: a lockstep sender sends its first frame twice and re-sends while it
+waits, so a genuine sequence always repeats, while random frames (a flood) never do.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ class SequenceSettings:
     sync_frames: int = 2  # frames of a new sequence before it is used
     silence: float = 0.0  # s the reference must be silent before another sequence is adopted
     initial_sync: int | None = None  # frames of the very first sequence (default sync_frames)
+    by_repeat: bool = False  # only a byte-identical copy confirms a candidate (lockstep)
 
     def __post_init__(self) -> None:
         if not 1 <= self.max_delta < COUNTER_MODULO - 1:
@@ -107,13 +114,16 @@ class SequenceCheck:
         if ref is not None:
             delta = (alive - ref) % COUNTER_MODULO
             if delta == 0 and data == self._ref_data:
+                if now is not None:
+                    self._ref_time = now  # the reference's sender is alive
                 return Verdict(REPEATED)
             if 1 <= delta <= s.max_delta:
                 return Verdict(OK if delta == 1 else OKSOMELOST, delta - 1)
         # Out of sequence with the reference (or none yet): build or restart a candidate.
         cand = self._cand_alive
+        repeat = alive == cand and data == self._cand_data
         confirms = cand is not None and (
-            1 <= (alive - cand) % COUNTER_MODULO <= s.max_delta or (alive == cand and data == self._cand_data)
+            repeat or (not s.by_repeat and 1 <= (alive - cand) % COUNTER_MODULO <= s.max_delta)
         )
         self._cand_len = self._cand_len + 1 if confirms else 1
         self._cand_alive, self._cand_data = alive, data
@@ -160,7 +170,10 @@ class E2ESettings:
         normal (it waits for the other node, for as long as a slow machine makes it), and a
         flood of random frames on the id must not get two forged frames adopted in the waits
         (measured in the emulated guest: a 200 frames/s cangen flood did, in about one run of
-        five, at a silence of one interval).
+        five, at a silence of one interval). Lockstep control frames also confirm a sequence
+        only by a byte-identical copy (``by_repeat``): a flood running before the run starts
+        must not give the receiver a forged first sequence, which two random frames with
+        consecutive counters and valid CRCs would.
         Informative frames (never used for control) accept the real-time window in both
         modes, as lockstep does not re-send them, and their very first frame is used at
         once, so that a log has the fault truth of the first cycle.
@@ -171,6 +184,10 @@ class E2ESettings:
             delta = self.max_delta_lockstep if control and lockstep else self.max_delta
             silence = (LOCKSTEP_SILENCE_PERIODS if control and lockstep else delta) * period
             out[kind] = SequenceSettings(
-                delta, self.sync_frames, silence=silence, initial_sync=None if control else 1
+                delta,
+                self.sync_frames,
+                silence=silence,
+                initial_sync=None if control else 1,
+                by_repeat=control and lockstep,
             )
         return out

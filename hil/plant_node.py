@@ -139,6 +139,9 @@ class PlantNode:
         opt = self.opt
         for k in range(opt.steps):
             frame = self._publish()
+            # Only the command answering this state counts: a forged frame (a flood) must also
+            # guess the state's counter to reach the port's sequence check at all.
+            self.port.expect("actuator_command", lambda cmd, alive=frame.alive: cmd.ack_alive == alive)
             if k == 0:
                 # The same frame again at once: the receiver uses a new sequence only once a
                 # second frame confirms it, and in lockstep nothing else would come for a while.

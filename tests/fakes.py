@@ -55,6 +55,9 @@ class ScriptedPlantPort:
             self._produce()
         return self._pending.pop(0) if self._pending else None
 
+    def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
+        """The script decides what arrives; nothing to filter."""
+
     def send(self, value: Any):
         self.sent.append((self.clock.t, value))
         return Encoder().encode(value)

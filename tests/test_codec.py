@@ -337,6 +337,10 @@ def test_each_rejection_reason_is_counted_and_gives_no_value():
     }
     nan = enc.encode(PlantState(float("nan"), 0.0))
     cases["non_finite"] = dec.decode(nan.arbitration_id, nan.data)
+    dec.expect("plant_state", lambda state: state.x1 < 0.0)
+    later = enc.encode(PlantState(1.0, 2.0))
+    cases["unexpected"] = dec.decode(later.arbitration_id, later.data)
+    dec.expect("plant_state", None)
     extended = dec.decode(good.arbitration_id, good.data, is_extended_id=True)
 
     for reason, result in cases.items():
@@ -355,11 +359,12 @@ def test_each_rejection_reason_is_counted_and_gives_no_value():
         "non_finite": 1,
         "invalid_value": 0,
         "implausible": 0,
+        "unexpected": 1,
         "wrong_sequence": 0,
         "sync": 0,
         "lost": 0,
     }
-    assert dec.rejected_total == 6
+    assert dec.rejected_total == 7
 
 
 def test_stats_has_all_keys_at_zero_from_the_start():

@@ -140,6 +140,71 @@ def test_lockstep_start_is_confirmed_by_the_plants_resend_of_the_same_frame():
     assert again.ok and again.status == "ADOPTED"
 
 
+def lockstep_decoder() -> Decoder:
+    """A decoder set up as a lockstep node's port (re-send interval 0.05 s)."""
+    return Decoder(IDS, sequence=E2ESettings().sequence(KINDS, lockstep=True, period=0.05))
+
+
+def test_lockstep_first_sequence_is_never_taken_from_a_flood_that_knows_the_dbc():
+    """A flood running before the first genuine state: 2000 random states with valid CRCs and
+    consecutive counters (what the counter check alone would adopt at the second frame) never
+    build a sequence, as none is a byte-identical copy; the plant's first state, sent twice,
+    is adopted at its copy, with its own values."""
+    dec = lockstep_decoder()
+    rng = random.Random(3)
+    first = Encoder(IDS).encode(PlantState(0.5, -0.25))
+    t = 0.0
+    for i in range(2000):
+        body = with_counter(first.arbitration_id, rng.randbytes(8), i & 0xF)
+        r = dec.decode(first.arbitration_id, body, now=t)
+        assert not r.ok
+        t += 0.0005
+    assert dec.stats["accepted"] == 0
+    assert dec.decode(first.arbitration_id, first.data, now=t).reject == "sync"
+    adopted = dec.decode(first.arbitration_id, first.data, now=t)
+    assert adopted.status == "ADOPTED" and adopted.value == PlantState(0.5, -0.25)
+
+
+def test_lockstep_reference_that_keeps_re_sending_is_never_replaced():
+    """While the plant re-sends its state (waiting for an answer), each copy refreshes the
+    reference: a forged pair (byte-identical copies of a frame 5 counters ahead, valid CRC)
+    arriving 1.5 s into the wait is refused; 1 s after the re-sends stop, its next copy is
+    adopted (a restarted sender is followed again)."""
+    dec = lockstep_decoder()
+    genuine = states(1)[0]
+    assert dec.decode(genuine.arbitration_id, genuine.data, now=0.0).reject == "sync"
+    assert dec.decode(genuine.arbitration_id, genuine.data, now=0.0).ok
+    for i in range(1, 41):  # re-sent every 0.05 s for 2 s
+        assert dec.decode(genuine.arbitration_id, genuine.data, now=0.05 * i).reject == "stale"
+        if i == 30:
+            forged = with_counter(genuine.arbitration_id, genuine.data, 5)
+            pair = [dec.decode(genuine.arbitration_id, forged, now=1.5 + d).reject for d in (0.001, 0.002)]
+            assert pair == ["wrong_sequence", "wrong_sequence"]
+    later = dec.decode(genuine.arbitration_id, forged, now=3.0)  # a third copy, 1 s after the last re-send
+    assert later.ok and later.status == "ADOPTED"
+
+
+def test_lockstep_plant_refuses_commands_that_do_not_answer_its_state_before_the_counter_check():
+    """With ``expect`` (the plant waits for the answer to its state of counter 1), a forged
+    command with the next counter and a valid CRC but another answer is refused as
+    ``unexpected`` and does not move the reference: the genuine answer is then taken as OK."""
+    dec = lockstep_decoder()
+    enc = Encoder(IDS)
+    first = enc.encode(ActuatorCommand(0.5, 0, 0))
+    for _ in range(2):
+        dec.decode(first.arbitration_id, first.data, now=0.0)
+    dec.expect("actuator_command", lambda cmd: cmd.ack_alive == 1)
+    genuine = enc.encode(ActuatorCommand(0.6, 1, 1))
+    forger = Encoder(IDS)
+    forger.encode(ActuatorCommand(0.5, 0, 0))
+    forged = forger.encode(ActuatorCommand(0.6, 7, 1))  # the genuine answer's counter, another answer
+    assert forged.alive == genuine.alive == 1
+    assert dec.decode(forged.arbitration_id, forged.data, now=0.01).reject == "unexpected"
+    answer = dec.decode(genuine.arbitration_id, genuine.data, now=0.02)
+    assert answer.ok and answer.status == "OK" and answer.value.u == 0.6
+    assert dec.stats["unexpected"] == 1 and dec.stats["wrong_sequence"] == 0
+
+
 def test_fault_truth_is_used_from_its_first_frame_in_both_modes():
     for lockstep in (False, True):
         dec = Decoder(IDS, sequence=E2ESettings().sequence(KINDS, lockstep, period=TS))

@@ -511,8 +511,9 @@ def test_a_lockstep_run_entering_safe_has_its_safe_commands_accepted_by_the_plan
     stats = plant.port.decoder.stats
     assert stats["implausible"] == 0 and stats["accepted"] == 200
     # Else only what lockstep makes on a loaded machine: the first command before its copy
-    # confirms the sequence (sync), copies answering a state re-sent after a slow cycle (stale).
-    assert {k for k in REJECT_REASONS if stats[k]} <= {"sync", "stale"}, stats
+    # confirms the sequence (sync), copies answering a state re-sent after a slow cycle (stale,
+    # or unexpected once the plant waits for the next state's answer).
+    assert {k for k in REJECT_REASONS if stats[k]} <= {"sync", "stale", "unexpected"}, stats
     assert plant.stats.steps == 200
     applied = list(plant.applied)
     assert applied[2:7] == [0.0] * 5 and all(abs(a - r["u"]) <= half(TORQUE) for a, r in zip(applied[:2], records))

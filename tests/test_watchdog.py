@@ -149,6 +149,9 @@ class CommandPort:
     def resend(self, frame):
         """Re-sends reach no one on this scripted bus."""
 
+    def expect(self, kind, check):
+        """This scripted bus carries only the answers the test scripts."""
+
     def receive(self, timeout):
         due = [r for r in self._pending if r.time <= self.clock.t + timeout]
         if due:

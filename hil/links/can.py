@@ -341,6 +341,10 @@ class CanPort:
             if res.reject == "stale" and res.kind in self.accepts:
                 return Received(res.kind, None, res.alive, 0, now, duplicate=True)
 
+    def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
+        """Take only values of ``kind`` that pass ``check`` (``hil.codec.Decoder.expect``)."""
+        self.decoder.expect(kind, check)
+
     def send(self, value: Any) -> EncodedFrame | None:
         """Send ``value``; None (nothing sent) when the frame layout has no frame for it."""
         frame = self.encoder.encode(value)

@@ -95,6 +95,7 @@ class MavlinkPort:
         self.peer_losses = 0
         self._pending: deque[tuple[Decoded, float]] = deque()
         self._last_index: dict[str, int] = {}
+        self._expect: dict[str, Callable[[Any], bool]] = {}
         self._heard: float | None = None  # last packet from the peer
         self._lost = False
         self._next_heartbeat = self.clock()
@@ -193,6 +194,11 @@ class MavlinkPort:
         if d.kind not in self.accepts or d.value is None:
             self._log(d, d.raw, "rx", d.kind, None, now)
             return None
+        check = self._expect.get(d.kind)
+        if check is not None and not check(d.value):
+            self.codec.stats["unexpected"] = self.codec.stats.get("unexpected", 0) + 1
+            self._log(d, d.raw, "rx", d.kind, "unexpected", now)
+            return None
         seq = d.index if d.kind != "actuator_command" else d.value.cycle
         last = self._last_index.get(d.kind)
         if last is not None and seq == last:
@@ -210,6 +216,13 @@ class MavlinkPort:
         self.lost += lost
         self._log(d, d.raw, "rx", d.kind, None, now)
         return Received(d.kind, d.value, d.alive, lost, now)
+
+    def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
+        """Take only values of ``kind`` that pass ``check``; the others are counted ``unexpected``."""
+        if check is None:
+            self._expect.pop(kind, None)
+        else:
+            self._expect[kind] = check
 
     def receive(self, timeout: float) -> Received | None:
         """Next accepted value (or duplicate) within ``timeout`` s; None when none came."""
@@ -264,7 +277,7 @@ class MavlinkPort:
     @property
     def stats(self) -> dict[str, int]:
         """``accepted``, ``lost`` and rejected packets by reason (the codec's and stale indices)."""
-        rejected = {reason: self.codec.stats.get(reason, 0) for reason in (*REJECT_REASONS, "stale")}
+        rejected = {reason: self.codec.stats.get(reason, 0) for reason in (*REJECT_REASONS, "unexpected", "stale")}
         return {"accepted": self.accepted, "lost": self.lost, **rejected}
 
     def silence_hint(self) -> str:
