@@ -92,6 +92,10 @@ __all__ = [
 ]
 
 
+SWITCH_INTERVAL: Final = 0.0005
+"""s: the longest the log writer thread keeps the interpreter from a control loop that waits."""
+
+
 class LogError(UserError):
     """A log file cannot be written or read; the message is one line naming the file."""
 
@@ -565,6 +569,11 @@ class Recorder:
         self._last_cycle: int | None = None
         self._open(segment_path(self.base, 1) if self.split else self.base, after_cycle=-1)
 
+        # The writer thread shares the interpreter lock with the control loop. A loop that
+        # blocks in recv and wakes must get the lock back at once, not after the writer's
+        # time slice (5 ms by default): with it, a node reading a flood recorded every frame
+        # at one frame per slice, and its genuine frames queued behind the flood.
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
         self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)
         self._thread.start()
         atexit.register(self._close_at_exit)

@@ -203,21 +203,26 @@ def _tool(name: str) -> str:
 
 
 def test_lockstep_over_vcan0_flooded_by_cangen_stays_bit_identical_and_candump_sees_our_frames(tmp_path):
-    """can-utils' cangen floods the state and command ids with random frames (200 per second
-    each: what the emulated guest can still read besides the loop; a flood faster than a node
-    can read delays the genuine frames queued behind it, see the README) while a lockstep run
-    goes on; candump records the controller's status frames, which cantools decodes from the
-    DBC alone (no hil code)."""
+    """can-utils' cangen floods the state and command ids with random frames (100 per second
+    each, from before the run starts) while a lockstep run goes on; candump records the
+    controller's status frames, which cantools decodes from the DBC alone (no hil code).
+
+    The emulated guest reads a few hundred frames per second: at 200 per second each a
+    lockstep cycle took 0.9-1.4 s there (the genuine frames queue behind the flood, see the
+    README), at 100 about 0.3 s (61 s for the run, 50 of them start-up). The plant's patience
+    is 10 s here (``max_resends``), so that the guest's speed decides nothing."""
     cangen, candump = _tool("cangen"), _tool("candump")
+    scenario = tmp_path / "patient.toml"
+    scenario.write_text(SEC52.read_text() + "\n[hil]\nmax_resends = 200  # 10 s at the 0.05 s re-send interval\n")
     floods = [
-        subprocess.Popen([cangen, "vcan0", "-I", can_id, "-L", "8", "-D", "r", "-g", "5"])
+        subprocess.Popen([cangen, "vcan0", "-I", can_id, "-L", "8", "-D", "r", "-g", "10"])
         for can_id in ("120", "121")
     ]
     dump = subprocess.Popen([candump, "-L", "vcan0,123:7FF"], stdout=subprocess.PIPE, text=True)
     log = tmp_path / "flood.mcap"
     try:
         proc = hil_cli(
-            "run", str(SEC52), "--bus", "socketcan:vcan0", "--lockstep", "--duration", "2",
+            "run", str(scenario), "--bus", "socketcan:vcan0", "--lockstep", "--duration", "2",
             "--allow-skip", "--log", str(log), cwd=tmp_path,
         )  # fmt: skip
     finally:
