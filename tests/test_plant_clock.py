@@ -78,14 +78,17 @@ def test_tracker_period_estimate_converges_to_the_plant_period():
     assert deadline - (2000 * period + 0.25 * TS) == pytest.approx(0.0, abs=1e-9)
 
 
-@pytest.mark.parametrize("ppm", ["1000", "-1000"])
-def test_real_time_over_udp_against_a_plant_clock_off_by_1000_ppm_for_60_s(ppm):
-    # --realtime (SCHED_FIFO where permitted, as root in CI): what this checks is the schedule
-    # following the plant's clock, not whether a shared machine lends both processes a core.
+@pytest.mark.parametrize("ppm", ["2000", "-2000"])
+def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s(ppm):
+    # Twice the +-1000 ppm a crystal may be off, for a third of the time: the phase slides by
+    # one Ts every 5 s, four times in the run, as much as 40 s at 1000 ppm (10-minute runs
+    # at 1000 ppm: benchmarks/bench_clock.py). --realtime (SCHED_FIFO where permitted, as root
+    # in CI): what this checks is the schedule following the plant's clock, not whether a
+    # shared machine lends both processes a core.
     require_private_netns()
     proc = subprocess.run(
         [sys.executable, "-m", "hil", "run", str(CONFIGS / "paper_sec5_2.toml"), "--bus", "udp",
-         "--duration", "60", "--plant-clock-ppm", ppm, "--no-log", "--allow-skip", "--realtime"],
+         "--duration", "20", "--plant-clock-ppm", ppm, "--no-log", "--allow-skip", "--realtime"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -97,5 +100,5 @@ def test_real_time_over_udp_against_a_plant_clock_off_by_1000_ppm_for_60_s(ppm):
     # woken late by a busy machine can still land two states in one period: that is counted
     # and reported, never silent, and rare.
     assert safe == 0 and skipped <= 3
-    assert run + overruns == 6000 and fresh >= run - 5  # the first and a rare lost frame
+    assert run + overruns == 2000 and fresh >= run - 5  # the first and a rare lost frame
     assert proc.stdout.count("FAIL") == 0
