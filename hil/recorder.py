@@ -330,8 +330,12 @@ def _jsonable(o: Any) -> Any:
     return str(o)
 
 
-def _finite(o: Any, depth: int = 0) -> Any:
-    """Copy of ``o`` with NaN/inf replaced by None: the free-form summary, which may hold null."""
+def _finite(o: Any, strict: bool, depth: int = 0) -> Any:
+    """Copy of ``o`` with NaN/inf replaced by None. ``strict`` (a record with a schema): a
+    mapping's None or non-finite values are left out, as a schema types each field with one
+    type (no "null") so a field without a finite value must be absent; inside a list a
+    position cannot be left out, None stays there. Not strict: the free-form summary, which
+    may hold null."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if o is None or isinstance(o, str | int):
@@ -339,36 +343,12 @@ def _finite(o: Any, depth: int = 0) -> Any:
     if depth > 50:
         return str(o)
     if isinstance(o, Mapping):
-        return {str(k): _finite(v, depth + 1) for k, v in o.items()}
+        items = ((str(k), _finite(v, strict, depth + 1)) for k, v in o.items())
+        return {k: v for k, v in items if v is not None or not strict}
     if isinstance(o, list | tuple | set | frozenset):
-        return [_finite(v, depth + 1) for v in o]
+        return [_finite(v, strict, depth + 1) for v in o]
     converted = _jsonable(o)
-    return converted if isinstance(converted, str) else _finite(converted, depth + 1)
-
-
-def _strict(o: Any, depth: int = 0) -> Any:
-    """Copy of ``o`` for a strict record: a mapping's None or non-finite values left out.
-
-    A schema types each field with one type (no "null"), so a field without a finite value
-    must be absent. Inside a list a position cannot be left out: None stays there.
-    """
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if o is None or isinstance(o, str | int):
-        return o
-    if depth > 50:
-        return str(o)
-    if isinstance(o, Mapping):
-        out = {}
-        for k, v in o.items():
-            v = _strict(v, depth + 1)
-            if v is not None:
-                out[str(k)] = v
-        return out
-    if isinstance(o, list | tuple | set | frozenset):
-        return [_strict(v, depth + 1) for v in o]
-    converted = _jsonable(o)
-    return converted if isinstance(converted, str) else _strict(converted, depth + 1)
+    return converted if isinstance(converted, str) else _finite(converted, strict, depth + 1)
 
 
 _fast_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=_jsonable).encode
@@ -380,7 +360,7 @@ def _encode(rec: Any, strict: bool = True) -> bytes:
     try:
         return _fast_encode(rec).encode()
     except (ValueError, TypeError, RecursionError):  # NaN/inf somewhere, or odd objects
-        return _safe_encode(_strict(rec) if strict else _finite(rec)).encode()
+        return _safe_encode(_finite(rec, strict)).encode()
 
 
 def _run_time(v: Any) -> float | None:
