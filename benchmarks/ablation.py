@@ -3,7 +3,7 @@
     PYTHONPATH=. python3 benchmarks/ablation.py [--workers 2] [--docs docs] [--no-plot]
 
 Every variant below is the paper's design with one thing changed, run offline (``hil sim``:
-``hil.simulate.simulate``) on four fault shapes: the paper's Sec. 5.1 (system (17), fault (18),
+``hil.sim.simulate.simulate``) on four fault shapes: the paper's Sec. 5.1 (system (17), fault (18),
 the ANNEFTCS design ``hil sim --compare`` uses there), Sec. 5.2 (system (21), fault (22)), and
 on the Sec. 5.2 plant a ramp and a chirp fault (``benchmarks/ablation/ablation_*.toml``). Each
 variant is a set of scenario overrides applied and validated exactly as ``hil sweep --set``
@@ -36,7 +36,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from hil.campaign.runs import build_scenario  # noqa: E402
-from hil.metrics import PhaseRow, metric, phase_table  # noqa: E402
+from hil.scenario.criteria import PhaseRow, metric, phase_table  # noqa: E402
 
 ABLATION_DIR = ROOT / "benchmarks" / "ablation"
 CTRL = "controller.anneftcs."
@@ -169,7 +169,7 @@ def overrides_for(shape: Shape, variant: Variant) -> dict[str, Any]:
 
 def run_variant(shape: Shape, variant: Variant) -> Result:
     """Simulate one variant on one fault shape; a run that raises is a result (``error``)."""
-    from hil.simulate import simulate
+    from hil.sim.simulate import simulate
 
     t0 = time.perf_counter()
     scenario = build_scenario(shape.config.read_text(), str(shape.config), overrides_for(shape, variant))

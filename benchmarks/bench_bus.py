@@ -18,10 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.bus import in_private_netns, parse_bus_spec
-from hil.config import load_scenario
-from hil.runner import run_hil
-from hil.stats import Distribution
+from hil.links.can.bus import in_private_netns, parse_bus_spec
+from hil.log.stats import Distribution
+from hil.nodes.runner import run_hil
+from hil.scenario.config import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"

@@ -7,7 +7,7 @@ KINDS)`` builds it from the default ``[hil]`` settings (Sec. 5.2 scenario), in r
 and in lockstep. It follows a live genuine stream of each kind (it has accepted a frame of
 typical value); a purely random 8-byte frame then arrives on that kind's id while the
 genuine sender is live (at the instant of its last frame, so a foreign sequence cannot be
-adopted: ``hil.e2e``).
+adopted: ``hil.links.checks.e2e``).
 
 (a) computed: CRC x counter window x value checks, each from the DBC and the settings;
 (b) measured, stage by stage: the CRC pass rate of 10^7 random frames per kind (a numpy
@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.codec import (
+from hil.links.can.codec import (
     KINDS,
     PROFILES,
     ActuatorCommand,
@@ -49,10 +49,10 @@ from hil.codec import (
     ValueSignal,
     frame_layout,
 )
-from hil.config import Scenario, load_scenario
-from hil.e2e import COUNTER_MODULO
+from hil.links.checks.e2e import COUNTER_MODULO
+from hil.links.checks.plausibility import PlausibilitySettings
 from hil.links.open import receive_settings
-from hil.plausibility import PlausibilitySettings
+from hil.scenario.config import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
@@ -147,7 +147,7 @@ def computed(profile: str, kind: str, lockstep: bool) -> Computed:
     sc = scenario(profile)
     layout = frame_layout(sc.hil.dbc_path)
     max_delta = receive_settings(sc, lockstep, KINDS).sequence[kind].max_delta
-    values = [value_fraction(layout, sc.hil.plausibility, kind, d) for d in range(1, max_delta + 1)]
+    values = [value_fraction(layout, sc.hil.links.checks.plausibility, kind, d) for d in range(1, max_delta + 1)]
     return Computed(2.0**-layout.crc.algorithm.width, max_delta / COUNTER_MODULO, statistics.fmean(values))
 
 

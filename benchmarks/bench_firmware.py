@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from firmware_model import Anneftcs, AnneftcsParams
-from hil.config import load_scenario
-from hil.simulate import simulate
+from hil.scenario.config import load_scenario
+from hil.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 

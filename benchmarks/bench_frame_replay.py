@@ -18,10 +18,10 @@ import time
 from pathlib import Path
 
 from hil.cli import main
-from hil.framereplay import FrameReplay, scenario_for_frames
-from hil.logfile import read_log
-from hil.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
-from hil.replay import replay, scenario_from_log
+from hil.diagnose.framereplay import FrameReplay, scenario_for_frames
+from hil.diagnose.replay import replay, scenario_from_log
+from hil.log.reader import read_log
+from hil.log.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"

@@ -18,13 +18,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.bus import in_private_netns, parse_bus_spec
-from hil.config import load_scenario
-from hil.logfile import read_log
-from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
-from hil.replay import replay, scenario_from_log
-from hil.runlog import open_run_log, recorder_hooks
-from hil.runner import run_hil, summarize
+from hil.diagnose.replay import replay, scenario_from_log
+from hil.links.can.bus import in_private_netns, parse_bus_spec
+from hil.log.reader import read_log
+from hil.log.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
+from hil.log.runlog import open_run_log, recorder_hooks
+from hil.nodes.runner import run_hil, summarize
+from hil.scenario.config import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"

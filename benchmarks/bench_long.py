@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.bus import in_private_netns
+from hil.links.can.bus import in_private_netns
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"

@@ -7,7 +7,7 @@
     port hands them over) of a PlantState (HIL_STATE_QUATERNION), an ActuatorCommand
     (HIL_ACTUATOR_CONTROLS) and a ControllerStatus (NAMED_VALUE_FLOAT x2 + HEARTBEAT: the
     three packets together count as one message), unsigned and signed (a 32-byte key),
-    next to ``hil.codec.Encoder.encode`` / ``Decoder.decode`` of the same values (one CAN
+    next to ``hil.links.can.codec.Encoder.encode`` / ``Decoder.decode`` of the same values (one CAN
     frame each; the decoder with the Sec. 5.2 real-time receive settings, as a CAN port has
     them), as the ratio MAVLink / CAN. Every decoded message is checked to be accepted.
 (2) lockstep real-time factor of the 30 s Sec. 5.2 scenario (simulated time / wall time),
@@ -55,14 +55,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hil.bus import in_private_netns, parse_bus_spec
-from hil.codec import KINDS, ActuatorCommand, ControllerStatus, Decoder, Encoder, PlantState
-from hil.config import Scenario, load_scenario
-from hil.links.mavcodec import MavlinkCodec, MavlinkSettings
+from hil.links.can.bus import in_private_netns, parse_bus_spec
+from hil.links.can.codec import KINDS, ActuatorCommand, ControllerStatus, Decoder, Encoder, PlantState
+from hil.links.mavlink.codec import MavlinkCodec, MavlinkSettings
 from hil.links.open import LinkSpec, MavlinkSpec, receive_settings
-from hil.plant import PlantSimulator
-from hil.runner import run_hil
-from hil.stats import Distribution
+from hil.log.stats import Distribution
+from hil.nodes.runner import run_hil
+from hil.scenario.config import Scenario, load_scenario
+from hil.sim.plant import PlantSimulator
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"

@@ -53,8 +53,8 @@ def sweep(out: Path, runs: int, *extra: str) -> tuple[float, float, list[dict]]:
 
 BASELINE = """
 import sys, time
-from hil.config import load_scenario
-from hil.simulate import simulate
+from hil.scenario.config import load_scenario
+from hil.sim.simulate import simulate
 sc = load_scenario("paper_sec5_2")
 simulate(sc)
 t = time.perf_counter()

@@ -17,7 +17,7 @@ the measurement divided by Ts, so it carries ~ (c1 + 1) 0.14 of noise per 1e-3 o
 noise, and every gain that acts on s passes it on to u). The trade-off is drawn, not
 guessed.
 
-Stages (every run is ``hil.simulate.simulate`` of the paper's file with dotted-key
+Stages (every run is ``hil.sim.simulate.simulate`` of the paper's file with dotted-key
 overrides applied by ``hil.campaign.runs.build_scenario``, the function ``hil sweep`` uses):
 
 1. a coarse grid over k, 1/gamma, delta, (c1, c2) and the RBF width sigma, each design run
@@ -112,8 +112,8 @@ def overrides(d: Mapping[str, Any], case: str) -> dict[str, Any]:
 
 
 def figures(trace: Any) -> dict[str, float]:
-    """The three figures of a run (``hil.metrics.metric``: true state, commanded u)."""
-    from hil.metrics import metric
+    """The three figures of a run (``hil.scenario.criteria.metric``: true state, commanded u)."""
+    from hil.scenario.criteria import metric
 
     return {
         "peak": metric(trace, "max_abs_y", 10.0, 12.0),
@@ -125,7 +125,7 @@ def figures(trace: Any) -> dict[str, float]:
 def run(task: tuple[str, dict[str, Any], str]) -> dict[str, Any]:
     """One simulation (in a worker): a diverged run is a result (inf figures), not a crash."""
     from hil.campaign.runs import build_scenario
-    from hil.simulate import simulate
+    from hil.sim.simulate import simulate
 
     dkey, d, case = task
     row: dict[str, Any] = {"design": dkey, "case": case, **d, "error": ""}

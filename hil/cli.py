@@ -13,7 +13,6 @@ from typing import NoReturn
 
 from firmware_model import CONTROLLERS, ModelError, ParamError
 from hil import __version__
-from hil.busopts import add_bus_arguments
 from hil.errors import BusDown, UserError
 from hil.exitcodes import (
     ALL_SKIPPED,
@@ -27,6 +26,7 @@ from hil.exitcodes import (
     criteria_exit_code,
     no_criteria_notice,
 )
+from hil.links.can.busopts import add_bus_arguments
 
 EXIT_USAGE = USAGE
 
@@ -80,9 +80,9 @@ def _directory(option: str, path: Path, named: Path | None = None) -> None:
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from hil.config import load_scenario
-    from hil.metrics import evaluate, format_criteria, format_phase_table, phase_table
-    from hil.simulate import simulate
+    from hil.scenario.config import load_scenario
+    from hil.scenario.criteria import evaluate, format_criteria, format_phase_table, phase_table
+    from hil.sim.simulate import simulate
 
     scenarios = [load_scenario(p) for p in args.config]
     for option, value in (("--out", args.out), ("--plot", args.plot), ("--log", args.log)):
@@ -99,7 +99,7 @@ def _sim(args: argparse.Namespace) -> int:
                 raise UserError(f"{sc.path}: --compare needs a [controller.{missing[0]}] table")
         for name in names:
             if args.log:
-                from hil.runlog import open_run_log
+                from hil.log.runlog import open_run_log
 
                 if len(scenarios) > 1 or len(names) > 1:
                     raise UserError("--log takes one config and one controller (no --compare)")
@@ -149,7 +149,7 @@ def _sim(args: argparse.Namespace) -> int:
                     trace.write_csv(out)
                 print(f"wrote {out}")
     if args.plot:
-        from hil.plotting import plot_fig3
+        from hil.diagnose.plots import plot_fig3
 
         with _writing(f"--plot {args.plot}"):
             plot_fig3([r[2] for r in runs], args.plot, title=", ".join(str(s.path.name) for s in scenarios))
@@ -176,7 +176,7 @@ def _writing(what: str) -> Iterator[None]:
 @contextmanager
 def _naming_file(sc) -> Iterator[None]:
     """Prefix the scenario file to an error of its [plant] model (the node does not know it)."""
-    from hil.plant import PlantModelError
+    from hil.sim.plant import PlantModelError
 
     try:
         yield
@@ -213,7 +213,7 @@ def _duration(args: argparse.Namespace) -> float | None:
 
 def _check_duration(args: argparse.Namespace, sc) -> None:
     """A --duration that rounds to no cycle at all is a mistake, not a run to report on."""
-    from hil.runner import steps_for
+    from hil.nodes.runner import steps_for
 
     if args.duration is None:
         return
@@ -246,7 +246,7 @@ def _cpu(args: argparse.Namespace, check_allowed: bool = True) -> int | None:
 
 def _scenario(args: argparse.Namespace):
     """The scenario of a bus command; --duration and --cpu are checked first, and after loading."""
-    from hil.config import load_scenario
+    from hil.scenario.config import load_scenario
 
     _duration(args)
     # The plant child of `hil run` is pinned to the CPU after the loop's, wrapping around
@@ -264,7 +264,7 @@ def _is_mavlink(args: argparse.Namespace) -> bool:
 
 
 def _plant(args: argparse.Namespace) -> int:
-    from hil.runner import run_plant_process
+    from hil.nodes.runner import run_plant_process
 
     sc = _with_plant_clock(_scenario(args), args.clock_ppm)
     with _naming_file(sc):
@@ -302,14 +302,14 @@ def _add_clock_arg(p: argparse.ArgumentParser, flag: str) -> None:
 
 
 def _open_log(args: argparse.Namespace, sc, kind: str, **extra):
-    from hil.logset import parse_log_split
+    from hil.log.sets import parse_log_split
 
     split = parse_log_split(args.log_split) if args.log_split is not None else None
     if args.no_log:
         if split is not None:
             raise UserError("--log-split splits the log: it cannot go with --no-log")
         return None
-    from hil.runlog import default_log_path, open_run_log
+    from hil.log.runlog import default_log_path, open_run_log
 
     path = Path(args.log) if args.log else default_log_path(sc, kind)
     _writable_file("--log", path, [args.config])
@@ -323,8 +323,8 @@ def _logged(rec, sc, work, total: int | None = None):
     An error of the scenario's model names its file; a user error also names the log, on
     its one line. With ``total`` cycles known, a progress bar follows the run on a terminal.
     """
+    from hil.log.runlog import logged_run
     from hil.progress import ProgressBar
-    from hil.runlog import logged_run
 
     on_cycle = None
     if total and sys.stderr.isatty():
@@ -338,8 +338,8 @@ def _logged(rec, sc, work, total: int | None = None):
 
 
 def _finish(sc, outcome, rec, allow_skip: bool, bus: object) -> int:
-    from hil.runlog import close_run_log
-    from hil.runner import evaluate_run, summarize
+    from hil.log.runlog import close_run_log
+    from hil.nodes.runner import evaluate_run, summarize
 
     results = evaluate_run(sc, outcome)
     text, passed, data = summarize(sc, outcome, results)
@@ -363,7 +363,7 @@ def _control(args: argparse.Namespace) -> int:
     import threading
 
     from hil.links.open import open_link
-    from hil.runner import control, install_stop_signals, steps_for
+    from hil.nodes.runner import control, install_stop_signals, steps_for
 
     sc = _scenario(args)
     duration = args.duration
@@ -396,7 +396,7 @@ def _control(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from hil.links.open import preflight
-    from hil.runner import run_hil, steps_for
+    from hil.nodes.runner import run_hil, steps_for
 
     sc = _with_plant_clock(_scenario(args), args.plant_clock_ppm)
     duration = args.duration
@@ -423,9 +423,9 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _test(args: argparse.Namespace) -> int:
-    from hil.junit import check_writable, write_junit
+    from hil.campaign.junit import check_writable, write_junit
+    from hil.campaign.suite import format_table, load_scenarios, run_suite, suite_exit_code
     from hil.links.open import preflight
-    from hil.suite import format_table, load_scenarios, run_suite, suite_exit_code
 
     duration = _duration(args)
     scenarios = load_scenarios(args.paths)  # all of them, before anything runs
@@ -446,7 +446,7 @@ def _test(args: argparse.Namespace) -> int:
 
 
 def _scenarios(args: argparse.Namespace) -> int:
-    from hil.config import builtin_scenarios, scenario_description
+    from hil.scenario.config import builtin_scenarios, scenario_description
 
     found = builtin_scenarios()
     width = max(map(len, found), default=0)
@@ -455,7 +455,7 @@ def _scenarios(args: argparse.Namespace) -> int:
     return OK
 
 
-#: Every CONFIG argument: a file, or a built-in scenario by name (``hil.config.scenario_file``).
+#: Every CONFIG argument: a file, or a built-in scenario by name (``hil.scenario.config.scenario_file``).
 CONFIG_HELP = "scenario TOML file, or the name of a built-in scenario (hil scenarios)"
 
 
@@ -471,7 +471,7 @@ def _add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
 
 
 def _read_log(path: str, topics=None):
-    from hil.logfile import read_log
+    from hil.log.reader import read_log
 
     contents = read_log(path, topics)
     if contents.warning:
@@ -481,18 +481,18 @@ def _read_log(path: str, topics=None):
 
 def _log_sets(args: Sequence[str]):
     """The runs named (files, directories, globs, a split log's base name), each a ``LogSet``."""
-    from hil.logfile import read_metadata
-    from hil.logset import Segment, expand, group
+    from hil.log.reader import read_metadata
+    from hil.log.sets import Segment, expand, group
 
     return group([Segment.of(p, read_metadata(p)) for p in expand(args)])
 
 
 def _replay_frames(args: argparse.Namespace, logset) -> int:
     """``hil replay --frames``: the node's whole decision chain from the recorded frames."""
-    from hil.framereplay import FramesMissing, frame_replay
-    from hil.logset import read_in_order
+    from hil.diagnose.framereplay import FramesMissing, frame_replay
+    from hil.log.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
+    from hil.log.sets import read_in_order
     from hil.progress import ProgressBar
-    from hil.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
 
     topics = {TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY}
     problems: list[str] = []
@@ -533,11 +533,11 @@ def _replay_frames(args: argparse.Namespace, logset) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from hil.logfile import check_cycles
-    from hil.logset import read_in_order
+    from hil.diagnose.replay import NEEDS, NEEDS_WHEN_STEPPED, Replayer, scenario_from_log
+    from hil.log.reader import check_cycles
+    from hil.log.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
+    from hil.log.sets import read_in_order
     from hil.progress import ProgressBar
-    from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
-    from hil.replay import NEEDS, NEEDS_WHEN_STEPPED, Replayer, scenario_from_log
 
     sets = _log_sets(args.logs)
     if len(sets) != 1:
@@ -587,9 +587,9 @@ def _replay(args: argparse.Namespace) -> int:
 
 def _what_if(logset, overrides: Sequence[str]) -> int:
     """``hil replay --closed-loop``: re-simulate with ``overrides``, criteria beside the recorded run's."""
-    from hil.logset import read_in_order
-    from hil.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
-    from hil.whatif import format_what_if, what_if
+    from hil.diagnose.whatif import format_what_if, what_if
+    from hil.log.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
+    from hil.log.sets import read_in_order
 
     problems: list[str] = []
     cycles: list[dict] = []
@@ -615,10 +615,10 @@ def _what_if(logset, overrides: Sequence[str]) -> int:
 
 def _report(args: argparse.Namespace) -> int:
     _directory("-o", Path(args.out))  # before importing matplotlib: a mistake is told at once
-    from hil.logfile import check_cycles
-    from hil.logset import read_in_order
-    from hil.replay import scenario_from_log
-    from hil.report import NEEDS, ReportLog, log_start_ns, write_report
+    from hil.diagnose.replay import scenario_from_log
+    from hil.diagnose.report import NEEDS, ReportLog, log_start_ns, write_report
+    from hil.log.reader import check_cycles
+    from hil.log.sets import read_in_order
 
     logs = []
     for logset in _log_sets(args.logs):
@@ -668,7 +668,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    from hil.export import export_log
+    from hil.diagnose.export import export_log
 
     suffix = {"csv": ".csv", "asc": ".asc", "blf": ".blf", "log": ".log", "tlog": ".tlog"}.get(
         args.format, ""
@@ -680,7 +680,7 @@ def _export(args: argparse.Namespace) -> int:
     if args.format == "csv":
         print(f"wrote {out} ({len(contents.cycles)} cycles)")
     elif args.format == "tlog":
-        from hil.export import tlog_packets
+        from hil.diagnose.export import tlog_packets
 
         n = len(tlog_packets(contents))
         left = len(contents.mavlink) - n

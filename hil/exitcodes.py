@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the CLI imports this module first thing: keep it free of numpy
-    from hil.metrics import CriterionResult
+    from hil.scenario.criteria import CriterionResult
 
 OK = 0
 FAILED = 1  # a criterion failed, or the plant emulator did (hil test: or a scenario's run)

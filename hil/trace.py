@@ -12,7 +12,7 @@ import numpy as np
 
 #: Column order of every trace and of the CSV export.
 COLUMNS = ("t", "f", "x1", "x2", "u", "s", "fhat", "fault_estimate", "u1", "u2")
-#: Added by a simulation with ``[plant.realism]`` (hil.realism), where x1, x2 are the noisy,
+#: Added by a simulation with ``[plant.realism]`` (hil.sim.realism), where x1, x2 are the noisy,
 #: delayed measurement the controller got: the true plant state and the command the
 #: actuator applied (after its rate limit and saturation). Criteria judge the true state.
 REALISM_COLUMNS = ("x1_true", "x2_true", "u_applied")

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.config import Scenario, load_scenario
+from hil.scenario.config import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"

@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from hil.codec import ActuatorCommand, ControllerStatus, Encoder, FaultTruth, PlantState
 from hil.links.base import Received
+from hil.links.can.codec import ActuatorCommand, ControllerStatus, Encoder, FaultTruth, PlantState
 
 
 class FakeClock:

@@ -14,7 +14,7 @@ import time
 
 import can
 
-from hil.bus import open_bus, parse_bus_spec
+from hil.links.can.bus import open_bus, parse_bus_spec
 
 
 def main() -> int:

@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from hil.bus import in_private_netns
+from hil.links.can.bus import in_private_netns
 
 
 def require_private_netns() -> None:

@@ -21,9 +21,9 @@ import pytest
 
 from firmware_model import SYSTEM_21, Anneftcs, AnneftcsParams, ParamError
 from hil.cli import main
-from hil.config import load_scenario
-from hil.faults import profile_from_table
-from hil.simulate import simulate
+from hil.scenario.config import load_scenario
+from hil.scenario.faults import profile_from_table
+from hil.sim.simulate import simulate
 from tests.conftest import CONFIGS, ROOT
 
 ABLATION_MD = ROOT / "docs" / "ablation.md"

@@ -18,11 +18,10 @@ from typing import Any
 import can
 import pytest
 
-from hil.codec import ActuatorCommand, Encoder, FaultTruth, PlantState
-from hil.controller_node import ControllerNode, ControllerOptions
 from hil.errors import BusDown
 from hil.exitcodes import BUS_DOWN, EPILOG
-from hil.links.can import (
+from hil.links.can.codec import ActuatorCommand, Encoder, FaultTruth, PlantState
+from hil.links.can.port import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CNT,
     CAN_ERR_CRTL,
@@ -31,8 +30,9 @@ from hil.links.can import (
     CanPort,
     decode_error_frame,
 )
-from hil.plant import PlantSimulator
-from hil.plant_node import PlantNode, PlantOptions
+from hil.nodes.controller import ControllerNode, ControllerOptions
+from hil.nodes.plant import PlantNode, PlantOptions
+from hil.sim.plant import PlantSimulator
 from tests.fakes import FakeClock
 
 TS = 0.01

@@ -24,10 +24,18 @@ import can
 import can.interfaces
 import pytest
 
-import hil.bus
-from hil.bus import BusError, BusSpec, bus_keywords, open_bus, parse_bus_spec, preflight, spec_from_args
+import hil.links.can.bus
 from hil.cli import build_parser, main
-from hil.runner import run_hil
+from hil.links.can.bus import (
+    BusError,
+    BusSpec,
+    bus_keywords,
+    open_bus,
+    parse_bus_spec,
+    preflight,
+    spec_from_args,
+)
+from hil.nodes.runner import run_hil
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 
@@ -208,7 +216,7 @@ def test_an_interface_that_never_opens_times_out_with_one_line(tmp_path, monkeyp
     )
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setitem(can.interfaces.BACKENDS, "hilhang", ("hil_test_hang", "HangBus"))
-    monkeypatch.setattr(hil.bus, "OPEN_TIMEOUT", 0.3)
+    monkeypatch.setattr(hil.links.can.bus, "OPEN_TIMEOUT", 0.3)
     start = time.monotonic()
     assert main(["control", SEC52, "--bus", "hilhang:/dev/ttyS0", "--no-log", "--duration", "1"]) == 2
     assert time.monotonic() - start < 1.5
@@ -279,7 +287,7 @@ def test_spec_round_trips_through_the_plant_childs_command_line(bus, argv):
 
 
 def test_udp_multicast_by_its_python_can_name_is_refused_outside_a_private_namespace(monkeypatch):
-    monkeypatch.setattr(hil.bus, "in_private_netns", lambda: False)
+    monkeypatch.setattr(hil.links.can.bus, "in_private_netns", lambda: False)
     with pytest.raises(BusError, match="only allowed in a private network namespace"):
         preflight(parse_bus_spec("udp_multicast:239.1.2.3"))
 
@@ -366,7 +374,7 @@ def test_bare_interface_does_not_borrow_another_interfaces_channel(can_config):
 def test_config_resolving_to_udp_multicast_keeps_the_namespace_rule(can_config, monkeypatch):
     can_config.setenv("CAN_INTERFACE", "udp_multicast")
     can_config.setenv("CAN_CHANNEL", "239.1.2.3")
-    monkeypatch.setattr(hil.bus, "in_private_netns", lambda: False)
+    monkeypatch.setattr(hil.links.can.bus, "in_private_netns", lambda: False)
     with pytest.raises(BusError, match=r"^bus 'config': udp multicast is only allowed"):
         preflight(parse_bus_spec("config"))
 

@@ -231,7 +231,7 @@ CASES = [
 def logs(tmp_path_factory) -> dict[str, Path]:
     """A real simulation log, and logs with one bad cycle record: lacking most fields, with a
     mistyped field, stepped without a state."""
-    from hil.recorder import CYCLE_FIELDS, Recorder
+    from hil.log.recorder import CYCLE_FIELDS, Recorder
 
     d = tmp_path_factory.mktemp("logs")
     log = d / "sim.mcap"

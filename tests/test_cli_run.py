@@ -47,9 +47,9 @@ def test_bad_config_for_run_gives_one_line_error_and_exit_2(tmp_path, capsys):
 
 
 def test_udp_bus_is_refused_outside_a_private_namespace(monkeypatch, capsys):
-    import hil.bus
+    import hil.links.can.bus
 
-    monkeypatch.setattr(hil.bus, "in_private_netns", lambda: False)
+    monkeypatch.setattr(hil.links.can.bus, "in_private_netns", lambda: False)
     assert main(["control", SEC52, "--bus", "udp", "--duration", "1", "--no-log"]) == 2
     assert "private network namespace" in capsys.readouterr().err
 
@@ -127,9 +127,9 @@ def test_plant_child_stops_by_itself_when_its_parent_is_killed():
 
 
 def test_frame_ids_from_the_config_are_used_on_the_bus(tmp_path):
-    from hil.bus import parse_bus_spec
-    from hil.config import load_scenario
-    from hil.runner import run_hil
+    from hil.links.can.bus import parse_bus_spec
+    from hil.nodes.runner import run_hil
+    from hil.scenario.config import load_scenario
 
     cfg = tmp_path / "ids.toml"
     cfg.write_text(

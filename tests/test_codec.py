@@ -1,4 +1,4 @@
-"""Frame contract of hil.codec: CRC, E2E checks, saturation, alive counters, ids, DBC."""
+"""Frame contract of hil.links.can.codec: CRC, E2E checks, saturation, alive counters, ids, DBC."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil.codec import (
+from hil.links.can.codec import (
     DEFAULT_DBC,
     FAULT_ESTIMATE_RANGE,
     FAULT_ESTIMATE_RESOLUTION,
@@ -33,7 +33,7 @@ from hil.codec import (
     crc8_j1850,
     e2e_crc,
 )
-from hil.e2e import SequenceSettings
+from hil.links.checks.e2e import SequenceSettings
 
 EPS = 1e-9
 

@@ -7,8 +7,8 @@ import math
 from dataclasses import replace
 
 from firmware_model import NominalModel, make_controller
-from hil.controller_node import ControllerNode, ControllerOptions
-from hil.supervisor import Supervisor, SupervisorSettings
+from hil.nodes.controller import ControllerNode, ControllerOptions
+from hil.nodes.supervisor import Supervisor, SupervisorSettings
 from tests.fakes import FakeClock, ScriptedPlantPort
 
 TS = 0.01

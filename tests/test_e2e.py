@@ -7,8 +7,7 @@ import random
 
 import pytest
 
-from hil.babble import BabbleMonitor, BabbleSettings
-from hil.codec import (
+from hil.links.can.codec import (
     KINDS,
     ActuatorCommand,
     ControllerStatus,
@@ -19,8 +18,9 @@ from hil.codec import (
     PlantState,
     e2e_crc,
 )
-from hil.e2e import E2ESettings, SequenceSettings
-from hil.plausibility import PlausibilitySettings
+from hil.links.checks.babble import BabbleMonitor, BabbleSettings
+from hil.links.checks.e2e import E2ESettings, SequenceSettings
+from hil.links.checks.plausibility import PlausibilitySettings
 
 TS = 0.01
 IDS = FrameIds()
@@ -364,7 +364,7 @@ def test_fuzz_nothing_is_accepted_that_the_genuine_sender_did_not_send_in_order(
 def test_a_flood_cannot_hold_a_node_inside_receive_past_its_deadline():
     import can
 
-    from hil.links.can import CanPort
+    from hil.links.can.port import CanPort
 
     flooder = can.Bus(interface="virtual", channel="flood-receive")
     node_bus = can.Bus(interface="virtual", channel="flood-receive")

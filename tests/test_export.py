@@ -8,10 +8,10 @@ import random
 import can
 import pytest
 
+from hil.diagnose.export import FORMATS, export_log
 from hil.errors import UserError
-from hil.export import FORMATS, export_log
-from hil.logfile import LogContents, read_log
-from hil.recorder import CYCLE_FIELDS, Recorder
+from hil.log.reader import LogContents, read_log
+from hil.log.recorder import CYCLE_FIELDS, Recorder
 from tests.test_recorder import make_cycle, make_frame
 
 

@@ -7,8 +7,8 @@ import math
 import pytest
 
 from firmware_model import SYSTEM_17, NominalModel
-from hil.faults import paper_eq18, paper_eq22, profile_from_table
-from hil.plant import PlantSimulator
+from hil.scenario.faults import paper_eq18, paper_eq22, profile_from_table
+from hil.sim.plant import PlantSimulator
 
 
 def test_paper_eq22_profile_values_and_phases():
@@ -73,7 +73,7 @@ def test_system17_plant_is_deterministic_to_the_bit():
 
 
 def test_diverging_plant_raises_clear_error_with_time():
-    from hil.plant import PlantDiverged
+    from hil.sim.plant import PlantDiverged
 
     p = PlantSimulator(SYSTEM_17, paper_eq18(), (1.0, -1.0), 0.01)
     # e^x1 of system (17) overflows first: that is divergence, named, not a model mistake
@@ -90,7 +90,7 @@ def test_diverging_plant_raises_clear_error_with_time():
     ],
 )
 def test_plant_model_that_raises_or_is_not_finite_names_function_and_state(g, q, message):
-    from hil.plant import PlantModelError
+    from hil.sim.plant import PlantModelError
     from tests import custom_plant
 
     model = NominalModel("custom", getattr(custom_plant, g), getattr(custom_plant, q))
@@ -119,9 +119,9 @@ def test_plant_input_gain_of_zero_is_no_error():
     ],
 )
 def test_user_model_named_by_import_path_drives_plant_and_controller(tmp_path, plant_table):
-    from hil.config import load_scenario
-    from hil.metrics import metric
-    from hil.simulate import simulate
+    from hil.scenario.config import load_scenario
+    from hil.scenario.criteria import metric
+    from hil.sim.simulate import simulate
     from tests.conftest import CONFIGS
 
     text = (CONFIGS / "paper_sec5_2.toml").read_text().replace('model = "system21"', plant_table)

@@ -24,7 +24,7 @@ from firmware_model import (
 )
 from firmware_model.rbf import RbfLayout, initial_weights
 from firmware_model.sign import smooth_sign, true_sign
-from hil.simulate import simulate
+from hil.sim.simulate import simulate
 from tests import custom_plant
 
 ROOT = Path(__file__).resolve().parent.parent

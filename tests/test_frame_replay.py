@@ -16,9 +16,9 @@ import pytest
 
 import hil.links.open as link_open
 from hil.cli import main
-from hil.framereplay import FrameReplayResult, frame_replay
-from hil.logfile import LogContents, read_log
-from hil.recorder import Recorder
+from hil.diagnose.framereplay import FrameReplayResult, frame_replay
+from hil.log.reader import LogContents, read_log
+from hil.log.recorder import Recorder
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 from tests.procs import plant_children
@@ -192,7 +192,7 @@ class _DropEvery:
 
 
 def test_realtime_log_with_every_50th_state_lost_replays_byte_identical(tmp_path, monkeypatch, capsys):
-    from hil.codec import Encoder
+    from hil.links.can.codec import Encoder
 
     state_id = Encoder().ids.plant_state
     buses: list[_DropEvery] = []

@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hil.bus import parse_bus_spec
-from hil.config import Criterion
-from hil.runner import run_hil, summarize
-from hil.simulate import simulate
+from hil.links.can.bus import parse_bus_spec
+from hil.nodes.runner import run_hil, summarize
+from hil.scenario.config import Criterion
+from hil.sim.simulate import simulate
 from tests.netns_guard import require_private_netns
 
 

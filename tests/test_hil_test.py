@@ -15,11 +15,11 @@ from junitparser import Error, Failure, JUnitXml, Skipped
 from junitparser.junitparser import SystemOut
 
 from hil.cli import main
-from hil.config import Criterion, load_scenario
-from hil.logfile import read_log
-from hil.metrics import RunFigures, evaluate, rejected_count
+from hil.log.reader import read_log
+from hil.log.windows import WholeRun
+from hil.scenario.config import Criterion, load_scenario
+from hil.scenario.criteria import RunFigures, evaluate, rejected_count
 from hil.trace import Trace
-from hil.windows import WholeRun
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 
@@ -200,7 +200,7 @@ def test_a_watchdog_tripping_every_cycle_is_counted_by_safe_cycles_whole_run_and
         "safe",
         # No command may leave: every computed u is a command fault, SAFE from cycle 0 on. (A
         # tiny max_state_age would not do: lockstep's watchdog runs on the plant's logical time.)
-        "[hil.plausibility]\nu = [-1e-9, 1e-9]\n\n"
+        "[hil.links.checks.plausibility]\nu = [-1e-9, 1e-9]\n\n"
         + criteria(
             'metric = "safe_cycles"\nmax = 0', 'metric = "safe_cycles"\nstart = 0.5\nend = 1.0\nmax = 0'
         ),
@@ -240,9 +240,9 @@ def test_trace_metrics_still_need_their_window(tmp_path, capsys):
 def test_a_crashing_plant_is_an_error_testcase_and_the_next_scenario_still_runs(
     tmp_path, monkeypatch, capsys
 ):
-    import hil.plant
+    import hil.sim.plant
 
-    advance = hil.plant.PlantSimulator.advance
+    advance = hil.sim.plant.PlantSimulator.advance
     calls = {"n": 0}
 
     def crash_on_the_50th_step(self, u):
@@ -251,7 +251,7 @@ def test_a_crashing_plant_is_an_error_testcase_and_the_next_scenario_still_runs(
             raise RuntimeError("plant model blew up")
         return advance(self, u)
 
-    monkeypatch.setattr(hil.plant.PlantSimulator, "advance", crash_on_the_50th_step)
+    monkeypatch.setattr(hil.sim.plant.PlantSimulator, "advance", crash_on_the_50th_step)
     crashing = scenario(
         tmp_path, "a_crash", "[hil]\npeer_timeout = 0.5\n\n" + criteria('metric = "overruns"\nmax = 0')
     )
@@ -338,8 +338,8 @@ def test_a_window_with_no_cycles_in_it_fails_and_one_beyond_the_run_is_skipped()
 
 
 def test_the_summary_of_hil_run_gives_each_criterion_its_limits(tmp_path):
-    from hil.bus import parse_bus_spec
-    from hil.runner import run_hil, summarize
+    from hil.links.can.bus import parse_bus_spec
+    from hil.nodes.runner import run_hil, summarize
 
     sc = load_scenario(scenario(tmp_path, "lim", criteria('metric = "overruns"\nmax = 0\nmin = 0')))
     outcome, _ = run_hil(sc, parse_bus_spec("virtual:limits"), True, 0.5)

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.config import load_scenario
-from hil.logfile import read_log
-from hil.simulate import simulate
+from hil.log.reader import read_log
+from hil.scenario.config import load_scenario
+from hil.sim.simulate import simulate
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 from tests.procs import plant_children

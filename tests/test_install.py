@@ -22,9 +22,9 @@ from typing import NamedTuple
 import pytest
 
 from hil.cli import main
-from hil.config import builtin_scenarios, load_scenario, scenario_description
 from hil.errors import ConfigError
-from hil.profiles import CONFIGS_DIR, PROFILES
+from hil.links.can.profiles import CONFIGS_DIR, PROFILES
+from hil.scenario.config import builtin_scenarios, load_scenario, scenario_description
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 
@@ -81,7 +81,7 @@ def installed(tmp_path_factory) -> Install:
 def test_wheel_ships_the_dbcs_and_the_paper_scenarios_and_reads_them_from_site_packages(installed):
     names = zipfile.ZipFile(installed.wheel).namelist()
     assert {Path(n).name for n in names if n.startswith("hil/configs/")} == PACKAGE_DATA
-    probe = "import hil, hil.profiles as p; print(hil.__file__); print(*p.PROFILES.values(), sep='\\n')"
+    probe = "import hil, hil.links.can.profiles as p; print(hil.__file__); print(*p.PROFILES.values(), sep='\\n')"
     out = subprocess.run(
         [str(installed.venv / "bin" / "python"), "-c", probe],
         capture_output=True,

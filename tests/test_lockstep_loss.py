@@ -6,11 +6,11 @@ import threading
 
 import can
 
-from hil.controller_node import ControllerNode, ControllerOptions
-from hil.links.can import CanPort
-from hil.plant import PlantSimulator
-from hil.plant_node import PlantNode, PlantOptions
-from hil.simulate import simulate
+from hil.links.can.port import CanPort
+from hil.nodes.controller import ControllerNode, ControllerOptions
+from hil.nodes.plant import PlantNode, PlantOptions
+from hil.sim.plant import PlantSimulator
+from hil.sim.simulate import simulate
 
 
 def lossy(bus: can.BusABC, every: int) -> can.BusABC:

@@ -27,9 +27,8 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
 from hil.cli import main
-from hil.config import load_scenario
-from hil.logfile import read_log
-from hil.recorder import (
+from hil.log.reader import read_log
+from hil.log.recorder import (
     EVENT_LEVELS,
     FOXGLOVE_LOG_SCHEMA,
     REQUIRED,
@@ -40,6 +39,7 @@ from hil.recorder import (
     TOPICS,
     schema_of,
 )
+from hil.scenario.config import load_scenario
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 from tests.procs import plant_children
@@ -74,7 +74,7 @@ def validate(path: Path) -> Checked:
     """Every message of ``path`` checked against its own channel's schema, as Foxglove does.
 
     Read with mcap's streaming reader, so an unfinished file (no summary, no footer) is read
-    up to where it ends, like ``hil.logfile.read_log``.
+    up to where it ends, like ``hil.log.reader.read_log``.
     """
     out = Checked()
     schemas: dict[int, Schema] = {}
@@ -180,7 +180,7 @@ def test_foxglove_log_schema_is_foxgloves_own():
 
 def test_a_cycle_with_nulls_and_nan_is_valid_once_written(tmp_path):
     """The recorder leaves out None and non-finite values generically (hooks still pass None)."""
-    from hil.recorder import Recorder
+    from hil.log.recorder import Recorder
 
     path = tmp_path / "nulls.mcap"
     with Recorder(path, time_base="run", ts=TS) as rec:

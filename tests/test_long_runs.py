@@ -11,20 +11,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.bus import parse_bus_spec
 from hil.cli import main
-from hil.codec import DEFAULT_DBC, Encoder
-from hil.config import METRICS, Criterion
-from hil.controller_node import ControllerNode, ControllerOptions
-from hil.logfile import read_log
-from hil.logset import parse_log_split, segment_path
-from hil.metrics import judged_windows, phase_table
-from hil.recorder import Recorder
-from hil.runner import run_hil
-from hil.simulate import simulate
-from hil.stats import Distribution
+from hil.links.can.bus import parse_bus_spec
+from hil.links.can.codec import DEFAULT_DBC, Encoder
+from hil.log.reader import read_log
+from hil.log.recorder import Recorder
+from hil.log.sets import parse_log_split, segment_path
+from hil.log.stats import Distribution
+from hil.log.windows import CycleWindows, WholeRun, in_window
+from hil.nodes.controller import ControllerNode, ControllerOptions
+from hil.nodes.runner import run_hil
+from hil.scenario.config import METRICS, Criterion
+from hil.scenario.criteria import judged_windows, phase_table
+from hil.sim.simulate import simulate
 from hil.trace import Trace
-from hil.windows import CycleWindows, WholeRun, in_window
 from tests.conftest import CONFIGS
 from tests.fakes import FakeClock, ScriptedPlantPort
 

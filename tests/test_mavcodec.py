@@ -1,4 +1,4 @@
-"""hil.links.mavcodec: the MAVLink 2 mapping of hil values, framing, rejects and signing."""
+"""hil.links.mavlink.codec: the MAVLink 2 mapping of hil values, framing, rejects and signing."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from hil.codec import ActuatorCommand, ControllerStatus, FaultTruth, PlantState
-from hil.links.mavcodec import (
+from hil.links.can.codec import ActuatorCommand, ControllerStatus, FaultTruth, PlantState
+from hil.links.checks.plausibility import PlausibilitySettings
+from hil.links.mavlink.codec import (
     X1_LIMIT,
     MavlinkCodec,
     MavlinkSettings,
@@ -25,7 +26,6 @@ from hil.links.mavcodec import (
     round_command,
     round_state,
 )
-from hil.plausibility import PlausibilitySettings
 
 TS = 0.01
 KEY = bytes(range(32))
@@ -484,7 +484,7 @@ def test_fast_unpack_equals_pymavlink_decode_for_every_common_message():
     import random
     import struct
 
-    from hil.links.mavcodec import _unpack
+    from hil.links.mavlink.codec import _unpack
 
     parser = mavlink.MAVLink(None, 2, 2)
     rng = random.Random(1)
@@ -512,7 +512,7 @@ def test_fast_unpack_equals_pymavlink_decode_for_every_common_message():
 def test_native_crc_and_the_pure_python_fallback_agree():
     from fastcrc.crc16 import mcrf4xx
 
-    from hil.links.mavcodec import _x25
+    from hil.links.mavlink.codec import _x25
 
     rng = random.Random(3)
     for n in range(0, 300, 7):

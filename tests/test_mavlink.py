@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from hil.config import Criterion
-from hil.links.mavconn import EndpointError, check_exposure, parse_endpoint
+from hil.links.mavlink.connections import EndpointError, check_exposure, parse_endpoint
 from hil.links.open import MavlinkSpec
-from hil.runner import run_hil, summarize
-from hil.simulate import simulate
+from hil.nodes.runner import run_hil, summarize
+from hil.scenario.config import Criterion
+from hil.sim.simulate import simulate
 
 
 def spec(endpoint: str | None = None, gcs: str | None = None) -> MavlinkSpec:
@@ -124,7 +124,7 @@ def test_vehicle_mirrors_heartbeat_and_attitude_to_the_gcs_endpoint_with_roll_eq
 
 
 def test_heartbeats_go_out_once_a_second_from_both_nodes(sec52, tmp_path):
-    from hil.logfile import read_log
+    from hil.log.reader import read_log
 
     log = tmp_path / "hb.mcap"
     out = subprocess.run(
@@ -188,7 +188,7 @@ def test_endpoint_in_use_is_one_line_exit_2(sec52):
 
 
 def test_plant_gone_mid_run_is_peer_lost_then_the_run_ends_with_exit_4(sec52, tmp_path):
-    from hil.logfile import read_log
+    from hil.log.reader import read_log
 
     log = tmp_path / "lost.mcap"
     ctrl = subprocess.Popen(

@@ -22,9 +22,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from hil.cli import main
-from hil.export import FRAMING_REJECTS, export_log, tlog_packets
-from hil.logfile import LogContents, read_log
-from hil.recorder import Recorder
+from hil.diagnose.export import FRAMING_REJECTS, export_log, tlog_packets
+from hil.log.reader import LogContents, read_log
+from hil.log.recorder import Recorder
 from tests.conftest import CONFIGS
 from tests.netns_guard import require_private_netns
 from tests.test_recorder import make_frame

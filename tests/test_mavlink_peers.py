@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.logfile import read_log
-from hil.simulate import simulate
+from hil.log.reader import read_log
+from hil.sim.simulate import simulate
 
 PEERS = Path(__file__).parent / "peers"
 ROUTER_ARGS = [  # tests/peers/README.md: nothing of MAVProxy's own on either side, no files

@@ -21,15 +21,15 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from hil.codec import PlantState
-from hil.config import load_scenario
-from hil.links.mavcodec import MavlinkCodec, MavlinkSettings, load_signing_key
-from hil.links.mavconn import parse_endpoint
+from hil.links.can.codec import PlantState
+from hil.links.mavlink.codec import MavlinkCodec, MavlinkSettings, load_signing_key
+from hil.links.mavlink.connections import parse_endpoint
 from hil.links.open import MavlinkSpec
-from hil.logfile import read_log
-from hil.runlog import close_run_log, logged_run, open_run_log
-from hil.runner import run_hil, summarize
-from hil.simulate import simulate
+from hil.log.reader import read_log
+from hil.log.runlog import close_run_log, logged_run, open_run_log
+from hil.nodes.runner import run_hil, summarize
+from hil.scenario.config import load_scenario
+from hil.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 RAW_KEY = bytes(range(0x41, 0x41 + 32))  # 32 bytes: the key itself
@@ -395,8 +395,8 @@ def test_random_bytes_with_mavlink_magic_are_one_reject_per_datagram(sec52):
 
 
 def test_injector_sending_first_cannot_take_the_udpin_reply_address():
-    from hil.links.mavconn import Pipe
-    from hil.links.mavlink import MavlinkPort
+    from hil.links.mavlink.connections import Pipe
+    from hil.links.mavlink.port import MavlinkPort
 
     port = 14642
     pipe = Pipe(parse_endpoint(f"udpin:127.0.0.1:{port}"))

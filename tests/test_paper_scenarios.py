@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from hil.metrics import evaluate, metric
-from hil.simulate import simulate
+from hil.scenario.criteria import evaluate, metric
+from hil.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from hil.controller_node import ControllerNode, ControllerOptions, PhaseTracker
+from hil.nodes.controller import ControllerNode, ControllerOptions, PhaseTracker
 from tests.conftest import CONFIGS, ROOT
 from tests.fakes import FakeClock, ScriptedPlantPort
 from tests.netns_guard import require_private_netns
@@ -32,7 +32,7 @@ def run_against_plant_clock(sec52, ppm: float, cycles: int, tracker=PhaseTracker
         sec52.build_controller("ismc"), port, ControllerOptions(ts=TS, cycles=cycles), clock=clock,
         on_cycle=records.append,
     )  # fmt: skip
-    import hil.controller_node as cn
+    import hil.nodes.controller as cn
 
     original = cn.PhaseTracker
     cn.PhaseTracker = tracker  # type: ignore[misc]

@@ -6,9 +6,9 @@ from dataclasses import replace
 
 import pytest
 
-from hil.bus import parse_bus_spec
 from hil.errors import UserError
-from hil.runner import PlantProcess, run_hil
+from hil.links.can.bus import parse_bus_spec
+from hil.nodes.runner import PlantProcess, run_hil
 from tests.netns_guard import require_private_netns
 
 

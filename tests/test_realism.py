@@ -1,4 +1,4 @@
-"""Plant realism ([plant.realism], hil.realism): true plant, actuator and sensor, hand-checked.
+"""Plant realism ([plant.realism], hil.sim.realism): true plant, actuator and sensor, hand-checked.
 
 Each case asserts numbers worked out by hand (or by a hand-written RK4), and the plant
 emulator is checked to be the simulation's plant, bit for bit.
@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 
 from firmware_model import SYSTEM_17, SYSTEM_21
-from hil.bus import parse_bus_spec
 from hil.cli import main
-from hil.config import Criterion, Scenario, load_scenario
-from hil.metrics import evaluate
-from hil.plant import PlantSimulator
-from hil.realism import Realism, RealisticPlant, build_plant
-from hil.runner import plant_node, run_hil
-from hil.simulate import simulate
+from hil.links.can.bus import parse_bus_spec
+from hil.nodes.runner import plant_node, run_hil
+from hil.scenario.config import Criterion, Scenario, load_scenario
+from hil.scenario.criteria import evaluate
+from hil.sim.plant import PlantSimulator
+from hil.sim.realism import Realism, RealisticPlant, build_plant
+from hil.sim.simulate import simulate
 from hil.trace import COLUMNS, REALISM_COLUMNS
 from tests.conftest import CONFIGS
 

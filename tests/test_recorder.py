@@ -21,8 +21,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.writer import Writer
 
-from hil.logfile import LogContents, LogError, cycles_to_trace, read_log
-from hil.recorder import CYCLE_FIELDS, SCHEMA_NAMES, TOPICS, Recorder, run_metadata
+from hil.log.reader import LogContents, LogError, cycles_to_trace, read_log
+from hil.log.recorder import CYCLE_FIELDS, SCHEMA_NAMES, TOPICS, Recorder, run_metadata
 from hil.trace import COLUMNS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -294,7 +294,7 @@ def test_run_metadata_versions_and_extra_override():
 
 CHILD = r"""
 import sys, time
-from hil.recorder import Recorder
+from hil.log.recorder import Recorder
 rec = Recorder(sys.argv[1], attachments={"config.toml": b"seed = 1\n"}, metadata={"seed": "1"})
 i = 0
 start = time.monotonic()

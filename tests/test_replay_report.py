@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.codec import DEFAULT_DBC
-from hil.logfile import read_log
-from hil.metrics import metric
-from hil.replay import replay, scenario_from_log
+from hil.diagnose.replay import replay, scenario_from_log
+from hil.links.can.codec import DEFAULT_DBC
+from hil.log.reader import read_log
+from hil.scenario.criteria import metric
 from hil.trace import Trace
 from tests.conftest import CONFIGS
 
@@ -172,7 +172,7 @@ def test_truncated_log_gives_partial_result_with_warning(hil_log, tmp_path, caps
 
 
 def test_log_without_config_attachment_cannot_be_replayed(tmp_path, capsys):
-    from hil.recorder import Recorder
+    from hil.log.recorder import Recorder
 
     path = tmp_path / "noconf.mcap"
     with Recorder(path) as rec:

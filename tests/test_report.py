@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.config import load_scenario
-from hil.logfile import LogContents, read_log
-from hil.metrics import evaluate, rejected_by_reason, rejected_count
-from hil.replay import scenario_from_log
-from hil.report import EVENTS_SHOWN, ReportLog, fault_rate, log_start_ns, make_report, profile_rate
+from hil.diagnose.replay import scenario_from_log
+from hil.diagnose.report import EVENTS_SHOWN, ReportLog, fault_rate, log_start_ns, make_report, profile_rate
+from hil.log.reader import LogContents, read_log
+from hil.scenario.config import load_scenario
+from hil.scenario.criteria import evaluate, rejected_by_reason, rejected_count
 from hil.trace import Trace
 from tests.conftest import CONFIGS
 
@@ -63,8 +63,8 @@ def lockstep_log(tmp_path_factory) -> Path:
 def safe_log(tmp_path_factory) -> Path:
     """A real-time run whose plant stalls 0.3 s at step 120 (the controller goes SAFE on the
     stale states) and whose controller stalls 85 ms after cycle 250 (an overrun of >= 5 cycles)."""
-    from hil.controller_node import ControllerNode
-    from hil.plant_node import PlantNode
+    from hil.nodes.controller import ControllerNode
+    from hil.nodes.plant import PlantNode
 
     d = tmp_path_factory.mktemp("safe")
     text = SEC52.read_text()

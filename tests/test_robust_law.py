@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from firmware_model import SYSTEM_21, Anneftcs, AnneftcsParams, AnneftcsState, ParamError
-from hil.config import Scenario, scenario_from_dict
-from hil.metrics import evaluate
-from hil.plant import PlantDiverged
-from hil.simulate import simulate
+from hil.scenario.config import Scenario, scenario_from_dict
+from hil.scenario.criteria import evaluate
+from hil.sim.plant import PlantDiverged
+from hil.sim.simulate import simulate
 from hil.trace import Trace
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -69,7 +69,7 @@ def fault22(t: float) -> float:
 
 def loop_hash(table: dict[str, Any], n: int = 3000, ts: float = 0.01, sub: int = 10) -> str:
     """Close the loop on system (21) with fault (22) (Euler, ``sub`` steps per Ts: the plant
-    is this test's own, so that others' work on hil.plant cannot move the hash) and hash
+    is this test's own, so that others' work on hil.sim.plant cannot move the hash) and hash
     every step's command and diagnostics and the final state."""
     ctrl = Anneftcs(AnneftcsParams.from_table(table, ts, SYSTEM_21))
     x1, x2, h = 1.0, -1.0, hashlib.sha256()

@@ -18,9 +18,9 @@ import pytest
 from hil.campaign.grid import run_seeds
 from hil.campaign.results import JOURNAL
 from hil.cli import main
-from hil.config import scenario_from_dict
-from hil.metrics import evaluate, phase_table
-from hil.simulate import simulate
+from hil.scenario.config import scenario_from_dict
+from hil.scenario.criteria import evaluate, phase_table
+from hil.sim.simulate import simulate
 from tests.conftest import CONFIGS, ROOT
 
 pq = pytest.importorskip("pyarrow.parquet")

@@ -25,8 +25,8 @@ import pytest
 
 from hil.campaign.runs import build_scenario
 from hil.cli import main
-from hil.metrics import evaluate, metric
-from hil.simulate import simulate
+from hil.scenario.criteria import evaluate, metric
+from hil.sim.simulate import simulate
 from tests.conftest import CONFIGS, ROOT
 
 TUNED = CONFIGS / "tuned_sec5_2.toml"

@@ -7,12 +7,12 @@ import math
 
 import pytest
 
-from hil.codec import ActuatorCommand, PlantState
-from hil.controller_node import ControllerNode, ControllerOptions, PeerLost
+from hil.diagnose.replay import replay
 from hil.links.base import Received
-from hil.plant import PlantSimulator
-from hil.plant_node import PlantNode, PlantOptions
-from hil.replay import replay
+from hil.links.can.codec import ActuatorCommand, PlantState
+from hil.nodes.controller import ControllerNode, ControllerOptions, PeerLost
+from hil.nodes.plant import PlantNode, PlantOptions
+from hil.sim.plant import PlantSimulator
 from tests.fakes import FakeClock, ScriptedPlantPort
 
 TS = 0.01
@@ -135,7 +135,7 @@ class CommandPort:
         self._alive = 0
 
     def send(self, value):
-        from hil.codec import Encoder
+        from hil.links.can.codec import Encoder
 
         frame = Encoder().encode(value)
         if isinstance(value, PlantState):
@@ -198,7 +198,7 @@ def test_plant_lockstep_gives_up_after_bounded_resends(sec52):
 
 
 def test_bus_error_mid_run_ends_with_one_line_error_after_trying_the_safe_command(sec52):
-    from hil.bus import BusError
+    from hil.links.can.bus import BusError
 
     class FailingPort(ScriptedPlantPort):
         def send(self, value):
@@ -221,7 +221,7 @@ def test_bus_error_mid_run_ends_with_one_line_error_after_trying_the_safe_comman
 def test_realtime_request_refused_gives_warnings_not_errors(monkeypatch):
     import os
 
-    from hil.clock import enable_realtime
+    from hil.nodes.clock import enable_realtime
 
     def refuse(*args):
         raise PermissionError(1, "Operation not permitted")
@@ -236,7 +236,7 @@ def test_realtime_request_refused_gives_warnings_not_errors(monkeypatch):
 def test_monotonic_clock_wakes_at_or_after_the_deadline():
     import time
 
-    from hil.clock import MonotonicClock
+    from hil.nodes.clock import MonotonicClock
 
     clock = MonotonicClock(spin=0.0005)
     for _ in range(20):

@@ -12,14 +12,14 @@ import tomllib
 
 import pytest
 
-import hil.replay
+import hil.diagnose.replay
 from hil.cli import main
-from hil.config import scenario_from_dict
-from hil.logfile import read_log
-from hil.metrics import evaluate
-from hil.overrides import apply_overrides
-from hil.replay import scenario_from_log
-from hil.simulate import simulate
+from hil.diagnose.replay import scenario_from_log
+from hil.log.reader import read_log
+from hil.scenario.config import scenario_from_dict
+from hil.scenario.criteria import evaluate
+from hil.scenario.overrides import apply_overrides
+from hil.sim.simulate import simulate
 from tests.conftest import CONFIGS
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
@@ -156,9 +156,9 @@ def test_an_unknown_key_is_refused_naming_it(hil_log, capsys):
 def test_a_key_the_logs_config_lacks_but_the_format_knows_is_added(hil_log, capsys):
     contents = read_log(hil_log)
     assert "[hil]" not in contents.attachments["config.toml"].decode()
-    sets = ["hil.safe_command=0.5", "hil.plausibility.du=5"]
+    sets = ["hil.safe_command=0.5", "hil.links.checks.plausibility.du=5"]
     sc = scenario_from_log(contents.attachments, hil_log, sets)
-    assert sc.hil.safe_command == 0.5 and sc.hil.plausibility.du == 5.0
+    assert sc.hil.safe_command == 0.5 and sc.hil.links.checks.plausibility.du == 5.0
     argv = ["replay", str(hil_log)] + [a for s in sets for a in ("--set", s)]
     assert main(argv) == 0  # no cycle of the run was in SAFE: the safe command is never compared
     assert capsys.readouterr().out.strip() == "3000/3000 cycles bit-identical"
@@ -168,6 +168,6 @@ def test_apply_overrides_for_other_callers_checks_keys_but_not_replay_rules():
     doc = tomllib.loads(SEC52.read_text())
     sc = apply_overrides(doc, ["run.ts=0.02", "controller.ismc.k=5"], SEC52)
     assert sc.ts == 0.02 and sc.controller_tables["ismc"]["k"] == 5
-    with pytest.raises(hil.replay.UserError, match="unknown key 'tss' of the table \\[run\\]"):
+    with pytest.raises(hil.diagnose.replay.UserError, match="unknown key 'tss' of the table \\[run\\]"):
         apply_overrides(tomllib.loads(SEC52.read_text()), ["run.tss=0.02"], SEC52)
-    assert not hasattr(hil.replay, "_set")  # one implementation, in hil.overrides
+    assert not hasattr(hil.diagnose.replay, "_set")  # one implementation, in hil.scenario.overrides

@@ -1,4 +1,4 @@
-"""Figures of a study: one metric against the swept parameters (house style of hil.plotting).
+"""Figures of a study: one metric against the swept parameters (house style of hil.diagnose.plots).
 
 A grid gives a line plot of the metric against the first key, one line per value of the
 second (further keys averaged), and with two keys or more a heat map of the first two.

@@ -3,7 +3,7 @@
 A key is a dotted path into the scenario's TOML document (``controller.anneftcs.k``,
 ``run.ts``, ``criteria.0.max``: a number indexes an array of tables). A value is put
 into the parsed document and the whole document is validated again by
-``hil.config.scenario_from_dict``, so every key the scenario format knows (today's and
+``hil.scenario.config.scenario_from_dict``, so every key the scenario format knows (today's and
 the ones added later) can be swept, and a wrong key or value is refused with the same
 message ``hil sim`` would give, before any run starts.
 """
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from hil.errors import UserError
-from hil.overrides import set_dotted
+from hil.scenario.overrides import set_dotted
 
 if TYPE_CHECKING:  # numpy is imported where values are drawn: `hil --help` stays quick
     import numpy as np
@@ -233,7 +233,7 @@ def plan(params: Sequence[Param], monte_carlo: int | None = None, seed: int = 0)
 
 
 def apply_overrides(doc: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """A deep copy of the parsed scenario with each dotted key set (``hil.overrides.set_dotted``)."""
+    """A deep copy of the parsed scenario with each dotted key set (``hil.scenario.overrides.set_dotted``)."""
     out = copy.deepcopy(dict(doc))
     for key, value in overrides.items():
         set_dotted(out, key, value)

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from hil.campaign.grid import apply_overrides, run_id
-from hil.config import Scenario, scenario_from_dict
 from hil.errors import ConfigError, UserError
+from hil.scenario.config import Scenario, scenario_from_dict
 
 #: Columns every row has, before its parameters; ``elapsed``/``elapsed_simulate`` come last.
 HEAD = ("run_id", "seed")
@@ -60,7 +60,7 @@ def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
     per criterion, and ``passed`` (all held). Criteria a simulation cannot measure (bus and
     timing metrics, windows beyond the run) get no columns.
     """
-    from hil.metrics import PHASE_METRICS, evaluate, phase_table
+    from hil.scenario.criteria import PHASE_METRICS, evaluate, phase_table
 
     row: dict[str, Any] = {}
     for ph in phase_table(trace, scenario.fault.phases(scenario.duration)):
@@ -92,7 +92,7 @@ def run_one(text: str, path: str, overrides: Mapping[str, Any], seed: int | None
     study, not a crash of it: its row carries ``error`` and no metrics. The parent checked
     every run's overrides before starting, so a ``ConfigError`` here would be a bug.
     """
-    from hil.simulate import simulate
+    from hil.sim.simulate import simulate
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"run_id": run_id(overrides, seed), "seed": seed, **overrides}

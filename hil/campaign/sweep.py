@@ -31,7 +31,7 @@ every criterion's measured value (max_abs_y@8-10, rms_y@22-30, ...) and verdict
 (pass:rms_y@22-30<=0.08), and the time taken (elapsed, elapsed_simulate).
 
 KEY is any scenario key in dotted form: controller.anneftcs.k, run.ts, run.duration,
-fault.profile, criteria.0.max (a number indexes [[criteria]]), hil.e2e.max_delta, ...
+fault.profile, criteria.0.max (a number indexes [[criteria]]), hil.links.checks.e2e.max_delta, ...
 Each value is put into the parsed file and the scenario is validated again, so an unknown
 key or a bad value is one error line (exit 2) before anything runs.
 
@@ -191,7 +191,7 @@ def _validated(text: str, path: str, runs: Sequence[PlannedRun]) -> None:
 def main(args: argparse.Namespace, on_row: Callable[[dict[str, Any]], None] | None = None) -> int:
     """The ``hil sweep`` command; ``on_row`` sees each new row (tests, benchmarks)."""
     from hil.campaign import results
-    from hil.config import load_scenario, scenario_file
+    from hil.scenario.config import load_scenario, scenario_file
 
     if args.monte_carlo is not None and args.monte_carlo < 1:
         raise UserError(f"--monte-carlo {args.monte_carlo}: expected a number of runs >= 1")

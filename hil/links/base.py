@@ -1,8 +1,8 @@
 """The port: what a node sees of its transport, whatever the transport is.
 
 A node never touches frames or packets: it sends ``PlantState``/``ActuatorCommand``/...
-values and receives validated ones. ``hil.links.can.CanPort`` does that over python-can
-through the CAN frame codec, ``hil.links.mavlink.MavlinkPort`` over a MAVLink 2 connection;
+values and receives validated ones. ``hil.links.can.port.CanPort`` does that over python-can
+through the CAN frame codec, ``hil.links.mavlink.port.MavlinkPort`` over a MAVLink 2 connection;
 nodes, runner and recorder only know this module's ``Port`` (as python-can's ``BusABC``
 hides its interface plugins).
 """
@@ -61,7 +61,7 @@ class Port(Protocol):
     @property
     def stats(self) -> Mapping[str, int]:
         """Counts of what came in: ``accepted``, ``lost`` (missed sequence numbers), and one per
-        reject reason (``hil.metrics.rejected_by_reason`` takes all but accepted/lost/sync)."""
+        reject reason (``hil.scenario.criteria.rejected_by_reason`` takes all but accepted/lost/sync)."""
         ...
 
     @property

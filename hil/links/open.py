@@ -1,7 +1,7 @@
 """Which transport a ``--bus`` names, opening it for a node, and the node's port on it.
 
 ``--bus mavlink[:ENDPOINT]`` is a MAVLink link (``MavlinkSpec``); anything else a python-can
-bus (``hil.bus.BusSpec``). The runner asks ``open_link(spec, role)`` for an opened link and
+bus (``hil.links.can.bus.BusSpec``). The runner asks ``open_link(spec, role)`` for an opened link and
 the link for its node's ``Port``: nothing above this module knows which transport it has.
 """
 
@@ -11,11 +11,11 @@ import argparse
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from hil.bus import BusSpec, open_bus, spec_from_args
-from hil.config import Scenario
 from hil.errors import UserError
 from hil.links.base import FrameHook, Port
-from hil.links.mavconn import Endpoint, check_exposure, parse_endpoint
+from hil.links.can.bus import BusSpec, open_bus, spec_from_args
+from hil.links.mavlink.connections import Endpoint, check_exposure, parse_endpoint
+from hil.scenario.config import Scenario
 
 PLANT_ENDPOINT = "udpout:127.0.0.1:14560"  # the vehicle speaks first ...
 CONTROLLER_ENDPOINT = "udpin:127.0.0.1:14560"  # ... so that udpin learns where to answer
@@ -68,7 +68,7 @@ LinkSpec = BusSpec | MavlinkSpec
 
 
 def link_spec_from_args(args: argparse.Namespace) -> LinkSpec:
-    """The link a command line names (``hil.busopts.add_bus_arguments``)."""
+    """The link a command line names (``hil.links.can.busopts.add_bus_arguments``)."""
     kind, _, rest = args.bus.partition(":")
     if kind != "mavlink":
         return spec_from_args(args)
@@ -112,7 +112,7 @@ class CanLink:
         on_frame: FrameHook | None = None,
         on_event: FrameHook | None = None,
     ) -> Port:
-        from hil.links.can import CanPort
+        from hil.links.can.port import CanPort
 
         accepts = ACCEPTS[role]
         return CanPort(
@@ -135,7 +135,7 @@ def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...])
 
     A lockstep sender's longest silence is its re-send interval; a real-time one's is Ts.
     """
-    from hil.links.can import ReceiveSettings
+    from hil.links.can.port import ReceiveSettings
 
     h = scenario.hil
     period = h.resend_interval if lockstep else scenario.ts
@@ -148,8 +148,8 @@ class MavlinkLink:
     def __init__(self, spec: MavlinkSpec, role: str, scenario: Scenario):
         from dataclasses import replace
 
-        from hil.links.mavcodec import MavlinkSettings
-        from hil.links.mavconn import Pipe
+        from hil.links.mavlink.codec import MavlinkSettings
+        from hil.links.mavlink.connections import Pipe
 
         self.spec = spec
         settings = scenario.mavlink if scenario.mavlink is not None else MavlinkSettings()
@@ -179,7 +179,7 @@ class MavlinkLink:
         on_frame: FrameHook | None = None,
         on_event: FrameHook | None = None,
     ) -> Port:
-        from hil.links.mavlink import MavlinkPort
+        from hil.links.mavlink.port import MavlinkPort
 
         codec = mavlink_codec(self.settings, role, scenario.ts, lockstep)
         return MavlinkPort(
@@ -194,15 +194,15 @@ class MavlinkLink:
 
 def mavlink_codec(settings: Any, role: str, ts: float, lockstep: bool) -> Any:
     """The codec of a node of ``role``, as its port (and a frame replay of it) uses it."""
-    from hil.links.mavcodec import MavlinkCodec
+    from hil.links.mavlink.codec import MavlinkCodec
 
     return MavlinkCodec(settings, role, ts, lockstep=lockstep, values=ACCEPTS[role])  # type: ignore[arg-type]
 
 
 def preflight(spec: LinkSpec) -> None:
-    """What ``hil.bus.preflight`` checks of a CAN bus before a plant process starts; MAVLink: nothing."""
+    """What ``hil.links.can.bus.preflight`` checks of a CAN bus before a plant process starts; MAVLink: nothing."""
     if isinstance(spec, BusSpec):
-        from hil.bus import preflight as can_preflight
+        from hil.links.can.bus import preflight as can_preflight
 
         can_preflight(spec)
 

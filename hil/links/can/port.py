@@ -1,0 +1,372 @@
+"""CAN transport: values over a python-can bus through the E2E frame codec (``CanPort``)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+
+from hil.links.base import EventLimiter, FrameHook, Received
+from hil.links.can.bus import BusError
+from hil.links.can.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, FrameIds, LayoutSource
+from hil.links.checks import e2e
+from hil.links.checks.babble import BabbleMonitor, BabbleSettings
+from hil.links.checks.plausibility import PlausibilitySettings
+
+STANDARD_ID_MASK = 0x7FF  # every bit of an 11-bit id: a filter matches that one id
+EXTENDED_ID_MASK = 0x1FFFFFFF  # every bit of a 29-bit id
+
+
+def id_filters(ids: FrameIds, kinds: Iterable[str]) -> list[dict[str, Any]]:
+    """python-can filters that pass exactly the frames of ``kinds`` (each in its id's form,
+    standard or extended), lowest id first; kinds the layout does not carry have none."""
+    by_kind = ids.by_kind()
+    keys = sorted((by_kind[k], ids.is_extended(k)) for k in kinds if k in by_kind)
+    return [
+        {"can_id": can_id, "can_mask": EXTENDED_ID_MASK if ext else STANDARD_ID_MASK, "extended": ext}
+        for can_id, ext in keys
+    ]
+
+
+# linux/can/error.h: the error class is in the error frame's id, details in its data.
+CAN_ERR_TX_TIMEOUT = 0x001
+CAN_ERR_LOSTARB = 0x002
+CAN_ERR_CRTL = 0x004  # controller problem, data[1]:
+CAN_ERR_CRTL_RX_OVERFLOW = 0x01
+CAN_ERR_CRTL_TX_OVERFLOW = 0x02
+CAN_ERR_CRTL_RX_WARNING = 0x04
+CAN_ERR_CRTL_TX_WARNING = 0x08
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+CAN_ERR_PROT = 0x008
+CAN_ERR_TRX = 0x010
+CAN_ERR_ACK = 0x020
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_BUSERROR = 0x080
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CNT = 0x200  # data[6]/data[7]: tx/rx error counters
+_ERR_CLASSES = (
+    (CAN_ERR_TX_TIMEOUT, "tx timeout"),
+    (CAN_ERR_LOSTARB, "lost arbitration"),
+    (CAN_ERR_CRTL, "controller problem"),
+    (CAN_ERR_PROT, "protocol violation"),
+    (CAN_ERR_TRX, "transceiver status"),
+    (CAN_ERR_ACK, "no ack"),
+    (CAN_ERR_BUSOFF, "bus-off"),
+    (CAN_ERR_BUSERROR, "bus error"),
+    (CAN_ERR_RESTARTED, "controller restarted"),
+)
+_CRTL_FLAGS = (
+    (CAN_ERR_CRTL_RX_OVERFLOW, "rx overflow"),
+    (CAN_ERR_CRTL_TX_OVERFLOW, "tx overflow"),
+    (CAN_ERR_CRTL_RX_WARNING, "rx warning"),
+    (CAN_ERR_CRTL_TX_WARNING, "tx warning"),
+    (CAN_ERR_CRTL_RX_PASSIVE, "rx passive"),
+    (CAN_ERR_CRTL_TX_PASSIVE, "tx passive"),
+    (CAN_ERR_CRTL_ACTIVE, "active again"),
+)
+ERROR_FRAME_KINDS = ("bus_off", "error_passive", "restarted", "error_frame")
+
+
+def decode_error_frame(msg: can.Message) -> tuple[str, str]:
+    """(kind, description) of an error frame: kind is one of ``ERROR_FRAME_KINDS``.
+
+    python-can (socketcan) gives the error class in ``arbitration_id`` (the id without
+    CAN_ERR_FLAG) and the details in ``data`` as linux/can/error.h lays them out; another
+    interface's error frames decode as far as they follow the same layout.
+    """
+    cls = msg.arbitration_id
+    data = bytes(msg.data).ljust(8, b"\0")
+    parts = []
+    for bit, name in _ERR_CLASSES:
+        if cls & bit:
+            if bit == CAN_ERR_CRTL:
+                flags = [f for b, f in _CRTL_FLAGS if data[1] & b]
+                name += f" ({', '.join(flags)})" if flags else ""
+            parts.append(name)
+    if cls & CAN_ERR_CNT:
+        parts.append(f"tx errors {data[6]}, rx errors {data[7]}")
+    text = f"error frame 0x{cls:03X}: " + ("; ".join(parts) or "no error class")
+    passive = cls & CAN_ERR_CRTL and data[1] & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE)
+    if cls & CAN_ERR_BUSOFF:
+        return "bus_off", text
+    if passive:
+        return "error_passive", text
+    if cls & CAN_ERR_RESTARTED:
+        return "restarted", text
+    return "error_frame", text
+
+
+def bus_arrival(msg: can.Message, read: float) -> float:
+    """Monotonic arrival time of ``msg`` read at monotonic ``read``: the bus timestamp
+    (kernel receive time on SocketCAN, wall clock) moved onto the monotonic clock when sane
+    (under a second old), else the read time."""
+    delay = time.time() - msg.timestamp
+    return read - delay if 0.0 <= delay < 1.0 else read
+
+
+@dataclass(frozen=True)
+class ReceiveSettings:
+    """Everything a receiver refuses, in one place: counters, plausibility, babbling."""
+
+    sequence: e2e.SequenceSettings | Mapping[str, e2e.SequenceSettings] | None = None
+    plausibility: PlausibilitySettings | None = None
+    babble: BabbleSettings = field(default_factory=BabbleSettings)
+
+
+class CanPort:
+    """Values over a python-can bus, through the E2E frame codec.
+
+    ``accepts`` lists the frame kinds this node consumes; its own kinds (which a
+    multicast bus echoes back) are dropped silently. Duplicates of the last accepted frame (a
+    peer re-sending after a loss) come back with ``duplicate=True`` so that a lockstep node
+    can answer them again; every other rejection is counted in ``decoder.stats`` and
+    reported to ``on_frame``. Each accepted kind's id is watched for babbling (more frames
+    than its sender sends); onsets are counted in ``babbling`` and reported to ``on_event``,
+    as is every (re-)synchronisation onto a new counter sequence (``e2e_sync``).
+    ``dbc_path`` is the frame layout of both directions (``hil.links.can.codec.frame_layout``: an E2E
+    profile's DBC, or a user DBC's mapping).
+
+    With ``kernel_filter`` the bus passes only the accepted kinds' ids: on SocketCAN the
+    kernel drops the rest of a busy bus before Python sees a frame (interfaces with hardware
+    filters drop them there, the others in python-can), so frames on other ids are neither
+    counted nor logged. Without it, every frame on the bus is read, counted and logged.
+
+    Bus faults (``can.CanOperationError`` of a send or receive, a bus-off error frame) are
+    counted in ``bus_errors``/``error_frames`` and reported as ``bus_down``/``bus_up`` and
+    error-frame events; the port goes on, ``down_for()`` tells the node how long nothing has
+    gone through. What python-can's socketcan bus does (python-can 4.6, Linux 6.1, vcan0 in
+    the QEMU guest): after ``ip link set vcan0 down`` a blocked ``recv`` raises "Error
+    receiving: Network is down [Error Code 100]" once per socket, then blocks and returns
+    None as usual; every ``send`` raises "Failed to transmit: Network is down" at once; after
+    ``up`` the same socket works again, but a socket that did not notice the down reports
+    the old ENETDOWN once, on its next ``recv`` or ``send`` (that frame is not sent). vcan
+    never fills its queue (20,000 sends in a row went through) and makes no error frames,
+    but it passes error frames that user space sends (CAN_ERR_FLAG) to other sockets.
+    Other errors (``can.CanError`` that is not an operation error) end the run (``BusError``).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        accepts: Iterable[str],
+        ids: FrameIds | None = None,
+        on_frame: FrameHook | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        receive: ReceiveSettings = ReceiveSettings(),
+        on_event: FrameHook | None = None,
+        dbc_path: LayoutSource = DEFAULT_DBC,
+        kernel_filter: bool = True,
+        sleep: Callable[[float], None] = time.sleep,
+        arrival: Callable[[can.Message, float], float] | None = None,
+    ):
+        ids = ids or Encoder(dbc_path=dbc_path).ids
+        self.bus = bus
+        self.ids = ids
+        self.encoder = Encoder(ids, dbc_path)
+        self.decoder = Decoder(ids, dbc_path, sequence=receive.sequence, plausibility=receive.plausibility)
+        self.accepts = frozenset(accepts)
+        self._own_ids = {(i, ids.is_extended(k)) for k, i in ids.by_kind().items() if k not in self.accepts}
+        self._monitors = {kind: BabbleMonitor(receive.babble) for kind in self.accepts}
+        self.on_frame = on_frame
+        self.on_event = on_event
+        self.clock = clock
+        self.sleep = sleep
+        # A replay gives the recorded arrival times back (hil.diagnose.framereplay): nothing recomputed.
+        self.arrival = arrival or bus_arrival
+        self.sent = 0
+        self.received = 0
+        self.bus_errors = 0  # sends and receives that failed (bus down, bus-off, queue full)
+        self.bus_downs = 0  # times the bus went down (up -> down)
+        self.error_frames = dict.fromkeys(ERROR_FRAME_KINDS, 0)
+        self.down_reason = ""  # why the bus went down, while it is
+        self._down_since: float | None = None
+        self._limit = EventLimiter()
+        if kernel_filter:
+            bus.set_filters(id_filters(ids, self.accepts))
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Accepted, lost, held back (sync) and rejected frames by reason (the decoder's counts)."""
+        return self.decoder.stats
+
+    @property
+    def babbling(self) -> dict[str, int]:
+        """Babbling onsets per accepted frame kind."""
+        return {kind: m.onsets for kind, m in self._monitors.items()}
+
+    def _watch(self, kind: str, now: float, accepted: bool, repeat: bool) -> None:
+        monitor = self._monitors.get(kind)
+        if monitor is None or repeat:
+            return
+        change = monitor.frame(now, accepted)
+        if change is None or self.on_event is None:
+            return
+        can_id = getattr(self.ids, kind)
+        if change == "start":
+            message = (
+                f"babbling on 0x{can_id:X} ({kind}): {monitor.rate:.0f} frames/s, more than "
+                f"{monitor.settings.factor:g} per genuine frame"
+            )
+        else:
+            message = f"babbling on 0x{can_id:X} ({kind}) ended"
+        self.on_event({"time": now, "kind": "babbling", "message": message})
+
+    def _bus_event(self, kind: str, now: float, message: str) -> None:
+        if self.on_event is not None and (shown := self._limit(kind, now, message)) is not None:
+            self.on_event({"time": now, "kind": kind, "message": shown})
+
+    def _down(self, reason: str) -> None:
+        """The bus is down or in error: the first time since it was up, say so."""
+        if self._down_since is not None:
+            return
+        now = self.clock()
+        self._down_since, self.down_reason = now, reason
+        self.bus_downs += 1
+        self._bus_event("bus_down", now, f"bus down: {reason}")
+
+    def _failed(self, reason: str) -> None:
+        self.bus_errors += 1
+        self._down(reason)
+
+    def _up(self) -> None:
+        """A send went through or a frame came: the bus works (again)."""
+        if self._down_since is None:
+            return
+        now = self.clock()
+        self._bus_event(
+            "bus_up", now, f"bus up again after {now - self._down_since:.3f} s ({self.down_reason})"
+        )
+        self._down_since, self.down_reason = None, ""
+
+    def down_for(self) -> float:
+        """Seconds since the bus went down (nothing sent or received since); 0 while it is up."""
+        return self.clock() - self._down_since if self._down_since is not None else 0.0
+
+    def _error_frame(self, msg: can.Message, now: float) -> None:
+        kind, text = decode_error_frame(msg)
+        self.error_frames[kind] += 1
+        self._bus_event(kind, now, text)
+        if kind == "bus_off":
+            self._down(text)  # up again with the next frame or send that goes through
+
+    def _log(
+        self,
+        msg: can.Message,
+        direction: str,
+        kind: str | None,
+        reject: str | None,
+        mono: float,
+        arrival: float | None = None,
+    ) -> None:
+        """One ``/can/frames`` record; ``mono`` (when the port read or sent it) and ``arrival``
+        (the time its checks used) let ``hil replay --frames`` feed a node the same frames
+        before the same cycles at the same times."""
+        if self.on_frame is not None:
+            rec = {
+                "timestamp": float(msg.timestamp),
+                "id": msg.arbitration_id,
+                "dlc": msg.dlc,
+                "data": bytes(msg.data).hex(),
+                "direction": direction,
+                "kind": kind,
+                "reject": reject,
+                "extended": msg.is_extended_id,
+                "mono": mono,
+            }
+            if arrival is not None:
+                rec["arrival"] = arrival
+            self.on_frame(rec)
+
+    DRAIN_AFTER_DEADLINE = 64
+    """Frames still taken from the queue once ``timeout`` has passed. A flood faster than a
+    node can decode must not keep it inside ``receive`` past its deadline (it would never
+    send); a bounded drain still finds a genuine frame queued behind a few foreign ones."""
+
+    def receive(self, timeout: float) -> Received | None:
+        """Next accepted value (or duplicate) within ``timeout`` s; None when none came."""
+        deadline = self.clock() + timeout
+        late = 0
+        failures = 0
+        while True:
+            remaining = deadline - self.clock()
+            if remaining <= 0.0:
+                late += 1
+                if late > self.DRAIN_AFTER_DEADLINE:
+                    return None
+            try:
+                msg = self.bus.recv(max(0.0, remaining))
+            except can.CanOperationError as exc:
+                # SocketCAN reports an interface going down once per socket (ENETDOWN), then
+                # recv blocks as usual: go on waiting, frames flow again once it is up. A bus
+                # that keeps failing at once is waited out, not polled in a busy loop.
+                self._failed(f"receive failed: {exc}")
+                failures += 1
+                if failures > 1:
+                    self.sleep(max(0.0, deadline - self.clock()))
+                    return None
+                continue
+            except can.CanError as exc:
+                raise BusError(f"bus error while receiving: {exc}") from None
+            if msg is None:
+                return None
+            read = self.clock()
+            now = self.arrival(msg, read)
+            if msg.is_error_frame:
+                self._log(msg, "rx", None, "error_frame", read, now)
+                self._error_frame(msg, now)
+                continue
+            self._up()
+            if (msg.arbitration_id, msg.is_extended_id) in self._own_ids:
+                continue
+            self.received += 1
+            res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
+            self._log(msg, "rx", res.kind, res.reject, read, now)
+            if res.kind is not None:
+                self._watch(res.kind, now, res.ok, res.reject == "stale")
+            if res.status == e2e.ADOPTED and self.on_event is not None:
+                self.on_event(
+                    {
+                        "time": now,
+                        "kind": "e2e_sync",
+                        "message": f"{res.kind}: sequence adopted at alive counter {res.alive}",
+                    }
+                )
+            if res.ok and res.kind in self.accepts:
+                return Received(res.kind, res.value, res.alive, res.lost, now)
+            if res.reject == "stale" and res.kind in self.accepts:
+                return Received(res.kind, None, res.alive, 0, now, duplicate=True)
+
+    def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
+        """Take only values of ``kind`` that pass ``check`` (``hil.links.can.codec.Decoder.expect``)."""
+        self.decoder.expect(kind, check)
+
+    def send(self, value: Any) -> EncodedFrame | None:
+        """Send ``value``; None (nothing sent) when the frame layout has no frame for it."""
+        frame = self.encoder.encode(value)
+        if frame is not None:
+            self.resend(frame)
+        return frame
+
+    def resend(self, frame: EncodedFrame) -> None:
+        """Send ``frame``; on a bus fault it is dropped (counted, not retried: the E2E counter
+        of the next frame tells the receiver one was lost)."""
+        msg = frame.to_message(time.time())
+        try:
+            self.bus.send(msg)
+        except can.CanOperationError as exc:
+            self._failed(f"send failed: {exc}")
+            return
+        except can.CanError as exc:
+            raise BusError(f"bus error while sending 0x{frame.arbitration_id:X}: {exc}") from None
+        self._up()
+        self.sent += 1
+        if self.on_frame is not None:
+            self._log(msg, "tx", frame.kind, None, self.clock())
+
+    def close(self) -> None:
+        self.bus.shutdown()

@@ -1,0 +1,869 @@
+"""MCAP flight recorder: one file per run (or a set of them, ``hil.log.sets``), every frame,
+cycle, fault sample and event.
+
+Channels are JSON encoded with JSON-schema schemas, so Foxglove (and Lichtblick) open and
+plot them without a plugin. Topics and the keys of their records:
+
+* ``/can/frames`` (``hil.CanFrame``): see ``CAN_FRAME_FIELDS``
+* ``/mavlink/frames`` (``hil.MavlinkFrame``): see ``MAVLINK_FRAME_FIELDS`` (every MAVLink
+  packet in and out, raw bytes as hex)
+* ``/hil/cycle`` (``hil.Cycle``): see ``CYCLE_FIELDS``
+* ``/hil/fault_truth`` (``hil.FaultTruth``): see ``FAULT_TRUTH_FIELDS``
+* ``/hil/events`` (``foxglove.Log``, Foxglove's well-known schema, so its Log panel lists
+  them): ``timestamp {sec, nsec}, level, message, name, file, line`` plus hil's own
+  ``kind, t, mono_time, wall_time`` (the schema allows further fields)
+* ``/hil/summary`` (``hil.Summary``): one free-form object, written by ``close``
+
+Strict logs: every message is valid against its channel's JSON Schema (draft 2020-12,
+as Foxglove's validator checks it). A field with no value is left out, never ``null``:
+the schemas give one type string per field (Foxglove's parser takes no type arrays) and
+``required`` lists only the fields every record has. JSON has no NaN or infinity
+either (Foxglove's ``JSON.parse`` rejects the whole message), so a non-finite float is
+left out too. Readers take ``rec.get(name)`` is None for all three.
+
+One time base: every record carries ``t``, the run time (s) of the cycle it belongs to
+(a cycle record its own; a frame, event or fault-truth sample the latest cycle's, before
+the first cycle 0; a fault-truth sample its plant step's ``step * ts`` when ``ts`` is
+known), and ``wall_time``, the wall clock (UNIX s) at the record. Monotonic stamps are
+``mono_time`` (events, fault truth) and the cycle's ``deadline``/``wake``. The MCAP
+logTime is the run's clock: in a real-time run (``time_base="wall"``) the wall clock at
+the record, in a lockstep run or a simulation (``time_base="run"``) ``start + t``, with
+``start`` the wall clock when the log was opened: Foxglove then plays the run at its own
+speed however fast it was computed.
+
+The real-time loop only appends ``(topic, time.time_ns(), t, record)`` to a bounded deque
+(well under a microsecond); one writer thread builds the logged record, JSON-encodes,
+writes, and ends the MCAP chunk at least every ``chunk_seconds``, flushing the file to
+the OS each time, so a killed process loses at most the last chunk.
+``hil.log.reader.read_log`` reads such an unfinished file back.
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import contextlib
+import json
+import math
+import platform
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Mapping
+from importlib import metadata as _importlib_metadata
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Final
+
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+import hil
+from hil.errors import UserError
+from hil.log.sets import AFTER_CYCLE, RUN_ID, SEGMENT, describe_files, segment_path
+from hil.log.stats import CycleTimings
+
+__all__ = [
+    "CAN_FRAME_FIELDS",
+    "CYCLE_FIELDS",
+    "EVENT_FIELDS",
+    "FAULT_TRUTH_FIELDS",
+    "FOXGLOVE_LOG_SCHEMA",
+    "LEGACY_SCHEMA_NAMES",
+    "MAVLINK_FRAME_FIELDS",
+    "RENAMED",
+    "REQUIRED",
+    "SCHEMA_NAMES",
+    "TIME_BASES",
+    "TOPICS",
+    "TOPIC_CYCLE",
+    "TOPIC_EVENTS",
+    "TOPIC_FAULT_TRUTH",
+    "TOPIC_FRAMES",
+    "TOPIC_MAVLINK",
+    "TOPIC_SUMMARY",
+    "LogError",
+    "Recorder",
+    "run_metadata",
+    "schema_of",
+]
+
+
+SWITCH_INTERVAL: Final = 0.0005
+"""s: the longest the log writer thread keeps the interpreter from a control loop that waits."""
+
+
+class LogError(UserError):
+    """A log file cannot be written or read; the message is one line naming the file."""
+
+
+TOPIC_FRAMES: Final = "/can/frames"
+TOPIC_MAVLINK: Final = "/mavlink/frames"
+TOPIC_CYCLE: Final = "/hil/cycle"
+TOPIC_FAULT_TRUTH: Final = "/hil/fault_truth"
+TOPIC_EVENTS: Final = "/hil/events"
+TOPIC_SUMMARY: Final = "/hil/summary"
+TOPICS: Final = (TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY)
+
+SCHEMA_NAMES: Final = {
+    TOPIC_FRAMES: "hil.CanFrame",
+    TOPIC_MAVLINK: "hil.MavlinkFrame",
+    TOPIC_CYCLE: "hil.Cycle",
+    TOPIC_FAULT_TRUTH: "hil.FaultTruth",
+    TOPIC_EVENTS: "foxglove.Log",
+    TOPIC_SUMMARY: "hil.Summary",
+}
+"""Schema name of each topic; the reader skips messages whose schema name differs (and
+takes ``LEGACY_SCHEMA_NAMES`` of older logs)."""
+LEGACY_SCHEMA_NAMES: Final = {TOPIC_EVENTS: "hil.Event"}
+"""Schema names older logs used for a topic: their events predate ``foxglove.Log``."""
+
+TIME_BASES: Final = ("wall", "run")
+"""``Recorder(time_base=...)``: logTime from the wall clock (real time) or ``start + t``."""
+
+_ABSENT: Final = "; absent if none"
+_NON_FINITE: Final = "; absent if none or not finite (JSON has no NaN/inf)"
+_T: Final = (
+    "number",
+    "run time, s: of the cycle the record belongs to (the latest cycle before it; 0 before the "
+    "first). Lockstep and simulated logs: logTime = log start + t",
+)
+_WALL: Final = ("number", "wall clock (UNIX time) at the record, s")
+# What both transports' frame records say alike.
+_KIND: Final = ("string", "value kind (plant_state, actuator_command, ...); absent if unknown")
+_REJECT: Final = ("string", "why the receiver refused it; absent if accepted or sent")
+_MONO: Final = (
+    "number",
+    "the node's monotonic clock when its port read (rx) or sent (tx) it, s: which cycle's "
+    "decision it entered (hil replay --frames)",
+)
+
+# Field name -> (JSON type, description). Foxglove's JSON-schema parser accepts only a
+# single type string per field (a ["number", "null"] union makes it reject the schema),
+# so a field that may have no value is left out of the record and says so in its
+# description; ``REQUIRED`` lists the fields every record of a topic has.
+CAN_FRAME_FIELDS: Final = {
+    "t": _T,
+    "wall_time": ("number", "wall clock (UNIX time) of the frame: the kernel's receive time, or when sent, s"),
+    "id": ("integer", "11-bit CAN identifier"),
+    "dlc": ("integer", "data length code"),
+    "data": ("string", "payload as lowercase hex"),
+    "direction": ("string", "rx (seen on the bus) or tx (sent by the bridge)"),
+    "kind": _KIND,
+    "reject": _REJECT,
+    "extended": ("boolean", "29-bit identifier (else 11-bit)"),
+    "mono": _MONO,
+    "arrival": (
+        "number",
+        "rx: the monotonic arrival time the port's checks used (kernel timestamp when sane), s",
+    ),
+}
+MAVLINK_FRAME_FIELDS: Final = {
+    "t": _T,
+    "wall_time": ("number", "wall clock (UNIX time) the packet was read or written, s"),
+    "msgid": ("integer", "MAVLink message id; absent for bytes that are no packet"),
+    "name": ("string", "MAVLink message name (HIL_STATE_QUATERNION, ...)" + _ABSENT),
+    "sysid": ("integer", "system id of the sender" + _ABSENT),
+    "compid": ("integer", "component id of the sender" + _ABSENT),
+    "data": ("string", "the whole packet (header, payload, checksum, signature) as lowercase hex"),
+    "direction": ("string", "rx (received) or tx (sent by the bridge)"),
+    "kind": _KIND,
+    "reject": _REJECT,
+    "mono": _MONO,
+    "arrival": ("number", "rx: the monotonic time the port read the packet's datagram, s"),
+}
+CYCLE_FIELDS: Final = {
+    "cycle": ("integer", "control cycle number"),
+    "t": ("number", "run time of the cycle (plant step answered x Ts), s"),
+    "plant_step": ("integer", "plant step of the state used; absent if none yet"),
+    "deadline": ("number", "scheduled wake-up, monotonic clock, s"),
+    "wake": ("number", "actual wake-up, monotonic clock, s"),
+    "lateness": ("number", "wake - deadline, s"),
+    "compute": ("number", "time spent computing the control, s"),
+    "state_age": ("number", "age of the plant state used, s; absent if none"),
+    "x1": ("number", "plant state x1 used by the controller; absent if none (SAFE, INIT)"),
+    "x2": ("number", "plant state x2 used by the controller; absent if none (SAFE, INIT)"),
+    "f": ("number", "true fault of the plant step, if known" + _NON_FINITE),
+    "u": ("number", "actuator command sent"),
+    "u1": ("number", "nominal control part" + _NON_FINITE),
+    "u2": ("number", "compensating control part" + _NON_FINITE),
+    "s": ("number", "sliding variable" + _NON_FINITE),
+    "fhat": ("number", "fault estimate of the observer/network" + _NON_FINITE),
+    "fault_estimate": ("number", "fault estimate reported in the status frame" + _NON_FINITE),
+    "mode": ("string", "controller mode (INIT, RUN, SAFE, STOPPED)"),
+    "stepped": ("boolean", "the controller stepped this cycle"),
+    "adapt": ("boolean", "adaptation was enabled this cycle"),
+    "restart": ("boolean", "the controller was restarted this cycle"),
+    "command_fault": ("boolean", "the computed command failed its checks: step undone, SAFE"),
+    "periods": (
+        "integer",
+        "plant periods the firmware's differences spanned (1, or more after lost states); "
+        "absent if no state was used or the log predates the field (read as 1)",
+    ),
+    "now": (
+        "number",
+        "the node's monotonic clock at the start of the cycle, s: the time the state age is "
+        "measured at (hil replay --frames)",
+    ),
+    "wall_time": _WALL,
+}
+FAULT_TRUTH_FIELDS: Final = {
+    "step": ("integer", "plant step"),
+    "f": ("number", "true actuator fault"),
+    "t": ("number", "run time of the plant step (step x Ts), s"),
+    "mono_time": ("number", "monotonic clock when the sample arrived, s"),
+    "wall_time": _WALL,
+}
+EVENT_FIELDS: Final = {
+    "kind": ("string", "event kind: mode, skipped_state, overrun, command_fault, bus_down, ... (= name)"),
+    "t": _T,
+    "mono_time": ("number", "monotonic clock at the event, s"),
+    "wall_time": _WALL,
+}
+"""hil's own fields of an event, next to ``foxglove.Log``'s (not declared in its schema,
+which is Foxglove's verbatim and allows further fields)."""
+
+REQUIRED: Final = {
+    TOPIC_FRAMES: ("t", "wall_time", "id", "dlc", "data", "direction"),
+    TOPIC_MAVLINK: ("t", "wall_time", "data", "direction"),
+    TOPIC_CYCLE: (
+        "cycle", "t", "deadline", "wake", "lateness", "compute", "u", "mode", "stepped", "adapt",
+        "restart", "command_fault", "wall_time",
+    ),
+    TOPIC_FAULT_TRUTH: ("step", "f", "t", "mono_time", "wall_time"),
+}  # fmt: skip
+"""Fields every record of a topic has (the schema's ``required``); the others may be absent."""
+
+#: ``foxglove.Log`` levels by event kind (Foxglove colours and filters the Log panel by them).
+LOG_LEVELS: Final = {"UNKNOWN": 0, "DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
+EVENT_LEVELS: Final = {
+    "mode": 2, "e2e_sync": 2, "mavlink_sync": 2, "bus_up": 2, "peer_back": 2, "restarted": 2,
+    "skipped_state": 3, "babbling": 3, "overrun": 3, "queue_overflow": 3, "error_passive": 3,
+    "error_frame": 3, "watchdog": 3,
+    "command_fault": 4, "bus_down": 4, "bus_down_timeout": 4, "bus_off": 4, "peer_lost": 4,
+}  # fmt: skip
+"""Kinds not listed are WARNING: something a run's reader should look at."""
+DEFAULT_EVENT_LEVEL: Final = LOG_LEVELS["WARNING"]
+
+FOXGLOVE_LOG_SCHEMA: Final = {
+    "$comment": "Generated from Log by @foxglove/message-schemas",
+    "title": "Log",
+    "description": "A log message",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "title": "Time",
+            "properties": {
+                "sec": {"type": "integer", "minimum": 0},
+                "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+            },
+            "description": "Timestamp of log message",
+        },
+        "level": {
+            "title": "LogLevel: Log level",
+            "description": "Log level",
+            "oneOf": [{"title": name, "const": n} for name, n in LOG_LEVELS.items()],
+        },
+        "message": {"type": "string", "description": "Log message"},
+        "name": {"type": "string", "description": "Process or node name"},
+        "file": {"type": "string", "description": "Filename"},
+        "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+    },
+}
+"""``foxglove.Log`` as foxglove/schemas publishes it (schemas/jsonschema/Log.json), verbatim."""
+
+_FIELDS: Final = {
+    TOPIC_FRAMES: CAN_FRAME_FIELDS,
+    TOPIC_MAVLINK: MAVLINK_FRAME_FIELDS,
+    TOPIC_CYCLE: CYCLE_FIELDS,
+    TOPIC_FAULT_TRUTH: FAULT_TRUTH_FIELDS,
+    TOPIC_SUMMARY: {
+        "log_dropped": ("integer", "records the recorder dropped because its queue was full"),
+    },
+}
+
+
+def schema_of(topic: str) -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of ``topic``'s messages, as written into the log."""
+    if topic == TOPIC_EVENTS:
+        return json.loads(json.dumps(FOXGLOVE_LOG_SCHEMA))  # a copy: callers may change it
+    props = {name: {"type": typ, "description": desc} for name, (typ, desc) in _FIELDS[topic].items()}
+    doc: dict[str, Any] = {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": SCHEMA_NAMES[topic],
+        "type": "object",
+        "properties": props,
+    }
+    required = [name for name in REQUIRED.get(topic, ()) if name in props]
+    if required:
+        doc["required"] = required
+    if topic == TOPIC_SUMMARY:
+        doc["additionalProperties"] = True
+    return doc
+
+
+def _schema(topic: str) -> bytes:
+    """Compact: the schemas are written twice per file (data and summary section), and a
+    split log's files should stay near their size limit."""
+    return json.dumps(schema_of(topic), separators=(",", ":")).encode()
+
+
+# ---------------------------------------------------------------------------------------
+# JSON encoding (writer thread only)
+
+
+def _jsonable(o: Any) -> Any:
+    """``default`` hook of the encoder: numpy values, bytes, sets, paths, anything else."""
+    for attr in ("tolist", "item"):  # numpy arrays and scalars
+        fn = getattr(o, attr, None)
+        if callable(fn):
+            with contextlib.suppress(Exception):  # not convertible: try the next way
+                return fn()
+    if isinstance(o, bytes | bytearray | memoryview):
+        return bytes(o).hex()
+    if isinstance(o, set | frozenset | tuple):
+        return list(o)
+    return str(o)
+
+
+def _finite(o: Any, strict: bool, depth: int = 0) -> Any:
+    """Copy of ``o`` with NaN/inf replaced by None. ``strict`` (a record with a schema): a
+    mapping's None or non-finite values are left out, as a schema types each field with one
+    type (no "null") so a field without a finite value must be absent; inside a list a
+    position cannot be left out, None stays there. Not strict: the free-form summary, which
+    may hold null."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if o is None or isinstance(o, str | int):
+        return o
+    if depth > 50:
+        return str(o)
+    if isinstance(o, Mapping):
+        items = ((str(k), _finite(v, strict, depth + 1)) for k, v in o.items())
+        return {k: v for k, v in items if v is not None or not strict}
+    if isinstance(o, list | tuple | set | frozenset):
+        return [_finite(v, strict, depth + 1) for v in o]
+    converted = _jsonable(o)
+    return converted if isinstance(converted, str) else _finite(converted, strict, depth + 1)
+
+
+_fast_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=_jsonable).encode
+_safe_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=str).encode
+
+
+def _encode(rec: Any, strict: bool = True) -> bytes:
+    """JSON of ``rec``; ``strict``: None already left out by the caller, non-finite too here."""
+    try:
+        return _fast_encode(rec).encode()
+    except (ValueError, TypeError, RecursionError):  # NaN/inf somewhere, or odd objects
+        return _safe_encode(_finite(rec, strict)).encode()
+
+
+def _run_time(v: Any) -> float | None:
+    """``v`` as a finite float (numpy scalars too), else None: a record's own ``t``."""
+    if v is None or isinstance(v, bool | str):
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+RENAMED: Final = {
+    TOPIC_FRAMES: {"timestamp": "wall_time"},
+    TOPIC_MAVLINK: {"timestamp": "wall_time"},
+    TOPIC_FAULT_TRUTH: {"timestamp": "mono_time"},
+    TOPIC_EVENTS: {"time": "mono_time"},
+}
+"""Old field name -> current, per topic: what the links' hooks still call ``timestamp``
+(CAN frames: the kernel's wall-clock receive time; fault truth: the monotonic arrival) or
+``time`` (events: monotonic), and what logs written before strict logs hold. The
+recorder writes, and ``hil.log.reader.read_log`` returns, the current names only."""
+
+_EVENT_OWN: Final = frozenset(FOXGLOVE_LOG_SCHEMA["properties"])
+
+
+def _end_chunk(writer: Writer) -> None:
+    """End the MCAP chunk in progress and flush the file object to the OS (no fsync).
+
+    ``mcap.writer.Writer.flush()`` (mcap 1.6) does exactly that. Versions without it only
+    have the name-mangled private ``__finalize_chunk``; fall back to it there (the caller
+    flushes the file object itself after every pass).
+    """
+    flush = getattr(writer, "flush", None)
+    if flush is not None:
+        flush()
+    else:  # pragma: no cover - older mcap
+        writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
+
+
+# ---------------------------------------------------------------------------------------
+# run metadata
+
+
+def _version(dist: str) -> str:
+    try:
+        return _importlib_metadata.version(dist)
+    except Exception:
+        return "unknown"
+
+
+def _git_commit() -> str:
+    """HEAD of the source tree the ``hil`` package was imported from, else "unknown"."""
+    pkg = Path(hil.__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel", "HEAD"],
+            cwd=pkg,
+            capture_output=True,
+            text=True,
+            timeout=2,
+            check=True,
+        ).stdout.split()
+        top, commit = Path(out[0]), out[1]
+        # An installed package may sit inside some unrelated repository: only trust a
+        # repository whose hil/ is this very package.
+        if (top / "hil" / "__init__.py").resolve() != Path(hil.__file__).resolve():
+            return "unknown"
+        return commit
+    except Exception:
+        return "unknown"
+
+
+def run_metadata(extra: Mapping[str, object] | None = None) -> dict[str, str]:
+    """Versions and origin of this run, for the recorder's ``metadata``; ``extra`` wins.
+
+    Keys: ``hil_version, git_commit, python, numpy, python_can, mcap, host`` plus ``extra``
+    (the caller adds seed, bus, controller ...). Every value is a string.
+    """
+    meta = {
+        "hil_version": hil.__version__,
+        "git_commit": _git_commit(),
+        "python": platform.python_version(),
+        "numpy": _version("numpy"),
+        "python_can": _version("python-can"),
+        "mcap": _version("mcap"),
+        "host": socket.gethostname(),
+    }
+    meta.update({str(k): str(v) for k, v in (extra or {}).items()})
+    return meta
+
+
+# ---------------------------------------------------------------------------------------
+# the recorder
+
+_STOP: Final = object()
+
+
+class Recorder:
+    """Writes one MCAP log; ``frame``/``cycle``/``fault_truth``/``event`` never block or raise.
+
+    ``Recorder(path, attachments={"config.toml": b"..."}, metadata=run_metadata({...}))``
+    creates the parent directories and the file, writes the attachments and the metadata
+    record ``"hil"`` at once (they survive a crash) and starts the writer thread.
+
+    Records are plain dicts with the keys listed in the module doc; the writer encodes
+    them later, so **do not mutate a dict after passing it**. When the queue holds
+    ``queue_size`` records, new ones are dropped and counted in ``dropped`` and a warning
+    goes to stderr (the first time, then at most once a second). Records passed after
+    ``close`` are ignored.
+
+    ``close(summary)`` drains the queue, writes ``summary`` plus ``log_dropped`` and
+    ``log_counts`` (what the file holds) on ``/hil/summary`` and finishes the file.
+    ``counts`` holds the number of records written per topic, over all files.
+
+    ``split_cycles`` / ``split_bytes`` split the log (``hil.log.sets``): ``path`` is then the
+    base of ``<base>-0001.mcap``, ``-0002``, ...; right after the cycle record numbered
+    just below a multiple of ``split_cycles`` (or the first once the file has reached
+    ``split_bytes``, give or take a chunk) the file is finished with its own summary
+    (``log_segment``: run id, index, first and last cycle; ``log_segment_timing``: its
+    cycles' counts and timing percentiles) and the next one is opened with
+    the same attachments and metadata, so that every file is a whole log. ``paths``
+    lists the files written.
+
+    ``time_base`` (``TIME_BASES``): ``"wall"`` for a real-time run (logTime = wall clock at
+    the record), ``"run"`` for lockstep runs and simulations (logTime = the wall clock at
+    ``Recorder(...)`` + the record's run time ``t``), so that Foxglove's timeline is the
+    run's. ``ts`` (the plant period, s) gives a fault-truth sample its step's time.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        attachments: Mapping[str, bytes] | None = None,
+        metadata: Mapping[str, str] | None = None,
+        queue_size: int = 65536,
+        chunk_seconds: float = 0.5,
+        chunk_size: int = 64 * 1024,
+        split_cycles: int | None = None,
+        split_bytes: int | None = None,
+        time_base: str = "wall",
+        ts: float | None = None,
+    ):
+        if time_base not in TIME_BASES:
+            raise ValueError(f"time_base must be one of {TIME_BASES}, not {time_base!r}")
+        if queue_size < 1:
+            raise ValueError("queue_size must be >= 1")
+        if not chunk_seconds > 0:
+            raise ValueError("chunk_seconds must be > 0")
+        if (split_cycles is not None and split_cycles < 1) or (split_bytes is not None and split_bytes < 1):
+            raise ValueError("split_cycles and split_bytes must be >= 1")
+        self.base = Path(path)
+        self.time_base = time_base
+        self._ts = ts if ts is not None and ts > 0 else None
+        self._start_ns = time.time_ns()  # logTime of run time 0 (time_base "run")
+        self._run_t = 0.0  # writer thread: run time of the latest cycle written
+        self.dropped = 0
+        self.counts: dict[str, int] = {t: 0 for t in TOPICS if t != TOPIC_MAVLINK}  # MAVLink: once used
+        self.encode_errors = 0
+        self._queue: collections.deque = collections.deque()
+        self._capacity = queue_size
+        self._chunk_seconds = chunk_seconds
+        self._chunk_size = chunk_size
+        self._poll = min(0.05, chunk_seconds / 5)
+        self._loop_idle = threading.Event()
+        self._loop_idle.set()  # no loop has said otherwise
+        self._max_hold = 0.005  # s the writer defers to a busy loop before writing anyway
+        self._last_warning = -math.inf
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._summary: dict[str, Any] | None = None
+        self._attachments = {str(k): bytes(v) for k, v in (attachments or {}).items()}
+        self._metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
+        # Splitting (hil.log.sets): after the cycle record that ends a segment, the next file.
+        self._split_cycles, self._split_bytes = split_cycles, split_bytes
+        self.split = split_cycles is not None or split_bytes is not None
+        self.run_id = uuid.uuid4().hex[:16] if self.split else None
+        self._next_boundary = split_cycles or 0  # first cycle number of the next segment
+        self.paths: list[Path] = []
+        self._file_counts: dict[str, int] = {}
+        self._first_cycle: int | None = None
+        self._last_cycle: int | None = None
+        self._open(segment_path(self.base, 1) if self.split else self.base, after_cycle=-1)
+
+        # The writer thread shares the interpreter lock with the control loop. A loop that
+        # blocks in recv and wakes must get the lock back at once, not after the writer's
+        # time slice (5 ms by default): with it, a node reading a flood recorded every frame
+        # at one frame per slice, and its genuine frames queued behind the flood.
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+        self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)
+        self._thread.start()
+        atexit.register(self._close_at_exit)
+
+    @property
+    def path(self) -> Path:
+        """The file being written (the last one, once closed)."""
+        return self.paths[-1]
+
+    def describe(self) -> str:
+        """Where the log went: the file, or the first and last of the set and how many."""
+        return describe_files(self.paths)
+
+    def _open(self, path: Path, after_cycle: int) -> None:
+        """Create ``path`` with the attachments and the metadata (they survive a crash)."""
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fh = open(path, "wb")  # noqa: SIM115 - closed in _finish_file or _run
+        except OSError as exc:
+            raise LogError(f"cannot create log {path}: {exc.strerror or exc}") from None
+        self.paths.append(path)
+        self._fh = fh
+        self._file_counts = dict.fromkeys(TOPICS, 0)
+        self._first_cycle = self._last_cycle = None
+        self._timings = CycleTimings()  # this file's cycles, for its own summary when split
+        try:
+            self._writer = Writer(fh, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=f"hil/{hil.__version__}")
+            self._channels: dict[str, int] = {}
+            for topic in TOPICS:
+                if topic != TOPIC_MAVLINK:  # registered with its first packet: CAN logs stay as they were
+                    self._register(topic)
+            now = self._log_time(time.time_ns(), self._run_t)
+            for name, data in self._attachments.items():
+                try:
+                    data.decode("utf-8")
+                    media_type = "text/plain"
+                except UnicodeDecodeError:
+                    media_type = "application/octet-stream"
+                self._writer.add_attachment(
+                    create_time=now, log_time=now, name=name, media_type=media_type, data=data
+                )
+            meta = dict(self._metadata)
+            if self.split:
+                meta.update(
+                    {RUN_ID: self.run_id, SEGMENT: str(len(self.paths)), AFTER_CYCLE: str(after_cycle)}
+                )
+            self._writer.add_metadata("hil", meta)
+            fh.flush()
+        except OSError as exc:
+            with contextlib.suppress(OSError):  # closing flushes the buffer: fails the same way
+                fh.close()
+            raise LogError(f"cannot write log {path}: {exc.strerror or exc}") from None
+
+    # --- hot path (caller's thread) ----------------------------------------------------
+
+    def frame(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/can/frames`` record (every frame seen or sent), or a ``/mavlink/frames``
+        one (a record with a ``msgid``: the transport's port says which it is)."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_MAVLINK if "msgid" in rec else TOPIC_FRAMES, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def cycle(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/cycle`` record."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_CYCLE, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def fault_truth(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/fault_truth`` record."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_FAULT_TRUTH, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def event(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/events`` record."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_EVENTS, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def _overflow(self) -> None:
+        if self._closed:
+            return
+        self.dropped += 1
+        now = time.monotonic()
+        if now - self._last_warning >= 1.0:
+            self._last_warning = now
+            with contextlib.suppress(Exception):  # a warning must never break the caller's loop
+                why = f"log writer failed ({self._error!r})" if self._error is not None else "log queue full"
+                print(f"hil: WARNING: {why}, {self.dropped} records dropped", file=sys.stderr, flush=True)
+
+    # --- writer thread -----------------------------------------------------------------
+
+    def _register(self, topic: str) -> int:
+        schema_id = self._writer.register_schema(
+            name=SCHEMA_NAMES[topic], encoding=SchemaEncoding.JSONSchema, data=_schema(topic)
+        )
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding=MessageEncoding.JSON, schema_id=schema_id
+        )
+        return self._channels[topic]
+
+    def _log_time(self, wall_ns: int, t: float) -> int:
+        """The MCAP logTime of a record: the run's clock (see the module doc)."""
+        if self.time_base == "wall":
+            return wall_ns
+        return self._start_ns + max(0, round(t * 1e9))
+
+    def _logged(self, topic: str, wall_ns: int, rec: Any) -> tuple[Any, int]:
+        """The record as written, and its logTime: fields with no value left out, ``t`` and
+        ``wall_time`` added, old field names renamed, an event as ``foxglove.Log``."""
+        if topic == TOPIC_SUMMARY or not isinstance(rec, Mapping):
+            return rec, self._log_time(wall_ns, self._run_t)
+        renamed = RENAMED.get(topic)
+        out = {}
+        for k, v in rec.items():
+            if v is not None:
+                out[renamed.get(k, k) if renamed else k] = v
+        t = _run_time(out.get("t"))
+        if t is None:
+            step = out.get("step")
+            if topic == TOPIC_FAULT_TRUTH and self._ts is not None and isinstance(step, int):
+                t = step * self._ts
+            else:
+                t = self._run_t
+        elif topic == TOPIC_CYCLE:
+            self._run_t = t
+        out["t"] = t
+        out.setdefault("wall_time", wall_ns / 1e9)
+        log_time = self._log_time(wall_ns, t)
+        if topic == TOPIC_EVENTS:
+            kind = str(out.get("kind", ""))
+            event = {
+                "timestamp": {"sec": log_time // 1_000_000_000, "nsec": log_time % 1_000_000_000},
+                "level": EVENT_LEVELS.get(kind, DEFAULT_EVENT_LEVEL),
+                "message": str(out.get("message", "")),
+                "name": kind,
+                "file": "",
+                "line": 0,
+            }
+            event.update((k, v) for k, v in out.items() if k not in _EVENT_OWN)
+            out = event
+        return out, log_time
+
+    def _write(self, item: tuple[str, int, Any]) -> None:
+        topic, wall_ns, rec = item
+        try:
+            rec, log_time = self._logged(topic, wall_ns, rec)
+            data = _encode(rec, strict=topic != TOPIC_SUMMARY)
+        except Exception:
+            self.encode_errors += 1
+            return
+        if topic not in self._channels:
+            self._register(topic)
+        self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        self._file_counts[topic] += 1
+        if topic == TOPIC_CYCLE:
+            self._cycle_written(rec)
+
+    def _cycle_written(self, rec: Any) -> None:
+        """Track the file's cycles; after the one that ends a segment, go on in the next file."""
+        cycle = rec.get("cycle") if isinstance(rec, Mapping) else None
+        if not isinstance(cycle, int):
+            return
+        if self._first_cycle is None:
+            self._first_cycle = cycle
+        self._last_cycle = cycle
+        if not self.split:
+            return
+        self._timings.add(rec)
+        due = False
+        if self._split_cycles is not None and cycle + 1 >= self._next_boundary:
+            self._next_boundary = ((cycle + 1) // self._split_cycles + 1) * self._split_cycles
+            due = True
+        if self._split_bytes is not None and self._fh.tell() >= self._split_bytes:
+            due = True
+        if due:
+            self._finish_file({}, last=False)
+            self._open(segment_path(self.base, len(self.paths) + 1), after_cycle=cycle)
+
+    def _segment(self, last: bool) -> dict[str, Any]:
+        return {
+            "run_id": self.run_id,
+            "index": len(self.paths),
+            "first_cycle": self._first_cycle,
+            "last_cycle": self._last_cycle,
+            "last": last,
+        }
+
+    def _finish_file(self, summary: Mapping[str, Any], last: bool) -> None:
+        """Write the file's summary (``summary`` plus what the file holds) and finish it."""
+        out = dict(summary)
+        out["log_dropped"] = self.dropped
+        # A run that did not use MAVLink has no /mavlink/frames count (logs from before it had none).
+        unused = {TOPIC_SUMMARY} | ({TOPIC_MAVLINK} if not self._file_counts[TOPIC_MAVLINK] else set())
+        out["log_counts"] = {t: n for t, n in self._file_counts.items() if t not in unused}
+        if self.encode_errors:
+            out["log_encode_errors"] = self.encode_errors
+        if self.split:
+            out["log_segment"] = self._segment(last)
+            out["log_segment_timing"] = self._timings.summary()
+        self._write((TOPIC_SUMMARY, time.time_ns(), out))
+        self._writer.finish()
+        self._fh.close()
+
+    def loop_busy(self, busy: bool) -> None:
+        """The control loop says it is inside a cycle (True) or about to sleep (False).
+
+        The writer thread then encodes and writes only while the loop sleeps, so that it
+        does not compete with a cycle for the interpreter lock.
+        """
+        if busy:
+            self._loop_idle.clear()
+        else:
+            self._loop_idle.set()
+
+    def _run(self) -> None:
+        queue, chunk_seconds = self._queue, self._chunk_seconds
+        chunk_started: float | None = None  # monotonic time of the first message in the chunk
+        try:
+            while True:
+                n = 0
+                while queue:
+                    item = queue.popleft()
+                    if item is _STOP:
+                        self._finish()
+                        return
+                    if not self._loop_idle.is_set():
+                        # The control loop is inside a cycle: stay off the interpreter until it
+                        # sleeps again, but never longer than _max_hold (progress is guaranteed).
+                        self._loop_idle.wait(self._max_hold)
+                    self._write(item)
+                    if chunk_started is None:
+                        chunk_started = time.monotonic()
+                    n += 1
+                    if n % 32 == 0:
+                        time.sleep(0)  # let the real-time thread have the GIL
+                    if chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds:
+                        _end_chunk(self._writer)
+                        chunk_started = None
+                self._fh.flush()  # chunks ended on size inside add_message reach the OS too
+                if chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds:
+                    _end_chunk(self._writer)
+                    chunk_started = None
+                self._stop.wait(self._poll)
+        except BaseException as exc:
+            self._error = exc
+            self._capacity = -1  # the hot path now drops (and warns) instead of queueing
+            queue.clear()
+            with contextlib.suppress(Exception):
+                print(
+                    f"hil: WARNING: log writer failed, {self.path} stops here: {exc!r}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            with contextlib.suppress(Exception):
+                self._fh.close()
+
+    def _finish(self) -> None:
+        self._finish_file(self._summary or {}, last=True)
+
+    # --- closing -----------------------------------------------------------------------
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        """Drain the queue, write the summary and finish the file. Idempotent.
+
+        Raises ``LogError`` if the writer thread failed (e.g. disk full); the file then
+        holds what was written before the failure and reads back as unfinished.
+        """
+        with self._close_lock:
+            if self._closed:
+                return
+            self._summary = dict(summary or {})
+            self._closed = True
+            self._capacity = -1  # later records are ignored
+            self._queue.append(_STOP)
+            self._stop.set()
+            self._thread.join()
+            atexit.unregister(self._close_at_exit)
+        if self._error is not None:
+            raise LogError(f"writing log {self.path} failed: {self._error}") from None
+
+    def _close_at_exit(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close({"log_closed_at_exit": True})
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # Do not let a log problem hide the exception that is already propagating.
+        try:
+            self.close({"log_aborted_by": f"{exc_type.__name__}: {exc}"})
+        except LogError as log_exc:
+            print(f"hil: WARNING: {log_exc}", file=sys.stderr, flush=True)

@@ -1,0 +1,582 @@
+"""Wiring for ``hil plant``, ``hil control`` and ``hil run``: buses, nodes, processes, summary."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from hil.errors import UserError
+from hil.links.base import Port
+from hil.links.open import Link, LinkSpec, open_link
+from hil.log.windows import CycleWindows
+from hil.nodes.clock import MonotonicClock, die_with_parent, enable_realtime
+from hil.nodes.controller import ControllerNode, ControllerOptions, ControllerStats, PeerLost
+from hil.nodes.plant import PlantNode, PlantOptions
+from hil.scenario.config import HilSettings, Scenario
+from hil.scenario.criteria import (
+    CriterionResult,
+    RunFigures,
+    evaluate,
+    format_criteria,
+    format_phase_table,
+    judged_windows,
+    phase_table,
+    rejected_by_reason,
+    rejected_count,
+)
+from hil.sim.realism import build_plant
+from hil.trace import Trace
+
+Hook = Callable[[dict[str, Any]], None]
+READY = b"ready\n"  # what the plant child writes on its ready pipe
+
+
+def _warn_event(who: str) -> Hook:
+    """Events of a node that has no log, on stderr; the first sequence adoption is routine."""
+    started = [False]
+
+    def warn(event: dict[str, Any]) -> None:
+        if event["kind"] == "e2e_sync" and not started[0]:
+            started[0] = True
+            return
+        print(f"{who}: warning: {event['message']}", file=sys.stderr)
+
+    return warn
+
+
+def from_settings(h: HilSettings, options: type) -> dict[str, Any]:
+    """The ``[hil]`` settings a node's options dataclass names, by name: nothing copied by hand."""
+    return {f.name: getattr(h, f.name) for f in dataclasses.fields(options) if hasattr(h, f.name)}
+
+
+def controller_options(scenario: Scenario, lockstep: bool, cycles: int | None) -> ControllerOptions:
+    """The controller node's options from the scenario: the node of a run and of a frame replay."""
+    h = scenario.hil
+    return ControllerOptions(
+        ts=scenario.ts,
+        cycles=cycles,
+        lockstep=lockstep,
+        command_limits=h.plausibility.u,
+        max_periods=h.e2e.max_delta_lockstep if lockstep else h.e2e.max_delta,
+        **from_settings(h, ControllerOptions),
+    )
+
+
+def steps_for(scenario: Scenario, duration: float | None) -> int:
+    return round((duration if duration is not None else scenario.duration) / scenario.ts)
+
+
+PARENT_BUS_GRACE = 2.0
+"""s a plant under ``hil run`` waits on a down bus beyond ``bus_down_timeout``: the
+controller's limit ends the run (with its summary and log), then the plant."""
+
+
+def plant_node(
+    scenario: Scenario,
+    link: Link,
+    lockstep: bool,
+    steps: int,
+    parent_pid: int | None = None,
+    stop: threading.Event | None = None,
+) -> PlantNode:
+    h = scenario.hil
+    plant = build_plant(scenario)  # as hil sim's, [plant.realism] included
+    port = link.port(scenario, "plant", lockstep, on_event=_warn_event("hil plant"))
+    opts = PlantOptions(
+        ts=scenario.ts,
+        steps=steps,
+        lockstep=lockstep,
+        parent_pid=parent_pid,
+        **{
+            **from_settings(h, PlantOptions),
+            # A child of hil run waits longer, so the controller's limit ends the run first.
+            "bus_down_timeout": h.bus_down_timeout + (PARENT_BUS_GRACE if parent_pid is not None else 0.0),
+        },
+    )
+    return PlantNode(plant, port, opts, stop=stop)
+
+
+def install_stop_signals(stop: threading.Event) -> dict[int, Any]:
+    """SIGINT/SIGTERM end the loop at the next cycle (the loop then sends the safe command).
+
+    Returns the previous handlers (for ``restore_signals``); does nothing off the main thread.
+    """
+
+    def handler(signum, frame):
+        stop.set()
+
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def restore_signals(previous: dict[int, Any]) -> None:
+    for sig, h in previous.items():
+        signal.signal(sig, h)
+
+
+def signal_ready(fd: int | None) -> None:
+    """Tell the parent ``hil run`` that the bus is open and the first state is about to go out."""
+    if fd is None:
+        return
+    try:
+        os.write(fd, READY)
+    except OSError:
+        pass  # the parent is gone; the parent-pid check ends the run
+    finally:
+        os.close(fd)
+
+
+def run_plant_process(
+    scenario: Scenario,
+    spec: LinkSpec,
+    lockstep: bool,
+    duration: float | None,
+    parent_pid: int | None,
+    realtime: bool = False,
+    cpu: int | None = None,
+    ready_fd: int | None = None,
+) -> int:
+    """``hil plant``: the plant emulator as a standalone process."""
+    if parent_pid is not None:
+        die_with_parent()
+    for w in enable_realtime(cpu) if realtime else []:
+        print(f"hil plant: warning: {w}", file=sys.stderr)
+    stop = threading.Event()
+    install_stop_signals(stop)
+    link = open_link(spec, "plant", scenario)
+    try:
+        node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), parent_pid, stop)
+        signal_ready(ready_fd)
+        stats = node.run()
+    finally:
+        link.shutdown()
+    print(
+        f"plant: {stats.steps} steps, {stats.commands} commands, {stats.safe_steps} safe steps, "
+        f"{stats.resends} re-sends, {rejected_count(node.port.stats)} frames rejected, "
+        f"{sum(node.port.babbling.values())} babbling onsets",
+        file=sys.stderr,
+    )
+    return 0
+
+
+@dataclass
+class ControlOutcome:
+    """What a run leaves for its summary: bounded in size however long it ran.
+
+    ``trace`` (every cycle that used a state) is kept only when asked for (``keep_trace``):
+    the summary and the criteria need nothing but ``windows``.
+    """
+
+    stats: ControllerStats
+    windows: CycleWindows
+    port: Port
+    label: str
+    trace: Trace | None = None
+    interrupted: bool = False
+    warnings: list[str] = field(default_factory=list)
+    bus_down: str | None = None  # the run ended on a bus down too long: why (ControllerNode.bus_down)
+
+
+def control(
+    scenario: Scenario,
+    link: Link,
+    lockstep: bool,
+    cycles: int | None,
+    stop: threading.Event,
+    realtime: bool = False,
+    cpu: int | None = None,
+    on_cycle: Hook | None = None,
+    on_event: Hook | None = None,
+    on_frame: Hook | None = None,
+    on_fault_truth: Hook | None = None,
+    on_busy: Callable[[bool], None] | None = None,
+    on_ready: Callable[[], None] | None = None,
+    keep_trace: bool = False,
+) -> ControlOutcome:
+    """Run the controller node on ``bus`` and collect what the summary needs.
+
+    ``on_ready`` is called once the node is set up and about to wait for its first state.
+    The figures are streamed into the scenario's windows; ``keep_trace`` also keeps every
+    cycle record for ``outcome.trace`` (memory grows with the run: tests and short runs).
+    """
+    warnings = enable_realtime(cpu) if realtime else []
+    for w in warnings:
+        print(f"hil: warning: {w}", file=sys.stderr)
+    port = link.port(scenario, "controller", lockstep, on_frame=on_frame, on_event=on_event)
+    opts = controller_options(scenario, lockstep, cycles)
+    windows = CycleWindows(*judged_windows(scenario, scenario.controller))
+    records: list[dict[str, Any]] | None = [] if keep_trace else None
+
+    def keep(rec: dict[str, Any]) -> None:
+        windows.add(rec)
+        if records is not None:
+            records.append(rec)
+        if on_cycle is not None:
+            on_cycle(rec)
+
+    node = ControllerNode(
+        scenario.build_controller(),
+        port,
+        opts,
+        clock=MonotonicClock(spin=min(0.0005, scenario.ts / 5)),
+        on_cycle=keep,
+        on_event=on_event,
+        on_fault_truth=on_fault_truth,
+        stop=stop,
+        on_busy=on_busy,
+    )
+    # A log writer thread must hand the interpreter back well within the loop's spin margin.
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(min(switch, 0.0002))
+    try:
+        stats = node.run(on_ready)
+    except PeerLost as exc:
+        hint = getattr(port, "silence_hint", lambda: "")()  # e.g. every packet had a bad signature
+        if hint:
+            raise PeerLost(f"{exc} {hint}") from None
+        raise
+    finally:
+        sys.setswitchinterval(switch)
+    windows.flush()
+    label = f"{scenario.controller} (HIL, {'lockstep' if lockstep else 'real time'})"
+    trace = Trace.from_cycle_records(records, label) if records is not None else None
+    return ControlOutcome(
+        stats, windows, port, label, trace, interrupted=stop.is_set(), warnings=warnings, bus_down=node.bus_down
+    )
+
+
+def timing_summary(stats: ControllerStats) -> dict[str, Any]:
+    return {
+        "cycles": stats.cycles,
+        "stepped": stats.stepped,
+        "overruns": stats.overruns,
+        "safe_cycles": stats.safe_cycles,
+        "resent_commands": stats.resent_commands,
+        "command_faults": stats.command_faults,
+        "skipped_states": stats.skipped_states,
+        "lateness_s": stats.lateness.summary(),
+        "compute_s": stats.compute.summary(),
+        "state_age_s": stats.state_age.summary(),
+    }
+
+
+def run_figures(scenario: Scenario, outcome: ControlOutcome) -> RunFigures:
+    """The run-level counts (loop, decoder) the count metrics use."""
+    return RunFigures.of(outcome.stats, outcome.port.stats, scenario.ts)
+
+
+def evaluate_run(scenario: Scenario, outcome: ControlOutcome) -> list[CriterionResult]:
+    """The scenario's criteria for its controller, checked against this run."""
+    criteria = scenario.criteria_for(scenario.controller)
+    return evaluate(outcome.windows, criteria, run_figures(scenario, outcome))
+
+
+def summarize(
+    scenario: Scenario, outcome: ControlOutcome, results: list[CriterionResult] | None = None
+) -> tuple[str, bool, dict[str, Any]]:
+    """The printed summary, whether the pass criteria hold, and the same as data.
+
+    ``results`` are those of ``evaluate_run`` when the caller has them already.
+    """
+    st = outcome.stats
+    phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration))
+    lines = [format_phase_table(phases, f"== {outcome.label}")]
+    if results is None:
+        results = evaluate_run(scenario, outcome)
+    passed = all(r.passed for r in results) and st.stepped > 0
+    if results:
+        lines += ["criteria:", format_criteria(results)]
+    lines += [
+        f"cycles: {st.cycles} run, {st.stepped} with a fresh state, {st.overruns} overrun (skipped), "
+        f"{st.safe_cycles} in SAFE, {st.resent_commands} commands re-sent, "
+        f"{st.skipped_states} states skipped",
+        f"wake lateness: {st.lateness.describe_ms()}",
+        f"compute time:  {st.compute.describe_ms()}",
+        f"state age:     {st.state_age.describe_ms()}",
+    ]
+    dec = outcome.port.stats
+    rejected = {k: v for k, v in rejected_by_reason(dec).items() if v}
+    lines.append(
+        f"frames: sent {outcome.port.sent}, received {outcome.port.received} "
+        f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
+        + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
+        + (f"; {dec['sync']} held back while synchronising" if "sync" in dec else "")
+        + ")"
+    )
+    babbling = {k: n for k, n in outcome.port.babbling.items() if n}
+    if babbling:
+        lines.append(
+            "babbling: " + ", ".join(f"{k} {n} onset(s)" for k, n in babbling.items()) + " (see the log's events)"
+        )
+    if st.command_faults:
+        lines.append(f"command faults: {st.command_faults} computed commands withheld (SAFE instead)")
+    port = outcome.port
+    errors = {k: n for k, n in port.error_frames.items() if n}
+    if port.bus_downs or errors:
+        lines.append(
+            f"bus faults: down {port.bus_downs} time(s), {port.bus_errors} failed sends/receives"
+            + "".join(f", {k} {n}" for k, n in errors.items())
+            + " (see the log's events)"
+        )
+    if outcome.bus_down:
+        lines.append(f"run ended: bus {outcome.bus_down}")
+    if outcome.interrupted:
+        lines.append("run interrupted: safe command sent")
+    data = {
+        "criteria": [r.as_dict() for r in results],
+        "passed": passed,
+        "timing": timing_summary(st),
+        "frames": {
+            "sent": outcome.port.sent,
+            "received": outcome.port.received,
+            **dec,
+            "babbling_onsets": sum(outcome.port.babbling.values()),
+        },
+        "bus": {
+            "downs": outcome.port.bus_downs,
+            "errors": outcome.port.bus_errors,
+            "error_frames": dict(outcome.port.error_frames),
+            "ended_down": outcome.bus_down,
+        },
+        "phases": [row.__dict__ for row in phases],
+        "interrupted": outcome.interrupted,
+    }
+    return "\n".join(lines), passed, data
+
+
+class PlantProcess:
+    """The plant emulator as a child process (a thread for the in-process virtual bus)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        spec: LinkSpec,
+        lockstep: bool,
+        duration: float | None,
+        realtime: bool = False,
+        cpu: int | None = None,
+    ):
+        self.spec = spec
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._proc: subprocess.Popen | None = None
+        self._ready_r: int | None = None
+        self._ready_timeout = scenario.hil.ready_timeout
+        if spec.in_process:
+            link = open_link(spec, "plant", scenario)
+            node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), stop=self._stop)
+
+            def target() -> None:
+                try:
+                    node.run()
+                except BaseException as exc:  # reported by the parent after the run
+                    self.error = exc
+                finally:
+                    link.shutdown()
+
+            self._thread = threading.Thread(target=target, name="hil-plant", daemon=True)
+        else:
+            cmd = [
+                sys.executable,
+                "-m",
+                "hil",
+                "plant",
+                str(scenario.path),
+                *spec.cli_args(),  # the same bus, options included
+                "--parent-pid",
+                str(os.getpid()),
+            ]
+            if lockstep:
+                cmd.append("--lockstep")
+            if duration is not None:
+                cmd += ["--duration", repr(duration)]
+            if realtime:
+                cmd.append("--realtime")
+                if cpu is not None:
+                    cmd += ["--cpu", str(cpu)]
+            if scenario.hil.plant_clock_ppm:
+                cmd += ["--clock-ppm", repr(scenario.hil.plant_clock_ppm)]
+            self._cmd = cmd
+
+    def start(self) -> None:
+        if self._thread is not None:
+            self._thread.start()
+        else:
+            # Own session: a terminal's Ctrl-C reaches only the parent, which stops the loop
+            # with a safe command first and then ends the plant.
+            r, w = os.pipe()
+            try:
+                self._proc = subprocess.Popen(
+                    [*self._cmd, "--ready-fd", str(w)],
+                    start_new_session=True,
+                    stdin=subprocess.DEVNULL,
+                    pass_fds=(w,),
+                )
+            except BaseException:
+                os.close(r)
+                raise
+            finally:
+                os.close(w)
+            self._ready_r = r
+
+    def wait_ready(self, stop: threading.Event | None = None) -> None:
+        """Block until the plant child has opened its bus (a thread is ready at once).
+
+        The controller's start timeout counts from here: on a loaded machine, or under
+        emulation, starting the interpreter and importing can take longer than the
+        timeout itself. Raises ``UserError`` when the child exits or never gets ready.
+        """
+        r = self._ready_r
+        if r is None:
+            return
+        self._ready_r = None
+        end = time.monotonic() + self._ready_timeout
+        got = b""
+        try:
+            while READY not in got:
+                if stop is not None and stop.is_set():
+                    return
+                remaining = end - time.monotonic()
+                if remaining <= 0:
+                    raise UserError(
+                        f"the plant emulator did not get ready within {self._ready_timeout:g} s "
+                        "([hil] ready_timeout)"
+                    )
+                readable, _, _ = select.select([r], [], [], min(remaining, 0.2))
+                if readable:
+                    chunk = os.read(r, 64)
+                    if not chunk:  # the child closed the pipe without saying it is ready
+                        code = self._proc.wait(5.0) if self._proc is not None else None
+                        raise UserError(f"the plant emulator exited with code {code} before it was ready")
+                    got += chunk
+        finally:
+            os.close(r)
+
+    def exited_early(self) -> int | None:
+        if self._proc is not None:
+            return self._proc.poll()
+        return None
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """Stop (or wait for) the plant; return its exit code."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                self._stop.set()
+                self._thread.join(timeout)
+            return 1 if self.error is not None else 0
+        assert self._proc is not None
+        try:
+            return self._proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self._proc.send_signal(signal.SIGTERM)
+            try:
+                return self._proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                return self._proc.wait()
+
+    def terminate(self) -> None:
+        if self._thread is not None:
+            self._stop.set()
+        elif self._proc is not None and self._proc.poll() is None:
+            # The child leads its own session: end whatever it started too.
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self._proc.pid, signal.SIGTERM)
+
+
+def watch_plant(plant: PlantProcess, stop: threading.Event, done: threading.Event) -> None:
+    """Stop the controller when the plant process dies before the run is over."""
+    while not done.wait(0.2):
+        if plant.exited_early() is not None:
+            stop.set()
+            return
+
+
+def run_hil(
+    scenario: Scenario,
+    spec: LinkSpec,
+    lockstep: bool,
+    duration: float | None,
+    realtime: bool = False,
+    cpu: int | None = None,
+    hooks: dict[str, Hook] | None = None,
+    keep_trace: bool = False,
+) -> tuple[ControlOutcome, int]:
+    """``hil run``: plant emulator alongside, controller here; returns outcome and plant exit code.
+
+    ``keep_trace``: as for ``control``.
+    """
+    stop = threading.Event()
+    link = open_link(spec, "controller", scenario)  # listen before the plant starts talking
+    # With --realtime the plant gets the same treatment, on the next CPU when one is named.
+    plant_cpu = (cpu + 1) % (os.cpu_count() or 1) if cpu is not None else None
+    plant = PlantProcess(scenario, spec, lockstep, duration, realtime and not spec.in_process, plant_cpu)
+    done = threading.Event()
+    previous = install_stop_signals(stop)
+    started = threading.Event()
+
+    def start_plant() -> None:
+        # Only now: a plant talking while the controller still sets up (a garbage collection
+        # of a big heap takes tens of ms) would re-send its first state for nothing.
+        plant.start()
+        plant.wait_ready(stop)
+        started.set()
+        threading.Thread(target=watch_plant, args=(plant, stop, done), daemon=True).start()
+
+    try:
+        try:
+            outcome = control(
+                scenario,
+                link,
+                lockstep,
+                steps_for(scenario, duration),
+                stop,
+                realtime,
+                cpu,
+                on_ready=start_plant,
+                keep_trace=keep_trace,
+                **(hooks or {}),
+            )
+        except UserError:
+            if not started.is_set():
+                raise  # the plant never got ready: that error says why
+            early = plant.exited_early()
+            if early is not None:
+                raise UserError(f"the plant emulator exited with code {early} before the run ended") from None
+            if plant.error is not None:  # the plant thread died: its error is the cause, not the silence
+                if isinstance(plant.error, UserError):  # e.g. its model failed: says so itself
+                    raise plant.error from None
+                raise UserError(f"the plant emulator failed: {plant.error!r}") from plant.error
+            raise
+        done.set()
+        early = plant.exited_early()
+        if outcome.interrupted and early is not None and early != 0:
+            raise UserError(f"the plant emulator exited with code {early} before the run ended")
+        if outcome.interrupted or outcome.bus_down:
+            plant.terminate()
+        code = plant.stop()
+    finally:
+        restore_signals(previous)
+        done.set()
+        plant.terminate()
+        link.shutdown()
+    if plant.error is not None:
+        raise plant.error
+    return outcome, code
+
+
+def now_stamp() -> str:
+    return time.strftime("%Y%m%d-%H%M%S")

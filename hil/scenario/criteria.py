@@ -1,0 +1,199 @@
+"""Per-phase error figures and pass criteria, from a run's window figures (``hil.log.windows``)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hil.log.windows import WholeRun, Window, WindowSource
+from hil.scenario.config import COUNT_METRICS, RUN_METRICS, Criterion
+from hil.trace import Trace
+
+if TYPE_CHECKING:  # at run time this module stays clear of the bus machinery
+    from hil.nodes.controller import ControllerStats
+    from hil.scenario.config import Scenario
+
+SKIP_BEYOND_RUN = "window beyond the end of the run"
+SKIP_NO_BUS = "no bus in a simulation"
+SKIP_NO_FAULT_TRUTH = "no fault values: the frame layout has no FaultTruth (see [hil.dbc] fault)"
+_FAULT_METRICS = ("max_abs_fault_error", "rms_fault_error")
+
+
+NOT_REJECTED = ("accepted", "lost", "sync")
+"""Decoder counts that are not refusals: ``sync`` frames are a new sequence's first frames,
+held back until it is confirmed (every run starts with one), not faulty ones."""
+
+
+def rejected_by_reason(stats: Mapping[str, int]) -> dict[str, int]:
+    """The decoder's reject counts: every count but those of ``NOT_REJECTED``.
+
+    Taken by exclusion so that reject reasons the decoder gains later count unchanged.
+    """
+    return {k: v for k, v in stats.items() if k not in NOT_REJECTED}
+
+
+def rejected_count(stats: Mapping[str, int]) -> int:
+    """Frames the decoder refused, for any reason (the ``rejected_frames`` metric)."""
+    return sum(rejected_by_reason(stats).values())
+
+
+@dataclass(frozen=True)
+class RunFigures:
+    """What a HIL run counted besides its windows: the count metrics and the run's extent."""
+
+    end: float  # s of plant time the run covered (overrun cycles included)
+    overruns: int
+    safe_cycles: int
+    lost_frames: int
+    rejected_frames: int
+
+    @classmethod
+    def of(cls, stats: ControllerStats, decoder_stats: Mapping[str, int], ts: float) -> RunFigures:
+        return cls(
+            end=(stats.cycles + stats.overruns) * ts,
+            overruns=stats.overruns,
+            safe_cycles=stats.safe_cycles,
+            lost_frames=decoder_stats.get("lost", 0),
+            rejected_frames=rejected_count(decoder_stats),
+        )
+
+
+def _source(run: WindowSource | Trace) -> WindowSource:
+    return WholeRun(run) if isinstance(run, Trace) else run
+
+
+def judged_windows(scenario: Scenario, controller: str) -> tuple[list[Window], list[Window]]:
+    """The windows a run of ``controller`` is judged on: fault phases and criteria windows,
+    and those of them that need a lateness histogram (``wake_lateness_p99``)."""
+    criteria = scenario.criteria_for(controller)
+    windows = [*scenario.fault.phases(scenario.duration), *((c.start, c.end) for c in criteria)]
+    lateness = [(c.start, c.end) for c in criteria if c.metric == "wake_lateness_p99"]
+    return windows, lateness
+
+
+def metric(run: WindowSource | Trace, name: str, start: float | None, end: float | None) -> float:
+    """The value of ``name`` (see ``hil.scenario.config.METRICS``) over ``[start, end)``."""
+    return _source(run).window(start, end).value(name)
+
+
+@dataclass(frozen=True)
+class PhaseRow:
+    start: float
+    end: float
+    max_abs_y: float
+    rms_y: float
+    rms_fault_error: float
+    total_variation_u: float
+
+
+PHASE_METRICS = ("max_abs_y", "rms_y", "rms_fault_error", "total_variation_u")  # PhaseRow's figures
+
+
+def phase_table(run: WindowSource | Trace, phases: Iterable[tuple[float, float]]) -> list[PhaseRow]:
+    source = _source(run)
+    return [PhaseRow(a, b, *(source.window(a, b).value(m) for m in PHASE_METRICS)) for a, b in phases]
+
+
+def format_phase_table(rows: Sequence[PhaseRow], title: str = "") -> str:
+    head = f"{'phase [s]':>14}  {'max|y|':>10}  {'RMS y':>10}  {'RMS f_est err':>13}  {'TV(u)':>10}"
+    lines = [title] if title else []
+    lines += [head, "-" * len(head)]
+    for r in rows:
+        span = f"{r.start:g}-{r.end:g}"
+        lines.append(
+            f"{span:>14}  {r.max_abs_y:10.5f}  {r.rms_y:10.5f}  {r.rms_fault_error:13.5f}  "
+            f"{r.total_variation_u:10.2f}"
+        )
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class CriterionResult:
+    criterion: Criterion
+    value: float
+    passed: bool
+    skipped: bool = False
+    reason: str = ""  # why it was skipped
+
+    @property
+    def status(self) -> str:
+        return "SKIP" if self.skipped else "PASS" if self.passed else "FAIL"
+
+    @property
+    def measured(self) -> str:
+        return "" if self.skipped else f"{self.value:.5g}"
+
+    def message(self) -> str:
+        """``measured 0.012, limit <= 0.05``, or the reason of a skip."""
+        if self.skipped:
+            return self.reason
+        return f"measured {self.measured}, limit {self.criterion.limit()}"
+
+    def as_dict(self) -> dict[str, Any]:
+        c = self.criterion
+        return {
+            "criterion": c.describe(),
+            "metric": c.metric,
+            "value": self.value,
+            "max": c.max,
+            "min": c.min,
+            "passed": self.passed,
+            "skipped": self.skipped,
+            "reason": self.reason,
+        }
+
+
+def _skip_reason(c: Criterion, run: RunFigures | None) -> str:
+    if run is None:
+        return SKIP_NO_BUS if c.metric in RUN_METRICS else ""
+    beyond = (c.end is not None and c.end > run.end + 1e-9) or (
+        c.start is not None and c.start >= run.end - 1e-9
+    )
+    return SKIP_BEYOND_RUN if beyond else ""
+
+
+def _holds(c: Criterion, v: float) -> bool:
+    # nan (an empty window) never holds
+    return bool(np.isfinite(v)) and (c.max is None or v <= c.max) and (c.min is None or v >= c.min)
+
+
+def evaluate(
+    windows: WindowSource | Trace, criteria: Sequence[Criterion], run: RunFigures | None = None
+) -> list[CriterionResult]:
+    """Check each criterion against the run's windows (a trace: any window) and counts.
+
+    Without ``run`` (a simulation) run metrics are skipped; with it, criteria whose window
+    the run did not cover (a shortened ``--duration``) are skipped.
+    """
+    source = _source(windows)
+    out = []
+    for c in criteria:
+        reason = _skip_reason(c, run)
+        if not reason and c.metric in _FAULT_METRICS and not source.window(c.start, c.end).knows_fault:
+            reason = SKIP_NO_FAULT_TRUTH
+        if reason:
+            out.append(CriterionResult(c, float("nan"), True, skipped=True, reason=reason))
+            continue
+        whole_run = c.start is None and c.end is None
+        if c.metric in COUNT_METRICS or (c.metric == "safe_cycles" and whole_run):
+            assert run is not None  # _skip_reason skipped it otherwise
+            v = float(getattr(run, c.metric))
+        else:
+            v = source.window(c.start, c.end).value(c.metric)
+        out.append(CriterionResult(c, v, _holds(c, v)))
+    return out
+
+
+def format_criteria(results: Sequence[CriterionResult]) -> str:
+    width = max(len(r.criterion.subject()) for r in results) if results else 0
+    lines = []
+    for r in results:
+        subject = r.criterion.subject()
+        if r.skipped:
+            lines.append(f"  SKIP  {subject:<{width}}  {r.criterion.limit()}: {r.reason}")
+        else:
+            lines.append(f"  {r.status}  {subject:<{width}}  {r.message()}")
+    return "\n".join(lines)
