@@ -35,24 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.links.can.codec import (
-    KINDS,
-    PROFILES,
-    ActuatorCommand,
-    ControllerStatus,
-    CrcField,
-    Decoder,
-    Encoder,
-    FaultTruth,
-    FrameLayout,
-    PlantState,
-    ValueSignal,
-    frame_layout,
-)
+from hil.links.can.codec import PROFILES, Decoder, Encoder, frame_layout
+from hil.links.can.layout import CrcField, FrameLayout, ValueSignal
 from hil.links.checks.e2e import COUNTER_MODULO
 from hil.links.checks.plausibility import PlausibilitySettings
 from hil.links.open import receive_settings
 from hil.scenario.config import Scenario, load_scenario
+from hil.values import KINDS, ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
@@ -147,7 +136,7 @@ def computed(profile: str, kind: str, lockstep: bool) -> Computed:
     sc = scenario(profile)
     layout = frame_layout(sc.hil.dbc_path)
     max_delta = receive_settings(sc, lockstep, KINDS).sequence[kind].max_delta
-    values = [value_fraction(layout, sc.hil.links.checks.plausibility, kind, d) for d in range(1, max_delta + 1)]
+    values = [value_fraction(layout, sc.hil.plausibility, kind, d) for d in range(1, max_delta + 1)]
     return Computed(2.0**-layout.crc.algorithm.width, max_delta / COUNTER_MODULO, statistics.fmean(values))
 
 

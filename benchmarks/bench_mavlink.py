@@ -56,13 +56,14 @@ from pathlib import Path
 from typing import Any
 
 from hil.links.can.bus import in_private_netns, parse_bus_spec
-from hil.links.can.codec import KINDS, ActuatorCommand, ControllerStatus, Decoder, Encoder, PlantState
+from hil.links.can.codec import Decoder, Encoder
 from hil.links.mavlink.codec import MavlinkCodec, MavlinkSettings
 from hil.links.open import LinkSpec, MavlinkSpec, receive_settings
 from hil.log.stats import Distribution
 from hil.nodes.runner import run_hil
 from hil.scenario.config import Scenario, load_scenario
 from hil.sim.plant import PlantSimulator
+from hil.values import KINDS, ActuatorCommand, ControllerStatus, PlantState
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"

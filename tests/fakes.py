@@ -6,7 +6,8 @@ from collections.abc import Callable
 from typing import Any
 
 from hil.links.base import Received
-from hil.links.can.codec import ActuatorCommand, ControllerStatus, Encoder, FaultTruth, PlantState
+from hil.links.can.codec import Encoder
+from hil.values import ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 
 
 class FakeClock:

@@ -20,7 +20,7 @@ import pytest
 
 from hil.errors import BusDown
 from hil.exitcodes import BUS_DOWN, EPILOG
-from hil.links.can.codec import ActuatorCommand, Encoder, FaultTruth, PlantState
+from hil.links.can.codec import Encoder
 from hil.links.can.port import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CNT,
@@ -33,6 +33,7 @@ from hil.links.can.port import (
 from hil.nodes.controller import ControllerNode, ControllerOptions
 from hil.nodes.plant import PlantNode, PlantOptions
 from hil.sim.plant import PlantSimulator
+from hil.values import ActuatorCommand, FaultTruth, PlantState
 from tests.fakes import FakeClock
 
 TS = 0.01

@@ -14,26 +14,20 @@ from hil.links.can.codec import (
     DEFAULT_DBC,
     FAULT_ESTIMATE_RANGE,
     FAULT_ESTIMATE_RESOLUTION,
-    MODES,
-    REJECT_REASONS,
     S_RANGE,
     S_RESOLUTION,
     U_RANGE,
     U_RESOLUTION,
     X_RANGE,
     X_RESOLUTION,
-    ActuatorCommand,
-    ControllerStatus,
     Decoder,
     EncodedFrame,
     Encoder,
-    FaultTruth,
-    FrameIds,
-    PlantState,
-    crc8_j1850,
     e2e_crc,
 )
+from hil.links.can.layout import REJECT_REASONS, FrameIds, crc8_j1850
 from hil.links.checks.e2e import SequenceSettings
+from hil.values import MODES, ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 
 EPS = 1e-9
 

@@ -13,26 +13,13 @@ from hypothesis import strategies as st
 
 from hil.cli import main
 from hil.links.can.bus import parse_bus_spec
-from hil.links.can.codec import (
-    CRC16_DBC,
-    CRC_ALGORITHMS,
-    DEFAULT_DBC,
-    MODES,
-    PROFILES,
-    ActuatorCommand,
-    ControllerStatus,
-    Decoder,
-    Encoder,
-    FaultTruth,
-    PlantState,
-    crc16_ccitt_false,
-    e2e_crc,
-    frame_layout,
-)
+from hil.links.can.codec import CRC16_DBC, DEFAULT_DBC, PROFILES, Decoder, Encoder, e2e_crc, frame_layout
+from hil.links.can.layout import CRC_ALGORITHMS, crc16_ccitt_false
 from hil.log.reader import read_log
 from hil.nodes.runner import run_hil, summarize
 from hil.scenario.config import load_scenario
 from hil.sim.simulate import simulate
+from hil.values import MODES, ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 from tests.conftest import CONFIGS
 from tests.test_codec import in_range, out_of_range  # the same value strategies
 
@@ -329,16 +316,16 @@ def test_e2e_profile_defaults_to_crc8_and_crc16_selects_hil_crc16_dbc(tmp_path, 
             "[hil]: bad value for 'e2e_profile': expected one of crc8, crc16, got 16",
         ),
         (
-            CRC16_TABLE + "\n[hil.links.checks.plausibility]\nx1 = [-60.0, 60.0]\n",
-            "[hil.links.checks.plausibility] x1: [-60, 60] exceeds +-52.4287, the range of X1 in e2e_profile 'crc16' (a saturated value would pass the limit)",
+            CRC16_TABLE + "\n[hil.plausibility]\nx1 = [-60.0, 60.0]\n",
+            "[hil.plausibility] x1: [-60, 60] exceeds +-52.4287, the range of X1 in e2e_profile 'crc16' (a saturated value would pass the limit)",
         ),
         (
-            CRC16_TABLE + "\n[hil.links.checks.plausibility]\nu = [-100.0, 600.0]\n",
-            "[hil.links.checks.plausibility] u: [-100, 600] exceeds +-524.287, the range of U in e2e_profile 'crc16' (a saturated value would pass the limit)",
+            CRC16_TABLE + "\n[hil.plausibility]\nu = [-100.0, 600.0]\n",
+            "[hil.plausibility] u: [-100, 600] exceeds +-524.287, the range of U in e2e_profile 'crc16' (a saturated value would pass the limit)",
         ),
         (
-            "\n[hil.links.checks.plausibility]\nx2 = [-90.0, 0.0]\n",
-            "[hil.links.checks.plausibility] x2: [-90, 0] exceeds +-83.8861, the range of X2 in e2e_profile 'crc8' (a saturated value would pass the limit)",
+            "\n[hil.plausibility]\nx2 = [-90.0, 0.0]\n",
+            "[hil.plausibility] x2: [-90, 0] exceeds +-83.8861, the range of X2 in e2e_profile 'crc8' (a saturated value would pass the limit)",
         ),
     ],
     ids=["unknown_name", "not_a_string", "x1_beyond_crc16", "u_beyond_crc16", "x2_beyond_crc8"],
@@ -353,8 +340,8 @@ def test_bad_e2e_profile_or_limit_beyond_its_range_is_a_one_line_config_error_ex
 
 
 def test_limits_beyond_crc16_but_within_crc8_are_fine_with_crc8(tmp_path):
-    sc = load_scenario(write(tmp_path, SEC52.read_text() + "\n[hil.links.checks.plausibility]\nx1 = [-60.0, 60.0]\n"))
-    assert sc.hil.links.checks.plausibility.x1 == (-60.0, 60.0)
+    sc = load_scenario(write(tmp_path, SEC52.read_text() + "\n[hil.plausibility]\nx1 = [-60.0, 60.0]\n"))
+    assert sc.hil.plausibility.x1 == (-60.0, 60.0)
 
 
 # ----------------------------------------------------------------------------- runs

@@ -7,20 +7,12 @@ import random
 
 import pytest
 
-from hil.links.can.codec import (
-    KINDS,
-    ActuatorCommand,
-    ControllerStatus,
-    Decoder,
-    Encoder,
-    FaultTruth,
-    FrameIds,
-    PlantState,
-    e2e_crc,
-)
+from hil.links.can.codec import Decoder, Encoder, e2e_crc
+from hil.links.can.layout import FrameIds
 from hil.links.checks.babble import BabbleMonitor, BabbleSettings
 from hil.links.checks.e2e import E2ESettings, SequenceSettings
 from hil.links.checks.plausibility import PlausibilitySettings
+from hil.values import KINDS, ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 
 TS = 0.01
 IDS = FrameIds()

@@ -200,7 +200,7 @@ def test_a_watchdog_tripping_every_cycle_is_counted_by_safe_cycles_whole_run_and
         "safe",
         # No command may leave: every computed u is a command fault, SAFE from cycle 0 on. (A
         # tiny max_state_age would not do: lockstep's watchdog runs on the plant's logical time.)
-        "[hil.links.checks.plausibility]\nu = [-1e-9, 1e-9]\n\n"
+        "[hil.plausibility]\nu = [-1e-9, 1e-9]\n\n"
         + criteria(
             'metric = "safe_cycles"\nmax = 0', 'metric = "safe_cycles"\nstart = 0.5\nend = 1.0\nmax = 0'
         ),

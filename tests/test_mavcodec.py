@@ -14,7 +14,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from hil.links.can.codec import ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 from hil.links.checks.plausibility import PlausibilitySettings
 from hil.links.mavlink.codec import (
     X1_LIMIT,
@@ -26,6 +25,7 @@ from hil.links.mavlink.codec import (
     round_command,
     round_state,
 )
+from hil.values import ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 
 TS = 0.01
 KEY = bytes(range(32))

@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from hil.links.can.codec import PlantState
 from hil.links.mavlink.codec import MavlinkCodec, MavlinkSettings, load_signing_key
 from hil.links.mavlink.connections import parse_endpoint
 from hil.links.open import MavlinkSpec
@@ -30,6 +29,7 @@ from hil.log.runlog import close_run_log, logged_run, open_run_log
 from hil.nodes.runner import run_hil, summarize
 from hil.scenario.config import load_scenario
 from hil.sim.simulate import simulate
+from hil.values import PlantState
 
 ROOT = Path(__file__).resolve().parent.parent
 RAW_KEY = bytes(range(0x41, 0x41 + 32))  # 32 bytes: the key itself

@@ -26,22 +26,18 @@ from hil.links.can.bus import parse_bus_spec
 from hil.links.can.codec import (
     DEFAULT_DBC,
     FAULT_ESTIMATE_RESOLUTION,
-    MODES,
     S_RESOLUTION,
     U_RESOLUTION,
     X_RESOLUTION,
-    ActuatorCommand,
-    ControllerStatus,
     Decoder,
     Encoder,
-    FaultTruth,
-    FrameIds,
-    PlantState,
 )
+from hil.links.can.layout import FrameIds
 from hil.log.reader import read_log
 from hil.nodes.runner import run_hil
 from hil.scenario.config import load_scenario
 from hil.sim.simulate import simulate
+from hil.values import MODES, ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 from tests.test_user_dbc import DATA, check_dump_matches_trace, check_realtime_dump
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -273,7 +269,7 @@ def test_a_user_dbc_run_over_vcan0_recorded_by_candump_decodes_with_cantools_to_
             assert old in text
             text = text.replace(old, new)
         # Five times the period: five times the change per sample a state may show.
-        text += "\n[hil.links.checks.plausibility]\ndx1 = 5.0\ndx2 = 5.0\ndu = 100.0\n"
+        text += "\n[hil.plausibility]\ndx1 = 5.0\ndx2 = 5.0\ndu = 100.0\n"
         path = tmp_path / scenario
         path.write_text(text)
     # Into a file, not a pipe nobody reads during the run (candump would block on a full pipe

@@ -20,16 +20,8 @@ import pytest
 from firmware_model import Anneftcs
 from hil.cli import main
 from hil.links.can.bus import parse_bus_spec
-from hil.links.can.codec import (
-    REJECT_REASONS,
-    ActuatorCommand,
-    ControllerStatus,
-    Decoder,
-    Encoder,
-    FaultTruth,
-    PlantState,
-    crc8_j1850,
-)
+from hil.links.can.codec import Decoder, Encoder
+from hil.links.can.layout import REJECT_REASONS, crc8_j1850
 from hil.links.can.port import CanPort, id_filters
 from hil.links.checks.plausibility import PlausibilitySettings
 from hil.links.open import CanLink
@@ -37,6 +29,7 @@ from hil.log.reader import read_log
 from hil.nodes.runner import control, plant_node, run_hil, summarize
 from hil.scenario.config import load_scenario
 from hil.sim.simulate import simulate
+from hil.values import ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 from tests.netns_guard import require_private_netns
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -246,11 +239,11 @@ def test_a_user_dbc_replaces_e2e_profile_and_ids(tmp_path, capsys):
 
 def test_plausibility_limits_beyond_the_user_signals_range_are_a_config_error(tmp_path, capsys):
     path = tmp_path / "s.toml"
-    text = scenario_text(file=str(DATA / "actuator.dbc")).replace("[hil.dbc]", "[hil.links.checks.plausibility]\nx2 = [-60.0, 50.0]\n[hil.dbc]")
+    text = scenario_text(file=str(DATA / "actuator.dbc")).replace("[hil.dbc]", "[hil.plausibility]\nx2 = [-60.0, 50.0]\n[hil.dbc]")
     path.write_text(text)
     assert main(["sim", str(path)]) == 2
     assert capsys.readouterr().err == (
-        f"hil: error: {path}: [hil.links.checks.plausibility] x2: [-60, 50] exceeds +-55, the range of Rate in "
+        f"hil: error: {path}: [hil.plausibility] x2: [-60, 50] exceeds +-55, the range of Rate in "
         "actuator.dbc (a saturated value would pass the limit)\n"
     )
 
@@ -507,7 +500,7 @@ def test_a_lockstep_run_entering_safe_has_its_safe_commands_accepted_by_the_plan
     modes = [r["mode"] for r in records]
     assert modes[:2] == ["RUN"] * 2 and modes[2:7] == ["SAFE"] * 5 and modes[7:] == ["RUN"] * 193
     assert outcome.stats.command_faults == 1 and outcome.stats.safe_cycles == 5
-    assert abs(records[1]["u"]) > sc.hil.links.checks.plausibility.du  # the jump to the safe command: > du
+    assert abs(records[1]["u"]) > sc.hil.plausibility.du  # the jump to the safe command: > du
     stats = plant.port.decoder.stats
     assert stats["implausible"] == 0 and stats["accepted"] == 200
     # Else only what lockstep makes on a loaded machine: the first command before its copy

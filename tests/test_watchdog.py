@@ -9,10 +9,10 @@ import pytest
 
 from hil.diagnose.replay import replay
 from hil.links.base import Received
-from hil.links.can.codec import ActuatorCommand, PlantState
 from hil.nodes.controller import ControllerNode, ControllerOptions, PeerLost
 from hil.nodes.plant import PlantNode, PlantOptions
 from hil.sim.plant import PlantSimulator
+from hil.values import ActuatorCommand, PlantState
 from tests.fakes import FakeClock, ScriptedPlantPort
 
 TS = 0.01

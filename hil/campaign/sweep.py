@@ -31,7 +31,7 @@ every criterion's measured value (max_abs_y@8-10, rms_y@22-30, ...) and verdict
 (pass:rms_y@22-30<=0.08), and the time taken (elapsed, elapsed_simulate).
 
 KEY is any scenario key in dotted form: controller.anneftcs.k, run.ts, run.duration,
-fault.profile, criteria.0.max (a number indexes [[criteria]]), hil.links.checks.e2e.max_delta, ...
+fault.profile, criteria.0.max (a number indexes [[criteria]]), hil.e2e.max_delta, ...
 Each value is put into the parsed file and the scenario is validated again, so an unknown
 key or a bad value is one error line (exit 2) before anything runs.
 

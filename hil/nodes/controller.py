@@ -22,7 +22,7 @@ cycles it returns to RUN without a derivative kick.
 A gap in the states: the firmware differences consecutive samples, so the node tells it
 how many plant periods lie between the state it uses and the one it used last (the
 4-bit alive-counter delta; ``step(..., periods=n)``), and the differences span the time
-that really passed. Up to ``max_periods`` (the E2E window ``[hil.links.checks.e2e] max_delta``, 3 in
+that really passed. Up to ``max_periods`` (the E2E window ``[hil.e2e] max_delta``, 3 in
 real time; 1 in lockstep, where a lost state is re-sent) that is exact enough; beyond it,
 after the node entered SAFE, after a command fault, or when the arrival times say the
 counter wrapped, the history restarts instead. The cycle record says which (``periods``,
@@ -56,13 +56,13 @@ from typing import Any
 from firmware_model import Controller
 from hil.errors import UserError
 from hil.links.base import Port, Received, Sent
-from hil.links.can.codec import ActuatorCommand, ControllerStatus
 from hil.links.checks.e2e import E2ESettings
 from hil.log.stats import Distribution
 from hil.nodes.clock import MonotonicClock
 from hil.nodes.supervisor import Supervisor, SupervisorSettings
 from hil.scenario.config import HilSettings
 from hil.trace import cycle_record
+from hil.values import ActuatorCommand, ControllerStatus
 
 Hook = Callable[[dict[str, Any]], None]
 

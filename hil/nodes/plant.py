@@ -28,12 +28,12 @@ from dataclasses import dataclass
 
 from hil.errors import BusDown
 from hil.links.base import Port, Sent
-from hil.links.can.codec import ActuatorCommand, FaultTruth, PlantState
 from hil.nodes.clock import MonotonicClock
 from hil.nodes.controller import PeerLost
 from hil.scenario.config import HilSettings
 from hil.sim.plant import PlantSimulator
 from hil.sim.realism import RealisticPlant
+from hil.values import ActuatorCommand, FaultTruth, PlantState
 
 APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
 

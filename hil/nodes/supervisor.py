@@ -11,9 +11,10 @@ cycle answers is by construction the newest, so its age is 0 whatever the load.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final
 
-MODES: Final = ("INIT", "RUN", "SAFE", "STOPPED")
+from hil.values import MODES
+
+__all__ = ["MODES", "Supervisor", "SupervisorSettings"]
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,8 @@ from hil.scenario.faults import FaultProfile, profile_from_table
 from hil.sim.realism import Realism
 
 if TYPE_CHECKING:
-    from hil.links.can.codec import FrameIds
     from hil.links.can.dbcmap import DbcMapping
+    from hil.links.can.layout import FrameIds
 
 #: Computed from the trace over a window ``[start, end)`` that every criterion must give.
 TRACE_METRICS = (
@@ -143,7 +143,8 @@ class HilSettings:
 
     def frame_ids(self) -> FrameIds:
         """The CAN ids of the frames: the user DBC's, else the profile's moved by ``[hil.ids]``."""
-        from hil.links.can.codec import FrameIds, frame_layout
+        from hil.links.can.codec import frame_layout
+        from hil.links.can.layout import FrameIds
 
         return frame_layout(self.dbc).ids if self.dbc is not None else FrameIds(**self.ids)
 
@@ -404,7 +405,7 @@ def _hil_settings(path: Path, table: Any) -> HilSettings:
         if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 0x7FF:
             raise ConfigError(path, f"[hil.ids] {key}", f"expected a standard CAN id 0..0x7FF, got {value!r}")
     try:
-        from hil.links.can.codec import FrameIds
+        from hil.links.can.layout import FrameIds
 
         FrameIds(**ids)
     except ValueError as exc:
@@ -457,7 +458,7 @@ def _check_representable(
             )
             raise ConfigError(
                 path,
-                f"[hil.links.checks.plausibility] {key}",
+                f"[hil.plausibility] {key}",
                 f"[{low:g}, {high:g}] exceeds {span}, the range of {signal.name} in "
                 f"{source} (a saturated value would pass the limit)",
             )

@@ -176,7 +176,7 @@ def check_replay(o: Override, controller: str, closed_loop: bool) -> None:
 
 def set_dotted(doc: dict[str, Any], key: str, value: Any) -> None:
     """Write ``value`` at the dotted ``key`` of a parsed scenario, in place: tables the file
-    lacks (left to their defaults, e.g. ``[hil.links.checks.e2e]``) are created, a number indexes an array
+    lacks (left to their defaults, e.g. ``[hil.e2e]``) are created, a number indexes an array
     of tables (``criteria.0.max``); ``UserError`` when the key walks through a value."""
     node: Any = doc
     parts = key.split(".")

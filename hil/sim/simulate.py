@@ -26,7 +26,8 @@ Hook = Callable[[dict[str, Any]], None]
 def _codec_channels(
     scenario: Scenario, clock: Callable[[], float], on_frame: Hook | None
 ) -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
-    from hil.links.can.codec import ActuatorCommand, Decoder, Encoder, PlantState
+    from hil.links.can.codec import Decoder, Encoder
+    from hil.values import ActuatorCommand, PlantState
 
     # The scenario's frame layout (E2E profile or user DBC): the same quantisation as on the bus.
     layout, ids = scenario.hil.layout, scenario.hil.frame_ids()
@@ -65,8 +66,8 @@ def _codec_channels(
 def _mavlink_channels(
     scenario: Scenario, clock: Callable[[], float], on_frame: Hook | None
 ) -> tuple[Callable[[float, float], tuple[float, float]], Callable[[float], float]]:
-    from hil.links.can.codec import ActuatorCommand, PlantState
     from hil.links.mavlink.codec import MavlinkCodec, MavlinkSettings
+    from hil.values import ActuatorCommand, PlantState
 
     settings = scenario.mavlink if scenario.mavlink is not None else MavlinkSettings()
     # The two ends' codecs, as on the link: the vehicle's packets decoded by the controller's.

@@ -28,7 +28,7 @@ unpacks every frame. What the mapping adds:
   its safe command).
 * **E2E.** ``e2e = "none"``: no CRC, no alive counter, so neither corruption nor a
   repeated frame can be told; every frame is new, and the receivers check the values only
-  (DBC range, ``[hil.links.checks.plausibility]`` limits and change per sample). ``e2e = "hil"``: the
+  (DBC range, ``[hil.plausibility]`` limits and change per sample). ``e2e = "hil"``: the
   built-in protection, in signals the mapping names: ``crc`` (an unsigned Intel 8- or
   16-bit signal on whole bytes: CRC-8 SAE J1850 or CRC-16/CCITT-FALSE over the data id, the
   message's DBC id low byte then high byte, then every other payload byte) and ``alive`` (an
@@ -76,18 +76,8 @@ import cantools
 from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
 
-from hil.links.can.codec import (
-    _FLAG_SATURATED,
-    MODES,
-    ActuatorCommand,
-    ControllerStatus,
-    CrcField,
-    FaultTruth,
-    FrameIds,
-    FrameValue,
-    PlantState,
-    _RejectError,
-)
+from hil.links.can.layout import _FLAG_SATURATED, CrcField, FrameIds, _RejectError
+from hil.values import MODES, ActuatorCommand, ControllerStatus, FaultTruth, FrameValue, PlantState
 
 E2E_MODES: Final = ("none", "hil")
 _STEP_BITS: Final = 24  # hil.links.checks.plausibility counts plant samples modulo 2^24

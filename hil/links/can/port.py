@@ -11,7 +11,8 @@ import can
 
 from hil.links.base import EventLimiter, FrameHook, Received
 from hil.links.can.bus import BusError
-from hil.links.can.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, FrameIds, LayoutSource
+from hil.links.can.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, LayoutSource
+from hil.links.can.layout import FrameIds
 from hil.links.checks import e2e
 from hil.links.checks.babble import BabbleMonitor, BabbleSettings
 from hil.links.checks.plausibility import PlausibilitySettings

@@ -151,7 +151,7 @@ CONTROL_KINDS: Final = ("plant_state", "actuator_command")
 
 @dataclass(frozen=True)
 class E2ESettings:
-    """The ``[hil.links.checks.e2e]`` table: the counter window per mode and the re-synchronisation length."""
+    """The ``[hil.e2e]`` table: the counter window per mode and the re-synchronisation length."""
 
     max_delta: int = 3  # real time: a few frames may be lost between two accepted ones
     max_delta_lockstep: int = 1  # lockstep: the plant waits for each answer; nothing is skipped

@@ -2,7 +2,7 @@
 
 A frame that passed CRC and counter checks can still carry a value its genuine sender
 would never send: a foreign frame whose CRC happens to match (1 in 256 for CRC-8), or a
-sender gone wrong. Two checks, both from ``[hil.links.checks.plausibility]``:
+sender gone wrong. Two checks, both from ``[hil.plausibility]``:
 
 * **limits** (every frame): x1, x2 and u inside their ranges;
 * **change per sample** (frames in sequence with the last accepted one, ``delta`` counter
@@ -29,7 +29,7 @@ _STEP_MODULO = 1 << 24
 
 @dataclass(frozen=True)
 class PlausibilitySettings:
-    """The ``[hil.links.checks.plausibility]`` table."""
+    """The ``[hil.plausibility]`` table."""
 
     x1: tuple[float, float] = (-50.0, 50.0)
     x2: tuple[float, float] = (-50.0, 50.0)

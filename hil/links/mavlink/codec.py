@@ -113,8 +113,8 @@ from typing import Any, Final, Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from hil.links.can.codec import ActuatorCommand, ControllerStatus, FaultTruth, FrameValue, PlantState
 from hil.links.checks.plausibility import PlausibilitySettings, within_limits
+from hil.values import ActuatorCommand, ControllerStatus, FaultTruth, FrameValue, PlantState
 
 __all__ = [
     "CYCLE_MODULO",
@@ -442,7 +442,7 @@ class MavlinkSettings:
 class Decoded:
     """One packet (or one discarded run of bytes) out of ``feed``.
 
-    ``kind``: a hil value kind of ``hil.links.can.codec.KINDS`` with ``value`` its value (None when
+    ``kind``: a hil value kind of ``hil.values.KINDS`` with ``value`` its value (None when
     rejected), or ``heartbeat``, ``attitude``, ``named_value`` (fhat / s, parts of a status),
     ``other`` (a valid packet hil does not use), ``garbage`` (rejected bytes). ``index``: the
     sample index (time_usec / Ts for states and commands, the step for fault truth, the
