@@ -14,6 +14,11 @@ KINDS: Final = ("plant_state", "actuator_command", "fault_truth", "controller_st
 """Value kinds: the field names of ``hil.links.can.layout.FrameIds``, the keys of every
 per-kind count and the ``kind`` of each decoded value."""
 
+ALIVE_WINDOW: Final = 3
+"""The largest step of a 4-bit alive counter a real-time receiver takes by default
+(``[hil.e2e] max_delta``: a few frames may be lost between two accepted ones), and so the
+largest gap of plant periods the controller differences over before it restarts."""
+
 MODES: Final = ("INIT", "RUN", "SAFE", "STOPPED")
 """Controller modes (``hil.nodes.supervisor``), in the order of their raw numbers on the bus
 (the built-in DBC's ``Mode`` value table and a user DBC without one)."""

@@ -30,8 +30,9 @@ from hil.links.can.port import (
     CanPort,
     decode_error_frame,
 )
-from hil.nodes.controller import ControllerNode, ControllerOptions
-from hil.nodes.plant import PlantNode, PlantOptions
+from hil.nodes.controller import ControllerNode
+from hil.nodes.options import ControllerOptions, PlantOptions
+from hil.nodes.plant import PlantNode
 from hil.sim.plant import PlantSimulator
 from hil.values import ActuatorCommand, FaultTruth, PlantState
 from tests.fakes import FakeClock

@@ -7,7 +7,8 @@ import math
 from dataclasses import replace
 
 from firmware_model import NominalModel, make_controller
-from hil.nodes.controller import ControllerNode, ControllerOptions
+from hil.nodes.controller import ControllerNode
+from hil.nodes.options import ControllerOptions
 from hil.nodes.supervisor import Supervisor, SupervisorSettings
 from tests.fakes import FakeClock, ScriptedPlantPort
 

@@ -7,8 +7,9 @@ import threading
 import can
 
 from hil.links.can.port import CanPort
-from hil.nodes.controller import ControllerNode, ControllerOptions
-from hil.nodes.plant import PlantNode, PlantOptions
+from hil.nodes.controller import ControllerNode
+from hil.nodes.options import ControllerOptions, PlantOptions
+from hil.nodes.plant import PlantNode
 from hil.sim.plant import PlantSimulator
 from hil.sim.simulate import simulate
 

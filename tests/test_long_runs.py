@@ -19,7 +19,8 @@ from hil.log.recorder import Recorder
 from hil.log.sets import parse_log_split, segment_path
 from hil.log.stats import Distribution
 from hil.log.windows import CycleWindows, WholeRun, in_window
-from hil.nodes.controller import ControllerNode, ControllerOptions
+from hil.nodes.controller import ControllerNode
+from hil.nodes.options import ControllerOptions
 from hil.nodes.runner import run_hil
 from hil.scenario.config import METRICS, Criterion
 from hil.scenario.criteria import judged_windows, phase_table

@@ -10,7 +10,8 @@ import sys
 
 import pytest
 
-from hil.nodes.controller import ControllerNode, ControllerOptions, PhaseTracker
+from hil.nodes.controller import ControllerNode, PhaseTracker
+from hil.nodes.options import ControllerOptions
 from tests.conftest import CONFIGS, ROOT
 from tests.fakes import FakeClock, ScriptedPlantPort
 from tests.netns_guard import require_private_netns

@@ -20,8 +20,8 @@ from hil.nodes.runner import plant_node, run_hil
 from hil.scenario.config import Criterion, Scenario, load_scenario
 from hil.scenario.criteria import evaluate
 from hil.sim.plant import PlantSimulator
-from hil.sim.realism import Realism, RealisticPlant, build_plant
-from hil.sim.simulate import simulate
+from hil.sim.realism import Realism, RealisticPlant
+from hil.sim.simulate import build_plant, simulate
 from hil.trace import COLUMNS, REALISM_COLUMNS
 from tests.conftest import CONFIGS
 

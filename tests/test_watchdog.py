@@ -9,8 +9,9 @@ import pytest
 
 from hil.diagnose.replay import replay
 from hil.links.base import Received
-from hil.nodes.controller import ControllerNode, ControllerOptions, PeerLost
-from hil.nodes.plant import PlantNode, PlantOptions
+from hil.nodes.controller import ControllerNode, PeerLost
+from hil.nodes.options import ControllerOptions, PlantOptions
+from hil.nodes.plant import PlantNode
 from hil.sim.plant import PlantSimulator
 from hil.values import ActuatorCommand, PlantState
 from tests.fakes import FakeClock, ScriptedPlantPort

@@ -15,8 +15,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hil.diagnose.formats import EVENTS_SHOWN, criterion_value, fmt, limit_text, verdict
 from hil.diagnose.plots import Drawn
-from hil.diagnose.report import EVENTS_SHOWN, _criterion_value, _fmt, _limit, verdict
 
 STYLE = """
 body { font-family: sans-serif; margin: 1.5em auto; max-width: 70em; color: #222; }
@@ -81,8 +81,8 @@ def _run_section(m: Mapping[str, Any]) -> str:
             [
                 _td(cr["status"], cr["status"]),
                 _td(cr.get("criterion", cr.get("metric"))),
-                _td(_criterion_value(cr), "num"),
-                _td(_limit(cr)),
+                _td(criterion_value(cr), "num"),
+                _td(limit_text(cr)),
                 _td(cr.get("reason") or ""),
             ]
             for cr in m["criteria"]
@@ -121,10 +121,10 @@ def _run_section(m: Mapping[str, Any]) -> str:
     phase_rows = [
         [
             _td(f"{p['start']:g}-{p['end']:g}"),
-            _td(_fmt(p["max_abs_y"]), "num"),
-            _td(_fmt(p["rms_y"]), "num"),
-            _td(_fmt(p["rms_fault_error"]), "num"),
-            _td(_fmt(p["total_variation_u"], ".2f"), "num"),
+            _td(fmt(p["max_abs_y"]), "num"),
+            _td(fmt(p["rms_y"]), "num"),
+            _td(fmt(p["rms_fault_error"]), "num"),
+            _td(fmt(p["total_variation_u"], ".2f"), "num"),
         ]
         for p in m["phases"]
     ]

@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hil.diagnose.formats import EVENTS_SHOWN, criterion_value, fmt, limit_text, verdict
+from hil.diagnose.html import write_html
 from hil.diagnose.plots import (
     Drawn,
     FaultRate,
@@ -45,9 +47,8 @@ if TYPE_CHECKING:
 MODE_LEVELS = {"INIT": 0, "RUN": 1, "SAFE": 2, "STOPPED": 3}
 #: Cycle-record fields the report reads from every cycle (the plotted ones may be missing).
 NEEDS = ("t", "stepped", "mode", "lateness", "compute", "state_age")
-#: Events listed in metrics.md and report.html; the rest are counted (all are in metrics.json
-#: up to ``EVENTS_JSON``).
-EVENTS_SHOWN = 50
+#: Events kept in metrics.json; metrics.md and report.html list the first ``EVENTS_SHOWN``
+#: (``hil.diagnose.formats``) and count the rest.
 EVENTS_JSON = 500
 #: Keys of a summary's ``frames`` that are neither decoder counts nor refusals.
 _FRAME_TOTALS = ("sent", "received", "babbling_onsets")
@@ -478,28 +479,6 @@ def run_metrics(
     return m
 
 
-def _fmt(v: float | None, spec: str = ".5f") -> str:
-    return "n/a" if v is None or (isinstance(v, float) and np.isnan(v)) else format(v, spec)
-
-
-def verdict(passed: bool | None) -> str:
-    return "n/a" if passed is None else "PASS" if passed else "FAIL"
-
-
-def _criterion_value(c: Mapping[str, Any]) -> str:
-    v = c.get("value")
-    return "" if c.get("skipped") or v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.5g}"
-
-
-def _limit(c: Mapping[str, Any]) -> str:
-    parts = []
-    if c.get("min") is not None:
-        parts.append(f">= {c['min']:g}")
-    if c.get("max") is not None:
-        parts.append(f"<= {c['max']:g}")
-    return ", ".join(parts)
-
-
 def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
     out = ["# Run report", ""]
     for m in metrics:
@@ -512,8 +491,8 @@ def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
         ]
         for p in m["phases"]:
             out.append(
-                f"| {p['start']:g}-{p['end']:g} | {_fmt(p['max_abs_y'])} | {_fmt(p['rms_y'])} | "
-                f"{_fmt(p['rms_fault_error'])} | {_fmt(p['total_variation_u'], '.2f')} |"
+                f"| {p['start']:g}-{p['end']:g} | {fmt(p['max_abs_y'])} | {fmt(p['rms_y'])} | "
+                f"{fmt(p['rms_fault_error'])} | {fmt(p['total_variation_u'], '.2f')} |"
             )
         f = m["frames"]
         rej = ", ".join(f"{k} {v}" for k, v in f["rejected"].items()) or "none"
@@ -571,8 +550,8 @@ def _markdown_verdict(m: Mapping[str, Any]) -> list[str]:
         ]
         for cr in m["criteria"]:
             out.append(
-                f"| {cr['status']} | {cr.get('criterion', cr.get('metric'))} | {_criterion_value(cr)} | "
-                f"{_limit(cr)} | {cr.get('reason') or ''} |"
+                f"| {cr['status']} | {cr.get('criterion', cr.get('metric'))} | {criterion_value(cr)} | "
+                f"{limit_text(cr)} | {cr.get('reason') or ''} |"
             )
         out.append("")
     else:
@@ -602,7 +581,7 @@ def _markdown_events(m: Mapping[str, Any]) -> list[str]:
     out = [f"Events ({m['events_total']}):", "", "| t [s] | kind | message |", "|---|---|---|"]
     for e in events:
         msg = e["message"].replace("|", "\\|")
-        out.append(f"| {_fmt(e['t'], '.3f')} | {e['kind']} | {msg} |")
+        out.append(f"| {fmt(e['t'], '.3f')} | {e['kind']} | {msg} |")
     rest = m["events_total"] - len(events)
     if rest > 0:
         out.append(
@@ -636,8 +615,6 @@ def make_report(logs: Sequence[ReportLog | LegacyLog], out_dir: Path) -> Report:
     stems as legends, criteria unknown). ``frames``: the log's ``/can/frames`` or
     ``/mavlink/frames`` records (``frame_stats``).
     """
-    from hil.diagnose.html import write_html
-
     runs = [log if isinstance(log, ReportLog) else ReportLog(*log) for log in logs]
     if not any(r.cycles for r in runs):
         raise UserError("no cycle records in the log(s): nothing to report")

@@ -56,11 +56,10 @@ from typing import Any
 from firmware_model import Controller
 from hil.errors import UserError
 from hil.links.base import Port, Received, Sent
-from hil.links.checks.e2e import E2ESettings
 from hil.log.stats import Distribution
 from hil.nodes.clock import MonotonicClock
+from hil.nodes.options import ControllerOptions
 from hil.nodes.supervisor import Supervisor, SupervisorSettings
-from hil.scenario.config import HilSettings
 from hil.trace import cycle_record
 from hil.values import ActuatorCommand, ControllerStatus
 
@@ -69,30 +68,6 @@ Hook = Callable[[dict[str, Any]], None]
 
 class PeerLost(UserError):
     """The other node stopped answering."""
-
-
-@dataclass(frozen=True)
-class ControllerOptions:
-    """How the node runs. Fields named as in ``[hil]`` take their defaults from ``HilSettings``
-    (and ``hil.nodes.runner`` fills them from the scenario by name): written once."""
-
-    ts: float
-    cycles: int | None = None  # None: run until stopped
-    lockstep: bool = False
-    max_state_age: float | None = HilSettings.max_state_age  # None: 3 Ts
-    recover_cycles: int = HilSettings.recover_cycles
-    start_timeout: float = HilSettings.start_timeout  # s to wait for the first state
-    peer_timeout: float = HilSettings.peer_timeout  # s without a state before a lockstep run gives up
-    bus_down_timeout: float = HilSettings.bus_down_timeout  # s with nothing through the bus before the run ends
-    phase: float = 0.5  # real time: cycles run this fraction of Ts after the plant's states
-    safe_command: float = HilSettings.safe_command
-    command_limits: tuple[float, float] = (-math.inf, math.inf)  # a computed u outside is a fault
-    # Largest gap (alive-counter delta) the firmware differences over; beyond it, restart.
-    max_periods: int = E2ESettings.max_delta
-
-    @property
-    def state_age_limit(self) -> float:
-        return self.max_state_age if self.max_state_age is not None else 3.0 * self.ts
 
 
 @dataclass

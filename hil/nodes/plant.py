@@ -30,39 +30,12 @@ from hil.errors import BusDown
 from hil.links.base import Port, Sent
 from hil.nodes.clock import MonotonicClock
 from hil.nodes.controller import PeerLost
-from hil.scenario.config import HilSettings
+from hil.nodes.options import PlantOptions
 from hil.sim.plant import PlantSimulator
 from hil.sim.realism import RealisticPlant
 from hil.values import ActuatorCommand, FaultTruth, PlantState
 
 APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
-
-
-@dataclass(frozen=True)
-class PlantOptions:
-    """How the emulator runs; fields named as in ``[hil]`` default to ``HilSettings``'s values."""
-
-    ts: float
-    steps: int
-    lockstep: bool = False
-    command_timeout: float | None = HilSettings.command_timeout  # None: 3 Ts
-    safe_command: float = HilSettings.safe_command
-    resend_interval: float = HilSettings.resend_interval
-    max_resends: int = HilSettings.max_resends
-    start_timeout: float = HilSettings.start_timeout
-    parent_pid: int | None = None  # stop when this process is gone
-    # Real time: this plant's clock runs fast (+) or slow (-) by this much.
-    plant_clock_ppm: float = HilSettings.plant_clock_ppm
-    bus_down_timeout: float | None = HilSettings.bus_down_timeout  # s with nothing through the bus: end
-
-    @property
-    def period(self) -> float:
-        """The wall-clock period of this plant's samples (Ts on its own, possibly wrong, clock)."""
-        return self.ts * (1.0 + self.plant_clock_ppm * 1e-6)
-
-    @property
-    def command_age_limit(self) -> float:
-        return self.command_timeout if self.command_timeout is not None else 3.0 * self.ts
 
 
 @dataclass

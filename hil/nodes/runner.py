@@ -20,8 +20,9 @@ from hil.links.base import Port
 from hil.links.open import Link, LinkSpec, open_link
 from hil.log.windows import CycleWindows
 from hil.nodes.clock import MonotonicClock, die_with_parent, enable_realtime
-from hil.nodes.controller import ControllerNode, ControllerOptions, ControllerStats, PeerLost
-from hil.nodes.plant import PlantNode, PlantOptions
+from hil.nodes.controller import ControllerNode, ControllerStats, PeerLost
+from hil.nodes.options import ControllerOptions, PlantOptions
+from hil.nodes.plant import PlantNode
 from hil.scenario.config import HilSettings, Scenario
 from hil.scenario.criteria import (
     CriterionResult,
@@ -34,7 +35,7 @@ from hil.scenario.criteria import (
     rejected_by_reason,
     rejected_count,
 )
-from hil.sim.realism import build_plant
+from hil.sim.simulate import build_plant
 from hil.trace import Trace
 
 Hook = Callable[[dict[str, Any]], None]

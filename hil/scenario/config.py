@@ -23,6 +23,7 @@ from hil.links.can.profiles import CONFIGS_DIR, DEFAULT_PROFILE, PROFILES
 from hil.links.checks.babble import BabbleSettings
 from hil.links.checks.e2e import E2ESettings
 from hil.links.checks.plausibility import PlausibilitySettings
+from hil.nodes.options import ControllerOptions, PlantOptions
 from hil.scenario.faults import FaultProfile, profile_from_table
 from hil.sim.realism import Realism
 
@@ -113,17 +114,18 @@ _SECTIONS = ("run", "plant", "fault", "controller", "criteria", "hil", "mavlink"
 class HilSettings:
     """The ``[hil]`` table: watchdogs, lockstep recovery and CAN ids of the bridge."""
 
-    max_state_age: float | None = None
-    recover_cycles: int = 5
-    command_timeout: float | None = None
-    safe_command: float = 0.0
-    start_timeout: float = 10.0
+    # A node's defaults are written with its options (hil.nodes.options), here taken by name.
+    max_state_age: float | None = ControllerOptions.max_state_age
+    recover_cycles: int = ControllerOptions.recover_cycles
+    command_timeout: float | None = PlantOptions.command_timeout
+    safe_command: float = ControllerOptions.safe_command
+    start_timeout: float = ControllerOptions.start_timeout
     ready_timeout: float = 120.0
-    plant_clock_ppm: float = 0.0  # the plant emulator's clock error (real time), for testing
-    peer_timeout: float = 5.0
-    bus_down_timeout: float = 5.0  # s with nothing sent or received before a run gives up
-    resend_interval: float = 0.05
-    max_resends: int = 40
+    plant_clock_ppm: float = PlantOptions.plant_clock_ppm  # the plant emulator's clock error (real time), for testing
+    peer_timeout: float = ControllerOptions.peer_timeout
+    bus_down_timeout: float = ControllerOptions.bus_down_timeout  # s with nothing sent or received before a run gives up
+    resend_interval: float = PlantOptions.resend_interval
+    max_resends: int = PlantOptions.max_resends
     e2e_profile: str = DEFAULT_PROFILE
     ids: Mapping[str, int] = field(default_factory=dict)
     e2e: E2ESettings = field(default_factory=E2ESettings)

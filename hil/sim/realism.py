@@ -16,7 +16,7 @@ explicit ``RealismState``. As a discrete system in the manner of Simulink or Dra
 sample k: ``output(state, x_k)`` (pure) is the measurement y_k the controller gets, and
 ``step(state, x_k, u_k)`` gives the command the plant integrates over [t_k, t_k+1) and
 the state of sample k+1. ``RealisticPlant`` wraps a ``PlantSimulator`` with both, and
-``build_plant`` is the one function that makes the plant of ``hil sim`` and of the plant
+``hil.sim.simulate.build_plant`` is the one function that makes the plant of ``hil sim`` and of the plant
 emulator (``hil plant``, ``hil run``), so the two cannot differ.
 
 Without the table (``Realism()``) nothing is added, drawn or rounded: the plant is the
@@ -28,15 +28,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from firmware_model import NominalModel
 from hil.sim.plant import PlantSimulator
-
-if TYPE_CHECKING:
-    from hil.scenario.config import Scenario
 
 
 @dataclass(frozen=True)
@@ -281,12 +277,3 @@ class RealisticPlant:
         state, applied = self.realism.step(self.state, self.sim.x1, self.sim.x2, u)
         self.sim.advance(applied)
         self.state, self.u_applied = state, applied
-
-
-def build_plant(scenario: Scenario) -> RealisticPlant:
-    """The plant of a scenario, realism included: the one place ``hil sim`` and the emulator get it."""
-    r = scenario.realism
-    sim = PlantSimulator(
-        r.true_model(scenario.model), scenario.fault, scenario.x0, scenario.ts, scenario.substeps
-    )
-    return RealisticPlant(sim, r)

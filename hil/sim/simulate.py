@@ -16,11 +16,20 @@ import numpy as np
 from firmware_model import ModelError
 from hil.errors import UserError
 from hil.scenario.config import Scenario
-from hil.sim.plant import PlantModelError
-from hil.sim.realism import build_plant
+from hil.sim.plant import PlantModelError, PlantSimulator
+from hil.sim.realism import RealisticPlant
 from hil.trace import REALISM_COLUMNS, Trace, cycle_record
 
 Hook = Callable[[dict[str, Any]], None]
+
+
+def build_plant(scenario: Scenario) -> RealisticPlant:
+    """The plant of a scenario, realism included: the one place ``hil sim`` and the emulator get it."""
+    r = scenario.realism
+    sim = PlantSimulator(
+        r.true_model(scenario.model), scenario.fault, scenario.x0, scenario.ts, scenario.substeps
+    )
+    return RealisticPlant(sim, r)
 
 
 def _codec_channels(

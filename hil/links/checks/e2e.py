@@ -34,6 +34,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Final
 
+from hil.values import ALIVE_WINDOW
+
 OK: Final = "OK"
 OKSOMELOST: Final = "OKSOMELOST"
 REPEATED: Final = "REPEATED"
@@ -153,7 +155,7 @@ CONTROL_KINDS: Final = ("plant_state", "actuator_command")
 class E2ESettings:
     """The ``[hil.e2e]`` table: the counter window per mode and the re-synchronisation length."""
 
-    max_delta: int = 3  # real time: a few frames may be lost between two accepted ones
+    max_delta: int = ALIVE_WINDOW  # real time: a few frames may be lost between two accepted ones
     max_delta_lockstep: int = 1  # lockstep: the plant waits for each answer; nothing is skipped
     sync_frames: int = 2
 

@@ -1,0 +1,32 @@
+"""How a report writes a number, a verdict and a limit: the Markdown and the HTML page alike."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+EVENTS_SHOWN = 50
+"""Events listed per run in a report (the log keeps all of them)."""
+
+
+def fmt(v: float | None, spec: str = ".5f") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
+
+
+def verdict(passed: bool | None) -> str:
+    return "n/a" if passed is None else "PASS" if passed else "FAIL"
+
+
+def criterion_value(c: Mapping[str, Any]) -> str:
+    v = c.get("value")
+    return "" if c.get("skipped") or v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.5g}"
+
+
+def limit_text(c: Mapping[str, Any]) -> str:
+    parts = []
+    if c.get("min") is not None:
+        parts.append(f">= {c['min']:g}")
+    if c.get("max") is not None:
+        parts.append(f"<= {c['max']:g}")
+    return ", ".join(parts)
