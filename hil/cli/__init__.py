@@ -1,0 +1,75 @@
+"""The ``hil`` command line: one module per command over ``hil.cli.common``.
+
+Each command module has ``add_parser(sub)``, which registers its arguments and its
+``command(args) -> exit code``; this module only puts them in order and runs the one asked
+for. Every user mistake is one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from firmware_model import ModelError, ParamError
+from hil import __version__
+from hil.cli import control, export, plant, replay, report, run, scenarios, sim, sweep, test
+from hil.cli.common import Parser
+from hil.errors import BusDown, UserError
+from hil.exitcodes import BUS_DOWN, EPILOG, USAGE
+
+COMMANDS = (sim, sweep, run, test, control, plant, scenarios, replay, report, export)
+"""The commands in the order ``hil --help`` lists them."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = Parser(
+        prog="hil",
+        description="Hardware-in-the-loop bridge for the ANNEFTCS fault-tolerant controller "
+        "(sliding mode control with an on-line RBF estimator of the fault change rate).",
+        epilog=EPILOG,
+    )
+    parser.add_argument("--version", action="version", version=f"hil {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for command in COMMANDS:
+        command.add_parser(sub)
+    return parser
+
+
+def one_line_warnings(quiet: bool) -> None:
+    """hil's own warnings (a signing key file others can read, ...) as one ``hil: warning:``
+    line, not Python's two-line dump; none in a ``hil run`` plant child (its parent said it)."""
+    import warnings
+
+    show = warnings.showwarning
+
+    def one_line(message, category, filename, lineno, file=None, line=None):
+        if not category.__module__.startswith("hil."):
+            return show(message, category, filename, lineno, file, line)
+        if not quiet:
+            print(f"hil: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = one_line
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    one_line_warnings(quiet=getattr(args, "parent_pid", None) is not None)
+    try:
+        return args.func(args)
+    except BusDown as exc:  # hil plant: its bus stayed down (hil run/control say it in _finish)
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return BUS_DOWN
+    except (UserError, ParamError, ModelError) as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return USAGE
+    except KeyboardInterrupt:
+        print("hil: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # Output piped into e.g. `head`: stop quietly, as other Unix tools do.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0

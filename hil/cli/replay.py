@@ -1,0 +1,181 @@
+"""``hil replay``: a log explained by the firmware model (cycle records), the whole chain (``--frames``), or a what-if (``--closed-loop``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from hil.cli.common import load_log, log_sets, naming_file, said
+from hil.errors import UserError
+from hil.exitcodes import criteria_exit_code, no_criteria_notice
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="prove a log is explained by the firmware model: replay it bit for bit",
+        description="Rebuild the controller from the log's attached config, feed it the recorded inputs "
+        "cycle by cycle (SAFE cycles included) and compare with the recorded outputs and commands. "
+        "Prints 'N/N cycles bit-identical' (exit 0) or the first divergent cycle with both values and "
+        "its inputs (exit 1).",
+    )
+    p.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOG",
+        help="MCAP log of hil run / control / sim --log; or the files of a split log (--log-split), "
+        "a directory or glob of them, or their base name: replayed in order as one run",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a config value before replaying, e.g. controller.anneftcs.k=14 (repeatable); "
+        "a key the scenario format does not know, or of a controller the run did not use, is refused "
+        "(exit 2), and so are keys that change what the recorded inputs mean (run.ts, run.substeps, "
+        "run.x0, run.duration, run.controller, plant.*, fault.*) unless --closed-loop",
+    )
+    p.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="what-if: re-simulate plant and fault from the attached scenario with the --set changes "
+        "(as hil sim) and print its criteria beside the recorded run's (from the log's summary, else "
+        "computed from its cycle records); exit 0 when the what-if passes, 1 when a criterion fails, "
+        "3 when every criterion was skipped. Without --set: the recorded scenario as is",
+    )
+    p.add_argument(
+        "--frames",
+        action="store_true",
+        help="replay the whole decision chain from the raw frames: the log's received frames through the "
+        "node's own port (E2E, plausibility), supervisor and firmware, its sent frames compared byte for byte "
+        "('N/N commands byte-identical, modes identical'); about 30x real time. Without it: the firmware "
+        "model alone, from the cycle records (several hundred times real time)",
+    )
+    p.set_defaults(func=command)
+
+
+def command(args: argparse.Namespace) -> int:
+    from hil.diagnose.replay import NEEDS, NEEDS_WHEN_STEPPED, Replayer, scenario_from_log
+    from hil.log.reader import check_cycles
+    from hil.log.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
+    from hil.log.sets import read_in_order
+    from hil.progress import ProgressBar
+
+    sets = log_sets(args.logs)
+    if len(sets) != 1:
+        raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
+    [logset] = sets
+    if args.closed_loop and getattr(args, "frames", False):
+        raise UserError("--closed-loop and --frames: choose one (a what-if re-simulates; --frames replays the recorded frames)")
+    if args.closed_loop:
+        return said(_what_if(logset, args.set or ()))
+    if getattr(args, "frames", False):
+        return _replay_frames(args, logset)
+    n = len(logset.segments)
+    problems: list[str] = []
+    replayer = None
+    unfinished = ""
+    read = lambda path: load_log(str(path), {TOPIC_CYCLE, TOPIC_SUMMARY})  # noqa: E731
+    for seg, contents, gap in read_in_order(logset, read, problems):
+        if gap:
+            break  # the controller's state after missing cycles is unknown: nothing more to compare
+        check_cycles(contents, NEEDS, NEEDS_WHEN_STEPPED)
+        if replayer is None:
+            sc = scenario_from_log(contents.attachments, seg.path, args.set or ())
+            replayer = Replayer(sc, contents.metadata.get("controller") or None)
+        label = "replay" if n == 1 else f"replay {seg.path.name}"
+        if not contents.complete:
+            unfinished = " (log unfinished: replayed the cycles it holds)"
+        with naming_file(replayer.scenario):
+            fed = replayer.feed(contents.cycles, progress=ProgressBar(label))
+        if not fed:
+            break
+    assert replayer is not None
+    result = replayer.result
+    files = "" if n == 1 else f" in {n} files"
+    if result.cycles == 0:
+        print(f"0/0 cycles: the log holds no cycle records{unfinished}")
+    elif result.divergence is not None:
+        print(
+            f"{result.identical}/{result.cycles} cycles bit-identical{files}, then "
+            f"{result.divergence.describe()}{unfinished}"
+        )
+    else:
+        print(f"{result.identical}/{result.cycles} cycles bit-identical{files}{unfinished}")
+    for p in problems:
+        print(f"incomplete set: {p}")
+    return 0 if result.ok and not problems else 1
+
+
+def _replay_frames(args: argparse.Namespace, logset) -> int:
+    """``hil replay --frames``: the node's whole decision chain from the recorded frames."""
+    from hil.diagnose.framereplay import FramesMissing, frame_replay
+    from hil.log.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
+    from hil.log.sets import read_in_order
+    from hil.progress import ProgressBar
+
+    topics = {TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY}
+    problems: list[str] = []
+    cycles: list[dict] = []
+    frames: list[dict] = []
+    mavlink: list[dict] = []
+    first = last = None
+    for _seg, contents, gap in read_in_order(logset, lambda path: load_log(str(path), topics), problems):
+        if gap:
+            break  # the node's state after missing files is unknown
+        first = first or contents
+        last = contents
+        cycles += contents.cycles
+        frames += contents.frames
+        mavlink += contents.mavlink
+    assert first is not None and last is not None
+    try:
+        result = frame_replay(
+            cycles,
+            frames,
+            mavlink,
+            first.attachments,
+            first.metadata,
+            logset.paths[0],
+            args.set or (),
+            complete=last.complete and not problems,
+            summary=last.summary,
+            progress=ProgressBar("replay --frames"),
+        )
+    except FramesMissing as exc:
+        raise UserError(str(exc)) from None
+    unfinished = "" if last.complete else " (log unfinished: replayed the cycles it holds)"
+    files = "" if len(logset.segments) == 1 else f" in {len(logset.segments)} files"
+    print(f"{result.describe()}{files}{unfinished}")
+    for p in problems:
+        print(f"incomplete set: {p}")
+    return 0 if result.ok and not problems else 1
+
+
+def _what_if(logset, overrides: Sequence[str]) -> int:
+    """``hil replay --closed-loop``: re-simulate with ``overrides``, criteria beside the recorded run's."""
+    from hil.diagnose.whatif import format_what_if, what_if
+    from hil.log.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
+    from hil.log.sets import read_in_order
+
+    problems: list[str] = []
+    cycles: list[dict] = []
+    first, summary = None, None
+    read = lambda path: load_log(str(path), {TOPIC_CYCLE, TOPIC_SUMMARY})  # noqa: E731
+    for seg, contents, _gap in read_in_order(logset, read, problems):
+        first = first or (seg, contents)
+        cycles += contents.cycles
+        if contents.summary is not None and "criteria" in contents.summary:
+            summary = contents.summary  # a split log's last file has the run's
+    for why in problems:
+        print(f"hil: warning: {why}", file=sys.stderr)
+    assert first is not None
+    seg, contents = first
+    result = what_if(
+        contents.attachments, seg.path, overrides, contents.metadata.get("controller") or None, summary, cycles
+    )
+    print(format_what_if(result))
+    if not result.rows:
+        print(no_criteria_notice(result.scenario.path, result.controller), file=sys.stderr)
+    return criteria_exit_code(result.results)

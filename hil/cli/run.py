@@ -1,0 +1,68 @@
+"""``hil run``: the plant emulator as a child process and the controller against it over the bus."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil.cli.common import (
+    add_allow_skip,
+    add_bus_args,
+    add_clock_arg,
+    add_log_args,
+    add_rt_args,
+    bus_scenario,
+    bus_spec,
+    finish_run,
+    logged,
+    open_log,
+    with_plant_clock,
+)
+from hil.exitcodes import ALL_SKIPPED, EPILOG, FAILED, OK
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="closed-loop HIL run: plant emulator process + controller over a CAN bus",
+        description="Start the plant emulator as a child process (a thread on the virtual bus), run "
+        "the controller against it over the bus, stop both, print the per-phase error table, timing "
+        "and frame statistics. Exit 0 when the scenario's pass criteria hold, 1 when one fails, "
+        "2 on a usage, configuration or bus error, 3 when every criterion was skipped, 130 when "
+        "interrupted (after the safe command).",
+        epilog=EPILOG,
+    )
+    add_bus_args(p, "auto")
+    add_rt_args(p)
+    add_log_args(p)
+    add_allow_skip(p)
+    add_clock_arg(p, "--plant-clock-ppm")
+    p.set_defaults(func=command)
+
+
+def command(args: argparse.Namespace) -> int:
+    from hil.links.open import preflight
+    from hil.nodes.runner import run_hil, steps_for
+
+    sc = with_plant_clock(bus_scenario(args), args.plant_clock_ppm)
+    duration = args.duration
+    spec = bus_spec(args)
+    preflight(spec)
+    if args.realtime and spec.in_process:
+        print(
+            "hil: warning: --realtime with the in-process virtual bus: the plant thread shares the "
+            "interpreter with the prioritised loop and may starve; use vcan0 or udp for real-time runs",
+            file=sys.stderr,
+        )
+    rec = open_log(args, sc, "run", bus=spec.describe(), lockstep=str(args.lockstep))
+    outcome, plant_code = logged(
+        rec,
+        sc,
+        lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
+        steps_for(sc, duration),
+    )
+    code = finish_run(sc, outcome, rec, args.allow_skip, spec)
+    if plant_code not in (0, -15) and code in (OK, ALL_SKIPPED):
+        print(f"hil: the plant emulator exited with code {plant_code}", file=sys.stderr)
+        return FAILED
+    return code
