@@ -59,7 +59,7 @@ from hil.links.base import Received
 from hil.links.can.port import CanPort
 from hil.links.mavlink.port import MavlinkPort
 from hil.links.open import ACCEPTS, receive_settings
-from hil.log.runlog import DBC_ATTACHMENT
+from hil.log.recorder import DBC_ATTACHMENT
 from hil.nodes.controller import ControllerNode
 from hil.nodes.runner import controller_options
 from hil.scenario.config import Scenario
@@ -341,7 +341,7 @@ def _user_dbc_file(attachments: Mapping[str, bytes]) -> str | None:
     scenario is built: the file it names need not exist where the log is replayed)."""
     import tomllib
 
-    from hil.diagnose.replay import CONFIG_ATTACHMENT
+    from hil.log.recorder import CONFIG_ATTACHMENT
 
     try:
         doc = tomllib.loads(attachments.get(CONFIG_ATTACHMENT, b"").decode("utf-8"))

@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from hil.errors import UserError
+from hil.log.recorder import CONFIG_ATTACHMENT
 from hil.scenario.config import Scenario
 from hil.scenario.overrides import apply_overrides
 
-CONFIG_ATTACHMENT = "config.toml"
 COMPARED = ("u1", "u2", "s", "fhat", "fault_estimate")
 #: Cycle-record fields replay reads: of every cycle, and of a cycle that used a state.
 NEEDS = ("cycle", "stepped", "mode", "u")

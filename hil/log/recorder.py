@@ -106,6 +106,10 @@ TOPIC_CYCLE: Final = "/hil/cycle"
 TOPIC_FAULT_TRUTH: Final = "/hil/fault_truth"
 TOPIC_EVENTS: Final = "/hil/events"
 TOPIC_SUMMARY: Final = "/hil/summary"
+
+# The attachments of a run's log: what a replay rebuilds the run from.
+CONFIG_ATTACHMENT: Final = "config.toml"  # the scenario file, as it was read
+DBC_ATTACHMENT: Final = "hil.dbc"  # the DBC of the run's frame layout, whichever file that is
 TOPICS: Final = (TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY)
 
 SCHEMA_NAMES: Final = {

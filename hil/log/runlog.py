@@ -8,13 +8,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from hil.diagnose.replay import CONFIG_ATTACHMENT
 from hil.errors import UserError
-from hil.log.recorder import Recorder, run_metadata
+from hil.log.recorder import CONFIG_ATTACHMENT, DBC_ATTACHMENT, Recorder, run_metadata
 from hil.log.sets import LogSplit
 from hil.scenario.config import Scenario
 
-DBC_ATTACHMENT = "hil.dbc"  # the DBC of the run's E2E profile, whichever file that is
 T = TypeVar("T")
 
 
