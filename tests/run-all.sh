@@ -1,18 +1,33 @@
 #!/bin/sh
-# The project's test command. First the SocketCAN tests on a real vcan0 (in a small QEMU
-# guest where this kernel has no SocketCAN; HIL_SKIP_VM=1 leaves them out), then the whole
-# suite in a private loopback-only network namespace (the udp bus tests need it).
+# The project's test command. First the SocketCAN tests on a real vcan0: on this host when it
+# has one (run outside the private namespace below, which holds only loopback), else in a
+# small QEMU guest (HIL_SKIP_VM=1 leaves the guest out). Then the whole suite in a private
+# loopback-only network namespace (the udp bus tests need it), without the SocketCAN module,
+# which ran above. HIL_REQUIRE_VM=1 (set by .ci/run) makes every path on which the SocketCAN
+# tests did not run an error, whatever else is set.
+#
+# HIL_NET_SYSFS (default /sys/class/net) is where vcan0 is looked for: tests/test_run_all.py
+# points it at a directory of its own to take the vcan0 path on a host that has none.
 set -eu
 cd "$(dirname "$0")/.."
-if [ -e /sys/class/net/vcan0 ]; then
-  echo "== vcan0 exists here: the SocketCAN tests run with the suite"
+socketcan=tests/test_socketcan.py
+required=${HIL_REQUIRE_VM:-0}
+if [ -e "${HIL_NET_SYSFS:-/sys/class/net}/vcan0" ]; then
+  echo "== vcan0 exists here: the SocketCAN tests run on this host"
+  # HIL_REQUIRE_SOCKETCAN=1: a test that finds no usable vcan0 fails instead of skipping.
+  HIL_REQUIRE_SOCKETCAN=1 python3 -m pytest -q -p no:cacheprovider "$socketcan"
 elif [ "${HIL_SKIP_VM:-0}" = 1 ]; then
+  if [ "$required" = 1 ]; then
+    echo "== error: HIL_SKIP_VM=1 with HIL_REQUIRE_VM=1: the SocketCAN tests would not run" \
+         "(no vcan0 here, and the guest is left out)" >&2
+    exit 1
+  fi
   echo "== HIL_SKIP_VM=1: SocketCAN tests skipped (no vcan0 here)"
 else
   echo "== SocketCAN tests in a QEMU guest with a real vcan0"
   code=0
-  tests/vm/run-in-vm.sh --timeout 1200 python3 -m pytest -q -p no:cacheprovider tests/test_socketcan.py || code=$?
-  if [ "$code" = 125 ] && [ "${HIL_REQUIRE_VM:-0}" != 1 ]; then
+  tests/vm/run-in-vm.sh --timeout 1200 python3 -m pytest -q -p no:cacheprovider "$socketcan" || code=$?
+  if [ "$code" = 125 ] && [ "$required" != 1 ]; then
     # 125: no guest could be provided here (packages, kernel, qemu); the tests did not run.
     echo "== WARNING: SocketCAN tests NOT run: the VM could not be provided (see above);" \
          "HIL_REQUIRE_VM=1 makes this an error"
@@ -21,4 +36,4 @@ else
   fi
 fi
 echo "== full suite in a private network namespace"
-exec tests/netns.sh python3 -m pytest -q "$@"
+exec tests/netns.sh python3 -m pytest -q --ignore="$socketcan" "$@"

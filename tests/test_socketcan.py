@@ -1,8 +1,9 @@
 """The real SocketCAN path over vcan0: frame codec, lockstep closed loop, ``hil run`` CLI.
 
-These tests need a ``vcan0`` interface. Where there is none they are skipped, except under
-``tests/vm/run-in-vm.sh`` (``HIL_IN_VM=1``), which boots a kernel that has one: there a
-missing vcan0 is a failure. Run them with::
+These tests need a ``vcan0`` interface. Where there is none they are skipped, except where
+they are meant to run: under ``tests/vm/run-in-vm.sh`` (``HIL_IN_VM=1``), which boots a kernel
+that has one, and when ``tests/run-all.sh`` runs them on a host that has a vcan0
+(``HIL_REQUIRE_SOCKETCAN=1``); there a missing vcan0 is a failure. Run them with::
 
     tests/vm/run-in-vm.sh python3 -m pytest -q tests/test_socketcan.py
 """
@@ -44,6 +45,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
 VCAN0 = Path("/sys/class/net/vcan0")
 IN_VM = os.environ.get("HIL_IN_VM") == "1"
+REQUIRED = IN_VM or os.environ.get("HIL_REQUIRE_SOCKETCAN") == "1"  # meant to run here: never skip
 RECV_TIMEOUT = 10.0  # s; generous: under emulation the guest is slow
 
 
@@ -53,6 +55,8 @@ def require_vcan0() -> None:
         return
     if IN_VM:
         pytest.fail("HIL_IN_VM=1 but there is no vcan0 interface: the VM's vcan setup failed")
+    if REQUIRED:
+        pytest.fail("HIL_REQUIRE_SOCKETCAN=1 but there is no vcan0 interface here")
     pytest.skip("no vcan0 interface; run under tests/vm/run-in-vm.sh (or create vcan0 as root)")
 
 
@@ -196,7 +200,7 @@ def test_cli_run_on_a_missing_interface_gives_one_line_error_and_exit_2(tmp_path
 def _tool(name: str) -> str:
     path = shutil.which(name)
     if path is None:
-        if IN_VM:
+        if REQUIRED:
             pytest.fail(f"{name} (can-utils) is not installed: .ci/run installs it")
         pytest.skip(f"{name} (can-utils) is not installed")
     return path
