@@ -245,7 +245,8 @@ def test_anti_windup_bounds_u2_at_u_max_12(mode, u2_bound, settle):
     tr = simulate(sc)
     assert abs(tr["u2"]).max() <= u2_bound  # measured 51.9 (conditional), 51.9 (Tt = 0.1 s)
     assert settle_time(tr, 10.0, 20.0) <= settle  # measured 4.93 s, 4.87 s
-    assert all(r.passed for r in evaluate(tr, sc.criteria_for("anneftcs")))
+    results = evaluate(tr, sc.criteria_for("anneftcs"))
+    assert results and all(r.passed and not r.skipped for r in results)
 
 
 def test_anti_windup_recovers_faster_at_u_max_13():

@@ -60,6 +60,18 @@ PAPER_TV = {
     "gain 1.2 + noise + delay": 473.6326,
 }
 
+#: The paper design's (peak, RMS) per case, as the tuned-design table of docs/results.md gives
+#: them (to 4 significant digits there), pinned at the measured values.
+PAPER_FIGURES: dict[str, tuple[float, float]] = {
+    "nominal": (0.411549, 0.0186466),
+    "gain 0.8": (0.509371, 0.0520024),
+    "gain 1.2": (0.347340, 0.0133563),
+    "noise 1e-3": (0.419973, 0.0188834),
+    "delay 1": (0.414267, 0.0170246),
+    "gain 0.8 + noise + delay": (0.529001, 0.0486566),
+    "gain 1.2 + noise + delay": (0.362182, 0.0117739),
+}
+
 #: The tuned design's figures (peak, RMS, TV) per case, as the README table gives them.
 TUNED_FIGURES: dict[str, tuple[float, float, float]] = {
     "nominal": (0.186177, 0.0021245, 255.117),
@@ -115,6 +127,7 @@ def test_tuned_file_criteria_hold_in_every_case(tuned, case):
     assert len(results) == 8
     noisy = "noise" in case
     for name, r in results.items():
+        assert not r.skipped, (name, r.reason)  # a skipped criterion is no pass
         if noisy and r.criterion.metric in ("total_variation_u", "max_abs_fault_error"):
             continue  # measured on the noisy measurement: held to the noisy limits above / below
         assert r.passed, (name, r.value)
@@ -135,11 +148,13 @@ def test_hil_sim_of_the_tuned_file_passes_its_criteria(capsys):
     assert "max_abs_y over [10, 12) s" in out
 
 
-@pytest.mark.parametrize("case", ["nominal", "noise 1e-3", "gain 0.8 + noise + delay", "gain 1.2 + noise + delay"])
+@pytest.mark.parametrize("case", list(CASES))
 def test_paper_design_figures_behind_the_limits(case):
-    """The TV limits are twice these: the paper's design in the same case."""
+    """The TV limits are twice these: the paper's design in the same case; its peak and RMS
+    are the table's "paper" columns."""
     peak, rms, tv, _, _ = figures(PAPER, case)
     assert tv == pytest.approx(PAPER_TV[case], rel=1e-4)
+    assert (peak, rms) == pytest.approx(PAPER_FIGURES[case], rel=1e-4)
     if case == "nominal":
         assert rms == pytest.approx(0.018647, abs=5e-7)
         assert peak == pytest.approx(0.41155, abs=5e-6)  # the onset peak is the phase's max
