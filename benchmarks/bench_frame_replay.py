@@ -1,18 +1,20 @@
-"""Frame replay speed (``hil replay --frames``) of the 30 s Sec. 5.2 lockstep log, as a
-real-time factor (30 s of run / replay wall time), next to the cycle-record replay.
+"""Frame replay speed (``hil replay --frames``) of a lockstep log (by default a fresh 30 s
+Sec. 5.2 run), as a real-time factor (the log's run time / replay wall time), next to the
+cycle-record replay. The run time and the cycle count are read from the log itself.
 
     python3 benchmarks/bench_frame_replay.py [--repeats 5] [--log FILE]
 
 The goal was >= 100x. The replay runs the node's own code per cycle: two frames decoded
 (cantools, CRC, E2E), the supervisor, one firmware step, two frames encoded (cantools) and
 compared; "replay" is that alone, "with reading" adds reading the frames and cycles from
-the MCAP file (JSON), as ``hil replay --frames`` does. Best of ``--repeats``.
+the MCAP file (JSON), as ``hil replay --frames`` does. Median and best of ``--repeats``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -32,6 +34,13 @@ def make_log(path: Path) -> None:
     code = main(["run", str(SEC52), "--bus", "virtual:bench-frame-replay", "--lockstep", "--log", str(path)])
     if code != 0:
         raise SystemExit(f"the lockstep run failed with exit code {code}")
+
+
+def log_span(path: Path) -> tuple[int, float]:
+    """(cycles, s of run) of the log: its cycle records and its scenario's Ts."""
+    contents = read_log(path, {TOPIC_CYCLE, TOPIC_SUMMARY})
+    sc = scenario_from_log(contents.attachments, path)
+    return len(contents.cycles), len(contents.cycles) * sc.ts
 
 
 def time_frames(path: Path) -> tuple[float, float, str]:
@@ -64,21 +73,22 @@ def time_cycles(path: Path) -> float:
 def main_bench() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--log", type=Path, help="an existing 30 s Sec. 5.2 lockstep log (else one is made)")
+    ap.add_argument("--log", type=Path, help="an existing lockstep log (else a 30 s Sec. 5.2 run is made)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = args.log or Path(tmp) / "sec52-lockstep.mcap"
         if args.log is None:
             make_log(path)
         runs = [time_frames(path) for _ in range(args.repeats)]
-        fast = min(time_cycles(path) for _ in range(args.repeats))
-    duration = 30.0
-    replay_s = min(r[0] for r in runs)
-    total_s = min(r[1] for r in runs)
-    print(f"log: 30 s Sec. 5.2 lockstep, {runs[0][2]}")
-    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+        fast = statistics.median(time_cycles(path) for _ in range(args.repeats))
+        cycles, duration = log_span(path)
+    replay_s = statistics.median(r[0] for r in runs)
+    total_s = statistics.median(r[1] for r in runs)
+    best = min(r[0] for r in runs)
+    print(f"log: {args.log or 'a fresh 30 s Sec. 5.2 lockstep run'}: {cycles} cycles, {duration:g} s; {runs[0][2]}")
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}; median of {args.repeats}")
     print(f"frame replay:              {replay_s * 1e3:7.1f} ms = {duration / replay_s:6.0f}x real time "
-          f"({replay_s / 3000 * 1e6:.0f} us per cycle)")  # fmt: skip
+          f"({replay_s / cycles * 1e6:.0f} us per cycle; best {duration / best:.0f}x)")  # fmt: skip
     print(f"frame replay with reading: {total_s * 1e3:7.1f} ms = {duration / total_s:6.0f}x real time")
     print(
         f"cycle-record replay:       {fast * 1e3:7.1f} ms = {duration / fast:6.0f}x real time (firmware only)"

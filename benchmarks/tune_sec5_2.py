@@ -31,8 +31,10 @@ Outputs: ``docs/tuned_study.csv`` (every design and case run: parameters, the th
 figures, stage, on the nominal Pareto front or not), ``docs/tuned_pareto.png`` (the three
 2-D projections of the nominal figures, front highlighted, paper and tuned marked) and a
 Markdown table on stdout (as in README "A tuned design"). Runs are journalled in
-``/tmp/tune_sec5_2.jsonl``, a cache: an interrupted study resumes, and only the designs
+``/tmp/tune_sec5_2-<code>.jsonl``, a cache: an interrupted study resumes, and only the designs
 this study plans count, so the result is a fresh run's; ``--fresh`` empties the cache.
+``<code>`` is a hash of everything a row depends on (the firmware, hil's sources, the
+scenario files and this script), so a row measured by other code is never reused.
 The study is deterministic (no random draws), so a fresh run gives the same table.
 """
 
@@ -40,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import math
 import sys
@@ -52,7 +55,20 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 PAPER_FILE = ROOT / "configs" / "paper_sec5_2.toml"
-JOURNAL = Path("/tmp/tune_sec5_2.jsonl")
+
+
+def code_version() -> str:
+    """A hash of the code and data a study row depends on: the journal's key."""
+    h = hashlib.sha256()
+    files = [Path(__file__).resolve(), *sorted((ROOT / "configs").glob("*.toml"))]
+    for pkg in ("firmware_model", "hil"):
+        files += sorted((ROOT / pkg).rglob("*.py"))
+    for f in files:
+        h.update(str(f.relative_to(ROOT)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
+
+
+JOURNAL = Path(f"/tmp/tune_sec5_2-{code_version()}.jsonl")
 A = "controller.anneftcs."
 
 #: The goals of issue 11, item 4.
