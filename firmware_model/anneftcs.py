@@ -96,7 +96,7 @@ from typing import Any, NamedTuple
 from firmware_model.diagnostics import Diagnostics
 from firmware_model.params import Field, ParamError, non_negative, positive, read_table
 from firmware_model.plant_models import ModelError, NominalModel
-from firmware_model.rbf import RbfLayout, initial_weights
+from firmware_model.rbf import MAX_CENTRES, RbfLayout, initial_weights
 from firmware_model.sign import SIGN_FUNCTIONS
 
 LEAKAGES = ("none", "sigma", "e")
@@ -109,7 +109,7 @@ _FIELDS: dict[str, Field] = {
     "learning_rate": Field("float", positive, "a number > 0 (1/gamma)"),
     "delta": Field("float", positive, "a number > 0", default=0.05),
     "sign": Field("str", lambda v: v in SIGN_FUNCTIONS, "'smooth' or 'true'", default="smooth"),
-    "centres": Field("int", lambda v: v >= 1, "a whole number >= 1"),
+    "centres": Field("int", lambda v: 1 <= v <= MAX_CENTRES, f"a whole number from 1 to {MAX_CENTRES} (MAX_CENTRES)"),
     "z_min": Field("vector", None, "a list of 3 numbers", length=3),
     "z_max": Field("vector", None, "a list of 3 numbers, each above z_min", length=3),
     "sigma": Field("float", positive, "a number > 0"),

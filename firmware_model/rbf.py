@@ -11,6 +11,13 @@ import math
 import random
 from dataclasses import dataclass
 
+#: Most centres a layer may have. Every cycle evaluates one Gaussian per centre (~0.6 us each
+#: in this model), so 1000 centres take ~0.6 ms of a cycle, still well inside the paper's
+#: Ts = 10 ms in real time; the paper uses 10, and centres spaced on one diagonal add nothing
+#: past a few hundred. Without a bound a mistyped count (99999999999) builds centres until
+#: memory runs out.
+MAX_CENTRES = 1000
+
 
 @dataclass(frozen=True)
 class RbfLayout:
@@ -34,8 +41,8 @@ class RbfLayout:
             raise ValueError(f"z_min has {len(z_min)} entries but z_max has {len(z_max)}")
         if any(hi <= lo for lo, hi in zip(z_min, z_max)):
             raise ValueError(f"z_max {z_max} must exceed z_min {z_min} in every entry")
-        if n_centres < 1:
-            raise ValueError(f"need at least one centre, got {n_centres}")
+        if not 1 <= n_centres <= MAX_CENTRES:
+            raise ValueError(f"need 1 to {MAX_CENTRES} centres (MAX_CENTRES), got {n_centres}")
         if not sigma > 0.0:
             raise ValueError(f"sigma must be > 0, got {sigma}")
         q = len(z_min)

@@ -32,6 +32,14 @@ DISTRIBUTIONS = {"uniform": 2, "loguniform": 2, "normal": 2, "randint": 2, "choi
 #: Grid forms besides a list: ``range(start, stop, step)`` (stop excluded), ``linspace(a, b, n)``.
 GRID_FORMS = ("range", "linspace")
 
+#: Most runs a study may plan: grid points x ``--monte-carlo`` N (and most values one key's
+#: ``range``/``linspace`` may give). Every planned run is built and validated before the
+#: first starts (~0.7 ms each: 100000 are over a minute) and held in memory, and a run of the
+#: paper's 30 s scenario takes ~0.5 CPU-s, so 100000 runs are ~14 CPU-hours; a larger study
+#: is better several studies (each resumable in its -o directory). Without a bound a typo
+#: (``--monte-carlo 99999999999``) plans until memory runs out.
+MAX_RUNS = 100_000
+
 _CALL = re.compile(r"^\s*([a-z_]+)\s*\((.*)\)\s*$", re.DOTALL)
 
 
@@ -137,14 +145,24 @@ def parse_set(spec: str) -> Param:
             if len(args) == 2:
                 args = [*args, 1]
             a, b, step = _numbers(key, name, args, 3)
-            if step == 0 or (b - a) / step > 1_000_000:
+            if step == 0 or not math.isfinite((b - a) / step):
                 raise UserError(f"--set {key}: range({a}, {b}, {step}) has a step of 0 or too many values")
+            if (b - a) / step > MAX_RUNS:
+                raise UserError(
+                    f"--set {key}: range({a}, {b}, {step}) gives {(b - a) / step:.3g} values; "
+                    f"the limit is {MAX_RUNS} runs of a study (MAX_RUNS)"
+                )
             n = max(0, math.ceil((b - a) / step))
             values = [a + i * step for i in range(n)]  # no accumulated rounding
         elif name == "linspace":
             a, b, n = _numbers(key, name, args, 3)
-            if not isinstance(n, int) or not 1 <= n <= 1_000_000:
+            if not isinstance(n, int) or n < 1:
                 raise UserError(f"--set {key}: linspace(a, b, n) needs a whole number n >= 1, got {n}")
+            if n > MAX_RUNS:
+                raise UserError(
+                    f"--set {key}: linspace(a, b, {n}) gives {n} values; "
+                    f"the limit is {MAX_RUNS} runs of a study (MAX_RUNS)"
+                )
             import numpy as np
 
             values = [float(v) for v in np.linspace(a, b, n)]
@@ -206,6 +224,20 @@ def sample(params: Sequence[Param], seed: int) -> dict[str, Any]:
     return {p.key: p.distribution.draw(rng) for p in params if p.distribution is not None}
 
 
+def check_size(grid: Sequence[Param], monte_carlo: int | None) -> None:
+    """Refuse a study of more than ``MAX_RUNS`` runs, naming what multiplies to its size."""
+    runs = math.prod(len(p.values) for p in grid) * (monte_carlo or 1)
+    if runs <= MAX_RUNS:
+        return
+    factors = [f"--set {p.key} ({len(p.values)} values)" for p in grid]
+    if monte_carlo:
+        factors.append(f"--monte-carlo {monte_carlo}")
+    raise UserError(
+        f"{' x '.join(factors)} is {runs} runs; the limit is {MAX_RUNS} runs of a study "
+        f"(MAX_RUNS: every run is planned and validated before the first starts)"
+    )
+
+
 def plan(params: Sequence[Param], monte_carlo: int | None = None, seed: int = 0) -> list[PlannedRun]:
     """The runs of a study: the cartesian grid of the list keys (first ``--set`` slowest),
     times ``monte_carlo`` seeded samples of the distribution keys (the same seeds at every
@@ -222,6 +254,7 @@ def plan(params: Sequence[Param], monte_carlo: int | None = None, seed: int = 0)
     if monte_carlo and not sampled:
         raise UserError("--monte-carlo: no --set KEY=distribution to sample, e.g. k=uniform(5,20)")
     grid = [p for p in params if p.distribution is None]
+    check_size(grid, monte_carlo)
     seeds: list[int | None] = list(run_seeds(seed, monte_carlo)) if monte_carlo else [None]
     runs = []
     for point in itertools.product(*(p.values for p in grid)):

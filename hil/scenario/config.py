@@ -48,10 +48,29 @@ COUNT_METRICS = ("overruns", "lost_frames", "rejected_frames")
 RUN_METRICS = CYCLE_METRICS + COUNT_METRICS
 METRICS = TRACE_METRICS + RUN_METRICS
 
+# Sizes a scenario may ask for: beyond them a run would hang or exhaust memory, so they are
+# refused before it starts, one line naming the key, the value and the limit. (The RBF
+# centres' limit is the firmware's, firmware_model.rbf.MAX_CENTRES; a sweep's number of
+# runs is hil.campaign.grid.MAX_RUNS.)
+#: Samples of a run, duration / ts. ``hil sim`` keeps every sample in memory (~600 B each
+#: while the trace is built) and steps ~40 us a sample: 10 M samples are ~6 GB and ~7 min.
+#: That admits a day at Ts = 0.01 s (8.64 M), the longest recording a scenario's own duration
+#: plausibly asks for; ``hil control`` without --duration runs until stopped, unbounded.
+MAX_SAMPLES = 10_000_000
+#: RK4 steps of the plant per sample: far beyond any accuracy gain (10 is the paper's; the
+#: plant's error at 100 is below float rounding), and ~2.3 us each, so 10000 already costs 23 ms
+#: of integration per sample, more than most sample periods in real time.
+MAX_SUBSTEPS = 10_000
+#: RK4 steps of a whole run, samples x substeps: at ~2.3 us a step 1e9 is ~40 min of plant
+#: integration, the most an offline run should take before it is a mistake.
+MAX_PLANT_STEPS = 1_000_000_000
+
 _RUN_FIELDS = {
     "duration": Field("float", positive, "a duration in s > 0"),
     "ts": Field("float", positive, "a sample period in s > 0"),
-    "substeps": Field("int", lambda v: 1 <= v <= 10000, "a whole number from 1 to 10000", default=10),
+    "substeps": Field(
+        "int", lambda v: 1 <= v <= MAX_SUBSTEPS, f"a whole number from 1 to {MAX_SUBSTEPS} (MAX_SUBSTEPS)", default=10
+    ),
     "x0": Field("vector", None, "a list of 2 numbers [x1, x2]", length=2),
     "controller": Field("str", lambda v: v in CONTROLLERS, f"one of {', '.join(CONTROLLERS)}"),
 }
@@ -518,6 +537,30 @@ def load_scenario(config: str | Path) -> Scenario:
     return scenario_from_dict(path, doc, text, model_dir=path.parent.absolute())
 
 
+def check_run_size(path: Path, duration: float, ts: float, substeps: int, key: str = "[run] duration") -> None:
+    """Refuse a run of more than ``MAX_SAMPLES`` samples or ``MAX_PLANT_STEPS`` plant steps.
+
+    ``key`` names what gave the duration (a command's ``--duration`` may pass its own).
+    """
+    samples = duration / ts
+    if not math.isfinite(samples) or round(samples) > MAX_SAMPLES:
+        count = f"{samples:.3g} samples" if math.isfinite(samples) else "a number of samples that overflows"
+        raise ConfigError(
+            path,
+            key,
+            f"{duration:g} s is too long for ts = {ts:g} s ({count}); the limit is {MAX_SAMPLES} "
+            f"samples (MAX_SAMPLES: a simulation keeps every sample in memory)",
+        )
+    steps = round(samples) * substeps
+    if steps > MAX_PLANT_STEPS:
+        raise ConfigError(
+            path,
+            "[run] substeps",
+            f"{substeps} x {round(samples)} samples is {steps:.3g} plant steps; the limit is "
+            f"{MAX_PLANT_STEPS:.0e} (MAX_PLANT_STEPS: ~40 min of integration)",
+        )
+
+
 def scenario_from_dict(
     path: Path, doc: Mapping[str, Any], text: bytes = b"", model_dir: Path | None = None
 ) -> Scenario:
@@ -528,12 +571,7 @@ def scenario_from_dict(
     run = _checked(path, "[run]", lambda: read_table(_section(path, doc, "run"), _RUN_FIELDS))
     if run["ts"] > run["duration"]:
         raise ConfigError(path, "[run] ts", f"sample period {run['ts']} exceeds duration {run['duration']}")
-    if not math.isfinite(run["duration"] / run["ts"]):
-        raise ConfigError(
-            path,
-            "[run] duration",
-            f"{run['duration']} s is too long for ts = {run['ts']} s (the number of samples overflows)",
-        )
+    check_run_size(path, run["duration"], run["ts"], run["substeps"])
     model_spec, model = _resolve_model(path, _section(path, doc, "plant"), model_dir)
     realism = _realism(path, _section(path, doc, "plant"), model_dir)
     fault = _checked(path, "[fault]", lambda: profile_from_table(_section(path, doc, "fault")))

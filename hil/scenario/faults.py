@@ -159,7 +159,7 @@ _PIECE_FIELDS: dict[str, dict[str, Field]] = {
 def piece_from_table(table: Mapping[str, Any]) -> Piece:
     """One ``[[fault.pieces]]`` table; raises ``ParamError`` naming the bad key."""
     kind = table.get("kind")
-    if kind not in _PIECE_FIELDS:
+    if not isinstance(kind, str) or kind not in _PIECE_FIELDS:  # a list is no name (and unhashable)
         raise ParamError("kind", f"one of {', '.join(_PIECE_FIELDS)}", kind)
     v = read_table(table, _PIECE_FIELDS[kind])
     end = v.get("end", INF)
@@ -177,7 +177,7 @@ def profile_from_table(table: Mapping[str, Any]) -> FaultProfile:
         raise ParamError("profile", "either 'profile' or 'pieces', not both", table["profile"])
     if "profile" in table:
         name = table["profile"]
-        if name not in BUILTIN_PROFILES:
+        if not isinstance(name, str) or name not in BUILTIN_PROFILES:  # a list is no name (and unhashable)
             raise ParamError("profile", f"one of {', '.join(BUILTIN_PROFILES)}", name)
         return BUILTIN_PROFILES[name]()
     if "pieces" not in table:
