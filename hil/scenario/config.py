@@ -548,7 +548,7 @@ def check_run_size(path: Path, duration: float, ts: float, substeps: int, key: s
         raise ConfigError(
             path,
             key,
-            f"{duration:g} s is too long for ts = {ts:g} s ({count}); the limit is {MAX_SAMPLES} "
+            f"{duration!r} s is too long for ts = {ts!r} s ({count}); the limit is {MAX_SAMPLES} "
             f"samples (MAX_SAMPLES: a simulation keeps every sample in memory)",
         )
     steps = round(samples) * substeps
