@@ -200,11 +200,11 @@ class CanPort:
         """Babbling onsets per accepted frame kind."""
         return {kind: m.onsets for kind, m in self._monitors.items()}
 
-    def _watch(self, kind: str, now: float, accepted: bool, repeat: bool) -> None:
+    def _watch(self, kind: str, now: float, accepted: bool, data: bytes) -> None:
         monitor = self._monitors.get(kind)
-        if monitor is None or repeat:
+        if monitor is None:
             return
-        change = monitor.frame(now, accepted)
+        change = monitor.frame(now, accepted, data)  # re-sends (copies of accepted frames) not counted
         if change is None or self.on_event is None:
             return
         can_id = getattr(self.ids, kind)
@@ -328,7 +328,7 @@ class CanPort:
             res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
             self._log(msg, "rx", res.kind, res.reject, read, now)
             if res.kind is not None:
-                self._watch(res.kind, now, res.ok, res.reject == "stale")
+                self._watch(res.kind, now, res.ok, bytes(msg.data))
             if res.status == e2e.ADOPTED and self.on_event is not None:
                 self.on_event(
                     {
