@@ -57,9 +57,9 @@ METRICS = TRACE_METRICS + RUN_METRICS
 #: That admits a day at Ts = 0.01 s (8.64 M), the longest recording a scenario's own duration
 #: plausibly asks for; ``hil control`` without --duration runs until stopped, unbounded.
 MAX_SAMPLES = 10_000_000
-#: RK4 steps of the plant per sample: far beyond any accuracy gain (10 is the paper's; the
-#: plant's error at 100 is below float rounding), and ~2.3 us each, so 10000 already costs 23 ms
-#: of integration per sample, more than most sample periods in real time.
+#: RK4 steps of the plant per sample (10 is the paper's), ~2.3 us each: 10000 already cost
+#: 23 ms of integration per sample, more than most sample periods, so a plant emulator
+#: could not keep real time with more.
 MAX_SUBSTEPS = 10_000
 #: RK4 steps of a whole run, samples x substeps: at ~2.3 us a step 1e9 is ~40 min of plant
 #: integration, the most an offline run should take before it is a mistake.
