@@ -1,7 +1,8 @@
 #!/bin/sh
 # The project's test command. First the SocketCAN tests on a real vcan0: on this host when it
 # has one (run outside the private namespace below, which holds only loopback), else in a
-# small QEMU guest (HIL_SKIP_VM=1 leaves the guest out). Then the whole suite in a private
+# small QEMU guest, which also has two emulated SJA1000 CAN controllers for
+# tests/test_real_can.py (HIL_SKIP_VM=1 leaves the guest out). Then the whole suite in a private
 # loopback-only network namespace (the udp bus tests need it), without the SocketCAN module,
 # which ran above. HIL_REQUIRE_VM=1 (set by .ci/run) makes every path on which the SocketCAN
 # tests did not run an error, whatever else is set.
@@ -11,11 +12,13 @@
 set -eu
 cd "$(dirname "$0")/.."
 socketcan=tests/test_socketcan.py
+real_can=tests/test_real_can.py  # two emulated SJA1000 controllers: only the guest has them
 required=${HIL_REQUIRE_VM:-0}
 if [ -e "${HIL_NET_SYSFS:-/sys/class/net}/vcan0" ]; then
   echo "== vcan0 exists here: the SocketCAN tests run on this host"
   # HIL_REQUIRE_SOCKETCAN=1: a test that finds no usable vcan0 fails instead of skipping.
   HIL_REQUIRE_SOCKETCAN=1 python3 -m pytest -q -p no:cacheprovider "$socketcan"
+  echo "== $real_can not run: its two SJA1000 controllers exist only in the QEMU guest"
 elif [ "${HIL_SKIP_VM:-0}" = 1 ]; then
   if [ "$required" = 1 ]; then
     echo "== error: HIL_SKIP_VM=1 with HIL_REQUIRE_VM=1: the SocketCAN tests would not run" \
@@ -24,9 +27,10 @@ elif [ "${HIL_SKIP_VM:-0}" = 1 ]; then
   fi
   echo "== HIL_SKIP_VM=1: SocketCAN tests skipped (no vcan0 here)"
 else
-  echo "== SocketCAN tests in a QEMU guest with a real vcan0"
+  echo "== SocketCAN tests in a QEMU guest with a real vcan0 and two SJA1000 CAN controllers"
   code=0
-  tests/vm/run-in-vm.sh --timeout 1200 python3 -m pytest -q -p no:cacheprovider "$socketcan" || code=$?
+  HIL_VM_CAN_CARDS=2 tests/vm/run-in-vm.sh --timeout 1500 \
+    python3 -m pytest -q -p no:cacheprovider "$socketcan" "$real_can" || code=$?
   if [ "$code" = 125 ] && [ "$required" != 1 ]; then
     # 125: no guest could be provided here (packages, kernel, qemu); the tests did not run.
     echo "== WARNING: SocketCAN tests NOT run: the VM could not be provided (see above);" \
@@ -36,4 +40,4 @@ else
   fi
 fi
 echo "== full suite in a private network namespace"
-exec tests/netns.sh python3 -m pytest -q --ignore="$socketcan" "$@"
+exec tests/netns.sh python3 -m pytest -q --ignore="$socketcan" --ignore="$real_can" "$@"

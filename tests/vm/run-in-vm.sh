@@ -14,7 +14,10 @@
 #
 # Environment: HIL_VM_TIMEOUT (s, default 900), HIL_VM_MEM (MiB, 2048), HIL_VM_SMP (2),
 # HIL_VM_CACHE, HIL_VM_KERNEL (a /boot/vmlinuz-VERSION), HIL_VM_ENV (extra variable
-# names to pass into the guest), HIL_VM_ACCEL (default tcg; kvm where it works).
+# names to pass into the guest), HIL_VM_ACCEL (default tcg; kvm where it works),
+# HIL_VM_CAN_CARDS (N emulated SJA1000 CAN controllers, QEMU's kvaser_pci, on one emulated
+# CAN bus: can0..canN-1 in the guest under the kernel's sja1000 driver, brought up at
+# HIL_VM_CAN_BITRATE bit/s, default 500000; default 0 cards).
 set -euo pipefail
 
 prog=run-in-vm.sh
@@ -56,6 +59,10 @@ done
 [ $# -gt 0 ] || usage 2
 [[ "$timeout" =~ ^[1-9][0-9]*$ ]] || die "time limit '$timeout' is not a whole number of seconds > 0"
 mem=${HIL_VM_MEM:-2048}
+can_cards=${HIL_VM_CAN_CARDS:-0}
+can_bitrate=${HIL_VM_CAN_BITRATE:-500000}
+[[ "$can_cards" =~ ^[0-9]$ ]] || die "HIL_VM_CAN_CARDS='$can_cards' is not a number of cards 0..9"
+[[ "$can_bitrate" =~ ^[1-9][0-9]*$ ]] || die "HIL_VM_CAN_BITRATE='$can_bitrate' is not a bit rate > 0"
 smp=${HIL_VM_SMP:-2}
 cache=${HIL_VM_CACHE:-/var/tmp/hil-vm}
 [[ "$cache" =~ ^/[A-Za-z0-9._/-]+$ ]] || die "HIL_VM_CACHE='$cache' must be an absolute path without spaces"
@@ -126,10 +133,12 @@ if ldd "$busybox" >/dev/null 2>&1; then die "$busybox is dynamically linked; nee
 # Loaded (with their dependencies, unless built in) by the guest's init before anything else.
 REQUIRED_MODULES="virtio_pci 9pnet_virtio 9p can can_raw vcan"
 OPTIONAL_MODULES="overlay virtio_rng can_bcm"
+# The real CAN controllers' driver (HIL_VM_CAN_CARDS): SJA1000 on a Kvaser PCI card.
+CAN_CARD_MODULES="can_dev sja1000 kvaser_pci"
 BUILD_FORMAT=1
 key=$(
     {
-        echo "$BUILD_FORMAT $REQUIRED_MODULES $OPTIONAL_MODULES"
+        echo "$BUILD_FORMAT $REQUIRED_MODULES $OPTIONAL_MODULES $CAN_CARD_MODULES"
         cat "$here/init.sh" "$busybox"
     } | sha256sum | cut -c1-12
 )
@@ -146,7 +155,7 @@ build_initramfs() {
     cp "$here/init.sh" "$root/init"
     chmod 755 "$root/init"
     : >"$root/modules.load"
-    for m in $REQUIRED_MODULES $OPTIONAL_MODULES; do
+    for m in $REQUIRED_MODULES $OPTIONAL_MODULES $CAN_CARD_MODULES; do
         kind=optional
         case " $REQUIRED_MODULES " in *" $m "*) kind=required ;; esac
         if ! deps=$(modprobe -S "$kver" --show-depends "$m" 2>&1); then
@@ -242,6 +251,13 @@ if ! { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0;
     exit 125
 fi
 EOF
+    # Real controllers need their bit timing set before they go up (vcan has none); restart-ms:
+    # the driver restarts a controller that went bus-off by itself.
+    for ((i = 0; i < can_cards; i++)); do
+        printf 'if ! { ip link set can%d type can bitrate %d restart-ms 100 && ip link set can%d up; }; then\n' "$i" "$can_bitrate" "$i"
+        printf '    echo "hil-vm: error: could not bring up can%d (SJA1000, kvaser_pci) in the guest" >&2; exit 125\nfi\n' "$i"
+    done
+    [ "$can_cards" = 0 ] || printf 'export HIL_VM_CAN_CARDS=%d\n' "$can_cards"
     printf 'cd -- %q || exit 125\n' "$PWD"
     printf 'exec'
     printf ' %q' "$@"
@@ -261,6 +277,10 @@ qemu=(
     -virtfs local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap
     -device virtio-rng-pci
 )
+if [ "$can_cards" -gt 0 ]; then
+    qemu+=(-object can-bus,id=hilcan0)
+    for ((i = 0; i < can_cards; i++)); do qemu+=(-device kvaser_pci,canbus=hilcan0); done
+fi
 
 # Guest console -> our stdout (boot noise only into the log); markers are parsed, not shown.
 # Before HIL_VM_READY only "hil-vm:" lines are shown; after HIL_VM_EXIT nothing is.

@@ -1,0 +1,122 @@
+"""Two real CAN controllers, not vcan: QEMU's emulated SJA1000 (Kvaser PCI) cards under the
+guest kernel's ``kvaser_pci``/``sja1000`` drivers, on one emulated bus.
+
+Unlike vcan they have bit timing (``ip link set canX type can bitrate N``), a 10-frame
+transmit queue, driver error states and error counters. ``tests/vm/run-in-vm.sh`` makes
+them with ``HIL_VM_CAN_CARDS=2`` (``tests/run-all.sh`` does): can0 for the controller, can1
+for the plant emulator, as two processes, with candump listening on can0.
+
+Elsewhere (no can0/can1 of type CAN) the tests skip; in a guest given the cards a missing
+controller is a failure.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hil.log.reader import read_log
+from hil.scenario.config import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
+NET = Path("/sys/class/net")
+ARPHRD_CAN = 280  # /sys/class/net/IF/type of a CAN interface
+CARDS = int(os.environ.get("HIL_VM_CAN_CARDS", "0"))
+IDS = {0x120: "PlantState", 0x121: "ActuatorCommand", 0x122: "FaultTruth", 0x123: "ControllerStatus"}
+
+
+def _is_can(name: str) -> bool:
+    kind = NET / name / "type"
+    return kind.exists() and int(kind.read_text()) == ARPHRD_CAN and not (NET / name / "tun_flags").exists()
+
+
+@pytest.fixture(autouse=True)
+def require_two_controllers() -> None:
+    if _is_can("can0") and _is_can("can1"):
+        return
+    if CARDS >= 2:
+        pytest.fail(f"HIL_VM_CAN_CARDS={CARDS} but can0 and can1 are not both CAN interfaces here")
+    pytest.skip("no can0 and can1 (real CAN controllers); run under HIL_VM_CAN_CARDS=2 tests/vm/run-in-vm.sh")
+
+
+def _hil(*args: str, cwd: Path) -> subprocess.Popen[str]:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+    return subprocess.Popen(
+        [sys.executable, "-m", "hil", *args], cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _candump(interface: str, out: Path) -> subprocess.Popen[str]:
+    candump = shutil.which("candump")
+    if candump is None:
+        pytest.fail("candump (can-utils) is not installed: .ci/run installs it")
+    # Into a file with a large socket buffer: a descheduled candump must not drop frames.
+    with open(out, "w") as f:
+        return subprocess.Popen([candump, "-L", "-r", "16777216", interface], stdout=f, text=True)
+
+
+def _dumped_ids(path: Path) -> dict[int, int]:
+    counts: dict[int, int] = {}
+    for line in path.read_text().splitlines():  # "(1700000000.000000) can0 120#0123456789ABCDEF"
+        can_id = int(line.split()[2].partition("#")[0], 16)
+        counts[can_id] = counts.get(can_id, 0) + 1
+    return counts
+
+
+def _iface_stats(name: str) -> dict[str, int]:
+    base = NET / name / "statistics"
+    return {k: int((base / k).read_text()) for k in ("tx_packets", "rx_packets", "tx_dropped", "rx_dropped")}
+
+
+LOCKSTEP_S = 10.0  # 1000 cycles: the first fault phase and its criterion, max |y| over [8, 10)
+
+
+@pytest.mark.timeout(900)  # an emulated guest on a loaded 2-core host: several ms a cycle
+def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candump_sees_every_kind(
+    tmp_path: Path,
+) -> None:
+    sc = load_scenario(SEC52)
+    d = str(LOCKSTEP_S)
+    before = {name: _iface_stats(name) for name in ("can0", "can1")}
+    dump = _candump("can0", tmp_path / "candump.log")
+    log = tmp_path / "control.mcap"
+    try:
+        control = _hil("control", str(SEC52), "--bus", "socketcan:can0", "--lockstep", "--duration", d, "--log", str(log), cwd=tmp_path)
+        plant = _hil("plant", str(SEC52), "--bus", "socketcan:can1", "--lockstep", "--duration", d, cwd=tmp_path)
+        c_out, c_err = control.communicate(timeout=900)
+        p_out, p_err = plant.communicate(timeout=120)
+    finally:
+        dump.terminate()
+        dump.wait(timeout=30)
+    assert control.returncode == 0, c_out + c_err  # 0: every criterion of the scenario passed
+    assert plant.returncode == 0, p_out + p_err
+    n = round(LOCKSTEP_S / sc.ts)
+    assert f"cycles: {n} run, {n} with a fresh state, 0 overrun (skipped), 0 in SAFE" in c_out, c_out
+    # The plant's re-sends and the controller's repeated answers are the lockstep protocol,
+    # not a babbling node.
+    assert "babbling" not in c_out, c_out
+    assert p_err.rstrip().endswith("0 babbling onsets"), p_err
+    assert " 0 frames rejected" in p_err, p_err
+    summary = read_log(log).summary
+    assert summary is not None and summary["babbling_onsets"] == 0
+    assert summary["passed"] is True
+    judged = {c["criterion"]: c for c in summary["criteria"] if not c["skipped"]}
+    assert list(judged) == ["max_abs_y over [8, 10) s <= 0.05"], summary["criteria"]  # the rest lie beyond 10 s
+    assert judged["max_abs_y over [8, 10) s <= 0.05"]["passed"] is True
+    counts = _dumped_ids(tmp_path / "candump.log")
+    # candump on can0 sees the plant's frames from the wire and the controller's own (echo).
+    assert set(counts) == set(IDS), {hex(k): v for k, v in counts.items()}
+    assert counts[0x120] >= n and counts[0x121] >= n, counts  # every state answered, re-sends extra
+    after = {name: _iface_stats(name) for name in ("can0", "can1")}
+    for name in ("can0", "can1"):
+        assert after[name]["tx_dropped"] == before[name]["tx_dropped"], (name, before[name], after[name])
+    # Each controller received what the other sent (one bus, two cards).
+    sent_by_plant = after["can1"]["tx_packets"] - before["can1"]["tx_packets"]
+    got_by_control = after["can0"]["rx_packets"] - before["can0"]["rx_packets"]
+    assert sent_by_plant == got_by_control >= 2 * n, (sent_by_plant, got_by_control)
