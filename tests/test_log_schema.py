@@ -23,8 +23,10 @@ from typing import Any
 
 import pytest
 from jsonschema import Draft202012Validator
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import Writer
 
 from hil.cli import main
 from hil.log.reader import read_log
@@ -59,6 +61,7 @@ class Checked:
     log_times: dict[str, list[int]] = field(default_factory=dict)
     records: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     schemas: dict[str, dict[str, Any]] = field(default_factory=dict)
+    truncated: bool = False  # the file ended before its footer (only with allow_truncated_tail)
 
     @property
     def total(self) -> int:
@@ -70,38 +73,77 @@ class Checked:
         return (max(times) - min(times)) / 1e9
 
 
-def validate(path: Path) -> Checked:
+def validate(path: Path, *, allow_truncated_tail: bool = False) -> Checked:
     """Every message of ``path`` checked against its own channel's schema, as Foxglove does.
 
-    Read with mcap's streaming reader, so an unfinished file (no summary, no footer) is read
-    up to where it ends, like ``hil.log.reader.read_log``.
+    Read with mcap's streaming reader up to the footer, each chunk decoded and CRC-checked.
+    ``allow_truncated_tail`` (a killed run's unfinished file, no summary, no footer) tolerates
+    one thing only: a record cut off by the end of the file (reading failed with the whole file
+    read), as ``hil.log.reader.read_log`` tells an unfinished file from a damaged one. Anything
+    else fails loudly wherever it is: a bad record or chunk, a message that is not JSON, a
+    message on a channel or a channel on a schema never written, a schema that is not draft
+    2020-12; a message invalid against its schema is collected in ``errors``.
     """
     out = Checked()
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     validators: dict[int, Draft202012Validator] = {}
+    size = path.stat().st_size
     with open(path, "rb") as fh:
-        try:
-            for record in StreamReader(fh, skip_magic=False, emit_chunks=False).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    doc = json.loads(schemas[record.schema_id].data)
-                    Draft202012Validator.check_schema(doc)
-                    out.schemas[record.topic] = doc
-                    validators[record.id] = Draft202012Validator(doc)
-                elif isinstance(record, Message):
-                    topic = channels[record.channel_id].topic
-                    msg = json.loads(record.data)
-                    i = out.counts[topic]
-                    out.counts[topic] += 1
-                    out.errors += [f"{topic} #{i}: {e.message}" for e in validators[record.channel_id].iter_errors(msg)]
-                    out.log_times.setdefault(topic, []).append(record.log_time)
-                    out.records.setdefault(topic, []).append(msg)
-        except Exception:  # the end of an unfinished file
-            pass
+        records = StreamReader(fh, emit_chunks=True, record_size_limit=max(size, 1)).records
+        good = 0  # the byte after the last whole record
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:  # the footer and the closing magic were read: a finished file
+                break
+            except Exception as exc:  # EndOfFile, or a short read of a record's fields
+                if fh.tell() < size:
+                    raise AssertionError(f"{path}: damaged record at byte {good}: {exc!r}") from exc
+                if allow_truncated_tail:
+                    out.truncated = True
+                    break
+                raise AssertionError(f"{path}: the file ends before its footer (an unfinished log)") from exc
+            inner = [record]
+            if isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as exc:  # a CRC mismatch, a zstd error: damage, whatever the flag
+                    raise AssertionError(f"{path}: damaged chunk at byte {good}: {exc!r}") from exc
+            good = fh.tell()
+            for r in inner:
+                _check_record(r, out, schemas, channels, validators)
     return out
+
+
+def _check_record(
+    record: Any,
+    out: Checked,
+    schemas: dict[int, Schema],
+    channels: dict[int, Channel],
+    validators: dict[int, Draft202012Validator],
+) -> None:
+    if isinstance(record, Schema):
+        schemas[record.id] = record
+    elif isinstance(record, Channel):
+        assert record.schema_id in schemas, f"channel {record.topic}: schema {record.schema_id} never written"
+        channels[record.id] = record
+        doc = json.loads(schemas[record.schema_id].data)
+        Draft202012Validator.check_schema(doc)
+        out.schemas[record.topic] = doc
+        validators[record.id] = Draft202012Validator(doc)
+    elif isinstance(record, Message):
+        assert record.channel_id in channels, f"message on channel {record.channel_id}, never written"
+        topic = channels[record.channel_id].topic
+        i = out.counts[topic]
+        try:
+            msg = json.loads(record.data)
+        except ValueError as e:  # JSONDecodeError and UnicodeDecodeError
+            raise AssertionError(f"{topic} #{i}: not JSON: {e}") from None
+        out.counts[topic] += 1
+        out.errors += [f"{topic} #{i}: {e.message}" for e in validators[record.channel_id].iter_errors(msg)]
+        out.log_times.setdefault(topic, []).append(record.log_time)
+        out.records.setdefault(topic, []).append(msg)
 
 
 def _assert_strict(checked: Checked, at_least: dict[str, int]) -> None:
@@ -209,16 +251,21 @@ def lockstep_log(tmp_path_factory) -> Path:
     return path
 
 
-def test_every_message_of_a_lockstep_log_is_valid(lockstep_log):
-    checked = validate(lockstep_log)
+@pytest.fixture(scope="module")
+def lockstep_checked(lockstep_log) -> Checked:
+    return validate(lockstep_log)
+
+
+def test_every_message_of_a_lockstep_log_is_valid(lockstep_checked):
+    checked = lockstep_checked
     _assert_strict(checked, {TOPIC_CYCLE: 3000, "/can/frames": 12000, "/hil/fault_truth": 3000, TOPIC_EVENTS: 1})
     assert checked.total == sum(checked.counts.values()) >= 18_000
     print(f"lockstep: {checked.total} messages validated, {len(checked.errors)} errors, {dict(checked.counts)}")
 
 
-def test_lockstep_log_time_span_is_the_run_duration_within_one_ts(lockstep_log):
+def test_lockstep_log_time_span_is_the_run_duration_within_one_ts(lockstep_log, lockstep_checked):
     """Issue 10 test 4: 30 s of run fill 30 s of Foxglove's timeline, however fast it ran."""
-    checked = validate(lockstep_log)
+    checked = lockstep_checked
     cycles = checked.records[TOPIC_CYCLE]
     duration = cycles[-1]["t"] - cycles[0]["t"] + TS
     assert duration == pytest.approx(30.0, abs=TS / 2)
@@ -308,7 +355,10 @@ def test_sigkilled_run_leaves_an_unfinished_log_whose_messages_are_valid(tmp_pat
     proc.send_signal(signal.SIGKILL)
     proc.wait(5)
     assert not read_log(path).complete
-    checked = validate(path)
+    with pytest.raises(AssertionError, match="ends before its footer"):
+        validate(path)  # strict by default: an unfinished file is not a finished one
+    checked = validate(path, allow_truncated_tail=True)
+    assert checked.truncated
     _assert_strict(checked, {TOPIC_CYCLE: 150, "/can/frames": 300})
     assert TOPIC_SUMMARY not in checked.counts
     print(f"SIGKILL: {checked.total} messages validated, {len(checked.errors)} errors")
@@ -324,3 +374,131 @@ def test_mavlink_lockstep_log_is_valid(tmp_path):
     _assert_strict(checked, {TOPIC_CYCLE: 200, "/mavlink/frames": 400})
     assert abs(checked.span() - 2.0) <= TS * 1.001
     print(f"MAVLink: {checked.total} messages validated, {len(checked.errors)} errors")
+
+
+# --------------------------------------------------------------------------------------
+# the checker itself: what it must not let through
+
+
+def _copy_with(src: Path, dst: Path, damage: Any) -> int:
+    """``src`` rewritten by mcap's own writer, message by message, with ``damage(topic, i,
+    data)`` (None: unchanged) applied to each; returns how many messages it changed."""
+    changed = 0
+    counts: Counter[str] = Counter()
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        writer = Writer(fout)
+        writer.start()
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        for schema, channel, message in make_reader(fin).iter_messages():
+            if schema is not None and schema.id not in schema_ids:
+                schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channel_ids:
+                channel_ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schema_ids[channel.schema_id], channel.metadata
+                )
+            data = damage(channel.topic, counts[channel.topic], message.data)
+            counts[channel.topic] += 1
+            if data is None:
+                data = message.data
+            else:
+                changed += 1
+            writer.add_message(channel_ids[channel.id], message.log_time, data, message.publish_time, message.sequence)
+        writer.finish()
+    return changed
+
+
+MIDDLE = 1500  # of the lockstep log's 3000 cycles
+
+
+def test_an_undamaged_copy_is_valid(lockstep_log, lockstep_checked, tmp_path):
+    """The rewriting itself changes nothing the checker sees: the damaged copies differ only
+    by their damage."""
+    copy = tmp_path / "copy.mcap"
+    assert _copy_with(lockstep_log, copy, lambda topic, i, data: None) == 0
+    checked = validate(copy)
+    _assert_strict(checked, {TOPIC_CYCLE: 3000})
+    assert checked.counts == lockstep_checked.counts
+
+
+def test_a_log_with_one_corrupt_message_in_the_middle_fails(lockstep_log, tmp_path):
+    """One cycle's JSON bytes damaged (a byte in the middle of it zeroed out of the text):
+    the strict check fails there, and tolerating a truncated tail does not excuse it."""
+    bad = tmp_path / "corrupt.mcap"
+
+    def damage(topic: str, i: int, data: bytes) -> bytes | None:
+        if topic == TOPIC_CYCLE and i == MIDDLE:
+            mid = len(data) // 2
+            return data[:mid] + b"\xff\x00" + data[mid + 2 :]
+        return None
+
+    assert _copy_with(lockstep_log, bad, damage) == 1
+    for allow in (False, True):
+        with pytest.raises(AssertionError, match=rf"{TOPIC_CYCLE} #{MIDDLE}: not JSON"):
+            validate(bad, allow_truncated_tail=allow)
+
+
+def test_a_log_with_one_schema_invalid_message_in_the_middle_fails(lockstep_log, tmp_path):
+    """Valid JSON, but a cycle whose u is a string and whose required cycle number is gone."""
+    bad = tmp_path / "invalid.mcap"
+
+    def damage(topic: str, i: int, data: bytes) -> bytes | None:
+        if topic == TOPIC_CYCLE and i == MIDDLE:
+            msg = json.loads(data)
+            msg["u"] = "oops"
+            del msg["cycle"]
+            return json.dumps(msg).encode()
+        return None
+
+    assert _copy_with(lockstep_log, bad, damage) == 1
+    checked = validate(bad)
+    assert len(checked.errors) == 2 and all(e.startswith(f"{TOPIC_CYCLE} #{MIDDLE}: ") for e in checked.errors)
+    assert checked.counts[TOPIC_CYCLE] == 3000  # read on to the end, past the bad one
+    with pytest.raises(AssertionError, match=r"2 of \d+ invalid"):
+        _assert_strict(checked, {TOPIC_CYCLE: 3000})
+
+
+def test_a_message_on_an_unknown_channel_fails(tmp_path):
+    """A message whose channel was never written: mcap's writer lets it through, the check not."""
+    bad = tmp_path / "unknown-channel.mcap"
+    with open(bad, "wb") as fh:
+        writer = Writer(fh)
+        writer.start()
+        schema = writer.register_schema("hil.Event", "jsonschema", json.dumps(FOXGLOVE_LOG_SCHEMA).encode())
+        channel = writer.register_channel(TOPIC_EVENTS, "json", schema)
+        writer.add_message(channel, 0, b"{}", 0)
+        writer.add_message(channel + 7, 1, b"{}", 1)
+        writer.finish()
+    with pytest.raises(AssertionError, match="message on channel 8, never written"):
+        validate(bad)
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.999])
+def test_a_truncated_tail_is_tolerated_only_when_asked(lockstep_log, tmp_path, fraction):
+    """The file cut short: strict fails, ``allow_truncated_tail`` reads what is there."""
+    cut = tmp_path / "cut.mcap"
+    data = lockstep_log.read_bytes()
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    with pytest.raises(AssertionError, match="ends before its footer"):
+        validate(cut)
+    checked = validate(cut, allow_truncated_tail=True)
+    assert checked.truncated and checked.counts[TOPIC_CYCLE] <= 3000
+    assert checked.errors == []
+
+
+def test_damaged_bytes_in_the_middle_of_the_file_fail_even_with_a_truncated_tail_allowed(lockstep_log, tmp_path):
+    """8 bytes inverted in the middle of the middle chunk of the raw file: damage, not a tail."""
+    ends = []  # the byte after each chunk record
+    with open(lockstep_log, "rb") as fh:
+        for record in StreamReader(fh, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                ends.append((fh.tell(), len(record.data)))
+    assert len(ends) > 10
+    end, length = ends[len(ends) // 2]
+    mid = end - length // 2
+    bad = tmp_path / "flipped.mcap"
+    data = bytearray(lockstep_log.read_bytes())
+    data[mid : mid + 8] = bytes(b ^ 0xFF for b in data[mid : mid + 8])
+    bad.write_bytes(bytes(data))
+    with pytest.raises(AssertionError, match="damaged"):
+        validate(bad, allow_truncated_tail=True)
