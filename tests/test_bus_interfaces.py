@@ -205,11 +205,16 @@ def test_hardware_interface_without_its_driver_or_device_gives_one_line_and_exit
 
 
 def test_an_interface_that_never_opens_times_out_with_one_line(tmp_path, monkeypatch, capsys):
+    """The driver blocks until the test releases it: the command can only have returned by
+    giving up at OPEN_TIMEOUT, not by waiting for the driver (no clock read here)."""
     (tmp_path / "hil_test_hang.py").write_text(
-        "import time\nimport can\n\n"
+        "import threading\nimport can\n\n"
+        "STARTED, RELEASE, RETURNED = threading.Event(), threading.Event(), threading.Event()\n\n"
         "class HangBus(can.BusABC):\n"
         "    def __init__(self, channel, **kwargs):\n"
-        "        time.sleep(2.0)  # a driver waiting for a device that never answers\n"
+        "        STARTED.set()\n"
+        "        RELEASE.wait(60)  # a driver waiting for a device that never answers\n"
+        "        RETURNED.set()\n"
         "        raise can.CanInitializationError('gave up')\n\n"
         "    def send(self, msg, timeout=None):\n"
         "        pass\n"
@@ -217,9 +222,15 @@ def test_an_interface_that_never_opens_times_out_with_one_line(tmp_path, monkeyp
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setitem(can.interfaces.BACKENDS, "hilhang", ("hil_test_hang", "HangBus"))
     monkeypatch.setattr(hil.links.can.bus, "OPEN_TIMEOUT", 0.3)
-    start = time.monotonic()
     assert main(["control", SEC52, "--bus", "hilhang:/dev/ttyS0", "--no-log", "--duration", "1"]) == 2
-    assert time.monotonic() - start < 1.5
+    driver = sys.modules["hil_test_hang"]
+    assert not driver.RETURNED.is_set()  # it gave up on a driver still opening
+    assert driver.STARTED.wait(10)  # (the driver was called; under load perhaps only now)
+    driver.RELEASE.set()
+    assert driver.RETURNED.wait(10)
+    for thread in [t for t in threading.enumerate() if t.name == "hil-open-hilhang"]:
+        thread.join(10)
+        assert not thread.is_alive()
     line = _one_error_line(capsys.readouterr().err)
     assert "bus 'hilhang:/dev/ttyS0': cannot open python-can's 'hilhang' interface: " in line
     assert "TimeoutError: did not open within 0.3 s" in line

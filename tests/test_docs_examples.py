@@ -179,7 +179,7 @@ def test_collector_convention():
 @pytest.mark.parametrize("block", BLOCKS, ids=[b.id for b in BLOCKS])
 def test_console_block(block: Block, tmp_path: Path):
     if shutil.which("hil") is None and any(c.text.startswith("hil ") for c in block.commands):
-        pytest.skip("no 'hil' command on PATH (pip install -e .)")
+        pytest.fail("no 'hil' command on PATH: install the checkout (pip install -e '.[test]')")  # not a skip
     (tmp_path / "configs").symlink_to(ROOT / "configs", target_is_directory=True)
     try:
         proc = subprocess.run(
@@ -201,8 +201,9 @@ def test_console_block(block: Block, tmp_path: Path):
 
 
 def test_mkdocs_build_strict(tmp_path: Path):
-    pytest.importorskip("mkdocs")
-    pytest.importorskip("mkdocstrings")
+    import mkdocs  # noqa: F401 - the test extra's: missing, the test fails rather than skips
+    import mkdocstrings  # noqa: F401
+
     proc = subprocess.run(
         [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
         cwd=ROOT,

@@ -13,6 +13,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq  # a required test dependency (pyproject's test extra): missing, it fails
 import pytest
 
 from hil.campaign.grid import run_seeds
@@ -22,8 +23,6 @@ from hil.scenario.config import scenario_from_dict
 from hil.scenario.criteria import evaluate, phase_table
 from hil.sim.simulate import simulate
 from tests.conftest import CONFIGS, ROOT
-
-pq = pytest.importorskip("pyarrow.parquet")
 
 K = "controller.anneftcs.k"
 LR = "controller.anneftcs.learning_rate"
@@ -210,8 +209,7 @@ def _free_port() -> int:
 
 
 def test_a_real_dask_cluster_gives_the_same_table_as_the_pool(grid_run, short, tmp_path):
-    pytest.importorskip("distributed")
-    from distributed import Client
+    from distributed import Client  # the test extra's dask[distributed]: missing, the test fails
 
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     port = _free_port()
