@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 
 import can
+import pytest
 
 from hil.links.can.port import CanPort
 from hil.nodes.controller import ControllerNode
@@ -39,8 +40,15 @@ def test_lockstep_with_lost_states_and_commands_recovers_and_is_bit_identical(se
             CanPort(plant_bus, accepts=("actuator_command",)),
             PlantOptions(ts=sec52.ts, steps=n, lockstep=True, resend_interval=0.01, max_resends=50),
         )
-        errors = []
-        thread = threading.Thread(target=lambda: errors.append(plant_node.run()), daemon=True)
+        outcome: dict[str, object] = {}
+
+        def plant_thread() -> None:
+            try:
+                outcome["stats"] = plant_node.run()
+            except BaseException as exc:  # read below: the plant must end by itself, without one
+                outcome["error"] = exc
+
+        thread = threading.Thread(target=plant_thread, daemon=True)
         thread.start()
         records = []
         node = ControllerNode(
@@ -51,9 +59,16 @@ def test_lockstep_with_lost_states_and_commands_recovers_and_is_bit_identical(se
         )
         node.run()
         thread.join(10)
+        assert not thread.is_alive(), "the plant thread did not end within 10 s of the controller"
     finally:
         ctrl_bus.shutdown()
         plant_bus.shutdown()
+    # the plant ran its n steps and returned its stats: no exception, no early return
+    assert "error" not in outcome, repr(outcome.get("error"))
+    assert outcome["stats"] is plant_node.stats and plant_node.stats.steps == n
+    assert plant_node.stats.commands >= n and plant_node.stats.safe_steps == 0
+    # each command applied once, in order, as the frame carries it (U: resolution 1e-4)
+    assert list(plant_node.applied) == pytest.approx([r["u"] for r in records], abs=0.5e-4 + 1e-12)
     sim = simulate(sec52, codec=True)
     assert len(records) == n and all(r["stepped"] for r in records)
     assert [r["u"] for r in records] == list(sim["u"][:n])

@@ -124,6 +124,7 @@ class CanLink:
             on_event=on_event,
             dbc_path=scenario.hil.layout,
             kernel_filter=self.spec.kernel_filter,
+            timestamps=scenario.hil.bus_timestamps,
         )
 
     def shutdown(self) -> None:

@@ -50,6 +50,8 @@ def _warn_event(who: str) -> Hook:
         if event["kind"] == "e2e_sync" and not started[0]:
             started[0] = True
             return
+        if event["kind"] == "bus_clock":  # the bus-timestamp figures: in the summary, not a warning
+            return
         print(f"{who}: warning: {event['message']}", file=sys.stderr)
 
     return warn
@@ -168,6 +170,9 @@ def run_plant_process(
         f"{sum(node.port.babbling.values())} babbling onsets",
         file=sys.stderr,
     )
+    timebase = getattr(node.port, "timebase", None)
+    if timebase is not None:
+        print(f"plant: {timebase.describe()}", file=sys.stderr)
     return 0
 
 
@@ -330,6 +335,9 @@ def summarize(
             + "".join(f", {k} {n}" for k, n in errors.items())
             + " (see the log's events)"
         )
+    timebase = getattr(port, "timebase", None)  # CAN: the bus stamps against this host's clock
+    if timebase is not None:
+        lines.append(timebase.describe())
     if outcome.bus_down:
         lines.append(f"run ended: bus {outcome.bus_down}")
     if outcome.interrupted:
@@ -350,6 +358,7 @@ def summarize(
             "error_frames": dict(outcome.port.error_frames),
             "ended_down": outcome.bus_down,
         },
+        "bus_timestamps": timebase.summary() if timebase is not None else None,
         "phases": [row.__dict__ for row in phases],
         "interrupted": outcome.interrupted,
     }

@@ -20,6 +20,8 @@ from firmware_model import BUILTIN_MODELS, CONTROLLERS, Controller, NominalModel
 from firmware_model.params import Field, ParamError, non_negative, positive, read_table
 from hil.errors import ConfigError
 from hil.links.can.profiles import CONFIGS_DIR, DEFAULT_PROFILE, PROFILES
+from hil.links.can.timebase import DEFAULT_MODE as BUS_TIMESTAMPS_DEFAULT
+from hil.links.can.timebase import MODES as BUS_TIMESTAMPS
 from hil.links.checks.babble import BabbleSettings
 from hil.links.checks.e2e import E2ESettings
 from hil.links.checks.plausibility import PlausibilitySettings
@@ -143,6 +145,7 @@ class HilSettings:
     plant_clock_ppm: float = PlantOptions.plant_clock_ppm  # the plant emulator's clock error (real time), for testing
     peer_timeout: float = ControllerOptions.peer_timeout
     bus_down_timeout: float = ControllerOptions.bus_down_timeout  # s with nothing sent or received before a run gives up
+    bus_timestamps: str = BUS_TIMESTAMPS_DEFAULT  # CAN arrivals: "auto", "host" (read time), "bus" (hil.links.can.timebase)
     resend_interval: float = PlantOptions.resend_interval
     max_resends: int = PlantOptions.max_resends
     e2e_profile: str = DEFAULT_PROFILE
@@ -191,6 +194,9 @@ _HIL_FIELDS = {
     ),
     "peer_timeout": Field("float", positive, "a time in s > 0", default=HilSettings.peer_timeout),
     "bus_down_timeout": Field("float", positive, "a time in s > 0", default=HilSettings.bus_down_timeout),
+    "bus_timestamps": Field(
+        "str", lambda v: v in BUS_TIMESTAMPS, f"one of {', '.join(BUS_TIMESTAMPS)}", default=HilSettings.bus_timestamps
+    ),
     "resend_interval": Field("float", positive, "a time in s > 0", default=HilSettings.resend_interval),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=HilSettings.max_resends),
     "e2e_profile": Field(

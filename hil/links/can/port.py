@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -13,6 +14,7 @@ from hil.links.base import EventLimiter, FrameHook, Received
 from hil.links.can.bus import BusError
 from hil.links.can.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, LayoutSource
 from hil.links.can.layout import FrameIds
+from hil.links.can.timebase import DEFAULT_MODE, BusClock
 from hil.links.checks import e2e
 from hil.links.checks.babble import BabbleMonitor, BabbleSettings
 from hil.links.checks.plausibility import PlausibilitySettings
@@ -102,14 +104,6 @@ def decode_error_frame(msg: can.Message) -> tuple[str, str]:
     return "error_frame", text
 
 
-def bus_arrival(msg: can.Message, read: float) -> float:
-    """Monotonic arrival time of ``msg`` read at monotonic ``read``: the bus timestamp
-    (kernel receive time on SocketCAN, wall clock) moved onto the monotonic clock when sane
-    (under a second old), else the read time."""
-    delay = time.time() - msg.timestamp
-    return read - delay if 0.0 <= delay < 1.0 else read
-
-
 @dataclass(frozen=True)
 class ReceiveSettings:
     """Everything a receiver refuses, in one place: counters, plausibility, babbling."""
@@ -164,6 +158,7 @@ class CanPort:
         kernel_filter: bool = True,
         sleep: Callable[[float], None] = time.sleep,
         arrival: Callable[[can.Message, float], float] | None = None,
+        timestamps: str = DEFAULT_MODE,
     ):
         ids = ids or Encoder(dbc_path=dbc_path).ids
         self.bus = bus
@@ -177,8 +172,12 @@ class CanPort:
         self.on_event = on_event
         self.clock = clock
         self.sleep = sleep
-        # A replay gives the recorded arrival times back (hil.diagnose.framereplay): nothing recomputed.
-        self.arrival = arrival or bus_arrival
+        # A frame's arrival: its bus stamp mapped onto this clock (hil.links.can.timebase), or
+        # what a replay gives back (hil.diagnose.framereplay: the recorded ones, nothing recomputed).
+        self.timebase = BusClock(timestamps) if arrival is None else None
+        self.arrival = arrival or self.timebase
+        self._tb_seen = (0, False)  # (steps, consistent) last reported
+        self._tb_report = -math.inf  # when the estimate is next reported
         self.sent = 0
         self.received = 0
         self.bus_errors = 0  # sends and receives that failed (bus down, bus-off, queue full)
@@ -216,6 +215,27 @@ class CanPort:
         else:
             message = f"babbling on 0x{can_id:X} ({kind}) ended"
         self.on_event({"time": now, "kind": "babbling", "message": message})
+
+    BUS_CLOCK_REPORT = 60.0
+    """s between ``bus_clock`` events with the bus-timestamp estimate (steps are events of their own)."""
+
+    def _bus_clock(self, now: float) -> None:
+        """Report what the bus-timestamp estimate did: a step, consistent or not, every minute the figures."""
+        tb = self.timebase
+        assert tb is not None
+        steps, consistent = self._tb_seen
+        self._tb_seen = (tb.steps, tb.consistent)
+        if tb.steps != steps and tb.last_step is not None:
+            self._bus_event(
+                "bus_clock_step",
+                now,
+                f"bus timestamps stepped {'back' if tb.last_step[1] > 0 else 'forward'} by "
+                f"{abs(tb.last_step[1]):.6f} s (step {tb.steps}); offset now {tb.offset():+.6f} s",
+            )
+        if tb.consistent != consistent or now >= self._tb_report:
+            self._tb_report = now + self.BUS_CLOCK_REPORT
+            if tb.frames > 1:
+                self._bus_event("bus_clock", now, tb.describe())
 
     def _bus_event(self, kind: str, now: float, message: str) -> None:
         if self.on_event is not None and (shown := self._limit(kind, now, message)) is not None:
@@ -317,6 +337,11 @@ class CanPort:
                 return None
             read = self.clock()
             now = self.arrival(msg, read)
+            tb = self.timebase
+            if tb is not None and (
+                now >= self._tb_report or tb.steps != self._tb_seen[0] or tb.consistent != self._tb_seen[1]
+            ):
+                self._bus_clock(now)
             if msg.is_error_frame:
                 self._log(msg, "rx", None, "error_frame", read, now)
                 self._error_frame(msg, now)
