@@ -55,9 +55,9 @@ LEGEND = """computed = CRC x window x values, from the DBC and the [hil] default
   values  share of the raw value space (2^n per signal) passing the value checks, mean over the
           d = 1..max_delta counter steps after a typical last value (x = (1, -1), u = 5, Cycle and
           Step 1000, Overruns 0):
-            PlantState        X1, X2 each within its limits and d * dx of the last, not the NaN marker
+            PlantState        X1, X2 each within its limits and d x dx_rate x Ts of the last, not the NaN marker
             ActuatorCommand   Cycle advanced by d..d + max_skipped_cycles (101 / 2^16); safe flag (1/2)
-                              exempts U, else U within its limits and d * du of the last
+                              exempts U, else U within its limits and d x du_rate x Ts of the last
             FaultTruth        Step = last + d (2^-24); F not the NaN marker
             ControllerStatus  Mode in the value table (4 / 16); FaultEstimate, S not the NaN marker;
                               Overruns in last..last + max_skipped_cycles (101 / 2^n)
@@ -100,13 +100,17 @@ def value_fraction(layout: FrameLayout, p: PlausibilitySettings, kind: str, d: i
     prev = genuine(kind, 0)
     if kind == "plant_state":
         out = 1.0
-        for sig, lim, step, last in ((layout.x1, p.x1, p.dx1, prev.x1), (layout.x2, p.x2, p.dx2, prev.x2)):
+        for sig, lim, step, last in (
+            (layout.x1, p.x1, p.per_sample("dx1_rate"), prev.x1),
+            (layout.x2, p.x2, p.per_sample("dx2_rate"), prev.x2),
+        ):
             out *= fraction_within(sig, max(lim[0], last - d * step), min(lim[1], last + d * step))
         return out
     if kind == "actuator_command":
         cycle = layout.messages[kind].get_signal_by_name("Cycle").length
         gaps = (p.max_skipped_cycles + 1) / 2**cycle  # Cycle advances by d .. d + max_skipped_cycles
-        u_ok = fraction_within(layout.u, max(p.u[0], prev.u - d * p.du), min(p.u[1], prev.u + d * p.du))
+        du = p.per_sample("du_rate")
+        u_ok = fraction_within(layout.u, max(p.u[0], prev.u - d * du), min(p.u[1], prev.u + d * du))
         return gaps * (0.5 * not_nan(layout.u) + 0.5 * u_ok)  # Flags bit1 (safe) exempts u
     if kind == "fault_truth":
         step = layout.messages[kind].get_signal_by_name("Step").length

@@ -227,7 +227,7 @@ def test_state_outside_its_limits_is_implausible_and_not_used():
 
 
 def test_state_change_per_sample_is_limited_and_scaled_by_lost_frames():
-    p = PlausibilitySettings(dx1=0.1, dx2=0.1)
+    p = PlausibilitySettings(dx1_rate=10.0, dx2_rate=10.0)  # 0.1 per sample at Ts 0.01
     dec, enc = realtime_decoder(p), Encoder(IDS)
     synced(dec, enc, PlantState(0.0, 0.0))
     jump = enc.encode(PlantState(0.15, 0.0))
@@ -239,7 +239,7 @@ def test_state_change_per_sample_is_limited_and_scaled_by_lost_frames():
 
 
 def test_command_cycle_must_advance_and_u_change_is_limited_except_for_safe_commands():
-    p = PlausibilitySettings(du=1.0, max_skipped_cycles=5)
+    p = PlausibilitySettings(du_rate=100.0, max_skipped_cycles=5)  # 1.0 per sample
     dec, enc = realtime_decoder(p), Encoder(IDS)
 
     def cmd(u, cycle, safe=False, t=0.0):

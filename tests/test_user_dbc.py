@@ -413,10 +413,10 @@ def test_safe_flags_and_controller_status_go_in_the_users_signals(tmp_path):
 
 
 def test_without_a_safe_flag_the_safe_command_to_the_bit_is_safe_and_exempt_from_du(plain):
-    enc, dec = codec(plain, plausibility=PlausibilitySettings())  # du = 20
+    enc, dec = codec(plain, plausibility=PlausibilitySettings())  # du_rate 2000 per s: 20 per sample
     _, res = through(enc, dec, ActuatorCommand(-25.0, 0, 0))
     assert res.ok and not res.value.safe
-    _, res = through(enc, dec, ActuatorCommand(0.0, 0, 1))  # a jump of 25 > du: the safe command
+    _, res = through(enc, dec, ActuatorCommand(0.0, 0, 1))  # a jump of 25 > 20: the safe command
     assert res.ok and res.value.safe and res.value.u == 0.0
     _, res = through(enc, dec, ActuatorCommand(-25.0, 0, 2))  # leaving SAFE: exempt too
     assert res.ok and not res.value.safe
@@ -500,7 +500,7 @@ def test_a_lockstep_run_entering_safe_has_its_safe_commands_accepted_by_the_plan
     modes = [r["mode"] for r in records]
     assert modes[:2] == ["RUN"] * 2 and modes[2:7] == ["SAFE"] * 5 and modes[7:] == ["RUN"] * 193
     assert outcome.stats.command_faults == 1 and outcome.stats.safe_cycles == 5
-    assert abs(records[1]["u"]) > sc.hil.plausibility.du  # the jump to the safe command: > du
+    assert abs(records[1]["u"]) > sc.hil.plausibility.per_sample("du_rate")  # the jump to the safe command: > du_rate x Ts
     stats = plant.port.decoder.stats
     assert stats["implausible"] == 0 and stats["accepted"] == 200
     # Else only what lockstep makes on a loaded machine: the first command before its copy

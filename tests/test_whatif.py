@@ -156,9 +156,9 @@ def test_an_unknown_key_is_refused_naming_it(hil_log, capsys):
 def test_a_key_the_logs_config_lacks_but_the_format_knows_is_added(hil_log, capsys):
     contents = read_log(hil_log)
     assert "[hil]" not in contents.attachments["config.toml"].decode()
-    sets = ["hil.safe_command=0.5", "hil.plausibility.du=5"]
+    sets = ["hil.safe_command=0.5", "hil.plausibility.du_rate=500"]
     sc = scenario_from_log(contents.attachments, hil_log, sets)
-    assert sc.hil.safe_command == 0.5 and sc.hil.plausibility.du == 5.0
+    assert sc.hil.safe_command == 0.5 and sc.hil.plausibility.du_rate == 500.0
     argv = ["replay", str(hil_log)] + [a for s in sets for a in ("--set", s)]
     assert main(argv) == 0  # no cycle of the run was in SAFE: the safe command is never compared
     assert capsys.readouterr().out.strip() == "3000/3000 cycles bit-identical"

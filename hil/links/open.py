@@ -135,12 +135,16 @@ def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...])
     """What a CAN node's port refuses: the scenario's counter, plausibility and babbling settings.
 
     A lockstep sender's longest silence is its re-send interval; a real-time one's is Ts.
+    The plausibility rates are judged over the senders' samples: Ts each, in either mode.
     """
+    from dataclasses import replace
+
     from hil.links.can.port import ReceiveSettings
 
     h = scenario.hil
     period = h.resend_interval if lockstep else scenario.ts
-    return ReceiveSettings(h.e2e.sequence(kinds, lockstep, period), h.plausibility, h.babbling)
+    plausibility = replace(h.plausibility, period=scenario.ts)
+    return ReceiveSettings(h.e2e.sequence(kinds, lockstep, period), plausibility, h.babbling)
 
 
 class MavlinkLink:

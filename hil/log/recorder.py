@@ -166,6 +166,11 @@ CAN_FRAME_FIELDS: Final = {
     ),
 }
 MAVLINK_FRAME_FIELDS: Final = {
+    "detail": (
+        "string",
+        "rx, refused as implausible: the signal, its value, its change over the samples between "
+        "and the limit it broke" + _ABSENT,
+    ),
     "t": _T,
     "wall_time": ("number", "wall clock (UNIX time) the packet was read or written, s"),
     "msgid": ("integer", "MAVLink message id; absent for bytes that are no packet"),

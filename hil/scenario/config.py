@@ -24,7 +24,7 @@ from hil.links.can.timebase import DEFAULT_MODE as BUS_TIMESTAMPS_DEFAULT
 from hil.links.can.timebase import MODES as BUS_TIMESTAMPS
 from hil.links.checks.babble import BabbleSettings
 from hil.links.checks.e2e import E2ESettings
-from hil.links.checks.plausibility import PlausibilitySettings
+from hil.links.checks.plausibility import RATE_KEYS, PlausibilitySettings
 from hil.nodes.options import ControllerOptions, PlantOptions
 from hil.scenario.faults import FaultProfile, profile_from_table
 from hil.sim.realism import Realism
@@ -115,10 +115,10 @@ _RANGE = "a list [low, high] of numbers, low < high"
 _PLAUSIBILITY_FIELDS = {
     "x1": Field("vector", None, _RANGE, default=PlausibilitySettings.x1, length=2),
     "x2": Field("vector", None, _RANGE, default=PlausibilitySettings.x2, length=2),
-    "dx1": Field("float", positive, "a change per sample > 0", default=PlausibilitySettings.dx1),
-    "dx2": Field("float", positive, "a change per sample > 0", default=PlausibilitySettings.dx2),
+    "dx1_rate": Field("float", positive, "a rate of change per s > 0", default=PlausibilitySettings.dx1_rate),
+    "dx2_rate": Field("float", positive, "a rate of change per s > 0", default=PlausibilitySettings.dx2_rate),
     "u": Field("vector", None, _RANGE, default=PlausibilitySettings.u, length=2),
-    "du": Field("float", positive, "a change per sample > 0", default=PlausibilitySettings.du),
+    "du_rate": Field("float", positive, "a rate of change per s > 0", default=PlausibilitySettings.du_rate),
     "max_skipped_cycles": Field(
         "int", lambda v: v >= 0, "a whole number >= 0", default=PlausibilitySettings.max_skipped_cycles
     ),
@@ -419,7 +419,7 @@ def _criterion(path: Path, where: str, item: Mapping[str, Any]) -> Criterion:
     return Criterion(**c)
 
 
-def _hil_settings(path: Path, table: Any) -> HilSettings:
+def _hil_settings(path: Path, table: Any, ts: float | None = None) -> HilSettings:
     if not isinstance(table, Mapping):
         raise ConfigError(path, "[hil]", f"expected a table, got {table!r}")
     v = _checked(path, "[hil]", lambda: read_table(table, _HIL_FIELDS))
@@ -438,6 +438,7 @@ def _hil_settings(path: Path, table: Any) -> HilSettings:
     except ValueError as exc:
         raise ConfigError(path, "[hil.ids]", str(exc)) from None
     e2e = _subtable(path, "e2e", v.pop("e2e"), _E2E_FIELDS, E2ESettings)
+    _refuse_per_sample(path, v["plausibility"], ts)
     plausibility = _subtable(
         path, "plausibility", v.pop("plausibility"), _PLAUSIBILITY_FIELDS, PlausibilitySettings
     )
@@ -463,6 +464,25 @@ def _user_dbc(
         return mapping_from_table(path.resolve().parent, table, safe_command)
     except MappingError as exc:
         raise ConfigError(path, f"[hil.dbc] {exc.key}", str(exc)) from None
+
+
+def _refuse_per_sample(path: Path, table: Any, ts: float | None) -> None:
+    """The per-sample change limits of before (dx1, dx2, du) are refused, with what to write:
+    the same limit per second (``hil.links.checks.plausibility.RATE_KEYS``)."""
+    if not isinstance(table, Mapping):
+        return  # read_table says what is wrong
+    for old, new in RATE_KEYS.items():
+        if old not in table:
+            continue
+        value = table[old]
+        known = isinstance(value, (int, float)) and not isinstance(value, bool) and ts is not None
+        write = f"{new} = {value / ts:g}" if known else f"{new} = {old} / ts"  # type: ignore[operator]
+        at = f" at ts = {ts:g}" if ts is not None else ""
+        raise ConfigError(
+            path,
+            f"[hil.plausibility] {old}",
+            f"a change per sample is no longer read; write {write} (per second: {old} / ts{at})",
+        )
 
 
 def _check_representable(
@@ -616,7 +636,7 @@ def scenario_from_dict(
     return Scenario(
         realism=realism,
         mavlink=mavlink,
-        hil=_hil_settings(path, doc.get("hil", {})),
+        hil=_hil_settings(path, doc.get("hil", {}), run["ts"]),
         path=path,
         text=text,
         duration=run["duration"],

@@ -25,7 +25,7 @@ DBC cannot express:
   wrong length, bad CRC, non-finite value, mode outside the DBC value table, value
   outside its plausible limits, then the alive counter (``hil.links.checks.e2e``: repeated, wrong
   sequence, not yet synchronised), then the change since the last accepted value
-  (``hil.links.checks.plausibility``). Counters skipped within the window are counted as lost.
+  (``hil.links.checks.plausibility``: rates per second over the samples between). Counters skipped within the window are counted as lost.
 
 A user DBC (a scenario's ``[hil.dbc]``, ``hil.links.can.dbcmap``) is another layout for the same
 ``Encoder`` and ``Decoder``: its own ids, signals and ranges, E2E in its own signals or none.
@@ -55,7 +55,7 @@ from hil.links.can.layout import (
 )
 from hil.links.can.profiles import DEFAULT_PROFILE, PROFILES
 from hil.links.checks import e2e
-from hil.links.checks.plausibility import PlausibilitySettings, plausible_step, within_limits
+from hil.links.checks.plausibility import PlausibilitySettings, limits_violation, step_violation
 from hil.values import KINDS, MODES, ActuatorCommand, ControllerStatus, FaultTruth, FrameValue, PlantState
 
 __all__ = [
@@ -219,6 +219,7 @@ class DecodeResult:
     lost: int = 0
     reject: str | None = None
     status: str = ""  # the counter verdict of an accepted frame (hil.links.checks.e2e: OK, OKSOMELOST, ADOPTED)
+    detail: str | None = None  # an implausible frame's signal, value, change and limit
 
     @property
     def ok(self) -> bool:
@@ -232,7 +233,8 @@ class Decoder:
     ``sequence`` gives the alive-counter rules (``hil.links.checks.e2e.SequenceSettings``), one for all
     kinds or one per kind; the default accepts exactly the next counter and the first frame
     at once, as a single in-order stream needs. ``dbc_path`` is the layout, as for ``Encoder``. ``plausibility`` adds the limits and
-    change-per-sample checks (none by default). ``stats`` counts ``accepted``, each reason
+    rate-of-change checks (none by default; a refused frame's ``detail`` says signal, value,
+    change and limit). ``stats`` counts ``accepted``, each reason
     of ``REJECT_REASONS`` and ``lost`` (counters skipped within the window).
 
     A layout without alive counters (``e2e = "none"``) has no CRC, counter or repeat check:
@@ -317,8 +319,8 @@ class Decoder:
         except _RejectError as exc:
             return self._reject(kind, exc.reason, alive)
         plaus = self.plausibility
-        if plaus is not None and not within_limits(plaus, kind, value):
-            return self._reject(kind, "implausible", alive)
+        if plaus is not None and (bad := limits_violation(plaus, kind, value)) is not None:
+            return self._reject(kind, "implausible", alive, bad)
         check = self._expect.get(kind)
         if check is not None and not check(value):
             return self._reject(kind, "unexpected", alive)
@@ -336,9 +338,9 @@ class Decoder:
             plaus is not None
             and status != e2e.ADOPTED
             and prev is not None
-            and not plausible_step(plaus, kind, value, prev, verdict.lost + 1)
+            and (bad := step_violation(plaus, kind, value, prev, verdict.lost + 1)) is not None
         ):
-            return self._reject(kind, "implausible", alive)
+            return self._reject(kind, "implausible", alive, bad)
         if counted:
             seq.accept(alive, data, now)
         self._last[kind] = value
@@ -348,6 +350,6 @@ class Decoder:
             kind, value, alive, flags, bool(flags & _FLAG_SATURATED), verdict.lost, status=status
         )
 
-    def _reject(self, kind: str | None, reason: str, alive: int | None = None) -> DecodeResult:
+    def _reject(self, kind: str | None, reason: str, alive: int | None = None, why: Any = None) -> DecodeResult:
         self.stats[reason] += 1
-        return DecodeResult(kind, alive=alive, reject=reason)
+        return DecodeResult(kind, alive=alive, reject=reason, detail=None if why is None else str(why))

@@ -28,7 +28,7 @@ unpacks every frame. What the mapping adds:
   its safe command).
 * **E2E.** ``e2e = "none"``: no CRC, no alive counter, so neither corruption nor a
   repeated frame can be told; every frame is new, and the receivers check the values only
-  (DBC range, ``[hil.plausibility]`` limits and change per sample). ``e2e = "hil"``: the
+  (DBC range, ``[hil.plausibility]`` limits and rates of change). ``e2e = "hil"``: the
   built-in protection, in signals the mapping names: ``crc`` (an unsigned Intel 8- or
   16-bit signal on whole bytes: CRC-8 SAE J1850 or CRC-16/CCITT-FALSE over the data id, the
   message's DBC id low byte then high byte, then every other payload byte) and ``alive`` (an
@@ -40,14 +40,14 @@ unpacks every frame. What the mapping adds:
 * **Safe flags.** ``command_safe`` (a signal of the command) and ``state_safe`` (of the
   state): integer signals holding raw 0 and 1 (1-bit or wider; nonzero = safe), set when the
   controller sends its safe command and when the plant applies its own. A safe command is
-  exempt from the plant's check of the change of u per sample (``du``), and so is the first
+  exempt from the plant's check of the rate of change of u (``du_rate``), and so is the first
   command after it, as on the built-in layout (entering and leaving SAFE are legitimate
   jumps). Without ``command_safe`` a command is safe when its value is the scenario's safe
   command (``[hil] safe_command``) to the bit: so the jump to it is not refused as
   implausible and the plant applies its own safe command (the same value). The u signal
   must then carry the safe command exactly (checked on load; 0 is carried whenever the
   offset is a whole number of resolutions); a computed command that happens to equal it is
-  taken for a safe one too, which only spares it and the next command the ``du`` check.
+  taken for a safe one too, which only spares it and the next command the ``du_rate`` check.
   Without ``state_safe`` states say not safe.
 * **Optional frames.** ``fault`` (a message) with ``f`` and ``step`` (an unsigned 24-bit
   sample counter) carries FaultTruth; without it the log has no ``f`` column and

@@ -283,6 +283,7 @@ class CanPort:
         reject: str | None,
         mono: float,
         arrival: float | None = None,
+        detail: str | None = None,
     ) -> None:
         """One ``/can/frames`` record; ``mono`` (when the port read or sent it) and ``arrival``
         (the time its checks used) let ``hil replay --frames`` feed a node the same frames
@@ -301,6 +302,8 @@ class CanPort:
             }
             if arrival is not None:
                 rec["arrival"] = arrival
+            if detail is not None:
+                rec["detail"] = detail
             self.on_frame(rec)
 
     DRAIN_AFTER_DEADLINE = 64
@@ -351,7 +354,9 @@ class CanPort:
                 continue
             self.received += 1
             res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
-            self._log(msg, "rx", res.kind, res.reject, read, now)
+            self._log(msg, "rx", res.kind, res.reject, read, now, res.detail)
+            if res.detail is not None:  # an implausible frame: which signal, by how much (rate-limited)
+                self._bus_event("implausible", now, f"{res.kind} refused as implausible: {res.detail}")
             if res.kind is not None:
                 self._watch(res.kind, now, res.ok, bytes(msg.data))
             if res.status == e2e.ADOPTED and self.on_event is not None:

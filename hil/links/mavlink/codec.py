@@ -543,7 +543,7 @@ class MavlinkCodec:
     One codec per end: ``role`` "plant" sends as the vehicle and expects the controller as
     its peer, "controller" the other way round. ``ts`` is the sample time (s, >= 1 ms: the
     ms fields must tell samples apart). ``plausibility`` adds the limits check of x1, x2, u
-    (``out_of_range``); the change-per-sample check is the transport's, which knows the
+    (``out_of_range``); the rate-of-change check is the transport's, which knows the
     sequence. ``lockstep`` sets the lockstep bit of outgoing commands.
 
     With a signing key every outgoing packet is signed (link id ``settings.link_id``,
