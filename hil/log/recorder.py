@@ -164,13 +164,13 @@ CAN_FRAME_FIELDS: Final = {
         "number",
         "rx: the monotonic arrival time the port's checks used (kernel timestamp when sane), s",
     ),
-}
-MAVLINK_FRAME_FIELDS: Final = {
     "detail": (
         "string",
         "rx, refused as implausible: the signal, its value, its change over the samples between "
         "and the limit it broke" + _ABSENT,
     ),
+}
+MAVLINK_FRAME_FIELDS: Final = {
     "t": _T,
     "wall_time": ("number", "wall clock (UNIX time) the packet was read or written, s"),
     "msgid": ("integer", "MAVLink message id; absent for bytes that are no packet"),
