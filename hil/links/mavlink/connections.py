@@ -7,13 +7,16 @@ parses and packs them with the v20 dialect's own ``MAVLink`` object.
 
 Endpoints, spelled as pymavlink's connection strings:
 
-* ``udpin:HOST:PORT`` — listen on HOST:PORT; replies go to the address of the last packet
-  the codec *accepted* (``Pipe.answer``: from the expected sysid/compid, signed when the
-  link is), not to whoever sent last as pymavlink's ``udpin`` does: a stray or hostile
-  sender cannot steal the answers. Nothing can be sent before a packet was accepted;
+* ``udpin:HOST:PORT`` — listen on HOST:PORT; replies go to the one address the port is
+  locked to (``Pipe.answer``; ``hil.links.mavlink.port.MavlinkPort`` picks it: the sender of
+  the first packet that passed every check, moved only after that peer has been silent for
+  the peer-lost time), not to whoever sent last as pymavlink's ``udpin`` does: another
+  sender cannot steal the answers, whatever sysid it claims. Nothing can be sent before a
+  packet was accepted;
 * ``udpout:HOST:PORT`` — send to HOST:PORT; replies come back to the local port;
 * ``tcp:HOST:PORT`` — connect (retried until the open timeout); ``tcpin:HOST:PORT`` — listen
-  and take one client at a time;
+  and take one client at a time (a connection is its own lock: no other client is read
+  while it lasts);
 * ``DEVICE[,BAUD]`` (``/dev/ttyUSB0,921600``, ``serial:/dev/ttyACM0:57600``) — a serial line,
   raw 8N1 at BAUD (default 57600).
 
@@ -230,7 +233,7 @@ class Pipe:
         return data
 
     def answer(self, source: tuple | None) -> None:
-        """udpin: send from now on to ``source`` (the sender of a packet the codec accepted)."""
+        """udpin: send from now on to ``source`` (the peer address the port locked to)."""
         if self.endpoint.kind == "udpin" and source is not None:
             self._peer = source
 

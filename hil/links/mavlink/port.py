@@ -12,6 +12,16 @@ silent for ``peer_lost_after`` s is lost (an event, then ``down_for`` grows and 
 its attitude to a ground-station endpoint (``gcs``) so that QGroundControl, MAVProxy or
 MAVSDK show the loop live. Every packet in and out goes to ``on_frame`` (the MCAP's
 ``/mavlink/frames``), rejected ones with their reason.
+
+A ``udpin`` end is locked to one peer address: the sender of the first packet that passed
+every check of the codec (framing, CRC, signing when on, sysid/compid, values and limits).
+Packets from any other address are checked apart (by a second codec, so that they leave
+the peer's stream state alone: signing timestamps, the indices commands answer) and never
+passed on or answered; those that would have passed are counted ``other_peer``, the others
+by their own reason. The lock moves only once the peer has been silent (no accepted packet)
+for ``peer_lost_after`` s and another address then sends ``HANDOVER_AFTER`` accepted packets
+in a row (an event ``peer_changed``). TCP (one connection at a time) and serial lines are
+locked by nature; ``udpout`` sends only to its configured address.
 """
 
 from __future__ import annotations
@@ -31,6 +41,8 @@ from hil.links.mavlink.connections import Pipe
 HEARTBEAT_INTERVAL = 1.0  # s, as MAVLink asks of every component
 PEER_LOST_AFTER = 3.0  # s of silence before the peer is lost (three missed heartbeats)
 RESYNC_BACKWARD = 1000  # an index this far back is a restarted peer, not a stale copy
+HANDOVER_AFTER = 3  # accepted packets in a row from a new address, once the peer is lost, to move the lock
+OTHER_PEER: str = "other_peer"  # the reject reason of a packet from an address the udpin end is not locked to
 
 
 @dataclass(frozen=True)
@@ -52,6 +64,19 @@ def _describe(raw: bytes) -> tuple[int | None, str, int | None, int | None]:
     msgid = int.from_bytes(raw[7:10], "little")
     cls = mavlink.mavlink_map.get(msgid)
     return msgid, cls.msgname if cls is not None else "", raw[5], raw[6]
+
+
+def _address(source: tuple | None) -> str:
+    """``host:port`` of a socket address (IPv6 in brackets)."""
+    if source is None:
+        return "none"
+    host, port = source[0], source[1]
+    return f"[{host}]:{port}" if ":" in str(host) else f"{host}:{port}"
+
+
+def _same(a: tuple, b: tuple) -> bool:
+    """The same socket address (host and port; IPv6's flow and scope left out)."""
+    return a[0] == b[0] and a[1] == b[1]
 
 
 class MavlinkPort:
@@ -101,6 +126,14 @@ class MavlinkPort:
         self._next_heartbeat = self.clock()
         self._limit = EventLimiter()
         self._datagram = pipe.endpoint.kind in ("udpin", "udpout")  # a packet never spans two
+        # udpin: the one address answered and listened to (see the module doc)
+        self._locking = pipe.endpoint.kind == "udpin"
+        self.peer_address: tuple | None = None
+        self.peer_changes = 0
+        self._peer_heard: float | None = None  # last accepted packet from peer_address
+        self._candidate: tuple | None = None  # after a loss: the address earning the hand-over
+        self._streak = 0  # its accepted packets in a row
+        self._stranger: MavlinkCodec | None = None  # checks packets of other addresses
 
     # ------------------------------------------------------------------ bookkeeping
     def _event(self, kind: str, message: str) -> None:
@@ -248,10 +281,74 @@ class MavlinkPort:
                 continue
             data = self.pipe.read()
             arrived = self.arrival()
+            source = self.pipe.source if self._locking else None
+            if source is not None and self.peer_address is not None and not _same(source, self.peer_address):
+                self._from_other(data, source, arrived)
+                continue
             for d in self.codec.feed(data, datagram=self._datagram):
-                if d.reject is None:  # from the peer (and signed, on a signed link): answer there
-                    self.pipe.answer(self.pipe.source)
+                if d.reject is None and source is not None:
+                    if self.peer_address is None:  # the first packet that passed every check: lock
+                        self.peer_address = source
+                        self.pipe.answer(source)
+                    self._peer_heard = arrived
                 self._pending.append((d, arrived))
+
+    # ------------------------------------------------------------------ the locked peer (udpin)
+    def _checker(self) -> MavlinkCodec:
+        """A codec like the peer's, for other addresses' packets (its stream state apart)."""
+        if self._stranger is None:
+            c = self.codec
+            ts = c.ts_us / 1e6
+            try:
+                self._stranger = MavlinkCodec(
+                    c.settings, c.role, ts, c.plausibility, c.lockstep, tuple(self.accepts)
+                )
+            except (KeyError, TypeError):
+                self._stranger = MavlinkCodec(c.settings, c.role, ts, c.plausibility, c.lockstep)
+        return self._stranger
+
+    def _from_other(self, data: bytes, source: tuple, arrived: float) -> None:
+        """A datagram from an address the port is not locked to: checked, counted, logged,
+        dropped; once the peer is lost, a run of accepted packets moves the lock there."""
+        peer_lost = self._peer_heard is None or arrived - self._peer_heard > self.peer_lost_after
+        stats = self.codec.stats
+        for d in self._checker().feed(data, datagram=True):
+            self.received += 1
+            if d.reject is not None:
+                stats[d.reject] = stats.get(d.reject, 0) + 1
+                self._log(d, d.raw, "rx", d.kind, d.reject, arrived)
+                if self._candidate is not None and _same(source, self._candidate):
+                    self._streak = 0
+                continue
+            stats[OTHER_PEER] = stats.get(OTHER_PEER, 0) + 1
+            self._log(d, d.raw, "rx", d.kind, OTHER_PEER, arrived)
+            if not peer_lost:
+                self._candidate, self._streak = None, 0
+                self._event(
+                    OTHER_PEER,
+                    f"packet from {_address(source)} refused: the link is locked to {_address(self.peer_address)}",
+                )
+                continue
+            if self._candidate is None or not _same(source, self._candidate):
+                self._candidate, self._streak = source, 0
+            self._streak += 1
+            if self._streak >= HANDOVER_AFTER:
+                self._hand_over(source, arrived)
+                return  # the rest of the datagram is dropped: the peer's stream starts with the next
+
+    def _hand_over(self, source: tuple, arrived: float) -> None:
+        old = self.peer_address
+        silent = arrived - self._peer_heard if self._peer_heard is not None else float("nan")
+        self.peer_address, self._peer_heard = source, arrived
+        self._candidate, self._streak = None, 0
+        self.pipe.answer(source)
+        self._last_index.clear()  # a new peer, a new sequence of indices
+        self.peer_changes += 1
+        self._event(
+            "peer_changed",
+            f"MAVLink peer moved from {_address(old)} to {_address(source)} after {silent:.3f} s of "
+            f"silence and {HANDOVER_AFTER} accepted packets",
+        )
 
     # ------------------------------------------------------------------ send
     def send(self, value: Any) -> MavSent:
@@ -277,12 +374,15 @@ class MavlinkPort:
     @property
     def stats(self) -> dict[str, int]:
         """``accepted``, ``lost`` and rejected packets by reason (the codec's and stale indices)."""
-        rejected = {reason: self.codec.stats.get(reason, 0) for reason in (*REJECT_REASONS, "unexpected", "stale")}
+        reasons = (*REJECT_REASONS, OTHER_PEER, "unexpected", "stale")
+        rejected = {reason: self.codec.stats.get(reason, 0) for reason in reasons}
         return {"accepted": self.accepted, "lost": self.lost, **rejected}
 
     def silence_hint(self) -> str:
         """Why no value came through although packets did: the rejects, with what to check."""
-        rejected = {r: n for r, n in self.codec.stats.items() if r in REJECT_REASONS and n}
+        rejected = {
+            r: n for r, n in self.codec.stats.items() if (r in REJECT_REASONS or r == OTHER_PEER) and n
+        }
         if not rejected or self.accepted:
             return ""
         text = ", ".join(f"{r} {n}" for r, n in rejected.items())
@@ -290,6 +390,8 @@ class MavlinkPort:
             why = "the peer signs with another key: give both ends the same [mavlink] signing_key_file"
         elif "unsigned" in rejected:
             why = "the peer does not sign: give it the same [mavlink] signing_key_file"
+        elif set(rejected) == {OTHER_PEER}:
+            why = "they came from another address than the peer's (the udpin end is locked to one)"
         else:
             why = "check the peer's [mavlink] sysid/compid and Ts"
         return f"{sum(rejected.values())} MAVLink packets received, all rejected ({text}): {why}"
