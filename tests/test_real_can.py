@@ -22,6 +22,7 @@ import pytest
 
 from hil.log.reader import read_log
 from hil.scenario.config import load_scenario
+from hil.scenario.criteria import rejected_by_reason
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
@@ -101,10 +102,17 @@ def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candu
     # The plant's re-sends and the controller's repeated answers are the lockstep protocol,
     # not a babbling node.
     assert "babbling" not in c_out, c_out
-    assert p_err.rstrip().endswith("0 babbling onsets"), p_err
-    assert " 0 frames rejected" in p_err, p_err
+    [plant_line] = [line for line in p_err.splitlines() if line.startswith("plant: ") and " steps, " in line]
+    assert plant_line.endswith(", 0 babbling onsets"), p_err
+    resends = int(plant_line.split(" re-sends,")[0].rsplit(", ", 1)[1])
     summary = read_log(log).summary
-    assert summary is not None and summary["babbling_onsets"] == 0
+    assert summary is not None and summary["frames"]["babbling_onsets"] == 0
+    # Nothing refused but the copies of re-sent states (stale: AUTOSAR's REPEATED), at most
+    # one per plant re-send; no lost frame, no CRC or plausibility reject on the real wire.
+    frames = summary["frames"]
+    refused = {k: v for k, v in rejected_by_reason(frames).items() if v and k != "stale"}
+    assert refused == {} and frames["lost"] == 0, frames
+    assert frames.get("stale", 0) <= resends, (frames, resends)
     assert summary["passed"] is True
     judged = {c["criterion"]: c for c in summary["criteria"] if not c["skipped"]}
     assert list(judged) == ["max_abs_y over [8, 10) s <= 0.05"], summary["criteria"]  # the rest lie beyond 10 s

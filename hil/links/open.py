@@ -144,7 +144,9 @@ def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...])
     h = scenario.hil
     period = h.resend_interval if lockstep else scenario.ts
     plausibility = replace(h.plausibility, period=scenario.ts)
-    return ReceiveSettings(h.e2e.sequence(kinds, lockstep, period), plausibility, h.babbling)
+    # The copies a lockstep sender may make of one frame: its first copy and every re-send.
+    babble = replace(h.babbling, repeats=h.max_resends + 1)
+    return ReceiveSettings(h.e2e.sequence(kinds, lockstep, period), plausibility, babble)
 
 
 class MavlinkLink:
