@@ -94,9 +94,23 @@ def test_flood_of_random_frames_on_state_and_command_ids_reaches_neither_node(tm
     assert len(used) >= 900
     x1 = np.array([c["x1"] for c in used])
     x2 = np.array([c["x2"] for c in used])
-    # The genuine trajectory: |x1| <= 1, |x2| <= 3.19, and x1 moves < 0.03 per sample.
+    # Pairs of consecutive cycles whose states the firmware took as one sample apart (no lost
+    # state between them, no restart): where a random value used would show as a jump.
+    one = (
+        (np.diff([c["cycle"] for c in used]) == 1)
+        & (np.array([c.get("periods", 1) for c in used[1:]]) == 1)
+        & ~np.array([c["restart"] for c in used[1:]])
+    )
+    dx1 = np.abs(np.diff(x1))
+    # The genuine trajectory: |x1| <= 1, |x2| <= 3.19, and x1 moves < 0.03 per sample (x1' = x2,
+    # so at most 0.032 per Ts; the simulation's largest step is 0.0223, in the first 0.2 s;
+    # measured 0.0213-0.0222 here). A random frame's x1 used once would jump by up to the
+    # signal's range (+-83.9). Across a lost state or a restart x1 moves more (measured up to
+    # 0.046 over 3 samples, and 0.040 over a restart after SAFE cycles of a loaded machine).
     assert np.max(np.abs(x1)) <= 1.0 and np.max(np.abs(x2)) <= 3.2
-    assert np.max(np.abs(np.diff(x1))) <= 0.1
+    assert one.sum() >= 800
+    assert np.max(dx1[one]) < 0.03
+    assert np.max(dx1) <= 0.1
     summary = contents.summary
     assert summary is not None and summary["passed"] is True
 
