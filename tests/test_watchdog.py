@@ -243,3 +243,27 @@ def test_monotonic_clock_wakes_at_or_after_the_deadline():
     for _ in range(20):
         deadline = time.monotonic() + 0.002
         assert clock.sleep_until(deadline) >= deadline
+
+
+class _DuplicateFaultTruthPort(ScriptedPlantPort):
+    """Delivers a re-sent copy (``duplicate``, no value) of every FaultTruth it delivers, as a
+    port does for a byte-identical repeat on the bus (another sender on the same id)."""
+
+    def _produce(self) -> None:
+        before = len(self._pending)
+        super()._produce()
+        for r in [r for r in self._pending[before:] if r.kind == "fault_truth"]:
+            self._pending.append(Received("fault_truth", None, r.alive, 0, r.time, duplicate=True))
+
+
+def test_a_duplicate_fault_truth_is_ignored_not_a_crash(sec52):
+    clock = FakeClock()
+    port = _DuplicateFaultTruthPort(clock, TS, trajectory)
+    truths = []
+    node = ControllerNode(
+        sec52.build_controller(), port, ControllerOptions(ts=TS, cycles=100), clock=clock,
+        on_fault_truth=truths.append,
+    )  # fmt: skip
+    stats = node.run()
+    assert stats.cycles == 100 and stats.safe_cycles == 0
+    assert [t["step"] for t in truths] == list(range(len(truths))) and len(truths) >= 99  # each once

@@ -162,7 +162,7 @@ class ControllerNode:
                 self._event("skipped_state", f"state {self._latest.alive} replaced before use")  # type: ignore[union-attr]
             self._latest, self._latest_new = r, True
             return True
-        if r.kind == "fault_truth":
+        if r.kind == "fault_truth" and not r.duplicate:  # a re-sent copy carries no value
             self._fault = r
             if self.on_fault_truth is not None:
                 self.on_fault_truth({"step": r.value.step, "f": r.value.f, "timestamp": r.time})
