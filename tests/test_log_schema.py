@@ -29,7 +29,7 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import Writer
 
 from hil.cli import main
-from hil.log.reader import read_log
+from hil.log.reader import LogError, read_log
 from hil.log.recorder import (
     EVENT_LEVELS,
     FOXGLOVE_LOG_SCHEMA,
@@ -315,7 +315,7 @@ def test_log_with_safe_cycles_of_a_paused_plant_is_valid(tmp_path):
             time.sleep(0.02)
         assert kids, "plant child never started"
         while time.monotonic() < end and run.poll() is None:  # the loop runs: its cycles reach the log
-            with contextlib.suppress(Exception):  # not even a header yet
+            with contextlib.suppress(LogError):  # not even a header yet
                 if len(read_log(path).cycles) >= 50:
                     break
             time.sleep(0.1)
@@ -348,7 +348,7 @@ def test_sigkilled_run_leaves_an_unfinished_log_whose_messages_are_valid(tmp_pat
     )
     end = time.monotonic() + 60
     while time.monotonic() < end and proc.poll() is None:  # 150 cycles reached the file, then kill
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(LogError):  # not even a header yet
             if len(read_log(path).cycles) >= 150:
                 break
         time.sleep(0.2)
