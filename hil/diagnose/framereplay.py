@@ -181,6 +181,10 @@ class ReplayPipe(_Capture):
         self.arrived = 0.0
 
     def put(self, rec: Mapping[str, Any]) -> None:
+        # A packet from another address than the locked peer never reached the node's codec;
+        # the log keeps no addresses, so the replayed port would take it for the peer's.
+        if rec.get("reject") == "other_peer":
+            return
         self.queue.append((bytes.fromhex(rec["data"]), rec["arrival"], rec["mono"]))
 
     def wait_readable(self, timeout: float) -> bool:
