@@ -156,7 +156,10 @@ class Impostor:
         return self.report
 
 
-def test_second_sender_with_the_vehicles_sysid_gets_nothing_and_is_counted_other_peer(sec52):
+def test_second_sender_with_the_vehicles_sysid_gets_nothing_and_is_counted_other_peer(sec52, tmp_path):
+    from hil.cli import main
+    from hil.log.runlog import close_run_log, open_run_log, recorder_hooks
+
     ctrl_port, gcs_port = 14681, 14682
     sc = replace(
         sec52,
@@ -169,24 +172,36 @@ def test_second_sender_with_the_vehicles_sysid_gets_nothing_and_is_counted_other
     frames_other_peer = 0
     events: list[dict] = []
 
+    log = tmp_path / "impostor.mcap"
+    recorder = open_run_log(sc, log, run_kind="realtime", bus="mavlink", lockstep="False")
+    logged = recorder_hooks(recorder)
+
     def on_cycle(rec):
+        logged["on_cycle"](rec)
         if rec["cycle"] == 950:  # stop before the controller closes its socket: every packet counted
             impostor.stop()
 
     def on_frame(rec):
         nonlocal frames_other_peer
+        logged["on_frame"](rec)
         frames_other_peer += rec["direction"] == "rx" and rec["reject"] == "other_peer"
+
+    def on_event(rec):
+        logged["on_event"](rec)
+        events.append(rec)
 
     try:
         outcome, plant_code = run_hil(
             sc, MavlinkSpec(parse_endpoint(f"udpin:127.0.0.1:{ctrl_port}"), parse_endpoint(f"udpout:127.0.0.1:{gcs_port}")),
-            lockstep=False, duration=10.0, hooks={"on_cycle": on_cycle, "on_frame": on_frame, "on_event": events.append},
+            lockstep=False, duration=10.0,
+            hooks={**logged, "on_cycle": on_cycle, "on_frame": on_frame, "on_event": on_event},
         )  # fmt: skip
     finally:
         report = impostor.finish()
     assert plant_code == 0
     st = outcome.stats
-    text, passed, _ = summarize(sc, outcome)
+    text, passed, data = summarize(sc, outcome)
+    close_run_log(recorder, data)
     stats = outcome.port.stats
     sent = report["sent"]
     print(
@@ -208,6 +223,8 @@ def test_second_sender_with_the_vehicles_sysid_gets_nothing_and_is_counted_other
     # The GCS mirror is a separate endpoint: a HEARTBEAT a second and ATTITUDE per state, as before.
     # (It reads the mirror until it stops, at cycle 950, and 0.3 s more.)
     assert report["gcs"]["ATTITUDE"] >= 900 and report["gcs"]["HEARTBEAT"] >= 9
+    # The impostor's packets never reached the node, so the frame replay leaves them out too.
+    assert main(["replay", str(log), "--frames"]) == 0
 
 
 def test_lock_moves_to_a_new_address_only_after_the_peer_lost_time(sec52, tmp_path):
