@@ -1,7 +1,31 @@
 """hil: hardware-in-the-loop bridge around the ``firmware_model`` controllers.
 
 Bus codec, plant emulator, real-time loop, logging and the command line live here;
-the control law itself lives in ``firmware_model`` and knows nothing of them.
+the control law itself lives in ``firmware_model`` and knows nothing of them. The Python
+API (``hil.api``) is exported here lazily: ``import hil`` stays as fast as before.
 """
 
 __version__ = "0.1.0"
+
+#: name -> the module it lives in, imported on first use (PEP 562)
+_LAZY = {
+    **dict.fromkeys(("Scenario", "run", "sim", "replay", "Run", "RunTrace", "CriterionOutcome"), "hil.api"),
+    **dict.fromkeys(("Figure", "Check", "Replay"), "hil.api"),
+    **dict.fromkeys(("UserError", "ConfigError", "BusDown"), "hil.errors"),
+}
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'hil' has no attribute {name!r}")
+    import importlib  # a string import: the API imports modules that import hil (its version)
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})

@@ -91,20 +91,13 @@ def log_paths(scenarios: Sequence[Scenario], log_dir: Path) -> list[Path]:
 def run_scenario(
     scenario: Scenario, spec: BusSpec, duration: float | None, log: Path | None = None
 ) -> ScenarioRun:
-    """One lockstep run as ``hil run`` does it; a failed run is returned, not raised."""
-    from hil.log.runlog import close_run_log, logged_run, open_run_log
-    from hil.nodes.runner import evaluate_run, run_hil, summarize
+    """One lockstep run as ``hil run`` does it (``hil.api.run.execute``, the one implementation
+    behind ``hil.run`` too); a failed run is returned, not raised."""
+    from hil.api.run import execute
 
-    rec = (
-        open_run_log(scenario, log, run_kind="lockstep", bus=str(spec), lockstep="True")
-        if log is not None
-        else None
-    )
     start = time.monotonic()
     try:
-        outcome, plant_code = logged_run(
-            rec, lambda hooks: run_hil(scenario, spec, True, duration, hooks=hooks)
-        )
+        done = execute(scenario, spec, True, duration, log, trace=False, bus_label=str(spec))
     except Exception as exc:  # this scenario's failure, reported as such; the suite goes on
         detail = "" if isinstance(exc, UserError) else traceback.format_exc()
         return ScenarioRun(
@@ -115,16 +108,12 @@ def run_scenario(
             summary=detail or str(exc),
             seconds=time.monotonic() - start,
         )
-    seconds = time.monotonic() - start
-    results = evaluate_run(scenario, outcome)
-    text, passed, data = summarize(scenario, outcome, results)
-    if rec is not None:
-        close_run_log(rec, data)
-    run = ScenarioRun(scenario, results, text, seconds=seconds, interrupted=outcome.interrupted)
-    if outcome.interrupted:
+    results, plant_code, passed = done.results, done.plant_code, done.passed
+    run = ScenarioRun(scenario, results, done.text, seconds=done.seconds, interrupted=done.interrupted)
+    if done.interrupted:
         run.error, run.error_type = "interrupted", "Interrupted"
-    elif outcome.bus_down:  # an error of this scenario's run (exit 1), as a plant that failed is
-        run.error, run.error_type = f"bus {outcome.bus_down}", "BusDown"
+    elif done.bus_down:  # an error of this scenario's run (exit 1), as a plant that failed is
+        run.error, run.error_type = f"bus {done.bus_down}", "BusDown"
     elif plant_code not in (0, -15):  # -15: the plant ended by our SIGTERM after the run
         run.error, run.error_type = f"the plant emulator exited with code {plant_code}", "PlantExit"
     elif not passed and all(r.passed for r in results):
