@@ -40,6 +40,9 @@ ALLOWED_CI_SKIPS: dict[str, str] = {
     # tests/test_mavlink_peers.py: MAVProxy and MAVSDK are no pip dependency of the test extra;
     # .ci/run installs them and sets HIL_REQUIRE_PEERS=1, which turns this skip into a failure.
     "is not installed (tests/peers/install-peers.sh)": "third-party MAVLink peers",
+    # tests/test_live.py: Node and @foxglove/ws-protocol; .ci/run runs npm ci --prefix tests/live
+    # and sets HIL_REQUIRE_PEERS=1, which turns this skip into a failure.
+    "is not installed (npm ci --prefix tests/live)": "a Foxglove client no one here wrote",
     # tests/test_scenario_limits.py: the summary of the property test, when -k left that test out.
     "the property test did not run in this session (-k)": "a test deselected by -k",
 }

@@ -13,12 +13,12 @@ from collections.abc import Sequence
 
 from firmware_model import ModelError, ParamError
 from hil import __version__
-from hil.cli import control, export, plant, probe, replay, report, run, scenarios, sim, sweep, test
+from hil.cli import control, export, layout, plant, probe, replay, report, run, scenarios, sim, sweep, test
 from hil.cli.common import Parser
 from hil.errors import BusDown, UserError
 from hil.exitcodes import BUS_DOWN, EPILOG, USAGE
 
-COMMANDS = (sim, sweep, run, test, control, plant, probe, scenarios, replay, report, export)
+COMMANDS = (sim, sweep, run, test, control, plant, probe, scenarios, replay, report, export, layout)
 """The commands in the order ``hil --help`` lists them."""
 
 

@@ -218,32 +218,91 @@ def open_log(args: argparse.Namespace, sc, kind: str, **extra):
     return open_run_log(sc, path, split, run_kind=run_kind, **extra)
 
 
-def logged(rec, sc, work, total: int | None = None):
+def logged(rec, sc, work, total: int | None = None, live=None):
     """Run ``work(hooks)``; always close the log, with the summary or the error.
 
     An error of the scenario's model names its file; a user error also names the log, on
-    its one line. With ``total`` cycles known, a progress bar follows the run on a terminal.
+    its one line. With ``total`` cycles known, a progress bar follows the run on a terminal
+    (unless ``live``, a ``hil.live.session.LiveSession``, draws its status line there).
     """
     from hil.log.runlog import logged_run
     from hil.progress import ProgressBar
 
     on_cycle = None
-    if total and sys.stderr.isatty():
+    if total and sys.stderr.isatty() and (live is None or live.status is None):
         bar = ProgressBar("cycles")
 
         def on_cycle(record):
             bar(record["cycle"] + 1, total)
 
-    with naming_file(sc):
-        return logged_run(rec, work, on_cycle)
+    if live is not None:
+        inner = work
+
+        def work(hooks):
+            return inner(live.wrap(hooks))
+
+        live.start()
+    try:
+        with naming_file(sc):
+            return logged_run(rec, work, on_cycle)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
 
 
-def finish_run(sc, outcome, rec, allow_skip: bool, bus: object) -> int:
+def add_live_arg(p: argparse.ArgumentParser) -> None:
+    from hil.live.server import DEFAULT
+
+    p.add_argument(
+        "--live",
+        nargs="?",
+        const=DEFAULT,
+        metavar="[HOST:]PORT",
+        help=f"serve the run to Foxglove or Lichtblick as it goes (WebSocket, the log's channels; "
+        f"default {DEFAULT}: loopback unless a host is given; read-only)",
+    )
+
+
+def start_live(args: argparse.Namespace, mavlink: bool = False):
+    """The ``--live`` server, started before anything runs (a port in use is one line), or None."""
+    if getattr(args, "live", None) is None:
+        return None
+    from hil.live.server import LiveServer, parse_address, topics_for
+
+    address = parse_address(args.live)
+    server = LiveServer(address, topics_for(mavlink))
+    server.start()
+    if not address.loopback:
+        print(
+            f"hil: warning: --live {address}: serving beyond this machine (not loopback); "
+            "anyone who can reach it sees the run",
+            file=sys.stderr,
+        )
+    return server
+
+
+def live_session(args: argparse.Namespace, sc, rec, server, node: str = "controller", total=None):
+    """The run's ``LiveSession`` (server, health, status line), or None when there is nothing to do."""
+    from hil.live.session import LiveSession
+    from hil.live.status import StatusLine
+
+    lockstep = getattr(args, "lockstep", False)
+    status = StatusLine() if not lockstep else None
+    session = LiveSession(
+        server, node, time_base="run" if lockstep else "wall", ts=sc.ts, recorder=rec, status=status, total=total
+    )
+    return session if session.active else None
+
+
+def finish_run(sc, outcome, rec, allow_skip: bool, bus: object, live=None) -> int:
     from hil.log.runlog import close_run_log
     from hil.nodes.runner import evaluate_run, summarize
 
     results = evaluate_run(sc, outcome)
     text, passed, data = summarize(sc, outcome, results)
+    if live is not None:  # its last health and the summary go out (and the status line ends) first
+        live.finish(data)
     print(text)
     if rec is not None:
         close_run_log(rec, data)

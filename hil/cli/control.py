@@ -7,13 +7,17 @@ import argparse
 from hil.cli.common import (
     add_allow_skip,
     add_bus_args,
+    add_live_arg,
     add_log_args,
     add_rt_args,
     bus_scenario,
     bus_spec,
     finish_run,
+    is_mavlink,
+    live_session,
     logged,
     open_log,
+    start_live,
 )
 from hil.exitcodes import EPILOG
 
@@ -31,6 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_rt_args(p)
     add_log_args(p)
     add_allow_skip(p)
+    add_live_arg(p)
     p.set_defaults(func=command)
 
 
@@ -45,10 +50,12 @@ def command(args: argparse.Namespace) -> int:
     spec = bus_spec(args)
     stop = threading.Event()
     install_stop_signals(stop)
+    server = start_live(args, is_mavlink(args))
     link = open_link(spec, "controller", sc)
     rec = open_log(args, sc, "control", bus=spec.describe(), lockstep=str(args.lockstep))
     try:
         cycles = steps_for(sc, duration) if (duration is not None or args.lockstep) else None
+        live = live_session(args, sc, rec, server, total=cycles)
         outcome = logged(
             rec,
             sc,
@@ -63,7 +70,8 @@ def command(args: argparse.Namespace) -> int:
                 **hooks,
             ),
             cycles,
+            live,
         )
     finally:
         link.shutdown()
-    return finish_run(sc, outcome, rec, args.allow_skip, spec)
+    return finish_run(sc, outcome, rec, args.allow_skip, spec, live)

@@ -7,10 +7,14 @@ import argparse
 from hil.cli.common import (
     add_bus_args,
     add_clock_arg,
+    add_live_arg,
     add_rt_args,
     bus_scenario,
     bus_spec,
+    is_mavlink,
+    live_session,
     naming_file,
+    start_live,
     with_plant_clock,
 )
 
@@ -28,6 +32,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_clock_arg(p, "--clock-ppm")
     p.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     p.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)  # hil run's ready pipe
+    add_live_arg(p)
     p.set_defaults(func=command)
 
 
@@ -35,14 +40,28 @@ def command(args: argparse.Namespace) -> int:
     from hil.nodes.runner import run_plant_process
 
     sc = with_plant_clock(bus_scenario(args), args.clock_ppm)
-    with naming_file(sc):
-        return run_plant_process(
-            sc,
-            bus_spec(args),
-            args.lockstep,
-            args.duration,
-            args.parent_pid,
-            args.realtime,
-            args.cpu,
-            args.ready_fd,
-        )
+    spec = bus_spec(args)
+    # The plant publishes its frames, events and health (no cycles, no log of its own); no
+    # status line: its terminal is the controller's when hil run starts it.
+    server = start_live(args, is_mavlink(args))
+    live = live_session(args, sc, None, server, node="plant") if server is not None else None
+    hooks = live.wrap({}) if live is not None else None
+    if live is not None:
+        live.status = None
+        live.start()
+    try:
+        with naming_file(sc):
+            return run_plant_process(
+                sc,
+                spec,
+                args.lockstep,
+                args.duration,
+                args.parent_pid,
+                args.realtime,
+                args.cpu,
+                args.ready_fd,
+                hooks=hooks,
+            )
+    finally:
+        if live is not None:
+            live.finish(None)

@@ -9,13 +9,17 @@ from hil.cli.common import (
     add_allow_skip,
     add_bus_args,
     add_clock_arg,
+    add_live_arg,
     add_log_args,
     add_rt_args,
     bus_scenario,
     bus_spec,
     finish_run,
+    is_mavlink,
+    live_session,
     logged,
     open_log,
+    start_live,
     with_plant_clock,
 )
 from hil.exitcodes import ALL_SKIPPED, EPILOG, FAILED, OK
@@ -37,6 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_log_args(p)
     add_allow_skip(p)
     add_clock_arg(p, "--plant-clock-ppm")
+    add_live_arg(p)
     p.set_defaults(func=command)
 
 
@@ -54,14 +59,17 @@ def command(args: argparse.Namespace) -> int:
             "interpreter with the prioritised loop and may starve; use vcan0 or udp for real-time runs",
             file=sys.stderr,
         )
+    server = start_live(args, is_mavlink(args))
     rec = open_log(args, sc, "run", bus=spec.describe(), lockstep=str(args.lockstep))
+    live = live_session(args, sc, rec, server, total=steps_for(sc, duration))
     outcome, plant_code = logged(
         rec,
         sc,
         lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
         steps_for(sc, duration),
+        live,
     )
-    code = finish_run(sc, outcome, rec, args.allow_skip, spec)
+    code = finish_run(sc, outcome, rec, args.allow_skip, spec, live)
     if plant_code not in (0, -15) and code in (OK, ALL_SKIPPED):
         print(f"hil: the plant emulator exited with code {plant_code}", file=sys.stderr)
         return FAILED

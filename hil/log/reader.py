@@ -35,6 +35,7 @@ from hil.log.recorder import (
     TOPIC_EVENTS,
     TOPIC_FAULT_TRUTH,
     TOPIC_FRAMES,
+    TOPIC_HEALTH,
     TOPIC_MAVLINK,
     TOPIC_SUMMARY,
     LogError,
@@ -56,6 +57,7 @@ class LogContents:
     mavlink: list[dict] = field(default_factory=list)  # /mavlink/frames
     fault_truth: list[dict] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)
+    health: list[dict] = field(default_factory=list)  # /hil/health (runs with --live)
     summary: dict | None = None
     attachments: dict[str, bytes] = field(default_factory=dict)
     metadata: dict[str, str] = field(default_factory=dict)
@@ -72,6 +74,7 @@ _LISTS = {
     TOPIC_MAVLINK: "mavlink",
     TOPIC_FAULT_TRUTH: "fault_truth",
     TOPIC_EVENTS: "events",
+    TOPIC_HEALTH: "health",
 }
 
 

@@ -91,10 +91,22 @@ def plant_node(
     steps: int,
     parent_pid: int | None = None,
     stop: threading.Event | None = None,
+    hooks: dict[str, Any] | None = None,
 ) -> PlantNode:
+    """``hooks`` (``hil plant --live``): ``on_frame``, ``on_event`` (after the warning), ``on_port``."""
     h = scenario.hil
     plant = build_plant(scenario)  # as hil sim's, [plant.realism] included
-    port = link.port(scenario, "plant", lockstep, on_event=_warn_event("hil plant"))
+    hooks = hooks or {}
+    warn, on_event = _warn_event("hil plant"), hooks.get("on_event")
+
+    def event(e: dict[str, Any]) -> None:
+        warn(e)
+        if on_event is not None:
+            on_event(e)
+
+    port = link.port(scenario, "plant", lockstep, on_frame=hooks.get("on_frame"), on_event=event)
+    if hooks.get("on_port") is not None:
+        hooks["on_port"](port)
     opts = PlantOptions(
         ts=scenario.ts,
         steps=steps,
@@ -149,8 +161,9 @@ def run_plant_process(
     realtime: bool = False,
     cpu: int | None = None,
     ready_fd: int | None = None,
+    hooks: dict[str, Any] | None = None,
 ) -> int:
-    """``hil plant``: the plant emulator as a standalone process."""
+    """``hil plant``: the plant emulator as a standalone process (``hooks``: see ``plant_node``)."""
     if parent_pid is not None:
         die_with_parent()
     for w in enable_realtime(cpu) if realtime else []:
@@ -159,7 +172,7 @@ def run_plant_process(
     install_stop_signals(stop)
     link = open_link(spec, "plant", scenario)
     try:
-        node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), parent_pid, stop)
+        node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), parent_pid, stop, hooks)
         signal_ready(ready_fd)
         stats = node.run()
     finally:
@@ -209,6 +222,7 @@ def control(
     on_busy: Callable[[bool], None] | None = None,
     on_ready: Callable[[], None] | None = None,
     keep_trace: bool = False,
+    on_port: Callable[[Port], None] | None = None,
 ) -> ControlOutcome:
     """Run the controller node on ``bus`` and collect what the summary needs.
 
@@ -220,6 +234,8 @@ def control(
     for w in warnings:
         print(f"hil: warning: {w}", file=sys.stderr)
     port = link.port(scenario, "controller", lockstep, on_frame=on_frame, on_event=on_event)
+    if on_port is not None:  # hil.live's health reads the port's counters
+        on_port(port)
     opts = controller_options(scenario, lockstep, cycles)
     windows = CycleWindows(*judged_windows(scenario, scenario.controller))
     records: list[dict[str, Any]] | None = [] if keep_trace else None
