@@ -9,8 +9,8 @@ __version__ = "0.1.0"
 
 #: name -> the module it lives in, imported on first use (PEP 562)
 _LAZY = {
-    **dict.fromkeys(("Scenario", "run", "sim", "replay", "Run", "RunTrace", "CriterionOutcome"), "hil.api"),
-    **dict.fromkeys(("Figure", "Check", "Replay"), "hil.api"),
+    **dict.fromkeys(("Scenario", "run", "replay", "Run", "RunTrace", "CriterionOutcome"), "hil.api"),
+    **dict.fromkeys(("Figure", "Check", "Replay", "sim"), "hil.api"),
     **dict.fromkeys(("UserError", "ConfigError", "BusDown"), "hil.errors"),
 }
 __all__ = ["__version__", *_LAZY]
@@ -22,6 +22,8 @@ def __getattr__(name: str):
         raise AttributeError(f"module 'hil' has no attribute {name!r}")
     import importlib  # a string import: the API imports modules that import hil (its version)
 
+    if name == "sim":  # the package hil.sim, callable as hil.api.sim (it is hil.sim once imported)
+        return importlib.import_module("hil.sim")
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value

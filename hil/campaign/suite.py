@@ -91,9 +91,9 @@ def log_paths(scenarios: Sequence[Scenario], log_dir: Path) -> list[Path]:
 def run_scenario(
     scenario: Scenario, spec: BusSpec, duration: float | None, log: Path | None = None
 ) -> ScenarioRun:
-    """One lockstep run as ``hil run`` does it (``hil.api.run.execute``, the one implementation
+    """One lockstep run as ``hil run`` does it (``hil.api.core.execute``, the one implementation
     behind ``hil.run`` too); a failed run is returned, not raised."""
-    from hil.api.run import execute
+    from hil.api.core import execute
 
     start = time.monotonic()
     try:
