@@ -20,9 +20,9 @@ from pathlib import Path
 
 import pytest
 
+from hil.links.can.layout import REJECT_REASONS
 from hil.log.reader import read_log
 from hil.scenario.config import load_scenario
-from hil.scenario.criteria import rejected_by_reason
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
@@ -110,7 +110,7 @@ def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candu
     # Nothing refused but the copies of re-sent states (stale: AUTOSAR's REPEATED), at most
     # one per plant re-send; no lost frame, no CRC or plausibility reject on the real wire.
     frames = summary["frames"]
-    refused = {k: v for k, v in rejected_by_reason(frames).items() if v and k != "stale"}
+    refused = {k: frames[k] for k in REJECT_REASONS if frames.get(k) and k not in ("stale", "sync")}
     assert refused == {} and frames["lost"] == 0, frames
     assert frames.get("stale", 0) <= resends, (frames, resends)
     assert summary["passed"] is True
@@ -128,3 +128,68 @@ def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candu
     sent_by_plant = after["can1"]["tx_packets"] - before["can1"]["tx_packets"]
     got_by_control = after["can0"]["rx_packets"] - before["can0"]["rx_packets"]
     assert sent_by_plant == got_by_control >= 2 * n, (sent_by_plant, got_by_control)
+
+
+REALTIME_TS = 0.05  # the emulated guest cannot keep a real-time loop at Ts = 0.01 s
+REALTIME_S = 20.0
+
+
+def _realtime_scenario(tmp_path: Path) -> Path:
+    """Sec. 5.2 at the guest's Ts (0.05 s, 50 substeps), 20 s: the criteria up to 20 s judged."""
+    text = SEC52.read_text()
+    for old, new in (("duration = 30.0", f"duration = {REALTIME_S}"), ("ts = 0.01 ", f"ts = {REALTIME_TS} "), ("substeps = 10 ", "substeps = 50 ")):  # fmt: skip
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "sec52_ts005.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.timeout(900)
+def test_realtime_over_two_sja1000_controllers_refuses_no_genuine_frame_and_probe_reads_the_bus(
+    tmp_path: Path,
+) -> None:
+    """Real time at Ts = 0.05 s: the change limits are per second, so no genuine state or
+    command is refused at the slower rate; ``hil probe`` on can0 (a third listener, sending
+    nothing) names the four ids at 20/s, the card's state and a bus clock near the host's."""
+    import json
+
+    scenario = _realtime_scenario(tmp_path)
+    log = tmp_path / "control.mcap"
+    control = _hil("control", str(scenario), "--bus", "socketcan:can0", "--log", str(log), cwd=tmp_path)
+    plant = _hil("plant", str(scenario), "--bus", "socketcan:can1", cwd=tmp_path)
+    try:
+        probe = subprocess.run(
+            [sys.executable, "-m", "hil", "probe", "--bus", "socketcan:can0", "--duration", "5", "--json"],
+            cwd=tmp_path, capture_output=True, text=True, timeout=300,
+            env={**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)},
+        )  # fmt: skip
+        c_out, c_err = control.communicate(timeout=600)
+        p_out, p_err = plant.communicate(timeout=120)
+    finally:
+        control.kill()
+        plant.kill()
+    # An emulated guest may miss a real-time deadline and so a criterion (exit 1); what it
+    # must never do is refuse a genuine frame.
+    assert control.returncode in (0, 1), c_out + c_err
+    assert plant.returncode == 0, p_out + p_err
+    summary = read_log(log).summary
+    assert summary is not None
+    frames = summary["frames"]
+    refused = {k: frames[k] for k in REJECT_REASONS if frames.get(k) and k not in ("sync",)}
+    assert refused == {}, frames
+    cycles = read_log(log).cycles
+    n = round(REALTIME_S / REALTIME_TS)
+    assert len(cycles) >= n - 5, len(cycles)
+    assert sum(c["stepped"] for c in cycles) >= 0.9 * n, sum(c["stepped"] for c in cycles)
+
+    assert probe.returncode == 0, probe.stdout + probe.stderr  # every message of the layout present
+    report = json.loads(probe.stdout)
+    seen = {i["id"]: i for i in report["ids"]}
+    assert set(IDS) <= set(seen), seen
+    for can_id in IDS:
+        assert abs(seen[can_id]["rate_hz"] - 1 / REALTIME_TS) <= 0.1 / REALTIME_TS, seen[can_id]
+        assert report["messages"][seen[can_id]["kind"]]["crc_bad"] == 0
+    assert abs(report["clock"]["drift_ppm"]) < 500, report["clock"]  # SocketCAN stamps on the host clock
+    link = report["interface"]["ip_link"]
+    assert link["can_state"] == "ERROR-ACTIVE" and link["bitrate"] == 500000 and link["qlen"] == 10, link
