@@ -130,7 +130,7 @@ PINS_51 = {
     ("ismc", "max_abs_y", 10.0, 12.0): 4.7380004e-04,  # docs: 0.0005 over 10-12 s
     ("ismc", "rms_y", 12.0, 20.0): 0.24467513,  # docs: 0.245 over 12-20 s
     ("anneftcs", "rms_y", 12.0, 20.0): 0.020063880,  # docs: 0.020
-    ("anneftcs", "total_variation_u", 0.0, 20.0): 127.49989,  # docs: 128 (the whole run)
+    ("anneftcs", "total_variation_u", 0.0, 20.0): 127.49989,  # docs: 127.5 (the whole run)
     ("ismc", "total_variation_u", 0.0, 20.0): 3791.7208,  # docs: 3792, true sign
 }
 
