@@ -23,6 +23,7 @@ nav:
       - Hostile bus, modes, safety: hostile-bus.md
       - MAVLink: mavlink.md
   - Diagnose a run: diagnose.md
+  - Watch a run live: live.md
   - Scenario files: scenarios.md
   - Campaigns:
       - hil test, hil sweep, ablation: campaigns.md

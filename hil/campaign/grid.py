@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from hil.errors import UserError
-from hil.scenario.overrides import set_dotted
 
 if TYPE_CHECKING:  # numpy is imported where values are drawn: `hil --help` stays quick
     import numpy as np
@@ -267,6 +266,10 @@ def plan(params: Sequence[Param], monte_carlo: int | None = None, seed: int = 0)
 
 def apply_overrides(doc: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
     """A deep copy of the parsed scenario with each dotted key set (``hil.scenario.overrides.set_dotted``)."""
+    # Here, not at the top: the command line reads this module's forms for ``hil sweep --help``,
+    # and every command's start-up would otherwise load the scenario format (and numpy).
+    from hil.scenario.overrides import set_dotted
+
     out = copy.deepcopy(dict(doc))
     for key, value in overrides.items():
         set_dotted(out, key, value)

@@ -1,0 +1,103 @@
+"""What ``--live`` costs the loop: real-time Sec. 5.2 runs over udp, Ts = 0.01, 10 s each:
+
+    tests/netns.sh python3 benchmarks/bench_live.py [--seconds 10] [--repeat 1]
+
+Configurations: no ``--live`` at all; ``--live`` with 0 clients; 1 client; 2 clients (one
+stalled: subscribes, never reads). Clients are ``tests/live/client.mjs`` (``@foxglove/ws-protocol``
+in Node; ``npm ci --prefix tests/live``). Printed per run, from the run's own log: wake
+lateness p99 and compute time p99 (ms), overruns, SAFE cycles; the messages per second the
+normal client received; the run process's CPU time per cycle (user + system, wait4), and
+the server's share of it (minus the run without ``--live``). Goal: loop figures within 10 %
+of no clients, 0 overruns. ``cat /proc/loadavg`` is printed before and after: the figures
+mean little on a loaded machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from hil.links.can.bus import in_private_netns
+from hil.log.reader import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+CLIENT = ROOT / "tests" / "live" / "client.mjs"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def one(seconds: float, clients: int | None, tmp: Path) -> dict:
+    port = free_port()
+    log = tmp / f"run-{clients}.mcap"
+    cmd = [sys.executable, "-m", "hil", "run", "paper_sec5_2", "--bus", "udp", "--duration", str(seconds),
+           "--log", str(log), "--allow-skip"]  # fmt: skip
+    if clients is not None:
+        cmd += ["--live", f"127.0.0.1:{port}"]
+    run = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    peers = []
+    for i in range(clients or 0):
+        out = tmp / f"client-{clients}-{i}.json"
+        extra = ["--stall"] if i == 1 else []
+        peers.append((out, subprocess.Popen(
+            ["node", str(CLIENT), "--url", f"ws://127.0.0.1:{port}", "--out", str(out), "--timeout",
+             str(seconds + 60), *extra], stdout=subprocess.DEVNULL,
+        )))  # fmt: skip
+    _, status, usage = os.wait4(run.pid, 0)
+    run.returncode = os.waitstatus_to_exitcode(status)
+    for _, p in peers:
+        if "--stall" in p.args:
+            p.terminate()
+        p.wait(30)
+    timing = read_log(log).summary["timing"]
+    received = json.loads(peers[0][0].read_text())["counts"] if peers else {}
+    return {
+        "clients": "no --live" if clients is None else clients,
+        "lateness_p99_ms": timing["lateness_s"]["p99"] * 1e3,
+        "compute_p99_ms": timing["compute_s"]["p99"] * 1e3,
+        "overruns": timing["overruns"],
+        "safe": timing["safe_cycles"],
+        "cycles": timing["cycles"],
+        "msgs_per_s": sum(received.values()) / seconds if received else 0.0,
+        "cpu_per_cycle_us": (usage.ru_utime + usage.ru_stime) / max(timing["cycles"], 1) * 1e6,
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--repeat", type=int, default=1)
+    args = ap.parse_args()
+    if not in_private_netns():
+        print("run under tests/netns.sh (udp multicast in a private namespace)", file=sys.stderr)
+        return 2
+    print("loadavg before:", Path("/proc/loadavg").read_text().strip())
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for _ in range(args.repeat):
+            for clients in (None, 0, 1, 2):
+                rows.append(one(args.seconds, clients, Path(d)))
+                time.sleep(0.5)
+    base = next(r["cpu_per_cycle_us"] for r in rows if r["clients"] == "no --live")
+    print(f"{'clients':>10} {'late p99':>9} {'comp p99':>9} {'overruns':>8} {'SAFE':>5} {'cycles':>6} "
+          f"{'msgs/s':>7} {'CPU/cycle':>10} {'server':>8}")  # fmt: skip
+    for r in rows:
+        print(f"{r['clients']!s:>10} {r['lateness_p99_ms']:>7.3f}ms {r['compute_p99_ms']:>7.3f}ms "
+              f"{r['overruns']:>8} {r['safe']:>5} {r['cycles']:>6} {r['msgs_per_s']:>7.0f} "
+              f"{r['cpu_per_cycle_us']:>8.0f}us {r['cpu_per_cycle_us'] - base:>+6.0f}us")  # fmt: skip
+    print("loadavg after: ", Path("/proc/loadavg").read_text().strip())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
