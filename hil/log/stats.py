@@ -5,7 +5,10 @@
 whole nanoseconds with 3 significant digits: a bucket is at most 1/1024 of its value wide
 (exact below 2.048 us), so a percentile is within one bucket of numpy's exact one
 (``np.percentile``, linear interpolation) and min/max are exact. The histogram has a
-fixed size (~300 kB) whatever the number of samples.
+fixed size (~300 kB) whatever the number of samples, and is freed as soon as its
+``Distribution`` is: ``hdrh``'s histogram and its encoder refer to each other, a reference
+cycle that only the garbage collector would free, and the controller node runs with the
+collector off (``hil.nodes.controller``), so the encoder's reference back is made weak.
 
 This is the one place percentiles are computed: the run summary, ``hil report`` and the
 ``wake_lateness_p99`` criterion all go through it.
@@ -13,7 +16,10 @@ This is the one place percentiles are computed: the run summary, ``hil report`` 
 
 from __future__ import annotations
 
+import ctypes
 import math
+import sys
+import weakref
 from collections.abc import Iterable
 from typing import Any
 
@@ -26,6 +32,20 @@ DIGITS = 3  # significant digits of every bucket
 SUMMARY_PERCENTILES = (50.0, 99.0)
 
 
+def _histogram() -> HdrHistogram:
+    """A new histogram that reference counting alone frees.
+
+    ``HdrHistogram`` keeps an ``HdrHistogramEncoder`` (which owns the counts) that refers
+    back to it: a cycle of ~300 kB. With the garbage collector disabled, as in the
+    controller's real-time loop, every histogram dropped (one per timing per split log
+    file) stayed in memory for good. The encoder only reads the histogram's sizes while the
+    histogram is alive, so a weak reference serves it.
+    """
+    hist = HdrHistogram(1, HIGHEST_NS, DIGITS)
+    hist.encoder.histogram = weakref.proxy(hist)
+    return hist
+
+
 class Distribution:
     """Count, min, max, mean and percentiles of a stream of values in seconds (>= 0).
 
@@ -36,7 +56,7 @@ class Distribution:
     __slots__ = ("_hist", "count", "max", "min", "total")
 
     def __init__(self) -> None:
-        self._hist = HdrHistogram(1, HIGHEST_NS, DIGITS)
+        self._hist = _histogram()
         self.count = 0
         self.total = 0.0
         self.min = math.inf
@@ -59,6 +79,22 @@ class Distribution:
         if value > self.max:
             self.max = value
         self._hist.record_value(min(max(int(value * NS + 0.5), 0), HIGHEST_NS))
+
+    def reset(self) -> None:
+        """Back to no samples, in place: the histogram's memory is reused, not allocated again
+        (a split log's next file: no ~300 kB coming and going per timing and file, which
+        the allocator would keep as a new high-water mark)."""
+        h = self._hist
+        ctypes.memset(h.counts, 0, ctypes.sizeof(h.counts))  # HdrHistogram.reset, without its Python loop
+        h.total_count = 0
+        h.min_value = sys.maxsize
+        h.max_value = 0
+        h.start_time_stamp_msec = sys.maxsize
+        h.end_time_stamp_msec = 0
+        self.count = 0
+        self.total = 0.0
+        self.min = math.inf
+        self.max = -math.inf
 
     def extend(self, values: Iterable[float | None]) -> None:
         for v in values:
@@ -152,6 +188,12 @@ class CycleTimings:
         for r in records:
             t.add(r)
         return t
+
+    def reset(self) -> None:
+        """Back to no cycles, reusing the distributions' memory."""
+        self.cycles = self.stepped = self.safe_cycles = 0
+        for d in (self.lateness, self.compute, self.state_age):
+            d.reset()
 
     def add(self, rec: Any) -> None:
         self.cycles += 1
