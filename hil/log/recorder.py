@@ -13,6 +13,8 @@ plot them without a plugin. Topics and the keys of their records:
   them): ``timestamp {sec, nsec}, level, message, name, file, line`` plus hil's own
   ``kind, t, mono_time, wall_time`` (the schema allows further fields)
 * ``/hil/summary`` (``hil.Summary``): one free-form object, written by ``close``
+* ``/hil/health`` (``hil.Health``): see ``HEALTH_FIELDS``; a few a second from ``hil.live``
+  (runs with ``--live``), registered with its first record like ``/mavlink/frames``
 
 Strict logs: every message is valid against its channel's JSON Schema (draft 2020-12,
 as Foxglove's validator checks it). A field with no value is left out, never ``null``:
@@ -74,6 +76,7 @@ __all__ = [
     "EVENT_FIELDS",
     "FAULT_TRUTH_FIELDS",
     "FOXGLOVE_LOG_SCHEMA",
+    "HEALTH_FIELDS",
     "LEGACY_SCHEMA_NAMES",
     "MAVLINK_FRAME_FIELDS",
     "RENAMED",
@@ -85,6 +88,7 @@ __all__ = [
     "TOPIC_EVENTS",
     "TOPIC_FAULT_TRUTH",
     "TOPIC_FRAMES",
+    "TOPIC_HEALTH",
     "TOPIC_MAVLINK",
     "TOPIC_SUMMARY",
     "LogError",
@@ -108,11 +112,15 @@ TOPIC_CYCLE: Final = "/hil/cycle"
 TOPIC_FAULT_TRUTH: Final = "/hil/fault_truth"
 TOPIC_EVENTS: Final = "/hil/events"
 TOPIC_SUMMARY: Final = "/hil/summary"
+TOPIC_HEALTH: Final = "/hil/health"
 
 # The attachments of a run's log: what a replay rebuilds the run from.
 CONFIG_ATTACHMENT: Final = "config.toml"  # the scenario file, as it was read
 DBC_ATTACHMENT: Final = "hil.dbc"  # the DBC of the run's frame layout, whichever file that is
-TOPICS: Final = (TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY)
+TOPICS: Final = (
+    TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY, TOPIC_HEALTH,
+)  # fmt: skip
+_LAZY: Final = (TOPIC_MAVLINK, TOPIC_HEALTH)  # registered with their first record, counted once used
 
 SCHEMA_NAMES: Final = {
     TOPIC_FRAMES: "hil.CanFrame",
@@ -121,6 +129,7 @@ SCHEMA_NAMES: Final = {
     TOPIC_FAULT_TRUTH: "hil.FaultTruth",
     TOPIC_EVENTS: "foxglove.Log",
     TOPIC_SUMMARY: "hil.Summary",
+    TOPIC_HEALTH: "hil.Health",
 }
 """Schema name of each topic; the reader skips messages whose schema name differs (and
 takes ``LEGACY_SCHEMA_NAMES`` of older logs)."""
@@ -245,6 +254,7 @@ REQUIRED: Final = {
         "restart", "command_fault", "wall_time",
     ),
     TOPIC_FAULT_TRUTH: ("step", "f", "t", "mono_time", "wall_time"),
+    TOPIC_HEALTH: ("t", "wall_time", "node", "frames_accepted", "frames_rejected", "frames_lost", "rejected"),
 }  # fmt: skip
 """Fields every record of a topic has (the schema's ``required``); the others may be absent."""
 
@@ -287,11 +297,37 @@ FOXGLOVE_LOG_SCHEMA: Final = {
 }
 """``foxglove.Log`` as foxglove/schemas publishes it (schemas/jsonschema/Log.json), verbatim."""
 
+_LAST_S: Final = ", over the cycles of the last second (the window), s"
+HEALTH_FIELDS: Final = {
+    "t": _T,
+    "wall_time": _WALL,
+    "node": ("string", "controller or plant"),
+    "mode": ("string", "controller mode of the latest cycle (INIT, RUN, SAFE, STOPPED)" + _ABSENT),
+    "cycle": ("integer", "number of the latest cycle" + _ABSENT),
+    "cycles": ("integer", "cycles run so far" + _ABSENT),
+    "overruns": ("integer", "cycles skipped because the loop woke a period or more late" + _ABSENT),
+    "safe_cycles": ("integer", "cycles in SAFE so far" + _ABSENT),
+    "frames_accepted": ("integer", "frames the receiver accepted so far"),
+    "frames_rejected": ("integer", "frames the receiver refused so far, all reasons"),
+    "frames_lost": ("integer", "frames missing by the alive counters so far"),
+    "rejected": ("object", "frames refused so far by reason (crc, alive, implausible, ...): counts"),
+    "window": ("number", "s of run time the window covers (up to 1); absent if no cycle in it"),
+    "lateness_p50": ("number", "median wake lateness" + _LAST_S + _ABSENT),
+    "lateness_p99": ("number", "99th percentile of the wake lateness" + _LAST_S + _ABSENT),
+    "lateness_max": ("number", "largest wake lateness" + _LAST_S + _ABSENT),
+    "compute_p99": ("number", "99th percentile of the compute time" + _LAST_S + _ABSENT),
+    "state_age_p50": ("number", "median age of the state used" + _LAST_S + _ABSENT),
+    "state_age_max": ("number", "largest age of the state used" + _LAST_S + _ABSENT),
+    "live_dropped": ("integer", "records the live server's queue dropped so far (the loop never waits)"),
+}
+"""``/hil/health``: what ``hil.live`` says of the run a few times a second."""
+
 _FIELDS: Final = {
     TOPIC_FRAMES: CAN_FRAME_FIELDS,
     TOPIC_MAVLINK: MAVLINK_FRAME_FIELDS,
     TOPIC_CYCLE: CYCLE_FIELDS,
     TOPIC_FAULT_TRUTH: FAULT_TRUTH_FIELDS,
+    TOPIC_HEALTH: HEALTH_FIELDS,
     TOPIC_SUMMARY: {
         "log_dropped": ("integer", "records the recorder dropped because its queue was full"),
     },
@@ -581,7 +617,7 @@ class Recorder:
         self._start_ns = time.time_ns()  # logTime of run time 0 (time_base "run")
         self._run_t = 0.0  # writer thread: run time of the latest cycle written
         self.dropped = 0
-        self.counts: dict[str, int] = {t: 0 for t in TOPICS if t != TOPIC_MAVLINK}  # MAVLink: once used
+        self.counts: dict[str, int] = {t: 0 for t in TOPICS if t not in _LAZY}  # MAVLink, health: once used
         self.encode_errors = 0
         self._queue: collections.deque = collections.deque()
         self._capacity = queue_size
@@ -650,7 +686,7 @@ class Recorder:
             self._writer.start(profile="", library=f"hil/{hil.__version__}")
             self._channels: dict[str, int] = {}
             for topic in TOPICS:
-                if topic != TOPIC_MAVLINK:  # registered with its first packet: CAN logs stay as they were
+                if topic not in _LAZY:  # registered with its first record: CAN logs stay as they were
                     self._register(topic)
             now = self._log_time(time.time_ns(), self._run_t)
             for name, data in self._attachments.items():
@@ -695,6 +731,13 @@ class Recorder:
         """Enqueue a ``/hil/fault_truth`` record."""
         if len(self._queue) < self._capacity:
             self._queue.append((TOPIC_FAULT_TRUTH, time.time_ns(), rec))
+        else:
+            self._overflow()
+
+    def health(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/health`` record (``hil.live``, a few a second)."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_HEALTH, time.time_ns(), rec))
         else:
             self._overflow()
 
@@ -820,7 +863,7 @@ class Recorder:
         out = dict(summary)
         out["log_dropped"] = self.dropped
         # A run that did not use MAVLink has no /mavlink/frames count (logs from before it had none).
-        unused = {TOPIC_SUMMARY} | ({TOPIC_MAVLINK} if not self._file_counts[TOPIC_MAVLINK] else set())
+        unused = {TOPIC_SUMMARY} | {t for t in _LAZY if not self._file_counts[t]}
         out["log_counts"] = {t: n for t, n in self._file_counts.items() if t not in unused}
         if self.encode_errors:
             out["log_encode_errors"] = self.encode_errors
