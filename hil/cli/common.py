@@ -252,7 +252,7 @@ def logged(rec, sc, work, total: int | None = None, live=None):
 
 
 def add_live_arg(p: argparse.ArgumentParser) -> None:
-    from hil.live.server import DEFAULT
+    from hil.live import DEFAULT
 
     p.add_argument(
         "--live",

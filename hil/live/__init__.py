@@ -14,3 +14,11 @@ The loop comes first: a hook costs an append; a full queue drops (counted in the
 channel), a slow client's own backlog is bounded by the server, and a server that fails
 mid-run is an event, never a failed run.
 """
+
+from typing import Final
+
+DEFAULT_HOST: Final = "127.0.0.1"
+DEFAULT_PORT: Final = 8765
+DEFAULT: Final = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
+"""Where ``--live`` serves without an address. Here, not in ``server.py``, so that building
+the command line (``--help`` names it) does not load the recorder and mcap."""

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import Any, Final
 
 from hil.errors import UserError
+from hil.live import DEFAULT_HOST
 from hil.log.recorder import (
     SCHEMA_NAMES,
     TOPIC_CYCLE,
@@ -21,9 +22,6 @@ from hil.log.recorder import (
     schema_of,
 )
 
-DEFAULT_HOST: Final = "127.0.0.1"
-DEFAULT_PORT: Final = 8765
-DEFAULT: Final = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
 SUBPROTOCOL: Final = "foxglove.sdk.v1"
 """What the Foxglove SDK's server speaks (a client must offer it: ``new WebSocket(url, [SUBPROTOCOL])``)."""
 BACKLOG: Final = 4096
