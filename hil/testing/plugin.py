@@ -179,7 +179,8 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):
     if not rep.failed:
         return
     written = [p for p in logs if p.exists()]
-    for p in written:
+    for p in written:  # as record_property does: the teardown report (which JUnit XML reads) copies them
+        item.user_properties.append(("hil_log", str(p)))
         rep.user_properties.append(("hil_log", str(p)))
     if not written:
         return
