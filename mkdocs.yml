@@ -28,6 +28,7 @@ nav:
   - Campaigns:
       - hil test, hil sweep, ablation: campaigns.md
       - Ablation tables: ablation.md
+  - Test with pytest: pytest.md
   - Performance: performance.md
   - Development: development.md
   - Architecture: architecture.md
