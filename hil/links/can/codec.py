@@ -2,8 +2,10 @@
 
 The signal layout lives only in a DBC file, one per E2E profile (``hil.links.can.profiles``:
 ``configs/hil.dbc`` for ``crc8``, the default, ``configs/hil_crc16.dbc`` for ``crc16``);
-every signal is packed and unpacked by cantools from that file. This module adds what a
-DBC cannot express:
+every signal's bits are read from that file by cantools, and compiled once to shifts and
+masks (``hil.links.can.compiled``: the same bits as cantools' own encode and decode, checked
+by ``tests/test_compiled_codec.py``; ``compiled=False`` packs through cantools). A user DBC
+is packed by cantools. This module adds what a DBC cannot express:
 
 * **E2E protection** in the manner of AUTOSAR E2E profiles 1 and 5. The ``CRC`` signal
   (byte aligned, Intel order) holds a CRC over the 2-byte data id (CAN id low byte, then
@@ -167,11 +169,21 @@ class Encoder:
     ``e2e = "none"``) gets neither; ``EncodedFrame.alive`` still counts.
     """
 
-    def __init__(self, ids: FrameIds | None = None, dbc_path: LayoutSource = DEFAULT_DBC) -> None:
+    def __init__(
+        self, ids: FrameIds | None = None, dbc_path: LayoutSource = DEFAULT_DBC, compiled: bool = True
+    ) -> None:
         self._layout = frame_layout(dbc_path)
         self.ids = ids = ids or self._layout.ids
         self._id = ids.by_kind()
         self._alive = dict.fromkeys(KINDS, 0)
+        # A built-in layout packs through its compiled form (hil.links.can.compiled); a user
+        # DBC's, or compiled=False (the A/B of tests/test_compiled_codec.py), through cantools.
+        fast = getattr(self._layout, "compiled", None) if compiled else None
+        self._fast = None if fast is None else {
+            kind: (fast.encode[kind], self._layout.crc_of(kind), self._layout.messages[kind].frame_id,
+                   self._id[kind], self.ids.is_extended(kind))
+            for kind in fast.encode if kind in self._id
+        }  # fmt: skip
 
     def carries(self, kind: str) -> bool:
         """Whether the layout has a frame for ``kind``."""
@@ -187,6 +199,16 @@ class Encoder:
             kind = _KIND_OF[type(value)]
         except KeyError:
             raise TypeError(f"cannot encode {type(value).__name__}") from None
+        fast = self._fast
+        if fast is not None:
+            try:
+                pack, crc, data_id, can_id, extended = fast[kind]
+            except KeyError:
+                return None
+            alive = self._alive[kind]
+            payload, saturated = pack(value, alive)
+            self._alive[kind] = (alive + 1) & 0xF
+            return EncodedFrame(can_id, crc.stamp(data_id, payload), saturated, alive, kind, extended)
         if not self.carries(kind):
             return None
         layout = self._layout
@@ -205,6 +227,11 @@ class Encoder:
 
 
 # --------------------------------------------------------------------------- decoder
+
+
+def fast_alive(layout: Any, kind: str, data: bytes) -> int:
+    """The alive counter of a refused frame of a compiled layout (a built-in one always has it)."""
+    return layout.compiled.messages[kind].fields[layout.alive_name].get(int.from_bytes(data, "little"))
 
 
 @dataclass(frozen=True)
@@ -249,8 +276,15 @@ class Decoder:
         dbc_path: LayoutSource = DEFAULT_DBC,
         sequence: e2e.SequenceSettings | Mapping[str, e2e.SequenceSettings] | None = None,
         plausibility: PlausibilitySettings | None = None,
+        compiled: bool = True,
     ) -> None:
         self._layout = frame_layout(dbc_path)
+        fast = getattr(self._layout, "compiled", None) if compiled else None  # as for Encoder
+        self._fast = None if fast is None else {
+            kind: (unpack, self._layout.messages[kind].length, self._layout.crc_of(kind),
+                   self._layout.messages[kind].frame_id)
+            for kind, unpack in fast.decode.items()
+        }  # fmt: skip
         self.ids = ids = ids or self._layout.ids
         self._kind_by_id = {
             (can_id, ids.is_extended(kind)): kind
@@ -305,19 +339,33 @@ class Decoder:
         counted = layout.alive_name is not None
         arrival = self._arrivals[kind]
         self._arrivals[kind] = (arrival + 1) & 0xF
-        message = layout.messages[kind]
-        if len(data) != message.length:
-            return self._reject(kind, "wrong_length")
-        data = bytes(data)
-        crc = layout.crc_of(kind)
-        if crc is not None and crc.read(data) != crc.compute(message.frame_id, data):
-            return self._reject(kind, "bad_crc")
-        raw = message.decode(data, decode_choices=False, scaling=False)
-        alive = int(raw[layout.alive_name]) if counted else arrival
-        try:
-            value, flags = layout.unpack(kind, raw)
-        except _RejectError as exc:
-            return self._reject(kind, exc.reason, alive)
+        fast = self._fast
+        if fast is not None:  # a built-in layout, compiled: the same checks in the same order
+            unpack, length, crc, data_id = fast[kind]
+            if len(data) != length:
+                return self._reject(kind, "wrong_length")
+            if type(data) is not bytes:
+                data = bytes(data)
+            if crc.read(data) != crc.compute(data_id, data):
+                return self._reject(kind, "bad_crc")
+            try:
+                value, flags, alive = unpack(data)
+            except _RejectError as exc:
+                return self._reject(kind, exc.reason, fast_alive(layout, kind, data))
+        else:
+            message = layout.messages[kind]
+            if len(data) != message.length:
+                return self._reject(kind, "wrong_length")
+            data = bytes(data)
+            crc = layout.crc_of(kind)
+            if crc is not None and crc.read(data) != crc.compute(message.frame_id, data):
+                return self._reject(kind, "bad_crc")
+            raw = message.decode(data, decode_choices=False, scaling=False)
+            alive = int(raw[layout.alive_name]) if counted else arrival
+            try:
+                value, flags = layout.unpack(kind, raw)
+            except _RejectError as exc:
+                return self._reject(kind, exc.reason, alive)
         plaus = self.plausibility
         if plaus is not None and (bad := limits_violation(plaus, kind, value)) is not None:
             return self._reject(kind, "implausible", alive, bad)

@@ -353,12 +353,14 @@ class CanPort:
             if (msg.arbitration_id, msg.is_extended_id) in self._own_ids:
                 continue
             self.received += 1
-            res = self.decoder.decode(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, now)
-            self._log(msg, "rx", res.kind, res.reject, read, now, res.detail)
+            data = bytes(msg.data)  # once: the decoder, the counter check and the babbling watch keep it
+            res = self.decoder.decode(msg.arbitration_id, data, msg.is_extended_id, now)
+            if self.on_frame is not None:  # the log's record, only when someone wants it
+                self._log(msg, "rx", res.kind, res.reject, read, now, res.detail)
             if res.detail is not None:  # an implausible frame: which signal, by how much (rate-limited)
                 self._bus_event("implausible", now, f"{res.kind} refused as implausible: {res.detail}")
             if res.kind is not None:
-                self._watch(res.kind, now, res.ok, bytes(msg.data))
+                self._watch(res.kind, now, res.ok, data)
             if res.status == e2e.ADOPTED and self.on_event is not None:
                 self.on_event(
                     {
