@@ -25,7 +25,7 @@ def test_ismc_baseline_rejects_the_constant_fault(hil):
     run = hil.run("paper_sec5_1_ismc", duration=12.0)
     assert run.criterion("max_abs_y").verdict == "PASS"
     assert run.time_in("SAFE") == 0.0
-    assert run.counts["frames_rejected"] == 0
+    assert run.counts["cycles"] == 1200  # 12 s at Ts = 0.01 s, every one in lockstep
 
 
 def test_a_higher_gain_lowers_the_rms_after_the_fault(hil):
