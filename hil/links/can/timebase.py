@@ -51,7 +51,10 @@ class BusClock:
     STEP = 0.005  # s off the line: a step candidate
     CONFIRM = 0.05  # s of reads a step back must persist, level
     LOCK_POINTS = 2  # windows on one line before "auto" uses the stamps
-    MAX_PPM = 5000.0  # a fitted drift beyond this is no clock: "auto" takes the read time
+    # A fitted drift beyond this is no clock, "auto" takes the read time: adapters' crystals
+    # are within a few hundred ppm, and a host-stamped bus (SocketCAN) read late under load
+    # was fitted at +4904 ppm in the emulated guest (two SJA1000 cards, Ts 0.05, 20 s).
+    MAX_PPM = 2000.0
 
     __slots__ = (
         "_c",
