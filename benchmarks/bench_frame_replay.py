@@ -1,13 +1,16 @@
-"""Frame replay speed (``hil replay --frames``) of a lockstep log (by default a fresh 30 s
-Sec. 5.2 run), as a real-time factor (the log's run time / replay wall time), next to the
-cycle-record replay. The run time and the cycle count are read from the log itself.
+"""Frame replay speed (``hil replay LOG``, the default whole-chain replay) of a lockstep log
+(by default a fresh 30 s Sec. 5.2 run), as a real-time factor (the log's run time / replay
+wall time), next to the cycle-record replay (``--fast``). The run time and the cycle count
+are read from the log itself.
 
     python3 benchmarks/bench_frame_replay.py [--repeats 5] [--log FILE]
 
-The goal was >= 100x. The replay runs the node's own code per cycle: two frames decoded
-(cantools, CRC, E2E), the supervisor, one firmware step, two frames encoded (cantools) and
-compared; "replay" is that alone, "with reading" adds reading the frames and cycles from
-the MCAP file (JSON), as ``hil replay --frames`` does. Median and best of ``--repeats``.
+The goal is >= 150x (issue 20; it was >= 100x). The replay runs the node's own code per
+cycle: two frames decoded (the compiled layout, CRC, E2E), the supervisor, one firmware
+step, two frames encoded and compared; "replay" is that alone, "with reading" adds reading
+the frames and cycles from the MCAP file (JSON), as ``hil replay`` does. "cantools codec" is
+the same replay with ``Encoder``/``Decoder(compiled=False)``, the A/B of the compiled
+layout. Median and best of ``--repeats``.
 """
 
 from __future__ import annotations
@@ -60,6 +63,16 @@ def time_frames(path: Path) -> tuple[float, float, str]:
     return t3 - t2, (t1 - t0) + (t3 - t2), result.describe()
 
 
+def cantools_codec(on: bool) -> None:
+    """Make every Encoder and Decoder pack through cantools (on) or the compiled layout (off)."""
+    from hil.links.can.codec import Decoder, Encoder
+
+    for cls in (Encoder, Decoder):
+        defaults = list(cls.__init__.__defaults__)
+        defaults[-1] = not on
+        cls.__init__.__defaults__ = tuple(defaults)
+
+
 def time_cycles(path: Path) -> float:
     contents = read_log(path, {TOPIC_CYCLE, TOPIC_SUMMARY})
     sc = scenario_from_log(contents.attachments, path)
@@ -80,6 +93,9 @@ def main_bench() -> None:
         if args.log is None:
             make_log(path)
         runs = [time_frames(path) for _ in range(args.repeats)]
+        cantools_codec(True)
+        slow = statistics.median(time_frames(path)[0] for _ in range(args.repeats))
+        cantools_codec(False)
         fast = statistics.median(time_cycles(path) for _ in range(args.repeats))
         cycles, duration = log_span(path)
     replay_s = statistics.median(r[0] for r in runs)
@@ -90,11 +106,12 @@ def main_bench() -> None:
     print(f"frame replay:              {replay_s * 1e3:7.1f} ms = {duration / replay_s:6.0f}x real time "
           f"({replay_s / cycles * 1e6:.0f} us per cycle; best {duration / best:.0f}x)")  # fmt: skip
     print(f"frame replay with reading: {total_s * 1e3:7.1f} ms = {duration / total_s:6.0f}x real time")
+    print(f"frame replay, cantools codec: {slow * 1e3:4.1f} ms = {duration / slow:6.0f}x real time (the A/B)")
     print(
         f"cycle-record replay:       {fast * 1e3:7.1f} ms = {duration / fast:6.0f}x real time (firmware only)"
     )
-    goal = "met" if duration / replay_s >= 100 else "NOT met"
-    print(f"goal >= 100x (replay alone): {goal}")
+    goal = "met" if duration / replay_s >= 150 else "NOT met"
+    print(f"goal >= 150x (replay alone): {goal}; load average {os.getloadavg()[0]:.2f} at the end")
 
 
 if __name__ == "__main__":

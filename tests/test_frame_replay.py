@@ -105,8 +105,33 @@ def test_lockstep_log_replays_from_its_frames_byte_identical(lockstep_log, capsy
 
 
 def test_replay_without_frames_still_proves_the_firmware_model(lockstep_log, capsys):
-    assert main(["replay", str(lockstep_log)]) == 0
+    assert main(["replay", str(lockstep_log), "--fast"]) == 0
     assert capsys.readouterr().out.strip() == "500/500 cycles bit-identical"
+
+
+def test_replay_replays_from_the_frames_by_default_and_frames_is_an_alias(lockstep_log, capsys):
+    assert main(["replay", str(lockstep_log), "--frames"]) == 0
+    with_flag = capsys.readouterr().out.strip()
+    assert main(["replay", str(lockstep_log)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.strip() == with_flag and " commands byte-identical, modes identical (500 cycles" in with_flag
+    assert captured.err == ""
+    for both in (["--fast", "--frames"], ["--fast", "--closed-loop"]):
+        assert main(["replay", str(lockstep_log), *both]) == 2
+        assert "choose one" in capsys.readouterr().err
+
+
+def test_a_log_without_frames_replays_its_cycle_records_with_a_notice(tmp_path, capsys):
+    sim_log = tmp_path / "sim.mcap"
+    assert main(["sim", str(SEC52), "--log", str(sim_log)]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(sim_log)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.strip() == "3000/3000 cycles bit-identical"
+    [notice] = captured.err.strip().splitlines()
+    assert notice.startswith("hil: notice: ") and "no frames" in notice and "cycle records instead (as --fast)" in notice
+    assert main(["replay", str(sim_log), "--frames"]) == 2  # asked for the frames: no fallback
+    assert "no frames" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------- (b) real time

@@ -405,7 +405,9 @@ def test_replay_of_the_set_is_bit_identical_across_files(split_run, capsys, name
         "glob": [str(d / "base-*.mcap")],
     }[named]
     assert main(["replay", *args]) == 0
-    assert capsys.readouterr().out.strip() == "300/300 cycles bit-identical in 4 files"
+    assert capsys.readouterr().out.strip() == (
+        "302/302 commands byte-identical, modes identical (300 cycles, 601 frames in, 603 frames out) in 4 files"
+    )
 
 
 def test_replay_of_a_set_with_a_missing_segment_says_so_and_exits_1(split_run, capsys):
@@ -414,7 +416,7 @@ def test_replay_of_a_set_with_a_missing_segment_says_so_and_exits_1(split_run, c
     out = capsys.readouterr().out.splitlines()
     run_id = read_log(d / "base-0001.mcap").metadata["run_id"]
     assert out == [
-        "100/100 cycles bit-identical in 2 files",
+        "101/101 commands byte-identical, modes identical (100 cycles, 201 frames in, 201 frames out) in 2 files",
         f"incomplete set: segment 2 of run {run_id} is missing",
         f"incomplete set: gap: cycles 100..199 are missing between {d / 'base-0001.mcap'} and "
         f"{d / 'base-0003.mcap'} (the earlier file is unfinished?)",
@@ -425,7 +427,7 @@ def test_replay_of_a_set_that_stops_early_says_later_files_are_missing(split_run
     d = split_run.parent
     assert main(["replay", str(d / "base-0001.mcap"), str(d / "base-0002.mcap")]) == 1
     assert capsys.readouterr().out.splitlines() == [
-        "200/200 cycles bit-identical in 2 files",
+        "201/201 commands byte-identical, modes identical (200 cycles, 401 frames in, 401 frames out) in 2 files",
         "incomplete set: the set ends with segment 2, not the run's last: later files are missing",
     ]
 

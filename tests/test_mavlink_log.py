@@ -102,9 +102,9 @@ def test_mavlogdump_reads_the_exported_tlog_with_the_mcaps_per_type_counts(
 def test_replay_of_a_mavlink_run_is_bit_identical_with_a_count(mav_log, capsys):
     assert main(["replay", str(mav_log)]) == 0
     line = capsys.readouterr().out.strip()
-    m = re.fullmatch(r"(\d+)/(\d+) cycles bit-identical", line)
+    m = re.fullmatch(r"(\d+)/(\d+) commands byte-identical, modes identical \((\d+) cycles, .*\)", line)
     assert m is not None, line
-    assert int(m.group(1)) == int(m.group(2)) == 200
+    assert int(m.group(1)) == int(m.group(2)) and int(m.group(3)) == 200
 
 
 def test_report_of_a_mavlink_run_counts_its_mavlink_packets(mav_log, contents, tmp_path, capsys):

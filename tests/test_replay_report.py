@@ -30,12 +30,12 @@ def hil_log(tmp_path_factory):
 
 
 def test_lockstep_hil_log_replays_all_3000_cycles_bit_identical(hil_log, capsys):
-    assert main(["replay", str(hil_log)]) == 0
+    assert main(["replay", str(hil_log), "--fast"]) == 0
     assert capsys.readouterr().out.strip() == "3000/3000 cycles bit-identical"
 
 
 def test_replay_with_a_changed_parameter_diverges_and_names_the_cycle(hil_log, capsys):
-    assert main(["replay", str(hil_log), "--set", "controller.anneftcs.k=14.0"]) == 1
+    assert main(["replay", str(hil_log), "--fast", "--set", "controller.anneftcs.k=14.0"]) == 1
     out = capsys.readouterr().out
     assert "first divergence at cycle 2: u2 recorded" in out and "inputs: x1=" in out
     contents = read_log(hil_log)
@@ -124,7 +124,7 @@ def test_sigkilled_controller_leaves_a_log_with_all_cycles_older_than_one_second
     assert len(cycles) >= 150
     assert contents.attachments["config.toml"] == SEC52.read_bytes()
 
-    assert main(["replay", str(log)]) == 0
+    assert main(["replay", str(log), "--fast"]) == 0
     captured = capsys.readouterr()
     assert f"{len(cycles)}/{len(cycles)} cycles bit-identical (log unfinished" in captured.out
     assert "unfinished" in captured.err

@@ -159,7 +159,7 @@ def test_a_key_the_logs_config_lacks_but_the_format_knows_is_added(hil_log, caps
     sets = ["hil.safe_command=0.5", "hil.plausibility.du_rate=500"]
     sc = scenario_from_log(contents.attachments, hil_log, sets)
     assert sc.hil.safe_command == 0.5 and sc.hil.plausibility.du_rate == 500.0
-    argv = ["replay", str(hil_log)] + [a for s in sets for a in ("--set", s)]
+    argv = ["replay", str(hil_log), "--fast"] + [a for s in sets for a in ("--set", s)]
     assert main(argv) == 0  # no cycle of the run was in SAFE: the safe command is never compared
     assert capsys.readouterr().out.strip() == "3000/3000 cycles bit-identical"
 

@@ -1,4 +1,4 @@
-"""``hil replay``: a log explained by the firmware model (cycle records), the whole chain (``--frames``), or a what-if (``--closed-loop``)."""
+"""``hil replay``: a log explained by the whole chain from its raw frames (the default), by the firmware model from its cycle records (``--fast``), or a what-if (``--closed-loop``)."""
 
 from __future__ import annotations
 
@@ -14,11 +14,15 @@ from hil.exitcodes import criteria_exit_code, no_criteria_notice
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "replay",
-        help="prove a log is explained by the firmware model: replay it bit for bit",
-        description="Rebuild the controller from the log's attached config, feed it the recorded inputs "
-        "cycle by cycle (SAFE cycles included) and compare with the recorded outputs and commands. "
-        "Prints 'N/N cycles bit-identical' (exit 0) or the first divergent cycle with both values and "
-        "its inputs (exit 1).",
+        help="prove a log is explained by the node's own code: replay it byte for byte",
+        description="Rebuild the controller from the log's attached config and replay its whole decision "
+        "chain from the raw frames: the received frames through the node's own port (E2E, plausibility), "
+        "supervisor and firmware, its sent frames compared byte for byte and its mode cycle by cycle. "
+        "Prints 'N/N commands byte-identical, modes identical' (exit 0) or the first cycle whose frames or "
+        "mode differ (exit 1). A log without frames (hil sim --log without --codec, a log from before frame "
+        "replay) is replayed from its cycle records instead, with a one-line notice on stderr. --fast: the "
+        "cycle-record replay only ('N/N cycles bit-identical', or the first divergent cycle with both "
+        "values and its inputs).",
     )
     p.add_argument(
         "logs",
@@ -45,33 +49,55 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "3 when every criterion was skipped. Without --set: the recorded scenario as is",
     )
     p.add_argument(
+        "--fast",
+        action="store_true",
+        help="the firmware model alone, from the cycle records' inputs and outputs ('N/N cycles "
+        "bit-identical'): several times faster than the default whole-chain replay, and it proves less "
+        "(it takes the node's word for decoding, counters and the supervisor's inputs)",
+    )
+    p.add_argument(
         "--frames",
         action="store_true",
-        help="replay the whole decision chain from the raw frames: the log's received frames through the "
-        "node's own port (E2E, plausibility), supervisor and firmware, its sent frames compared byte for byte "
-        "('N/N commands byte-identical, modes identical'); about 30x real time. Without it: the firmware "
-        "model alone, from the cycle records (several hundred times real time)",
+        help="the whole-chain replay from the raw frames, which is the default: kept so that scripts "
+        "written for it still work. With it a log without frames is an error (exit 2) instead of "
+        "falling back to the cycle records",
     )
     p.set_defaults(func=command)
 
 
 def command(args: argparse.Namespace) -> int:
+    sets = log_sets(args.logs)
+    if len(sets) != 1:
+        raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
+    [logset] = sets
+    frames, fast = getattr(args, "frames", False), getattr(args, "fast", False)
+    if fast and frames:
+        raise UserError("--fast and --frames: choose one (--fast replays the cycle records, --frames the raw frames)")
+    if args.closed_loop and (frames or fast):
+        which = "--frames" if frames else "--fast"
+        raise UserError(f"--closed-loop and {which}: choose one (a what-if re-simulates; {which} replays the log)")
+    if args.closed_loop:
+        return said(_what_if(logset, args.set or ()))
+    notice = ""
+    if not fast:
+        code = _replay_frames(args, logset, fall_back=not frames)
+        if not isinstance(code, str):
+            return code
+        notice = code
+    return _replay_cycles(args, logset, notice)
+
+
+def _replay_cycles(args: argparse.Namespace, logset, notice: str = "") -> int:
+    """``hil replay --fast`` (and a log without frames): the firmware model from the cycle records.
+
+    ``notice``: why the frames could not be replayed, said on stderr with the result (an
+    error of the cycle-record replay is then the one line there is)."""
     from hil.diagnose.replay import NEEDS, NEEDS_WHEN_STEPPED, Replayer, scenario_from_log
     from hil.log.reader import check_cycles
     from hil.log.recorder import TOPIC_CYCLE, TOPIC_SUMMARY
     from hil.log.sets import read_in_order
     from hil.progress import ProgressBar
 
-    sets = log_sets(args.logs)
-    if len(sets) != 1:
-        raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
-    [logset] = sets
-    if args.closed_loop and getattr(args, "frames", False):
-        raise UserError("--closed-loop and --frames: choose one (a what-if re-simulates; --frames replays the recorded frames)")
-    if args.closed_loop:
-        return said(_what_if(logset, args.set or ()))
-    if getattr(args, "frames", False):
-        return _replay_frames(args, logset)
     n = len(logset.segments)
     problems: list[str] = []
     replayer = None
@@ -93,6 +119,8 @@ def command(args: argparse.Namespace) -> int:
             break
     assert replayer is not None
     result = replayer.result
+    if notice and result.cycles:
+        print(notice, file=sys.stderr)
     files = "" if n == 1 else f" in {n} files"
     if result.cycles == 0:
         print(f"0/0 cycles: the log holds no cycle records{unfinished}")
@@ -108,8 +136,10 @@ def command(args: argparse.Namespace) -> int:
     return 0 if result.ok and not problems else 1
 
 
-def _replay_frames(args: argparse.Namespace, logset) -> int:
-    """``hil replay --frames``: the node's whole decision chain from the recorded frames."""
+def _replay_frames(args: argparse.Namespace, logset, fall_back: bool) -> int | str:
+    """``hil replay``: the node's whole decision chain from the recorded frames; the exit code.
+    A log that cannot be replayed so: a one-line error, or with ``fall_back`` the notice to give
+    with the cycle-record replay instead."""
     from hil.diagnose.framereplay import FramesMissing, frame_replay
     from hil.log.recorder import TOPIC_CYCLE, TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_SUMMARY
     from hil.log.sets import read_in_order
@@ -141,10 +171,13 @@ def _replay_frames(args: argparse.Namespace, logset) -> int:
             args.set or (),
             complete=last.complete and not problems,
             summary=last.summary,
-            progress=ProgressBar("replay --frames"),
+            progress=ProgressBar("replay"),
         )
     except FramesMissing as exc:
-        raise UserError(str(exc)) from None
+        if not fall_back:
+            raise UserError(str(exc)) from None
+        why = str(exc).replace(": replay without --frames", "")
+        return f"hil: notice: {why}; replaying its cycle records instead (as --fast)"
     unfinished = "" if last.complete else " (log unfinished: replayed the cycles it holds)"
     files = "" if len(logset.segments) == 1 else f" in {len(logset.segments)} files"
     print(f"{result.describe()}{files}{unfinished}")

@@ -1,4 +1,4 @@
-"""Replay of the whole decision chain from the raw frames (``hil replay LOG --frames``).
+"""Replay of the whole decision chain from the raw frames (``hil replay LOG``, the default).
 
 ``hil.diagnose.replay`` re-runs the firmware model from each cycle record's x1, x2 and flags: it
 proves the firmware model, and takes the node's word for everything before it. This
