@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from hil.links.can.codec import CRC16_DBC, DEFAULT_DBC, Decoder, Encoder, frame_layout
-from hil.links.can.compiled import CompiledLayout
+from hil.links.can.compiled import CompiledLayout, compiled_layout
 from hil.links.can.layout import REJECT_REASONS
 from hil.links.checks.e2e import SequenceSettings
 from hil.links.checks.plausibility import PlausibilitySettings
@@ -48,7 +48,7 @@ def test_raw_pack_unpack_equals_cantools(profile: str, kind: str) -> None:
     db = cantools.database.load_file(str(DBCS[profile]), strict=True)
     layout = frame_layout(DBCS[profile])
     message = layout.messages[kind]
-    compiled = layout.compiled.messages[kind]
+    compiled = compiled_layout(layout).messages[kind]
     rng = np.random.default_rng(20 + len(profile) + KINDS.index(kind))
     columns = {s.name: _random_raws(s, rng, PER_SIGNAL) for s in message.signals}
     for col in columns.values():
@@ -75,7 +75,7 @@ def test_scaled_encode_equals_cantools(profile: str) -> None:
     value_signals = {s.name: s for s in (layout.x1, layout.x2, layout.u, layout.f, layout.fault_estimate, layout.s)}
     rng = np.random.default_rng(7)
     for kind in KINDS:
-        message, compiled = layout.messages[kind], layout.compiled.messages[kind]
+        message, compiled = layout.messages[kind], compiled_layout(layout).messages[kind]
         n = 10_000
         columns = {s.name: _random_raws(s, rng, n) for s in message.signals}
         for i in range(n):
@@ -209,7 +209,7 @@ def test_user_dbc_and_non_intel_layouts_stay_on_cantools(tmp_path) -> None:
         from hil.links.can.compiled import CompiledMessage
 
         CompiledMessage(db.get_message_by_name("PlantState"))
-    assert isinstance(layout.compiled, CompiledLayout) and layout.compiled is frame_layout(DEFAULT_DBC).compiled
+    assert isinstance(compiled_layout(layout), CompiledLayout) and compiled_layout(layout) is compiled_layout(frame_layout(DEFAULT_DBC))
     from hil.links.can.dbcmap import UserLayout
 
     assert not hasattr(UserLayout, "compiled")  # the Encoder/Decoder's getattr(..., None): cantools

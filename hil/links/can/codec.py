@@ -47,11 +47,13 @@ from typing import Any, Final
 
 import can
 
+from hil.links.can.compiled import compiled_layout
 from hil.links.can.layout import (
     _CYCLE_MASK,
     _FLAG_SATURATED,
     REJECT_REASONS,
     FrameIds,
+    FrameLayout,
     _load_layout,
     _RejectError,
 )
@@ -178,7 +180,7 @@ class Encoder:
         self._alive = dict.fromkeys(KINDS, 0)
         # A built-in layout packs through its compiled form (hil.links.can.compiled); a user
         # DBC's, or compiled=False (the A/B of tests/test_compiled_codec.py), through cantools.
-        fast = getattr(self._layout, "compiled", None) if compiled else None
+        fast = compiled_layout(self._layout) if compiled and isinstance(self._layout, FrameLayout) else None
         self._fast = None if fast is None else {
             kind: (fast.encode[kind], self._layout.crc_of(kind), self._layout.messages[kind].frame_id,
                    self._id[kind], self.ids.is_extended(kind))
@@ -231,7 +233,7 @@ class Encoder:
 
 def fast_alive(layout: Any, kind: str, data: bytes) -> int:
     """The alive counter of a refused frame of a compiled layout (a built-in one always has it)."""
-    return layout.compiled.messages[kind].fields[layout.alive_name].get(int.from_bytes(data, "little"))
+    return compiled_layout(layout).messages[kind].fields[layout.alive_name].get(int.from_bytes(data, "little"))
 
 
 @dataclass(frozen=True)
@@ -279,7 +281,8 @@ class Decoder:
         compiled: bool = True,
     ) -> None:
         self._layout = frame_layout(dbc_path)
-        fast = getattr(self._layout, "compiled", None) if compiled else None  # as for Encoder
+        built_in = compiled and isinstance(self._layout, FrameLayout)  # as for Encoder
+        fast = compiled_layout(self._layout) if built_in else None
         self._fast = None if fast is None else {
             kind: (unpack, self._layout.messages[kind].length, self._layout.crc_of(kind),
                    self._layout.messages[kind].frame_id)

@@ -21,15 +21,14 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, Final
 
+from hil.links.can.layout import FrameLayout, ValueSignal, _RejectError
 from hil.values import ActuatorCommand, ControllerStatus, FaultTruth, PlantState
 
 if TYPE_CHECKING:
     from cantools.database.can import Message as DbcMessage
     from cantools.database.can import Signal as DbcSignal
 
-    from hil.links.can.layout import FrameLayout, ValueSignal
-
-__all__ = ["BitField", "CompiledLayout", "CompiledMessage"]
+__all__ = ["BitField", "CompiledLayout", "CompiledMessage", "compiled_layout"]
 
 _FLAG_SATURATED: Final = 0x1
 _FLAG_SAFE: Final = 0x2
@@ -261,3 +260,17 @@ class CompiledLayout:
             return ControllerStatus(mode, fe, s, (word >> ov_sh) & ov_m), 0, (word >> a_sh) & a_m
 
         return encode, decode
+
+
+_BUILT: dict[int, tuple[FrameLayout, CompiledLayout]] = {}
+
+
+def compiled_layout(layout: FrameLayout) -> CompiledLayout:
+    """``layout`` compiled to bit masks, built once per layout: what ``Encoder`` and ``Decoder``
+    of a built-in profile pack and unpack through (``FrameLayout.pack``/``unpack`` with cantools'
+    ``encode``/``decode`` are the same, slower, and stay for ``compiled=False``). Kept beside the
+    layout it was built from (the built-in layouts are read once), so an id is never reused."""
+    hit = _BUILT.get(id(layout))
+    if hit is None or hit[0] is not layout:
+        hit = _BUILT[id(layout)] = (layout, CompiledLayout(layout, _RejectError))
+    return hit[1]

@@ -12,7 +12,7 @@ import binascii
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, ClassVar, Final
 
@@ -257,15 +257,6 @@ class FrameLayout:
     def ids(self) -> FrameIds:
         """The ids frames go out on unless ``[hil.ids]`` moves them."""
         return FrameIds()
-
-    @cached_property
-    def compiled(self) -> Any:
-        """This layout compiled to bit masks (``hil.links.can.compiled.CompiledLayout``, built once):
-        what ``Encoder`` and ``Decoder`` pack and unpack through; ``pack``/``unpack`` with cantools'
-        ``encode``/``decode`` are the same, slower, and stay for ``compiled=False``."""
-        from hil.links.can.compiled import CompiledLayout
-
-        return CompiledLayout(self, _RejectError)
 
     def crc_of(self, kind: str) -> CrcField | None:
         return self.crc
