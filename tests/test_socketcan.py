@@ -272,8 +272,8 @@ def test_a_user_dbc_run_over_vcan0_recorded_by_candump_decodes_with_cantools_to_
         for old, new in (("ts = 0.01 ", "ts = 0.05 "), ("substeps = 10 ", "substeps = 50 ")):
             assert old in text
             text = text.replace(old, new)
-        # Five times the period: five times the change per sample a state may show.
-        text += "\n[hil.plausibility]\ndx1 = 5.0\ndx2 = 5.0\ndu = 100.0\n"
+        # No [hil.plausibility] of its own: the change limits are per second (dx2_rate, ...),
+        # so the defaults hold at five times the period as they do at Ts = 0.01.
         path = tmp_path / scenario
         path.write_text(text)
     # Into a file, not a pipe nobody reads during the run (candump would block on a full pipe
