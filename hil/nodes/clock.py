@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import os
 import sys
 import time
+from collections.abc import Iterator
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
@@ -59,6 +61,27 @@ def enable_realtime(cpu: int | None = None, priority: int = 50, lock_memory: boo
         except (OSError, ValueError) as exc:
             warnings.append(f"cannot pin to CPU {cpu} ({exc})")
     return warnings
+
+
+@contextlib.contextmanager
+def realtime_section(cpu: int | None = None) -> Iterator[list[str]]:
+    """``enable_realtime`` for the duration of a ``with`` block, then the scheduling policy, the
+    CPU set and the memory locking as they were: a run started from a longer-lived process
+    (the Python API, a pytest session) must not leave it SCHED_FIFO, where every process it
+    starts afterwards inherits the policy and a busy one starves the others."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    warnings = enable_realtime(cpu)
+    try:
+        yield warnings
+    finally:
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, policy, param)
+        if cpus is not None:
+            with contextlib.suppress(OSError, ValueError):
+                os.sched_setaffinity(0, cpus)
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).munlockall()
 
 
 def die_with_parent() -> None:

@@ -19,7 +19,7 @@ from hil.errors import UserError
 from hil.links.base import Port
 from hil.links.open import Link, LinkSpec, open_link
 from hil.log.windows import CycleWindows
-from hil.nodes.clock import MonotonicClock, die_with_parent, enable_realtime
+from hil.nodes.clock import MonotonicClock, die_with_parent, enable_realtime, realtime_section
 from hil.nodes.controller import ControllerNode, ControllerStats, PeerLost
 from hil.nodes.options import ControllerOptions, PlantOptions
 from hil.nodes.plant import PlantNode
@@ -230,7 +230,29 @@ def control(
     The figures are streamed into the scenario's windows; ``keep_trace`` also keeps every
     cycle record for ``outcome.trace`` (memory grows with the run: tests and short runs).
     """
-    warnings = enable_realtime(cpu) if realtime else []
+    with realtime_section(cpu) if realtime else contextlib.nullcontext([]) as warnings:
+        return _control(
+            scenario, link, lockstep, cycles, stop, warnings, on_cycle, on_event, on_frame, on_fault_truth,
+            on_busy, on_ready, keep_trace, on_port,
+        )  # fmt: skip
+
+
+def _control(
+    scenario: Scenario,
+    link: Link,
+    lockstep: bool,
+    cycles: int | None,
+    stop: threading.Event,
+    warnings: list[str],
+    on_cycle: Hook | None,
+    on_event: Hook | None,
+    on_frame: Hook | None,
+    on_fault_truth: Hook | None,
+    on_busy: Callable[[bool], None] | None,
+    on_ready: Callable[[], None] | None,
+    keep_trace: bool,
+    on_port: Callable[[Port], None] | None,
+) -> ControlOutcome:
     for w in warnings:
         print(f"hil: warning: {w}", file=sys.stderr)
     port = link.port(scenario, "controller", lockstep, on_frame=on_frame, on_event=on_event)
