@@ -545,11 +545,20 @@ class PlantProcess:
                 os.killpg(self._proc.pid, signal.SIGTERM)
 
 
-def watch_plant(plant: PlantProcess, stop: threading.Event, done: threading.Event) -> None:
-    """Stop the controller when the plant process dies before the run is over."""
+def watch_plant(plant: PlantProcess, stop: threading.Event, done: threading.Event, grace: float = 1.0) -> None:
+    """Stop the controller when the plant process dies before the run is over.
+
+    A plant that exits 0 has sent all its states; the controller still owes the cycle that
+    answers the last one, half a period later, which a slow machine may start late. So a
+    clean exit ends the run only after ``grace`` s more (a failed one at once): the race made
+    a real-time run in the emulated guest end "interrupted" at cycle 399 of 400."""
     while not done.wait(0.2):
-        if plant.exited_early() is not None:
-            stop.set()
+        code = plant.exited_early()
+        if code is not None:
+            if code == 0:
+                done.wait(grace)
+            if not done.is_set():
+                stop.set()
             return
 
 
@@ -582,7 +591,7 @@ def run_hil(
         plant.start()
         plant.wait_ready(stop)
         started.set()
-        threading.Thread(target=watch_plant, args=(plant, stop, done), daemon=True).start()
+        threading.Thread(target=watch_plant, args=(plant, stop, done, 1.0 + 5 * scenario.ts), daemon=True).start()
 
     try:
         try:
