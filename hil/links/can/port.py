@@ -104,6 +104,13 @@ def decode_error_frame(msg: can.Message) -> tuple[str, str]:
     return "error_frame", text
 
 
+HOST_STAMPED = frozenset({"SocketcanBus", "UdpMulticastBus", "VirtualBus", "slcanBus", "SocketCanDaemonBus"})
+"""python-can interfaces that stamp frames on this host's own clock: there ``[hil]
+bus_timestamps = "auto"`` is ``"host"``. Their stamps hold nothing the read time lacks, and
+mapping them only adds the estimator's jitter: a 20 s real-time run over udp against a plant
+clock off by 2000 ppm skipped 4-5 states with the mapped stamps, 0 with the read time."""
+
+
 @dataclass(frozen=True)
 class ReceiveSettings:
     """Everything a receiver refuses, in one place: counters, plausibility, babbling."""
@@ -174,6 +181,8 @@ class CanPort:
         self.sleep = sleep
         # A frame's arrival: its bus stamp mapped onto this clock (hil.links.can.timebase), or
         # what a replay gives back (hil.diagnose.framereplay: the recorded ones, nothing recomputed).
+        if timestamps == "auto" and type(bus).__name__ in HOST_STAMPED:
+            timestamps = "host"
         self.timebase = BusClock(timestamps) if arrival is None else None
         self.arrival = arrival or self.timebase
         self._tb_seen = (0, False)  # (steps, consistent) last reported
