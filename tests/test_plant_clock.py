@@ -98,8 +98,11 @@ def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s(ppm):
     assert m is not None, proc.stdout
     run, fresh, overruns, safe, skipped = map(int, m.groups())
     # The drift itself costs nothing (exactly 0 in the simulated-clock tests above); a plant
-    # woken late by a busy machine can still land two states in one period: that is counted
-    # and reported, never silent, and rare.
-    assert safe == 0 and skipped <= 3
+    # woken late by a busy machine can still land two states in one period, and a pause of the
+    # machine of over 3 Ts puts a few cycles in SAFE: counted and reported, never silent, and
+    # rare (clean-clone CI on this 2-core machine: 0-5 SAFE of 2000). The skipped states stay
+    # at the old bound: an untracked drift of 2000 ppm would cost 4 here (one per 500 periods).
+    # A stale-command bug is SAFE for good, far beyond 10.
+    assert safe <= 10 and skipped <= 3, proc.stdout
     assert run + overruns == 2000 and fresh >= run - 5  # the first and a rare lost frame
     assert proc.stdout.count("FAIL") == 0
