@@ -106,5 +106,7 @@ def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s(ppm):
     # 2000 ppm), so this run bounds what a machine's pauses cost, and a stale-command bug
     # (SAFE for good) or a lost schedule (hundreds skipped) stays far outside.
     assert safe <= 10 and skipped <= 10, proc.stdout
-    assert run + overruns == 2000 and fresh >= run - 5  # the first and a rare lost frame
+    # A cycle without a fresh state is one whose state came early (counted as skipped), one in
+    # SAFE, the first, or a rare lost datagram: clean-clone CI saw 1994 fresh of 2000.
+    assert run + overruns == 2000 and run - fresh <= skipped + safe + 5, proc.stdout
     assert proc.stdout.count("FAIL") == 0
