@@ -1,4 +1,4 @@
-"""Flight-recorder costs: the real-time loop's extra compute time per cycle with logging on
+"""Flight-recorder costs: the real-time loop's extra compute time per cycle and its wake lateness with logging on
 vs off (the writer thread works while the loop sleeps), the wall time a lockstep cycle
 gains (where the writer's work has nowhere to hide), replay speed of the 30 s Sec. 5.2 log,
 and file size per minute of run.
@@ -49,16 +49,17 @@ def one_run(sc, log: Path | None) -> float:
     return elapsed / outcome.stats.cycles
 
 
-def realtime_compute(sc, log: Path | None, duration: float) -> tuple[float, float]:
-    """Median and p99 of the loop's compute time per cycle in a real-time run."""
+def realtime_compute(sc, log: Path | None, duration: float) -> tuple[float, float, float, float]:
+    """Median and p99 of the loop's compute time per cycle and of its wake lateness in a
+    real-time run."""
     rec = open_run_log(sc, log, bus=BUS) if log else None
     outcome, _ = run_hil(
         sc, parse_bus_spec(BUS), lockstep=False, duration=duration, hooks=recorder_hooks(rec) if rec else None
     )
     if rec:
         rec.close(summarize(sc, outcome)[2])
-    c = outcome.stats.compute
-    return c.percentile(50), c.percentile(99)
+    c, late = outcome.stats.compute, outcome.stats.lateness
+    return c.percentile(50), c.percentile(99), late.percentile(50), late.percentile(99)
 
 
 def main() -> None:
@@ -77,8 +78,8 @@ def main() -> None:
             )
             for i in range(args.rt_pairs)
         ]
-        rt_off = tuple(statistics.median(p[0][j] for p in pairs) for j in (0, 1))
-        rt_on = tuple(statistics.median(p[1][j] for p in pairs) for j in (0, 1))
+        rt_off = tuple(statistics.median(p[0][j] for p in pairs) for j in range(4))
+        rt_on = tuple(statistics.median(p[1][j] for p in pairs) for j in range(4))
         off, on = [], []
         for i in range(args.repeats):
             off.append(one_run(sc, None))
@@ -99,6 +100,10 @@ def main() -> None:
     print(
         f"real time {args.rt_pairs} x {args.rt_seconds:g} s, loop compute per cycle p50 / p99, logging off: "
         f"{rt_off[0] * 1e6:.0f} / {rt_off[1] * 1e6:.0f} us, on: {rt_on[0] * 1e6:.0f} / {rt_on[1] * 1e6:.0f} us"
+    )
+    print(
+        f"real time, wake lateness p50 / p99, logging off: {rt_off[2] * 1e3:.3f} / {rt_off[3] * 1e3:.3f} ms, "
+        f"on: {rt_on[2] * 1e3:.3f} / {rt_on[3] * 1e3:.3f} ms   [p99 with the log <= 0.05 ms]"
     )
     print(
         f"extra cost of logging in the real-time loop: {rt_extra * 1e6:.1f} us = "

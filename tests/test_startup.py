@@ -39,3 +39,11 @@ def test_the_check_sees_an_import_when_there_is_one() -> None:
     code = "import sys, json; import hil.diagnose.report; print(json.dumps(sorted(sys.modules)), file=sys.stderr)"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "matplotlib" in json.loads(done.stderr.strip().splitlines()[-1])
+
+
+def test_hil_version_loads_no_command_no_model_and_no_numpy() -> None:
+    # `hil --version` is the start-up floor: the interpreter, hil/__init__, hil.cli and the
+    # two small modules its error handling names; 13 command modules and numpy stay unloaded.
+    loaded = _modules_after("--version")
+    ours = sorted(m for m in loaded if m.split(".")[0] in ("hil", "firmware_model", "numpy"))
+    assert ours == ["hil", "hil.cli", "hil.errors", "hil.exitcodes"], ours

@@ -8,21 +8,23 @@ for. Every user mistake is one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
-from firmware_model import ModelError, ParamError
 from hil import __version__
-from hil.cli import control, export, layout, plant, probe, replay, report, run, scenarios, sim, sweep, test
-from hil.cli.common import Parser
 from hil.errors import BusDown, UserError
 from hil.exitcodes import BUS_DOWN, EPILOG, USAGE
 
-COMMANDS = (sim, sweep, run, test, control, plant, probe, scenarios, replay, report, export, layout)
-"""The commands in the order ``hil --help`` lists them."""
+COMMANDS = ("sim", "sweep", "run", "test", "control", "plant", "probe", "scenarios", "replay", "report", "export",
+            "layout")  # fmt: skip
+"""The commands (modules of ``hil.cli``) in the order ``hil --help`` lists them; imported
+when the parser is built, so ``hil --version`` loads none of them."""
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from hil.cli.common import Parser
+
     parser = Parser(
         prog="hil",
         description="Hardware-in-the-loop bridge for the ANNEFTCS fault-tolerant controller "
@@ -31,8 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in COMMANDS:
-        command.add_parser(sub)
+    for name in COMMANDS:
+        importlib.import_module(f"hil.cli.{name}").add_parser(sub)
     return parser
 
 
@@ -52,7 +54,17 @@ def one_line_warnings(quiet: bool) -> None:
     warnings.showwarning = one_line
 
 
+def _model_errors() -> tuple[type[BaseException], ...]:
+    """firmware_model's errors, once it is loaded: a command that never loaded it cannot have
+    raised them, and ``hil --version`` should not pay its import."""
+    fm = sys.modules.get("firmware_model")
+    return (fm.ParamError, fm.ModelError) if fm is not None else ()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    if list(sys.argv[1:] if argv is None else argv) == ["--version"]:
+        print(f"hil {__version__}")  # what the parser's --version prints, without building it
+        return 0
     parser = build_parser()
     args = parser.parse_args(argv)
     one_line_warnings(quiet=getattr(args, "parent_pid", None) is not None)
@@ -61,9 +73,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BusDown as exc:  # hil plant: its bus stayed down (hil run/control say it in _finish)
         print(f"hil: error: {exc}", file=sys.stderr)
         return BUS_DOWN
-    except (UserError, ParamError, ModelError) as exc:
-        print(f"hil: error: {exc}", file=sys.stderr)
-        return USAGE
     except KeyboardInterrupt:
         print("hil: interrupted", file=sys.stderr)
         return 130
@@ -73,3 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except Exception as exc:
+        if not isinstance(exc, (UserError, *_model_errors())):
+            raise
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return USAGE

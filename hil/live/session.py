@@ -3,7 +3,7 @@
 ``LiveSession.wrap(hooks)`` puts itself behind the run's hooks (those that feed the MCAP
 recorder): each hook first calls the recorder's, then appends the same record to a bounded
 deque and returns, so the loop pays an append. One publisher thread (``hil-live``), which
-stays off the interpreter while the loop is inside a cycle (the ``on_busy`` hook, as the
+works only inside the loop's idle time (the ``on_busy`` hook and ``hil.idle``, as the
 recorder's writer does), shapes each record with the recorder's own code (fields with no
 value left out, ``t`` and ``wall_time``, events as ``foxglove.Log``, the same logTime), so a
 live message is the MCAP's message; it encodes and hands it to the Foxglove server, which
@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any, Final
 
+from hil.idle import Cost, IdleWindow
 from hil.live.health import Health
 from hil.live.server import LiveServer
 from hil.live.status import StatusLine, status_text
@@ -42,8 +43,6 @@ HEALTH_PERIOD: Final = 0.25
 STATUS_PERIOD: Final = 1.0
 POLL: Final = 0.01
 """s the publisher sleeps when its queue is empty: the most a live message waits."""
-MAX_HOLD: Final = 0.005
-"""s the publisher defers to a loop inside a cycle before it goes on anyway."""
 LINGER: Final = 0.3
 """s the server stays up after the summary, so that clients receive it."""
 
@@ -96,8 +95,9 @@ class LiveSession:
         self.dropped = 0
         self.published = 0
         self.server_error: BaseException | None = None
-        self._idle = threading.Event()
-        self._idle.set()
+        self._idle = IdleWindow()
+        self._cost = Cost()  # of publishing one record
+        self._health_cost = Cost()  # of a health record and the status line
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -140,16 +140,13 @@ class LiveSession:
         chain("on_event", TOPIC_EVENTS, True)
         chain("on_fault_truth", TOPIC_FAULT_TRUTH, True)
         chain("on_frame", None, False)  # a frame's wall clock is its own (the kernel's receive time)
-        inner_busy: Callable[[bool], None] | None = hooks.get("on_busy")
+        inner_busy: Callable[..., None] | None = hooks.get("on_busy")
         idle = self._idle
 
-        def on_busy(busy: bool) -> None:
+        def on_busy(busy: bool, until: float | None = None) -> None:
             if inner_busy is not None:
-                inner_busy(busy)
-            if busy:
-                idle.clear()
-            else:
-                idle.set()
+                inner_busy(busy, until)
+            idle.busy(busy, until)
 
         out["on_busy"] = on_busy
         inner_port = hooks.get("on_port")
@@ -202,6 +199,18 @@ class LiveSession:
             self._publish(TOPIC_HEALTH, time.time_ns(), h)
         return h
 
+    def _publish_quietly(self, item: tuple[str, int, Any]) -> None:
+        with contextlib.suppress(Exception):  # a record that does not shape: skip it, never stop
+            self._publish(*item)
+
+    def _health_and_status(self, show: bool) -> None:
+        try:
+            h = self._health()
+        except Exception:
+            return
+        if show and self.status is not None:
+            self.status.show(status_text(h, self.total, self._clients()))
+
     def _run(self) -> None:
         queue, idle = self._queue, self._idle
         next_health = time.monotonic() + HEALTH_PERIOD
@@ -210,23 +219,17 @@ class LiveSession:
             n = 0
             while queue:
                 item = queue.popleft()
-                if not idle.is_set():
-                    idle.wait(MAX_HOLD)
-                with contextlib.suppress(Exception):  # a record that does not shape: skip it, never stop
-                    self._publish(*item)
+                idle.run(lambda item=item: self._publish_quietly(item), self._cost)
                 n += 1
                 if n % 32 == 0:
                     time.sleep(0)  # let the real-time thread have the interpreter
             now = time.monotonic()
             if now >= next_health:
                 next_health = max(next_health + HEALTH_PERIOD, now)
-                try:
-                    h = self._health()
-                except Exception:
-                    h = None
-                if h is not None and self.status is not None and now >= next_status:
+                show = now >= next_status
+                if show:
                     next_status = max(next_status + STATUS_PERIOD, now)
-                    self.status.show(status_text(h, self.total, self._clients()))
+                idle.run(lambda show=show: self._health_and_status(show), self._health_cost)
             if self._stop.is_set() and not queue:
                 return
             self._stop.wait(POLL)

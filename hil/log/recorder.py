@@ -67,6 +67,7 @@ from mcap.writer import CompressionType, Writer
 
 import hil
 from hil.errors import UserError
+from hil.idle import Cost, IdleWindow
 from hil.log.sets import AFTER_CYCLE, RUN_ID, SEGMENT, describe_files, segment_path
 from hil.log.stats import CycleTimings
 
@@ -99,6 +100,10 @@ __all__ = [
 
 
 SWITCH_INTERVAL: Final = 0.0005
+UNBOUNDED_CHUNK: Final = 1 << 40  # the MCAP writer's own chunk limit, never reached: _run ends chunks
+MESSAGE_OVERHEAD: Final = 31  # bytes of an MCAP message record besides its data (chunk size count)
+CHUNK_COST: Final = 1e-3  # s a chunk's end (zstd of up to chunk_size bytes) is first thought to take
+FILE_COST: Final = 5e-3  # s a file's end and the next one's start are first thought to take
 """s: the longest the log writer thread keeps the interpreter from a control loop that waits."""
 
 
@@ -624,9 +629,13 @@ class Recorder:
         self._chunk_seconds = chunk_seconds
         self._chunk_size = chunk_size
         self._poll = min(0.05, chunk_seconds / 5)
-        self._loop_idle = threading.Event()
-        self._loop_idle.set()  # no loop has said otherwise
-        self._max_hold = 0.005  # s the writer defers to a busy loop before writing anyway
+        # The writer works in the loop's idle time (hil.idle): each record, chunk end and
+        # file end only when, as long as the longest of its kind lately took, it ends before
+        # the loop wakes.
+        self._window = IdleWindow()
+        self._costs = {"record": Cost(), "chunk": Cost(CHUNK_COST), "file": Cost(FILE_COST)}
+        self._chunk_bytes = 0  # bytes of messages in the chunk in progress (ended by _run)
+        self._split_after: int | None = None  # the cycle after which the next file is due
         self._last_warning = -math.inf
         self._closed = False
         self._close_lock = threading.Lock()
@@ -681,7 +690,9 @@ class Recorder:
         else:
             self._timings = CycleTimings()
         try:
-            self._writer = Writer(fh, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+            # Chunks are ended by _run on size or age, inside the loop's idle time: the
+            # writer's own end on size would compress inside whichever add_message crossed it.
+            self._writer = Writer(fh, chunk_size=UNBOUNDED_CHUNK, compression=CompressionType.ZSTD)
             _pack_chunk_indexes(self._writer)
             self._writer.start(profile="", library=f"hil/{hil.__version__}")
             self._channels: dict[str, int] = {}
@@ -823,6 +834,7 @@ class Recorder:
         if topic not in self._channels:
             self._register(topic)
         self._writer.add_message(self._channels[topic], log_time=log_time, data=data, publish_time=log_time)
+        self._chunk_bytes += len(data) + MESSAGE_OVERHEAD
         self.counts[topic] = self.counts.get(topic, 0) + 1
         self._file_counts[topic] += 1
         if topic == TOPIC_CYCLE:
@@ -846,8 +858,13 @@ class Recorder:
         if self._split_bytes is not None and self._fh.tell() >= self._split_bytes:
             due = True
         if due:
-            self._finish_file({}, last=False)
-            self._open(segment_path(self.base, len(self.paths) + 1), after_cycle=cycle)
+            self._split_after = cycle  # _run goes on in the next file, in an idle time of its own
+
+    def _next_file(self) -> None:
+        cycle, self._split_after = self._split_after, None
+        self._finish_file({}, last=False)
+        self._open(segment_path(self.base, len(self.paths) + 1), after_cycle=cycle)
+        self._chunk_bytes = 0
 
     def _segment(self, last: bool) -> dict[str, Any]:
         return {
@@ -874,19 +891,23 @@ class Recorder:
         self._writer.finish()
         self._fh.close()
 
-    def loop_busy(self, busy: bool) -> None:
-        """The control loop says it is inside a cycle (True) or about to sleep (False).
+    def loop_busy(self, busy: bool, until: float | None = None) -> None:
+        """The control loop says it is inside a cycle (True) or idle (False) until ``until``
+        (``time.monotonic()``; None: until a frame comes, as in lockstep).
 
-        The writer thread then encodes and writes only while the loop sleeps, so that it
-        does not compete with a cycle for the interpreter lock.
+        The writer thread then encodes and writes only inside the loop's idle time
+        (``hil.idle``), so that it does not hold the interpreter lock when the loop wakes.
         """
-        if busy:
-            self._loop_idle.clear()
-        else:
-            self._loop_idle.set()
+        self._window.busy(busy, until)
+
+    def _end_chunk_now(self) -> None:
+        _end_chunk(self._writer)
+        self._fh.flush()  # older mcap's fallback does not flush
+        self._chunk_bytes = 0
 
     def _run(self) -> None:
-        queue, chunk_seconds = self._queue, self._chunk_seconds
+        queue, chunk_seconds, window = self._queue, self._chunk_seconds, self._window
+        record_cost, chunk_cost = self._costs["record"], self._costs["chunk"]
         chunk_started: float | None = None  # monotonic time of the first message in the chunk
         try:
             while True:
@@ -896,22 +917,22 @@ class Recorder:
                     if item is _STOP:
                         self._finish()
                         return
-                    if not self._loop_idle.is_set():
-                        # The control loop is inside a cycle: stay off the interpreter until it
-                        # sleeps again, but never longer than _max_hold (progress is guaranteed).
-                        self._loop_idle.wait(self._max_hold)
-                    self._write(item)
+                    window.run(lambda item=item: self._write(item), record_cost)
+                    if self._split_after is not None:
+                        window.run(self._next_file, self._costs["file"])
+                        chunk_started = None
                     if chunk_started is None:
                         chunk_started = time.monotonic()
                     n += 1
                     if n % 32 == 0:
                         time.sleep(0)  # let the real-time thread have the GIL
-                    if chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds:
-                        _end_chunk(self._writer)
+                    if self._chunk_bytes >= self._chunk_size or (
+                        chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds
+                    ):
+                        window.run(self._end_chunk_now, chunk_cost)
                         chunk_started = None
-                self._fh.flush()  # chunks ended on size inside add_message reach the OS too
                 if chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds:
-                    _end_chunk(self._writer)
+                    window.run(self._end_chunk_now, chunk_cost)
                     chunk_started = None
                 self._stop.wait(self._poll)
         except BaseException as exc:

@@ -49,6 +49,7 @@ from __future__ import annotations
 import gc
 import math
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -97,7 +98,7 @@ class ControllerNode:
         on_event: Hook | None = None,
         on_fault_truth: Hook | None = None,
         stop: threading.Event | None = None,
-        on_busy: Callable[[bool], None] | None = None,
+        on_busy: Callable[..., None] | None = None,
     ):
         self.ctrl = controller
         self.port = port
@@ -106,7 +107,8 @@ class ControllerNode:
         self.on_cycle = on_cycle
         self.on_event = on_event
         self.on_fault_truth = on_fault_truth
-        self._busy = on_busy or (lambda busy: None)  # tells a log writer when to stay away
+        # on_busy(busy, until=None): tells a log writer when to stay away (hil.idle)
+        self._busy = on_busy or (lambda busy, until=None: None)
         self.stop = stop or threading.Event()
         self.stats = ControllerStats()
         self.supervisor = Supervisor(SupervisorSettings(options.state_age_limit, options.recover_cycles))
@@ -402,8 +404,10 @@ class ControllerNode:
             deadline += math.ceil((now - deadline) / ts) * ts
         k = 0
         while (opt.cycles is None or k < opt.cycles) and not self.stop.is_set() and not self._bus_gone():
-            self._busy(False)
-            self._receive_until(deadline - getattr(self.clock, "spin", 0.0))
+            wakes = deadline - getattr(self.clock, "spin", 0.0)
+            # the log writer and the live publisher work until then (hil.idle), on the host's clock
+            self._busy(False, time.monotonic() + (wakes - self.clock.now()))
+            self._receive_until(wakes)
             wake = self.clock.sleep_until(deadline)
             self._busy(True)
             late = wake - deadline
