@@ -32,6 +32,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_clock_arg(p, "--clock-ppm")
     p.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     p.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)  # hil run's ready pipe
+    p.add_argument("--go-fd", type=int, help=argparse.SUPPRESS)  # hil run's release (hil.nodes.plantproc)
     add_live_arg(p)
     p.set_defaults(func=command)
 
@@ -61,6 +62,7 @@ def command(args: argparse.Namespace) -> int:
                 args.cpu,
                 args.ready_fd,
                 hooks=hooks,
+                go_fd=args.go_fd,
             )
     finally:
         if live is not None:

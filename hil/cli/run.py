@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from hil.cli.common import (
     add_allow_skip,
@@ -23,6 +24,11 @@ from hil.cli.common import (
     with_plant_clock,
 )
 from hil.exitcodes import ALL_SKIPPED, EPILOG, FAILED, OK
+
+if TYPE_CHECKING:
+    from hil.links.open import LinkSpec
+    from hil.nodes.plantproc import PlantProcess
+    from hil.scenario.config import Scenario
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -47,12 +53,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def command(args: argparse.Namespace) -> int:
     from hil.links.open import preflight
-    from hil.nodes.runner import run_hil, steps_for
 
     sc = with_plant_clock(bus_scenario(args), args.plant_clock_ppm)
     duration = args.duration
     spec = bus_spec(args)
     preflight(spec)
+    plant = None
+    if not spec.in_process:
+        # The plant child starts now, held until the loop is ready: its interpreter and imports
+        # overlap this process's own (the bus, the log, the controller), not follow them.
+        from hil.nodes.plantproc import PlantProcess, plant_cpu
+
+        plant = PlantProcess(sc, spec, args.lockstep, duration, args.realtime, plant_cpu(args.cpu))
+        plant.spawn()
+    try:
+        return _run(args, sc, spec, duration, plant)
+    finally:
+        if plant is not None:
+            plant.terminate()  # a child held or still running after an error here
+
+
+def _run(
+    args: argparse.Namespace, sc: Scenario, spec: LinkSpec, duration: float | None, plant: PlantProcess | None
+) -> int:
+    from hil.nodes.runner import run_hil, steps_for
+
     if args.realtime and spec.in_process:
         print(
             "hil: warning: --realtime with the in-process virtual bus: the plant thread shares the "
@@ -65,7 +90,7 @@ def command(args: argparse.Namespace) -> int:
     outcome, plant_code = logged(
         rec,
         sc,
-        lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks),
+        lambda hooks: run_hil(sc, spec, args.lockstep, duration, args.realtime, args.cpu, hooks=hooks, plant=plant),
         steps_for(sc, duration),
         live,
     )

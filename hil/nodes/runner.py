@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
-import select
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -23,6 +20,7 @@ from hil.nodes.clock import MonotonicClock, die_with_parent, enable_realtime, re
 from hil.nodes.controller import ControllerNode, ControllerStats, PeerLost
 from hil.nodes.options import ControllerOptions, PlantOptions
 from hil.nodes.plant import PlantNode
+from hil.nodes.plantproc import PlantProcess, plant_cpu, signal_ready, wait_go
 from hil.scenario.config import HilSettings, Scenario
 from hil.scenario.criteria import (
     CriterionResult,
@@ -39,7 +37,6 @@ from hil.sim.simulate import build_plant
 from hil.trace import Trace
 
 Hook = Callable[[dict[str, Any]], None]
-READY = b"ready\n"  # what the plant child writes on its ready pipe
 
 
 def _warn_event(who: str) -> Hook:
@@ -140,18 +137,6 @@ def restore_signals(previous: dict[int, Any]) -> None:
         signal.signal(sig, h)
 
 
-def signal_ready(fd: int | None) -> None:
-    """Tell the parent ``hil run`` that the bus is open and the first state is about to go out."""
-    if fd is None:
-        return
-    try:
-        os.write(fd, READY)
-    except OSError:
-        pass  # the parent is gone; the parent-pid check ends the run
-    finally:
-        os.close(fd)
-
-
 def run_plant_process(
     scenario: Scenario,
     spec: LinkSpec,
@@ -162,6 +147,7 @@ def run_plant_process(
     cpu: int | None = None,
     ready_fd: int | None = None,
     hooks: dict[str, Any] | None = None,
+    go_fd: int | None = None,
 ) -> int:
     """``hil plant``: the plant emulator as a standalone process (``hooks``: see ``plant_node``)."""
     if parent_pid is not None:
@@ -174,6 +160,8 @@ def run_plant_process(
     try:
         node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), parent_pid, stop, hooks)
         signal_ready(ready_fd)
+        if not wait_go(go_fd, stop):
+            return 0  # the parent stopped before the run began: nothing was sent
         stats = node.run()
     finally:
         link.shutdown()
@@ -403,146 +391,24 @@ def summarize(
     return "\n".join(lines), passed, data
 
 
-class PlantProcess:
-    """The plant emulator as a child process (a thread for the in-process virtual bus)."""
+def plant_for_run(
+    scenario: Scenario,
+    spec: LinkSpec,
+    lockstep: bool,
+    duration: float | None,
+    realtime: bool = False,
+    cpu: int | None = None,
+) -> PlantProcess:
+    """``hil run``'s plant: a child process (with --realtime, the loop's treatment on the next
+    CPU), or a thread of this process on an in-process bus."""
+    if not spec.in_process:
+        return PlantProcess(scenario, spec, lockstep, duration, realtime, plant_cpu(cpu))
 
-    def __init__(
-        self,
-        scenario: Scenario,
-        spec: LinkSpec,
-        lockstep: bool,
-        duration: float | None,
-        realtime: bool = False,
-        cpu: int | None = None,
-    ):
-        self.spec = spec
-        self.error: BaseException | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._proc: subprocess.Popen | None = None
-        self._ready_r: int | None = None
-        self._ready_timeout = scenario.hil.ready_timeout
-        if spec.in_process:
-            link = open_link(spec, "plant", scenario)
-            node = plant_node(scenario, link, lockstep, steps_for(scenario, duration), stop=self._stop)
+    def make_node(stop: threading.Event) -> tuple[PlantNode, Link]:
+        link = open_link(spec, "plant", scenario)
+        return plant_node(scenario, link, lockstep, steps_for(scenario, duration), stop=stop), link
 
-            def target() -> None:
-                try:
-                    node.run()
-                except BaseException as exc:  # reported by the parent after the run
-                    self.error = exc
-                finally:
-                    link.shutdown()
-
-            self._thread = threading.Thread(target=target, name="hil-plant", daemon=True)
-        else:
-            cmd = [
-                sys.executable,
-                "-m",
-                "hil",
-                "plant",
-                str(scenario.path),
-                *spec.cli_args(),  # the same bus, options included
-                "--parent-pid",
-                str(os.getpid()),
-            ]
-            if lockstep:
-                cmd.append("--lockstep")
-            if duration is not None:
-                cmd += ["--duration", repr(duration)]
-            if realtime:
-                cmd.append("--realtime")
-                if cpu is not None:
-                    cmd += ["--cpu", str(cpu)]
-            if scenario.hil.plant_clock_ppm:
-                cmd += ["--clock-ppm", repr(scenario.hil.plant_clock_ppm)]
-            self._cmd = cmd
-
-    def start(self) -> None:
-        if self._thread is not None:
-            self._thread.start()
-        else:
-            # Own session: a terminal's Ctrl-C reaches only the parent, which stops the loop
-            # with a safe command first and then ends the plant.
-            r, w = os.pipe()
-            try:
-                self._proc = subprocess.Popen(
-                    [*self._cmd, "--ready-fd", str(w)],
-                    start_new_session=True,
-                    stdin=subprocess.DEVNULL,
-                    pass_fds=(w,),
-                )
-            except BaseException:
-                os.close(r)
-                raise
-            finally:
-                os.close(w)
-            self._ready_r = r
-
-    def wait_ready(self, stop: threading.Event | None = None) -> None:
-        """Block until the plant child has opened its bus (a thread is ready at once).
-
-        The controller's start timeout counts from here: on a loaded machine, or under
-        emulation, starting the interpreter and importing can take longer than the
-        timeout itself. Raises ``UserError`` when the child exits or never gets ready.
-        """
-        r = self._ready_r
-        if r is None:
-            return
-        self._ready_r = None
-        end = time.monotonic() + self._ready_timeout
-        got = b""
-        try:
-            while READY not in got:
-                if stop is not None and stop.is_set():
-                    return
-                remaining = end - time.monotonic()
-                if remaining <= 0:
-                    raise UserError(
-                        f"the plant emulator did not get ready within {self._ready_timeout:g} s "
-                        "([hil] ready_timeout)"
-                    )
-                readable, _, _ = select.select([r], [], [], min(remaining, 0.2))
-                if readable:
-                    chunk = os.read(r, 64)
-                    if not chunk:  # the child closed the pipe without saying it is ready
-                        code = self._proc.wait(5.0) if self._proc is not None else None
-                        raise UserError(f"the plant emulator exited with code {code} before it was ready")
-                    got += chunk
-        finally:
-            os.close(r)
-
-    def exited_early(self) -> int | None:
-        if self._proc is not None:
-            return self._proc.poll()
-        return None
-
-    def stop(self, timeout: float = 5.0) -> int:
-        """Stop (or wait for) the plant; return its exit code."""
-        if self._thread is not None:
-            self._thread.join(timeout)
-            if self._thread.is_alive():
-                self._stop.set()
-                self._thread.join(timeout)
-            return 1 if self.error is not None else 0
-        assert self._proc is not None
-        try:
-            return self._proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self._proc.send_signal(signal.SIGTERM)
-            try:
-                return self._proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self._proc.kill()
-                return self._proc.wait()
-
-    def terminate(self) -> None:
-        if self._thread is not None:
-            self._stop.set()
-        elif self._proc is not None and self._proc.poll() is None:
-            # The child leads its own session: end whatever it started too.
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self._proc.pid, signal.SIGTERM)
+    return PlantProcess(scenario, spec, lockstep, duration, make_node=make_node)
 
 
 def watch_plant(plant: PlantProcess, stop: threading.Event, done: threading.Event, grace: float = 1.0) -> None:
@@ -571,16 +437,17 @@ def run_hil(
     cpu: int | None = None,
     hooks: dict[str, Hook] | None = None,
     keep_trace: bool = False,
+    plant: PlantProcess | None = None,
 ) -> tuple[ControlOutcome, int]:
     """``hil run``: plant emulator alongside, controller here; returns outcome and plant exit code.
 
-    ``keep_trace``: as for ``control``.
+    ``keep_trace``: as for ``control``. ``plant``: ``plant_for_run`` of the same
+    arguments, made (and perhaps spawned) earlier; by default it is made here.
     """
     stop = threading.Event()
     link = open_link(spec, "controller", scenario)  # listen before the plant starts talking
-    # With --realtime the plant gets the same treatment, on the next CPU when one is named.
-    plant_cpu = (cpu + 1) % (os.cpu_count() or 1) if cpu is not None else None
-    plant = PlantProcess(scenario, spec, lockstep, duration, realtime and not spec.in_process, plant_cpu)
+    if plant is None:
+        plant = plant_for_run(scenario, spec, lockstep, duration, realtime, cpu)
     done = threading.Event()
     previous = install_stop_signals(stop)
     started = threading.Event()

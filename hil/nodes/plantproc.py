@@ -1,0 +1,233 @@
+"""The plant emulator as ``hil run``'s child process: spawned early, held, then released.
+
+The parent's side is ``PlantProcess``; the child's (``hil plant --ready-fd R --go-fd G``) is
+``signal_ready`` and ``wait_go``. Two pipes: the child writes ``READY`` on R once its bus is
+open; it then waits on G for ``GO`` before its first frame, and leaves without a frame when
+G closes empty (the parent stopped before the run began). This module imports nothing heavy,
+so that ``hil run`` can start the child before its own imports of the bus and the log.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from hil.errors import UserError
+
+if TYPE_CHECKING:
+    from hil.links.open import LinkSpec
+    from hil.scenario.config import Scenario
+
+def plant_cpu(cpu: int | None) -> int | None:
+    """With --realtime the plant child gets the loop's treatment, on the CPU after the loop's."""
+    return (cpu + 1) % (os.cpu_count() or 1) if cpu is not None else None
+
+
+READY = b"ready\n"  # what the plant child writes on its ready pipe
+GO = b"g"  # what the parent writes on the go pipe to release it
+
+
+def signal_ready(fd: int | None) -> None:
+    """Tell the parent ``hil run`` that the bus is open and the first state is about to go out."""
+    if fd is None:
+        return
+    try:
+        os.write(fd, READY)
+    except OSError:
+        pass  # the parent is gone; the parent-pid check ends the run
+    finally:
+        os.close(fd)
+
+
+def wait_go(fd: int | None, stop: threading.Event) -> bool:
+    """The child's wait for its release: True on ``GO``, False when the pipe closes empty or
+    ``stop`` is set (a signal) first."""
+    if fd is None:
+        return True
+    try:
+        while not stop.is_set():
+            readable, _, _ = select.select([fd], [], [], 0.2)
+            if readable:
+                return os.read(fd, 1) == GO
+        return False
+    finally:
+        os.close(fd)
+
+
+class PlantProcess:
+    """The plant emulator as a child process (a thread for the in-process virtual bus).
+
+    ``spawn()`` starts the child at once, held: it imports, opens its bus, says it is ready
+    and waits for ``start()`` before it sends anything, so its start-up overlaps the
+    controller's own (``hil run`` spawns it as soon as the scenario is read). ``start()``
+    spawns it first if nobody did; ``wait_ready()`` then waits for its ready line.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        spec: LinkSpec,
+        lockstep: bool,
+        duration: float | None,
+        realtime: bool = False,
+        cpu: int | None = None,
+        make_node: Callable[[threading.Event], tuple[Any, Any]] | None = None,
+    ):
+        """``make_node(stop)`` -> (node, link): the plant node of an in-process bus, run in a
+        thread (``hil.nodes.runner.plant_thread_node`` makes it; this module stays light)."""
+        self.spec = spec
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._proc: subprocess.Popen | None = None
+        self._ready_r: int | None = None
+        self._ready_timeout = scenario.hil.ready_timeout
+        self._go_w: int | None = None
+        if spec.in_process:
+            if make_node is None:
+                raise ValueError(f"bus '{spec}' is in-process: the plant runs in a thread, make_node builds it")
+            node, link = make_node(self._stop)
+
+            def target() -> None:
+                try:
+                    node.run()
+                except BaseException as exc:  # reported by the parent after the run
+                    self.error = exc
+                finally:
+                    link.shutdown()
+
+            self._thread = threading.Thread(target=target, name="hil-plant", daemon=True)
+        else:
+            cmd = [
+                sys.executable,
+                "-m",
+                "hil",
+                "plant",
+                str(scenario.path),
+                *spec.cli_args(),  # the same bus, options included
+                "--parent-pid",
+                str(os.getpid()),
+            ]
+            if lockstep:
+                cmd.append("--lockstep")
+            if duration is not None:
+                cmd += ["--duration", repr(duration)]
+            if realtime:
+                cmd.append("--realtime")
+                if cpu is not None:
+                    cmd += ["--cpu", str(cpu)]
+            if scenario.hil.plant_clock_ppm:
+                cmd += ["--clock-ppm", repr(scenario.hil.plant_clock_ppm)]
+            self._cmd = cmd
+
+    def spawn(self) -> None:
+        """Start the child process, held before its first frame (a thread: nothing yet)."""
+        if self._thread is not None or self._proc is not None:
+            return
+        # Own session: a terminal's Ctrl-C reaches only the parent, which stops the loop
+        # with a safe command first and then ends the plant.
+        ready_r, ready_w = os.pipe()
+        go_r, go_w = os.pipe()
+        try:
+            self._proc = subprocess.Popen(
+                [*self._cmd, "--ready-fd", str(ready_w), "--go-fd", str(go_r)],
+                start_new_session=True,
+                stdin=subprocess.DEVNULL,
+                pass_fds=(ready_w, go_r),
+            )
+        except BaseException:
+            os.close(ready_r)
+            os.close(go_w)
+            raise
+        finally:
+            os.close(ready_w)
+            os.close(go_r)
+        self._ready_r, self._go_w = ready_r, go_w
+
+    def start(self) -> None:
+        """Let the plant run: spawned now if it was not, then released."""
+        if self._thread is not None:
+            self._thread.start()
+            return
+        self.spawn()
+        w, self._go_w = self._go_w, None
+        if w is not None:
+            with contextlib.suppress(OSError):  # a child already gone: wait_ready says so
+                os.write(w, GO)
+            os.close(w)
+
+    def wait_ready(self, stop: threading.Event | None = None) -> None:
+        """Block until the plant child has opened its bus (a thread is ready at once).
+
+        The controller's start timeout counts from here: on a loaded machine, or under
+        emulation, starting the interpreter and importing can take longer than the
+        timeout itself. Raises ``UserError`` when the child exits or never gets ready.
+        """
+        r = self._ready_r
+        if r is None:
+            return
+        self._ready_r = None
+        end = time.monotonic() + self._ready_timeout
+        got = b""
+        try:
+            while READY not in got:
+                if stop is not None and stop.is_set():
+                    return
+                remaining = end - time.monotonic()
+                if remaining <= 0:
+                    raise UserError(
+                        f"the plant emulator did not get ready within {self._ready_timeout:g} s "
+                        "([hil] ready_timeout)"
+                    )
+                readable, _, _ = select.select([r], [], [], min(remaining, 0.2))
+                if readable:
+                    chunk = os.read(r, 64)
+                    if not chunk:  # the child closed the pipe without saying it is ready
+                        code = self._proc.wait(5.0) if self._proc is not None else None
+                        raise UserError(f"the plant emulator exited with code {code} before it was ready")
+                    got += chunk
+        finally:
+            os.close(r)
+
+    def exited_early(self) -> int | None:
+        if self._proc is not None:
+            return self._proc.poll()
+        return None
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """Stop (or wait for) the plant; return its exit code."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                self._stop.set()
+                self._thread.join(timeout)
+            return 1 if self.error is not None else 0
+        assert self._proc is not None
+        try:
+            return self._proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self._proc.send_signal(signal.SIGTERM)
+            try:
+                return self._proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                return self._proc.wait()
+
+    def terminate(self) -> None:
+        if self._go_w is not None:  # held and never released: its pipe's end tells it to leave
+            os.close(self._go_w)
+            self._go_w = None
+        if self._thread is not None:
+            self._stop.set()
+        elif self._proc is not None and self._proc.poll() is None:
+            # The child leads its own session: end whatever it started too.
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self._proc.pid, signal.SIGTERM)
