@@ -30,7 +30,7 @@ else
   echo "== SocketCAN tests in a QEMU guest with a real vcan0 and two SJA1000 CAN controllers"
   code=0
   HIL_VM_CAN_CARDS=2 tests/vm/run-in-vm.sh --timeout 1500 \
-    python3 -m pytest -q -p no:cacheprovider "$socketcan" "$real_can" || code=$?
+    python3 -m pytest -q -p no:cacheprovider --durations=15 "$socketcan" "$real_can" || code=$?
   if [ "$code" = 125 ] && [ "$required" != 1 ]; then
     # 125: no guest could be provided here (packages, kernel, qemu); the tests did not run.
     echo "== WARNING: SocketCAN tests NOT run: the VM could not be provided (see above);" \
@@ -40,4 +40,4 @@ else
   fi
 fi
 echo "== full suite in a private network namespace"
-exec tests/netns.sh python3 -m pytest -q --ignore="$socketcan" --ignore="$real_can" "$@"
+exec tests/netns.sh python3 -m pytest -q --durations=40 --ignore="$socketcan" --ignore="$real_can" "$@"
