@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -165,12 +166,28 @@ def test_truncated_log_gives_partial_result_with_warning(hil_log, tmp_path, caps
     data = hil_log.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
-    # The cycle records (--fast): the frame replay of a log cut mid-chunk can end on a cycle
-    # whose sent frames were lost with the cut (an open gap, see the issue notes).
-    assert main(["replay", str(cut), "--fast"]) == 0
+    assert main(["replay", str(cut), "--fast"]) == 0  # the cycle records
     captured = capsys.readouterr()
     n = int(captured.out.split("/")[0])
     assert 500 < n < 3000 and "unfinished" in captured.err
+
+
+def test_a_log_cut_anywhere_replays_from_its_frames_up_to_its_last_cycle_record(hil_log, tmp_path, capsys):
+    # Frames are logged as sent, a cycle's record at the cycle's end: a cut can keep the
+    # frames of a cycle whose record it lost. Those are left out of the comparison and said
+    # (a cut in 11 places of the 30 s log: 5 of them had such frames in an earlier check).
+    data = hil_log.read_bytes()
+    with_lost = 0
+    for i in range(1, 12):
+        cut = tmp_path / f"cut{i}.mcap"
+        cut.write_bytes(data[: len(data) * i // 12])
+        assert main(["replay", str(cut)]) == 0, (i, capsys.readouterr())
+        out = capsys.readouterr().out
+        m = re.match(r"(\d+)/(\d+) commands byte-identical, modes identical \((\d+) cycles", out)
+        assert m is not None and m.group(1) == m.group(2), out
+        assert int(m.group(3)) >= 3000 * i // 12 - 100, out  # about the share of the cycles kept
+        with_lost += "belong to a cycle the cut lost: not compared" in out
+    assert with_lost >= 1
 
 
 def test_log_without_config_attachment_cannot_be_replayed(tmp_path, capsys):

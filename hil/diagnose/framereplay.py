@@ -281,9 +281,10 @@ class FrameReplayResult:
 
     def describe(self) -> str:
         if self.difference is None:
+            notes = "".join(f"; {n}" for n in self.notes)
             return (
                 f"{self.identical}/{self.commands} commands byte-identical, modes identical "
-                f"({self.cycles} cycles, {self.frames_in} frames in, {self.frames_out} frames out)"
+                f"({self.cycles} cycles, {self.frames_in} frames in, {self.frames_out} frames out{notes})"
             )
         return f"{self.identical}/{self.commands} commands byte-identical, then {self.difference.describe()}"
 
@@ -545,7 +546,7 @@ class FrameReplay:
                 if overruns_at_end is not None:
                     node.stats.overruns = overruns_at_end
                 node._shutdown()
-            diff = self._compare(rec, out, next_now, fed, res)
+            diff = self._compare(rec, out, next_now, fed, res, cut=last and not complete)
             res.unsent = self.unsent
             if diff is not None:
                 res.difference = diff
@@ -562,14 +563,29 @@ class FrameReplay:
         next_now: float,
         fed: Sequence[Mapping[str, Any]],
         res: FrameReplayResult,
+        cut: bool = False,
     ) -> FrameDifference | None:
-        """Compare this cycle's sent frames (and mode) with the recorded ones."""
+        """Compare this cycle's sent frames (and mode) with the recorded ones.
+
+        ``cut``: the last cycle record of an unfinished log. Frames are logged as they are
+        sent and a cycle's record at its end, so a log cut off can hold frames of a cycle
+        whose record it lost: those after what this cycle sent are not compared (and not
+        counted), and a note says how many."""
         tx, link = self._tx, self.link
         start = self._tx_at
         end = start
         while end < len(tx) and tx[end]["mono"] < next_now:
             end += 1
         replayed = link.sent[self._sent_base :]
+        if cut and end - start > len(replayed):
+            lost = tx[start + len(replayed) : end]
+            end = start + len(replayed)
+            commands = sum(1 for f in lost if f.get("kind") == COMMAND)
+            res.commands -= commands
+            res.notes.append(
+                f"{len(lost)} frame(s) sent after the last cycle record ({commands} command(s)) belong to a "
+                "cycle the cut lost: not compared"
+            )
         recorded = [bytes.fromhex(f["data"]) for f in tx[start:end]]
         if self.transport == "can":
             recorded = [f["id"].to_bytes(4, "big") + r for f, r in zip(tx[start:end], recorded, strict=True)]
