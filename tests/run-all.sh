@@ -11,6 +11,10 @@
 # points it at a directory of its own to take the vcan0 path on a host that has none.
 set -eu
 cd "$(dirname "$0")/.."
+# Byte-compile the checkout once: with PYTHONDONTWRITEBYTECODE set (as on CI machines) every
+# hil process would compile its modules again (0.1-0.2 s per start here, seconds in the
+# emulated guest, which sees this tree read-only and could not write them anyway).
+python3 -m compileall -q -j 0 hil firmware_model tests >/dev/null
 socketcan=tests/test_socketcan.py
 real_can=tests/test_real_can.py  # two emulated SJA1000 controllers: only the guest has them
 required=${HIL_REQUIRE_VM:-0}
