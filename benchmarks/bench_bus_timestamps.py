@@ -47,7 +47,13 @@ CASES = {
         AdapterClock(ppm=-1000.0, offset=1.7e9, reset_at=20.0), AdapterClock(ppm=-500.0, reset_at=0.0), 3),
     "stepped back 0.3 s mid-run": (
         AdapterClock(ppm=-1000.0, steps=((30.0, -0.3),)), AdapterClock(ppm=-500.0, steps=((30.5, -0.3),)), 1),
+    # Yardsticks, the same two processes: adapters on the host's own clock (--case 4), and no
+    # adapter stamps at all, python-can's udp bus with the read time (--case 5): what this
+    # machine's late wake-ups cost whatever the stamps do.
+    "yardstick: both adapters on the host's clock": (AdapterClock(), AdapterClock(), 1),
+    "yardstick: no adapter, the read time": (None, None, 1),
 }  # fmt: skip
+ISSUE_CASES = 4  # the issue's four; the yardsticks only with --case
 PLANT_EXTRA_S = 5.0  # the plant runs this much longer; the parent stops it when the controller ends
 
 
@@ -55,7 +61,7 @@ def loadavg() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
-def stamped_link(adapter: AdapterClock, batch: int) -> Any:
+def stamped_link(adapter: AdapterClock | None, batch: int) -> Any:
     import can
 
     from hil.links.can.bus import UDP_GROUP, bus_keywords, parse_bus_spec
@@ -64,7 +70,7 @@ def stamped_link(adapter: AdapterClock, batch: int) -> Any:
     spec = parse_bus_spec("udp")
     kwargs = bus_keywords(spec)
     inner = can.Bus(interface="udp_multicast", channel=kwargs.pop("channel", UDP_GROUP), **kwargs)
-    return CanLink.wrap(StampedBus(inner, adapter, batch))
+    return CanLink.wrap(StampedBus(inner, adapter, batch) if adapter is not None else inner)
 
 
 def run_plant(case: int, seconds: float, out: Path) -> int:
@@ -158,7 +164,8 @@ def one_case(case: int, seconds: float, tmp: Path) -> dict[str, Any]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="real-time length of each case (default 60)")
-    ap.add_argument("--case", type=int, action="append", help="run only case N (0-3; repeatable)")
+    ap.add_argument("--case", type=int, action="append",
+                    help="run only case N (0-3 the issue's, 4 the yardstick; repeatable)")  # fmt: skip
     ap.add_argument("--role", choices=("plant", "controller"), help=argparse.SUPPRESS)
     ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -171,7 +178,7 @@ def main() -> int:
     ok = True
     names = list(CASES)
     with tempfile.TemporaryDirectory() as tmp:
-        for case in args.case or range(len(CASES)):
+        for case in args.case or range(ISSUE_CASES):
             plant_clock, controller_clock, _ = CASES[names[case]]
             before, t = loadavg(), time.perf_counter()
             r = one_case(case, args.seconds, Path(tmp))
@@ -180,8 +187,8 @@ def main() -> int:
             print(f"{names[case]}: {r['cycles']} cycles, {r['safe_cycles']} SAFE, {r['plant_safe_in_run']} plant "
                   f"safe steps in RUN ({r['plant']['safe_steps']} in all), {r['skipped_states']} states skipped, "
                   f"{r['overruns']} overruns ({wall:.0f} s; load {before} -> {loadavg()})")  # fmt: skip
-            for who, est, truth in (("controller", r["clock"], controller_clock.ppm),
-                                    ("plant", r["plant"]["clock"], plant_clock.ppm)):  # fmt: skip
+            for who, est, truth in (("controller", r["clock"], controller_clock.ppm if controller_clock else 0.0),
+                                    ("plant", r["plant"]["clock"], plant_clock.ppm if plant_clock else 0.0)):  # fmt: skip
                 good = good and abs(est["drift_ppm"] - truth) <= 50.0
                 print(f"  {who:10s} drift {est['drift_ppm']:+8.1f} ppm (truth {truth:+.0f}), steps {est['steps']}, "
                       f"offset {est['offset_s']:+.6f} s, {est['from_stamps']}/{est['frames']} from stamps, "
