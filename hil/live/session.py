@@ -213,8 +213,7 @@ class LiveSession:
 
     def _run(self) -> None:
         queue, idle = self._queue, self._idle
-        next_health = time.monotonic() + HEALTH_PERIOD
-        next_status = time.monotonic() + STATUS_PERIOD
+        due = {"health": time.monotonic() + HEALTH_PERIOD, "status": time.monotonic() + STATUS_PERIOD}
         while True:
             n = 0
             while queue:
@@ -223,16 +222,21 @@ class LiveSession:
                 n += 1
                 if n % 32 == 0:
                     time.sleep(0)  # let the real-time thread have the interpreter
-            now = time.monotonic()
-            if now >= next_health:
-                next_health = max(next_health + HEALTH_PERIOD, now)
-                show = now >= next_status
-                if show:
-                    next_status = max(next_status + STATUS_PERIOD, now)
-                idle.run(lambda show=show: self._health_and_status(show), self._health_cost)
+                    self._health_if_due(due)  # a queue that never empties must not starve health
+            self._health_if_due(due)
             if self._stop.is_set() and not queue:
                 return
             self._stop.wait(POLL)
+
+    def _health_if_due(self, due: dict[str, float]) -> None:
+        now = time.monotonic()
+        if now < due["health"]:
+            return
+        due["health"] = max(due["health"] + HEALTH_PERIOD, now)
+        show = now >= due["status"]
+        if show:
+            due["status"] = max(due["status"] + STATUS_PERIOD, now)
+        self._idle.run(lambda: self._health_and_status(show), self._health_cost)
 
     def _clients(self) -> str:
         if self.server is None:
