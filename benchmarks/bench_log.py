@@ -34,7 +34,7 @@ BUS = "udp" if in_private_netns() else "virtual:bench-log"
 
 
 def one_run(sc, log: Path | None) -> float:
-    rec = open_run_log(sc, log, bus=BUS) if log else None
+    rec = open_run_log(sc, log, run_kind="lockstep", bus=BUS) if log else None
     t0 = time.perf_counter()
     outcome, _ = run_hil(
         sc,
@@ -52,7 +52,7 @@ def one_run(sc, log: Path | None) -> float:
 def realtime_compute(sc, log: Path | None, duration: float) -> tuple[float, float, float, float]:
     """Median and p99 of the loop's compute time per cycle and of its wake lateness in a
     real-time run."""
-    rec = open_run_log(sc, log, bus=BUS) if log else None
+    rec = open_run_log(sc, log, run_kind="realtime", bus=BUS) if log else None
     outcome, _ = run_hil(
         sc, parse_bus_spec(BUS), lockstep=False, duration=duration, hooks=recorder_hooks(rec) if rec else None
     )
