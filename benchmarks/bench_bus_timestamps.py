@@ -104,6 +104,7 @@ def run_plant(case: int, seconds: float, out: Path) -> int:
         link.shutdown()
     out.write_text(json.dumps({
         "safe_at": safe_at, "safe_steps": stats.safe_steps, "steps": stats.steps, "commands": stats.commands,
+        "late_p99_ms": stats.lateness.percentile(99) * 1e3, "late_max_ms": stats.lateness.max * 1e3,
         "clock": node.port.timebase.summary(),  # type: ignore[attr-defined]
     }))  # fmt: skip
     return 0
@@ -186,7 +187,8 @@ def main() -> int:
             good = r["safe_cycles"] == 0 and r["plant_safe_in_run"] == 0 and r["skipped_states"] <= 3
             print(f"{names[case]}: {r['cycles']} cycles, {r['safe_cycles']} SAFE, {r['plant_safe_in_run']} plant "
                   f"safe steps in RUN ({r['plant']['safe_steps']} in all), {r['skipped_states']} states skipped, "
-                  f"{r['overruns']} overruns ({wall:.0f} s; load {before} -> {loadavg()})")  # fmt: skip
+                  f"{r['overruns']} overruns ({wall:.0f} s; load {before} -> {loadavg()}); plant wake lateness "
+                  f"p99 {r['plant']['late_p99_ms']:.2f} ms, max {r['plant']['late_max_ms']:.2f} ms")  # fmt: skip
             for who, est, truth in (("controller", r["clock"], controller_clock.ppm if controller_clock else 0.0),
                                     ("plant", r["plant"]["clock"], plant_clock.ppm if plant_clock else 0.0)):  # fmt: skip
                 good = good and abs(est["drift_ppm"] - truth) <= 50.0

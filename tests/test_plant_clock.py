@@ -110,3 +110,8 @@ def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s(ppm):
     # SAFE, the first, or a rare lost datagram: clean-clone CI saw 1994 fresh of 2000.
     assert run + overruns == 2000 and run - fresh <= skipped + safe + 5, proc.stdout
     assert proc.stdout.count("FAIL") == 0
+    # The plant reports how late its own steps woke (a step over half a period late is what
+    # lands two states in one controller period); most wake on time.
+    late = re.search(r"plant: wake lateness: p50 +([\d.]+) +p99 +([\d.]+) +max +([\d.]+) ms", proc.stderr)
+    assert late is not None, proc.stderr
+    assert float(late.group(1)) < 1.0, late.group(0)

@@ -24,10 +24,11 @@ from __future__ import annotations
 import collections
 import os
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hil.errors import BusDown
 from hil.links.base import Port, Sent
+from hil.log.stats import Distribution
 from hil.nodes.clock import MonotonicClock
 from hil.nodes.controller import PeerLost
 from hil.nodes.options import PlantOptions
@@ -44,6 +45,9 @@ class PlantStats:
     safe_steps: int = 0
     resends: int = 0
     commands: int = 0
+    # real time: how late each step woke after its deadline. A step later than half a period
+    # lands its state in the controller's next period beside the following one (a skipped state).
+    lateness: Distribution = field(default_factory=Distribution)
 
 
 class PlantNode:
@@ -161,6 +165,7 @@ class PlantNode:
                     self._take(remaining)  # keeps the newest valid command
                 if self.stop.is_set() or self._parent_gone():
                     return
+                self.stats.lateness.add(max(0.0, self.clock.now() - deadline))
                 self._check_bus()
                 fresh = self._cmd is not None and self.clock.now() - self._cmd_time <= opt.command_age_limit
                 self._safe = not fresh or (self._cmd is not None and self._cmd.safe)

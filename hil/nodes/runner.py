@@ -171,6 +171,8 @@ def run_plant_process(
         f"{sum(node.port.babbling.values())} babbling onsets",
         file=sys.stderr,
     )
+    if stats.lateness.count:
+        print(f"plant: wake lateness: {stats.lateness.describe_ms()}", file=sys.stderr)
     timebase = getattr(node.port, "timebase", None)
     if timebase is not None:
         print(f"plant: {timebase.describe()}", file=sys.stderr)
