@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from hil.links.open import LinkSpec
     from hil.scenario.config import Scenario
 
+
 def plant_cpu(cpu: int | None) -> int | None:
     """With --realtime the plant child gets the loop's treatment, on the CPU after the loop's."""
     return (cpu + 1) % (os.cpu_count() or 1) if cpu is not None else None
