@@ -75,9 +75,10 @@ def test_realtime_over_mavlink_udp_completes_expected_cycles_and_meets_its_windo
     outcome, plant_code = run_hil(sc, spec("udpin:127.0.0.1:14572"), lockstep=False, duration=3.0)
     st = outcome.stats
     assert st.cycles + st.overruns == 300
-    # A pause of this 2-core machine of over 3 Ts puts a few cycles in SAFE (5 of 300 once in
-    # clean-clone CI): counted, and far from a lost peer or a stale link (SAFE for good).
-    assert st.stepped >= 285 and st.safe_cycles <= 6
+    # A pause of this 2-core machine of over 3 Ts puts its cycles and recover_cycles (5) in
+    # SAFE (5 of 300 once in clean-clone CI; pauses of 35 ms seen): counted, and far from a
+    # lost peer or a stale link (SAFE for good).
+    assert st.stepped >= 270 and st.safe_cycles <= 15
     text, passed, data = summarize(sc, outcome)
     assert passed, text
     assert [c["skipped"] for c in data["criteria"]] == [False, False]
