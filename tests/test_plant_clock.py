@@ -15,6 +15,7 @@ from hil.nodes.options import ControllerOptions
 from tests.conftest import CONFIGS, ROOT
 from tests.fakes import FakeClock, ScriptedPlantPort
 from tests.netns_guard import require_private_netns
+from tests.pauses import SAFE_PER_PAUSE, pauses
 
 TS = 0.01
 
@@ -97,23 +98,22 @@ def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s(ppm):
                   r"\d+ commands re-sent, (\d+) states skipped", proc.stdout)  # fmt: skip
     assert m is not None, proc.stdout
     run, fresh, overruns, safe, skipped = map(int, m.groups())
-    # The drift itself costs nothing (exactly 0 in the simulated-clock tests above); a plant
-    # woken late by a busy machine can still land two states in one period, and a pause of the
-    # machine of over 3 Ts puts a few cycles in SAFE: counted and reported, never silent, and
-    # rare (clean-clone CI on this 2-core machine: 0-11 SAFE and 0-6 skipped of 2000). The exact
-    # zeros of the tracking are the simulated-clock tests' above: in real time here a late
-    # wake-up of either process costs as much as an untracked drift would (4 in 20 s at
-    # 2000 ppm), so this run bounds what a machine's pauses cost, and a stale-command bug
-    # (SAFE for good) or a lost schedule (hundreds skipped) stays far outside.
-    # Each pause of over 3 Ts costs its cycles plus recover_cycles (5) in SAFE: CI saw 11 SAFE
-    # from one 35 ms pause, so 30 (a few pauses) is the bound, 1.5 % of the run.
-    assert safe <= 30 and skipped <= 15, proc.stdout
+    out = proc.stdout + proc.stderr
+    # The drift itself costs nothing (exactly 0 in the simulated-clock tests above). In real
+    # time a step of either process woken over half a period late lands two states in one
+    # period (one skipped), and one held back over 3 Ts puts a few cycles in SAFE: each such
+    # pause is reported (tests/pauses.py), and a quiet run (none) loses nothing. A
+    # stale-command bug (SAFE for good) or a schedule lost for good (hundreds skipped) stays
+    # outside these bounds however many pauses the machine had; the untracked drift's 4 skips
+    # show in a quiet run, and the simulated-clock tests above catch them exactly.
+    p = pauses(proc.stdout, proc.stderr)
+    assert skipped <= p + 2 and safe <= SAFE_PER_PAUSE * p, f"{p} pauses\n{out}"
     # A cycle without a fresh state is one whose state came early (counted as skipped), one in
-    # SAFE, the first, or a rare lost datagram: clean-clone CI saw 1994 fresh of 2000.
-    assert run + overruns == 2000 and run - fresh <= skipped + safe + 5, proc.stdout
+    # SAFE, the first, or a rare lost datagram.
+    assert run + overruns == 2000 and run - fresh <= skipped + safe + 5, out
     assert proc.stdout.count("FAIL") == 0
     # The plant reports how late its own steps woke (a step over half a period late is what
     # lands two states in one controller period); most wake on time.
-    late = re.search(r"plant: wake lateness: p50 +([\d.]+) +p99 +([\d.]+) +max +([\d.]+) ms", proc.stderr)
+    late = re.search(r"plant: wake lateness: p50 +([\d.]+) +p99 +([\d.]+) +max +([\d.]+) ms; \d+ over Ts/2", proc.stderr)
     assert late is not None, proc.stderr
     assert float(late.group(1)) < 1.0, late.group(0)

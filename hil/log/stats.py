@@ -122,6 +122,20 @@ class Distribution:
         h = self._hist
         return (h.get_highest_equivalent_value(ns) - h.get_lowest_equivalent_value(ns) + 1) / NS
 
+    def count_over(self, threshold: float) -> int:
+        """How many samples exceed ``threshold`` s, to within one bucket (1/1024 of it).
+
+        The real-time runs count their pauses with it: wake-ups over half a period late.
+        """
+        if not self.count or threshold >= self.max:
+            return 0
+        if threshold < self.min:
+            return self.count
+        h = self._hist
+        counts = np.ctypeslib.as_array(h.counts)[: h.counts_len]
+        ns = min(max(int(threshold * NS + 0.5), 0), HIGHEST_NS)
+        return int(counts[h.get_counts_array_index(ns) + 1 :].sum())
+
     def _at_ranks(self, ranks: np.ndarray) -> np.ndarray:
         """The values of the samples of these 0-based ranks: their bucket's middle, within [min, max].
 
@@ -169,6 +183,16 @@ class Distribution:
         if s is None:
             return "n/a"
         return f"p50 {s['p50'] * 1e3:.3f}  p99 {s['p99'] * 1e3:.3f}  max {s['max'] * 1e3:.3f} ms"
+
+    def describe_wakes(self, period: float) -> str:
+        """``describe_ms`` of wake lateness and how many wake-ups were over half a period late.
+
+        Those are the pauses of a real-time run: a plant step that late lands its state in
+        the controller's next period beside the following one (a state skipped), a
+        controller cycle that late finds both there. Runs report them so that what a pause
+        of the machine cost can be told from what the code did.
+        """
+        return f"{self.describe_ms()}; {self.count_over(period / 2)} over Ts/2"
 
 
 class CycleTimings:

@@ -172,7 +172,7 @@ def run_plant_process(
         file=sys.stderr,
     )
     if stats.lateness.count:
-        print(f"plant: wake lateness: {stats.lateness.describe_ms()}", file=sys.stderr)
+        print(f"plant: wake lateness: {stats.lateness.describe_wakes(scenario.ts)}", file=sys.stderr)
     timebase = getattr(node.port, "timebase", None)
     if timebase is not None:
         print(f"plant: {timebase.describe()}", file=sys.stderr)
@@ -335,7 +335,7 @@ def summarize(
         f"cycles: {st.cycles} run, {st.stepped} with a fresh state, {st.overruns} overrun (skipped), "
         f"{st.safe_cycles} in SAFE, {st.resent_commands} commands re-sent, "
         f"{st.skipped_states} states skipped",
-        f"wake lateness: {st.lateness.describe_ms()}",
+        f"wake lateness: {st.lateness.describe_wakes(scenario.ts)}",
         f"compute time:  {st.compute.describe_ms()}",
         f"state age:     {st.state_age.describe_ms()}",
     ]
