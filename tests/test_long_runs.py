@@ -94,6 +94,17 @@ def test_no_samples_give_none_and_nan():
     assert d.summary() is None and math.isnan(d.percentile(99)) and d.describe_ms() == "n/a"
 
 
+def test_samples_over_a_threshold_are_counted_as_numpy_counts_them_within_one_bucket():
+    values = np.random.default_rng(3).exponential(0.002, 5000)
+    d = Distribution.of(values)
+    for threshold in (0.0, 0.0005, 0.005, 0.0123):
+        exact = int((values > threshold).sum())
+        near = int((np.abs(values - threshold) <= d.bucket_width(threshold)).sum())  # the one bucket
+        assert abs(d.count_over(threshold) - exact) <= near
+    assert d.count_over(-1.0) == 5000 and d.count_over(d.max) == 0 and Distribution().count_over(0.0) == 0
+    assert Distribution.of([0.001, 0.004, 0.006, 0.012]).describe_wakes(0.01).endswith("ms; 2 over Ts/2")
+
+
 @pytest.fixture(scope="module")
 def realtime_run(sec52):
     """A 2 s real-time run over the virtual bus: its stats and every cycle record."""
