@@ -1,6 +1,6 @@
 """What ``--live`` costs the loop: real-time Sec. 5.2 runs over udp, Ts = 0.01, 10 s each:
 
-    tests/netns.sh python3 benchmarks/bench_live.py [--seconds 10] [--repeat 1]
+    tests/netns.sh python3 benchmarks/bench_live.py [--seconds 10] [--repeat 5]
 
 Configurations: no ``--live`` at all; ``--live`` with 0 clients; 1 client; 2 clients (one
 stalled: subscribes, never reads). Clients are ``tests/live/client.mjs`` (``@foxglove/ws-protocol``
@@ -9,7 +9,8 @@ lateness p99 and compute time p99 (ms), overruns, SAFE cycles; the messages per 
 normal client received; the run process's CPU time per cycle (user + system, wait4), and
 the server's share of it (minus the run without ``--live``). Goal: loop figures within 10 %
 of no clients, 0 overruns. ``cat /proc/loadavg`` is printed before and after: the figures
-mean little on a loaded machine.
+mean little on a loaded machine. With ``--repeat N`` (default 5; one run per row says little
+on a shared machine) the medians per configuration follow, with the ratios of the goal.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import argparse
 import json
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -76,7 +78,7 @@ def one(seconds: float, clients: int | None, tmp: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     if not in_private_netns():
         print("run under tests/netns.sh (udp multicast in a private namespace)", file=sys.stderr)
@@ -96,7 +98,34 @@ def main() -> int:
               f"{r['overruns']:>8} {r['safe']:>5} {r['cycles']:>6} {r['msgs_per_s']:>7.0f} "
               f"{r['cpu_per_cycle_us']:>8.0f}us {r['cpu_per_cycle_us'] - base:>+6.0f}us")  # fmt: skip
     print("loadavg after: ", Path("/proc/loadavg").read_text().strip())
+    if args.repeat > 1:
+        medians(rows)
     return 0
+
+
+def medians(rows: list[dict]) -> None:
+    """Per configuration, the median over the repeats; the server's CPU against the median
+    run without ``--live``; and the goal (loop figures within 10 % of no clients, 0 overruns)."""
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(str(r["clients"]), []).append(r)
+
+    def med(config: str, key: str) -> float:
+        return statistics.median(r[key] for r in by[config])
+
+    print(f"medians of {len(by['no --live'])} runs each:")
+    base_cpu = med("no --live", "cpu_per_cycle_us")
+    for config in by:
+        print(f"{config:>10} {med(config, 'lateness_p99_ms'):>7.3f}ms {med(config, 'compute_p99_ms'):>7.3f}ms "
+              f"overruns {sum(r['overruns'] for r in by[config])} in all, "
+              f"CPU/cycle {med(config, 'cpu_per_cycle_us'):.0f}us ({med(config, 'cpu_per_cycle_us') - base_cpu:+.0f}us)")  # fmt: skip
+    late0, comp0 = med("0", "lateness_p99_ms"), med("0", "compute_p99_ms")
+    for config in ("1", "2"):
+        late, comp = med(config, "lateness_p99_ms"), med(config, "compute_p99_ms")
+        print(f"{config} client(s) against 0: lateness p99 x{late / late0 if late0 else float('nan'):.2f}, "
+              f"compute p99 x{comp / comp0:.2f}; against no --live: lateness p99 "
+              f"{late - med('no --live', 'lateness_p99_ms'):+.3f} ms, compute p99 "
+              f"{comp - med('no --live', 'compute_p99_ms'):+.3f} ms")  # fmt: skip
 
 
 if __name__ == "__main__":

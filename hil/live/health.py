@@ -1,4 +1,7 @@
-"""The ``/hil/health`` figures, from the records a run already makes (publisher thread only).
+"""The ``/hil/health`` figures, from the records a run already makes.
+
+The cycle records come from the log's writer thread (or the live publisher's, without a
+log), the health records are made in the publisher's: a lock keeps the window whole.
 
 Counts are the run's so far; lateness, compute time and state age are over the cycles of
 the last second of run time. Frames by reason are the port's own counters (the figures of
@@ -9,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import math
+import threading
 from collections.abc import Mapping
 from typing import Any
 
@@ -43,8 +47,13 @@ class Health:
         self.live_dropped = 0
         # (t, lateness, compute, state_age) of the cycles of the last second
         self._window: collections.deque[tuple[float, float, float, float | None]] = collections.deque()
+        self._lock = threading.Lock()
 
     def cycle(self, rec: Mapping[str, Any]) -> None:
+        with self._lock:
+            self._cycle(rec)
+
+    def _cycle(self, rec: Mapping[str, Any]) -> None:
         k = rec.get("cycle")
         if isinstance(k, int):
             if self.last_cycle is not None and k > self.last_cycle + 1:
@@ -79,6 +88,10 @@ class Health:
         }
 
     def record(self, wall_time: float) -> dict[str, Any]:
+        with self._lock:
+            return self._record(wall_time)
+
+    def _record(self, wall_time: float) -> dict[str, Any]:
         out: dict[str, Any] = {"t": self.t, "wall_time": wall_time, "node": self.node}
         if self.cycles:
             out.update(

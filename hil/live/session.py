@@ -1,15 +1,23 @@
 """What joins the live server, the health channel and the status line to a run.
 
-``LiveSession.wrap(hooks)`` puts itself behind the run's hooks (those that feed the MCAP
-recorder): each hook first calls the recorder's, then appends the same record to a bounded
-deque and returns, so the loop pays an append. One publisher thread (``hil-live``), which
-works only inside the loop's idle time (the ``on_busy`` hook and ``hil.idle``, as the
-recorder's writer does), shapes each record with the recorder's own code (fields with no
-value left out, ``t`` and ``wall_time``, events as ``foxglove.Log``, the same logTime), so a
-live message is the MCAP's message; it encodes and hands it to the Foxglove server, which
-queues it per client without waiting for any. A full deque drops the record (counted in
-``/hil/health``'s ``live_dropped``). A server call that fails mid-run is a ``live_down``
-event (and one warning line); the run goes on and health still reaches the log.
+A run with a log serves the log's own messages: the recorder's writer, after writing each
+message, hands its bytes and logTime to the session (``Recorder.tap``), which passes them to
+the Foxglove server (queued per client, never waited for) and feeds the cycle records to
+the health figures. So a live message is the MCAP's message byte for byte, each record is
+shaped and encoded once, and the loop pays nothing more than for its log (the writer works
+in the loop's idle time, ``hil.idle``).
+
+A run without a log (``--no-log``, ``hil plant``): ``LiveSession.wrap(hooks)`` puts itself
+behind the run's hooks; each appends the record to a bounded deque and returns, so the
+loop pays an append. The publisher thread (``hil-live``), also only inside the loop's idle
+time, shapes each record with the recorder's own code (fields with no value left out,
+``t`` and ``wall_time``, events as ``foxglove.Log``, the same logTime), encodes it and hands
+it to the server. A full deque drops the record (counted in ``/hil/health``'s
+``live_dropped``).
+
+Either way the publisher thread makes the health records (4 Hz; into the log as well) and
+draws the status line. A server call that fails mid-run is a ``live_down`` event (and one
+warning line); the run goes on and health still reaches the log.
 """
 
 from __future__ import annotations
@@ -102,6 +110,10 @@ class LiveSession:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._finished = False
+        # With a log, the log's writer publishes (see the module doc); without, this thread.
+        self._from_log = recorder is not None
+        if recorder is not None:
+            recorder.tap = self._tap
 
     @property
     def active(self) -> bool:
@@ -123,6 +135,9 @@ class LiveSession:
         """
         out = dict(hooks)
         put = self._put
+        if self._from_log:
+            self._wrap_idle(hooks, out)
+            return out  # the records reach the session through the log (Recorder.tap)
 
         def chain(name: str, topic: str | None, stamp: bool) -> None:
             inner = hooks.get(name)
@@ -140,6 +155,11 @@ class LiveSession:
         chain("on_event", TOPIC_EVENTS, True)
         chain("on_fault_truth", TOPIC_FAULT_TRUTH, True)
         chain("on_frame", None, False)  # a frame's wall clock is its own (the kernel's receive time)
+        self._wrap_idle(hooks, out)
+        return out
+
+    def _wrap_idle(self, hooks: Mapping[str, Any], out: dict[str, Any]) -> None:
+        """The loop's busy/idle times and its port: the health's and the idle window's."""
         inner_busy: Callable[..., None] | None = hooks.get("on_busy")
         idle = self._idle
 
@@ -157,7 +177,6 @@ class LiveSession:
                 inner_port(port)
 
         out["on_port"] = on_port
-        return out
 
     # --- the publisher thread ----------------------------------------------------------
 
@@ -179,6 +198,21 @@ class LiveSession:
         except Exception as exc:
             self._server_failed(exc)
 
+    def _tap(self, topic: str, rec: Any, data: bytes, log_time: int) -> None:
+        """The log's writer thread, after each message it wrote (``Recorder.tap``)."""
+        if topic == TOPIC_SUMMARY:
+            return  # the session publishes the summary itself (``finish``), before the log's
+        if topic == TOPIC_CYCLE:
+            self.health.cycle(rec)
+        server = self.server
+        if server is None or self.server_error is not None:
+            return
+        try:
+            server.log(topic, data, log_time)
+            self.published += 1
+        except Exception as exc:
+            self._server_failed(exc)
+
     def _server_failed(self, exc: BaseException) -> None:
         self.server_error = exc
         message = f"live server failed ({exc}); the run goes on without it"
@@ -195,8 +229,9 @@ class LiveSession:
         h = self.health.record(time.time())
         if self.server is not None:
             if self.recorder is not None:
-                self.recorder.health(h)
-            self._publish(TOPIC_HEALTH, time.time_ns(), h)
+                self.recorder.health(h)  # served from the log (the tap)
+            else:
+                self._publish(TOPIC_HEALTH, time.time_ns(), h)
         return h
 
     def _publish_quietly(self, item: tuple[str, int, Any]) -> None:

@@ -54,7 +54,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
 from types import TracebackType
@@ -624,6 +624,9 @@ class Recorder:
         self.dropped = 0
         self.counts: dict[str, int] = {t: 0 for t in TOPICS if t not in _LAZY}  # MAVLink, health: once used
         self.encode_errors = 0
+        # Called by the writer with (topic, record as written, its bytes, logTime) after each
+        # message: the live view (hil.live.session) serves the log's own bytes from here.
+        self.tap: Callable[[str, Any, bytes, int], None] | None = None
         self._queue: collections.deque = collections.deque()
         self._capacity = queue_size
         self._chunk_seconds = chunk_seconds
@@ -839,6 +842,12 @@ class Recorder:
         self._file_counts[topic] += 1
         if topic == TOPIC_CYCLE:
             self._cycle_written(rec)
+        tap = self.tap
+        if tap is not None:
+            try:
+                tap(topic, rec, data, log_time)
+            except Exception:  # whatever the tap does, the log goes on
+                self.tap = None
 
     def _cycle_written(self, rec: Any) -> None:
         """Track the file's cycles; after the one that ends a segment, go on in the next file."""
