@@ -1,6 +1,6 @@
 """What ``--live`` costs the loop: real-time Sec. 5.2 runs over udp, Ts = 0.01, 10 s each:
 
-    tests/netns.sh python3 benchmarks/bench_live.py [--seconds 10] [--repeat 5]
+    tests/netns.sh python3 benchmarks/bench_live.py [--seconds 10] [--repeat 5] [--realtime]
 
 Configurations: no ``--live`` at all; ``--live`` with 0 clients; 1 client; 2 clients (one
 stalled: subscribes, never reads). Clients are ``tests/live/client.mjs`` (``@foxglove/ws-protocol``
@@ -9,7 +9,8 @@ lateness p99 and compute time p99 (ms), overruns, SAFE cycles; the messages per 
 normal client received; the run process's CPU time per cycle (user + system, wait4), and
 the server's share of it (minus the run without ``--live``). Goal: loop figures within 10 %
 of no clients, 0 overruns. ``cat /proc/loadavg`` is printed before and after: the figures
-mean little on a loaded machine. With ``--repeat N`` (default 5; one run per row says little
+mean little on a loaded machine. ``--realtime`` runs the loop as a HIL rig would (SCHED_FIFO:
+the Node clients, the server's threads and the plant then cannot take its core). With ``--repeat N`` (default 5; one run per row says little
 on a shared machine) the medians per configuration follow, with the ratios of the goal.
 """
 
@@ -39,13 +40,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def one(seconds: float, clients: int | None, tmp: Path) -> dict:
+def one(seconds: float, clients: int | None, tmp: Path, realtime: bool = False) -> dict:
     port = free_port()
     log = tmp / f"run-{clients}.mcap"
     cmd = [sys.executable, "-m", "hil", "run", "paper_sec5_2", "--bus", "udp", "--duration", str(seconds),
            "--log", str(log), "--allow-skip"]  # fmt: skip
     if clients is not None:
         cmd += ["--live", f"127.0.0.1:{port}"]
+    if realtime:
+        cmd.append("--realtime")
     run = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     peers = []
     for i in range(clients or 0):
@@ -79,6 +82,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--realtime", action="store_true", help="the runs with --realtime (SCHED_FIFO where permitted)")
     args = ap.parse_args()
     if not in_private_netns():
         print("run under tests/netns.sh (udp multicast in a private namespace)", file=sys.stderr)
@@ -88,7 +92,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         for _ in range(args.repeat):
             for clients in (None, 0, 1, 2):
-                rows.append(one(args.seconds, clients, Path(d)))
+                rows.append(one(args.seconds, clients, Path(d), args.realtime))
                 time.sleep(0.5)
     base = next(r["cpu_per_cycle_us"] for r in rows if r["clients"] == "no --live")
     print(f"{'clients':>10} {'late p99':>9} {'comp p99':>9} {'overruns':>8} {'SAFE':>5} {'cycles':>6} "

@@ -580,3 +580,32 @@ def test_writer_still_writes_everything_while_the_loop_says_it_is_busy(tmp_path)
             rec.cycle(make_cycle(rng, i))
     assert rec.counts["/hil/cycle"] == 40 and rec.dropped == 0
     assert [c["cycle"] for c in read_log(path).cycles] == list(range(40))
+
+
+def test_a_tap_gets_every_message_with_the_files_bytes_and_log_time_and_a_failing_tap_is_dropped(tmp_path):
+    # The live view serves the log's own messages from the tap (hil.live.session).
+    path = tmp_path / "tap.mcap"
+    tapped: list[tuple[str, bytes, int]] = []
+    rec = Recorder(path)
+    rec.tap = lambda topic, shaped, data, log_time: tapped.append((topic, data, log_time))
+    rng = random.Random(5)
+    for i in range(500):
+        rec.cycle(make_cycle(rng, i))
+        rec.event({"time": float(i), "kind": "overrun", "message": f"cycle {i}"})
+    rec.close({"passed": True})
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        written = [(ch.topic, msg.data, msg.log_time) for _, ch, msg in make_reader(fh).iter_messages()]
+    assert len(tapped) == 1001 and tapped == written  # 500 cycles, 500 events, the summary
+
+    def broken(*_):
+        raise RuntimeError("a live server gone wrong")
+
+    rec = Recorder(tmp_path / "broken.mcap")
+    rec.tap = broken
+    for i in range(100):
+        rec.cycle({"cycle": i, "t": i * 0.01})
+    rec.close()
+    assert rec.tap is None and rec.counts["/hil/cycle"] == 100 and rec.encode_errors == 0
+    assert len(read_log(tmp_path / "broken.mcap").cycles) == 100
