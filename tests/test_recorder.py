@@ -609,3 +609,23 @@ def test_a_tap_gets_every_message_with_the_files_bytes_and_log_time_and_a_failin
     rec.close()
     assert rec.tap is None and rec.counts["/hil/cycle"] == 100 and rec.encode_errors == 0
     assert len(read_log(tmp_path / "broken.mcap").cycles) == 100
+
+
+_json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(st.text(max_size=6), _json_values, max_size=8), st.booleans())
+def test_the_fast_encoder_writes_what_the_standard_librarys_json_writes(rec, strict):
+    # orjson where it can; the values (NaN, infinity, None, huge integers included) are those
+    # the standard library's encoding gives, which the log has always written.
+    from hil.log.recorder import _encode, _json_encode
+
+    def no_constants(name):  # NaN, Infinity: not JSON, and Foxglove's JSON.parse refuses them
+        raise AssertionError(f"{name} written")
+
+    assert json.loads(_encode(rec, strict), parse_constant=no_constants) == json.loads(_json_encode(rec, strict))
