@@ -284,11 +284,14 @@ def start_live(args: argparse.Namespace, mavlink: bool = False):
 
 def live_session(args: argparse.Namespace, sc, rec, server, node: str = "controller", total=None):
     """The run's ``LiveSession`` (server, health, status line), or None when there is nothing to do."""
-    from hil.live.session import LiveSession
     from hil.live.status import StatusLine
 
     lockstep = getattr(args, "lockstep", False)
     status = StatusLine() if not lockstep else None
+    if server is None and (status is None or not status.enabled):
+        return None  # nothing to serve or draw (CI, a pipe): the session's modules stay unloaded
+    from hil.live.session import LiveSession
+
     session = LiveSession(
         server, node, time_base="run" if lockstep else "wall", ts=sc.ts, recorder=rec, status=status, total=total
     )

@@ -213,6 +213,7 @@ class PlantProcess:
             return 1 if self.error is not None else 0
         assert self._proc is not None
         try:
+            _wait_exit(self._proc, timeout)
             return self._proc.wait(timeout)
         except subprocess.TimeoutExpired:
             self._proc.send_signal(signal.SIGTERM)
@@ -232,3 +233,23 @@ class PlantProcess:
             # The child leads its own session: end whatever it started too.
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self._proc.pid, signal.SIGTERM)
+
+
+def _wait_exit(proc: subprocess.Popen, timeout: float) -> None:
+    """Block until ``proc`` exits or ``timeout`` s pass, woken by the kernel at its exit.
+
+    ``Popen.wait(timeout)`` polls with sleeps growing to 50 ms, which a 5-cycle run paid
+    whole; a pidfd (Linux >= 5.3) becomes readable when the process exits. Elsewhere,
+    ``Popen.wait`` alone does it.
+    """
+    open_pidfd = getattr(os, "pidfd_open", None)
+    if open_pidfd is None or proc.returncode is not None:
+        return
+    try:
+        fd = open_pidfd(proc.pid)
+    except OSError:  # already reaped, or a kernel without pidfds
+        return
+    try:
+        select.select([fd], [], [], timeout)
+    finally:
+        os.close(fd)
