@@ -70,9 +70,13 @@ class FaultProfile:
     pieces: tuple[Piece, ...]
 
     def __call__(self, t: float) -> float:
+        # The plant's RK4 asks for f(t) three times per substep (~90,000 times in a 30 s
+        # run): the window test inline skips the call of every piece not active at t. The
+        # sum is the same to the bit: adding an inactive piece's 0.0 changes nothing.
         total = 0.0
         for piece in self.pieces:
-            total += piece.at(t)
+            if piece.start <= t < piece.end:
+                total += piece.at(t)
         return total
 
     def phases(self, duration: float) -> list[tuple[float, float]]:
