@@ -1,11 +1,11 @@
 """HIL bridge timing. Run inside the private namespace (udp needs it):
 
-    tests/netns.sh python3 benchmarks/bench_bus.py [--quick]
+    tests/netns.sh python3 benchmarks/bench_bus.py [--quick] [--khz-seconds 10] [--khz-only]
 
 (a) lockstep real-time factor of the 30 s Sec. 5.2 scenario over udp and virtual;
 (b) a 30 s real-time run at Ts = 0.01 s over udp: wake lateness, compute time, state age,
     overruns and drift, next to a plain ``time.sleep(Ts)`` loop measured in the same run;
-(c) the same at Ts = 0.001 s for 10 s;
+(c) the same at Ts = 0.001 s for 10 s (``--khz-seconds``; ``--khz-only``: this row alone, no --realtime);
 each real-time run once as is and once with --realtime (SCHED_FIFO, mlockall, pinned CPUs).
 Figures are medians / percentiles of one run each; goals in brackets.
 """
@@ -84,7 +84,7 @@ def realtime(ts: float, duration: float, rt: bool = False) -> None:
     print(f"   state age           : {ms(st.state_age)}")
     print(
         f"   overruns            : {st.overruns} ({100 * st.overruns / n:.3f} %)   cycles run {st.cycles}, "
-        f"with fresh state {st.stepped}"
+        f"with fresh state {st.stepped}, {st.safe_cycles} in SAFE, {st.skipped_states} states skipped"
     )
     print(f"   drift hil / sleep   : {drift * 1e6:.3f} us / {sleep_drift * 1e3:.1f} ms over the run")
 
@@ -92,16 +92,22 @@ def realtime(ts: float, duration: float, rt: bool = False) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="shorter real-time runs (5 s and 2 s)")
+    ap.add_argument("--khz-seconds", type=float, default=10.0, help="length of the Ts = 1 ms runs (the goal: 60)")
+    ap.add_argument("--khz-only", action="store_true", help="only (c) without --realtime: the 1 kHz goal's row")
     args = ap.parse_args()
     if not in_private_netns():
         raise SystemExit("run me under tests/netns.sh (udp multicast needs the private namespace)")
+    khz = 2.0 if args.quick else args.khz_seconds
+    if args.khz_only:
+        realtime(0.001, khz)
+        return
     print(
         f"(a) lockstep 30 s Sec. 5.2, real-time factor: udp {lockstep_rtf('udp', 3):.0f}x, "
         f"virtual {lockstep_rtf('virtual:bench', 3):.0f}x   [>= 20x]"
     )
     for rt in (False, True):
         realtime(0.01, 5.0 if args.quick else 30.0, rt)
-        realtime(0.001, 2.0 if args.quick else 10.0, rt)
+        realtime(0.001, khz, rt)
 
 
 if __name__ == "__main__":
