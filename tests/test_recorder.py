@@ -629,3 +629,16 @@ def test_the_fast_encoder_writes_what_the_standard_librarys_json_writes(rec, str
         raise AssertionError(f"{name} written")
 
     assert json.loads(_encode(rec, strict), parse_constant=no_constants) == json.loads(_json_encode(rec, strict))
+
+
+def test_drain_returns_once_every_record_passed_so_far_is_written_and_false_after_close(tmp_path):
+    # The live view's last health record counts the cycles the log's writer has tapped.
+    rec = Recorder(tmp_path / "drain.mcap")
+    tapped = []
+    rec.tap = lambda topic, shaped, data, log_time: tapped.append(topic)
+    for i in range(5000):
+        rec.cycle({"cycle": i, "t": i * 0.01})
+    assert rec.drain(10.0) is True
+    assert rec.counts["/hil/cycle"] == 5000 and len(tapped) == 5000
+    rec.close()
+    assert rec.drain(1.0) is False and len(read_log(tmp_path / "drain.mcap").cycles) == 5000

@@ -187,27 +187,24 @@ class LiveSession:
 
     def _publish(self, topic: str, wall_ns: int, rec: Any) -> None:
         shaped, log_time = self._shape._logged(topic, wall_ns, rec)
+        self._serve(topic, shaped, None, log_time)
+
+    def _tap(self, topic: str, rec: Any, data: bytes, log_time: int) -> None:
+        """The log's writer thread, after each message it wrote (``Recorder.tap``)."""
+        if topic != TOPIC_SUMMARY:  # the session publishes the summary itself (``finish``), before the log's
+            self._serve(topic, rec, data, log_time)
+
+    def _serve(self, topic: str, shaped: Any, data: bytes | None, log_time: int) -> None:
+        """Health from a cycle record, and the message to the server (encoded here unless
+        ``data`` is the log's bytes already)."""
         if topic == TOPIC_CYCLE:
             self.health.cycle(shaped)
         server = self.server
         if server is None or self.server_error is not None:
             return
         try:
-            server.log(topic, _encode(shaped, strict=topic != TOPIC_SUMMARY), log_time)
-            self.published += 1
-        except Exception as exc:
-            self._server_failed(exc)
-
-    def _tap(self, topic: str, rec: Any, data: bytes, log_time: int) -> None:
-        """The log's writer thread, after each message it wrote (``Recorder.tap``)."""
-        if topic == TOPIC_SUMMARY:
-            return  # the session publishes the summary itself (``finish``), before the log's
-        if topic == TOPIC_CYCLE:
-            self.health.cycle(rec)
-        server = self.server
-        if server is None or self.server_error is not None:
-            return
-        try:
+            if data is None:
+                data = _encode(shaped, strict=topic != TOPIC_SUMMARY)
             server.log(topic, data, log_time)
             self.published += 1
         except Exception as exc:
@@ -295,8 +292,14 @@ class LiveSession:
         if self.status is not None:
             self.status.close()
         if self.server is not None and self.server_error is None:
+            # With a log, health counts the cycles the log's writer has tapped: let it catch up
+            # first, and serve that last health record (from the log) before the summary.
+            if self._from_log and self.recorder is not None:
+                self.recorder.drain()
             with contextlib.suppress(Exception):
                 self._health()
+            if self._from_log and self.recorder is not None:
+                self.recorder.drain()
             if summary is not None:
                 with contextlib.suppress(Exception):
                     self._publish(TOPIC_SUMMARY, time.time_ns(), dict(summary))

@@ -928,6 +928,16 @@ class Recorder:
         self._writer.finish()
         self._fh.close()
 
+    def drain(self, timeout: float = 5.0) -> bool:
+        """Wait until every record passed so far is written (and tapped); False on timeout,
+        after ``close`` or once the writer has failed. The live view's last health record
+        counts the run's cycles from the log's tap, so it waits for the log first."""
+        if self._closed or self._error is not None:
+            return False
+        written = threading.Event()
+        self._queue.append(written)  # not counted against queue_size: one marker at a time
+        return written.wait(timeout)
+
     def loop_busy(self, busy: bool, until: float | None = None) -> None:
         """The control loop says it is inside a cycle (True) or idle (False) until ``until``
         (``time.monotonic()``; None: until a frame comes, as in lockstep).
@@ -954,6 +964,9 @@ class Recorder:
                     if item is _STOP:
                         self._finish()
                         return
+                    if isinstance(item, threading.Event):  # drain(): all before it is written
+                        item.set()
+                        continue
                     window.run(lambda item=item: self._write(item), record_cost)
                     if self._split_after is not None:
                         window.run(self._next_file, self._costs["file"])
