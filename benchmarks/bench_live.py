@@ -11,7 +11,9 @@ the server's share of it (minus the run without ``--live``). Goal: loop figures 
 of no clients, 0 overruns. ``cat /proc/loadavg`` is printed before and after: the figures
 mean little on a loaded machine. ``--realtime`` runs the loop as a HIL rig would (SCHED_FIFO:
 the Node clients, the server's threads and the plant then cannot take its core). With ``--repeat N`` (default 5; one run per row says little
-on a shared machine) the medians per configuration follow, with the ratios of the goal.
+on a shared machine) the medians per configuration follow, with the ratios of the goal,
+and the p99 over every cycle of all repeats per configuration (steadier than a median of
+per-run p99s, each of which is one run's 10th-worst cycle).
 """
 
 from __future__ import annotations
@@ -64,7 +66,8 @@ def one(seconds: float, clients: int | None, tmp: Path, realtime: bool = False) 
         if "--stall" in p.args:
             p.terminate()
         p.wait(30)
-    timing = read_log(log).summary["timing"]
+    logged = read_log(log)
+    timing = logged.summary["timing"]
     received = json.loads(peers[0][0].read_text())["counts"] if peers else {}
     return {
         "clients": "no --live" if clients is None else clients,
@@ -75,6 +78,9 @@ def one(seconds: float, clients: int | None, tmp: Path, realtime: bool = False) 
         "cycles": timing["cycles"],
         "msgs_per_s": sum(received.values()) / seconds if received else 0.0,
         "cpu_per_cycle_us": (usage.ru_utime + usage.ru_stime) / max(timing["cycles"], 1) * 1e6,
+        # every cycle's own figures, for the percentiles over all repeats (``pooled``)
+        "lateness_s": [c["lateness"] for c in logged.cycles],
+        "compute_s": [c["compute"] for c in logged.cycles],
     }
 
 
@@ -104,6 +110,7 @@ def main() -> int:
     print("loadavg after: ", Path("/proc/loadavg").read_text().strip())
     if args.repeat > 1:
         medians(rows)
+        pooled(rows)
     return 0
 
 
@@ -134,3 +141,34 @@ def medians(rows: list[dict]) -> None:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def p99(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))]
+
+
+def pooled(rows: list[dict]) -> None:
+    """The p99 over every cycle of all repeats of a configuration (repeat x 1000 cycles): one
+    run's p99 is its 10th-worst wake-up, so a single late wake moves it by the whole gap to
+    the next; pooled, the figure is steadier. Beside it, the spread of the per-run p99 of the
+    same configuration: what separates runs that differ in nothing."""
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(str(r["clients"]), []).append(r)
+    figures = {}
+    print(f"p99 over all cycles of the {len(by['no --live'])} runs of each configuration "
+          "(per-run p99 min-max beside):")  # fmt: skip
+    for config, runs in by.items():
+        late = p99([x for r in runs for x in r["lateness_s"]]) * 1e3
+        comp = p99([x for r in runs for x in r["compute_s"]]) * 1e3
+        figures[config] = late, comp
+        lr = [r["lateness_p99_ms"] for r in runs]
+        cr = [r["compute_p99_ms"] for r in runs]
+        print(f"{config:>10} lateness {late:.3f} ms ({min(lr):.3f}-{max(lr):.3f}), "
+              f"compute {comp:.3f} ms ({min(cr):.3f}-{max(cr):.3f})")  # fmt: skip
+    late0, comp0 = figures["0"]
+    for config in ("1", "2"):
+        late, comp = figures[config]
+        print(f"{config} client(s) against 0, pooled: lateness p99 x{late / late0 if late0 else float('nan'):.2f} "
+              f"({(late - late0) * 1e3:+.0f} us), compute p99 x{comp / comp0:.2f} ({(comp - comp0) * 1e3:+.0f} us)")  # fmt: skip
