@@ -2,10 +2,11 @@
 # The project's test command. First the SocketCAN tests on a real vcan0: on this host when it
 # has one (run outside the private namespace below, which holds only loopback), else in a
 # small QEMU guest, which also has two emulated SJA1000 CAN controllers for
-# tests/test_real_can.py (HIL_SKIP_VM=1 leaves the guest out). Then the whole suite in a private
-# loopback-only network namespace (the udp bus tests need it), without the SocketCAN module,
-# which ran above. HIL_REQUIRE_VM=1 (set by .ci/run) makes every path on which the SocketCAN
-# tests did not run an error, whatever else is set.
+# tests/test_real_can.py (HIL_SKIP_VM=1 leaves the guest out). Then the whole suite in private
+# loopback-only network namespaces (the udp bus tests need them), without the SocketCAN module,
+# which ran above: a parallel part and a one-at-a-time part (see the end). HIL_REQUIRE_VM=1 (set
+# by .ci/run) makes every path on which the SocketCAN tests did not run an error, whatever
+# else is set.
 #
 # HIL_NET_SYSFS (default /sys/class/net) is where vcan0 is looked for: tests/test_run_all.py
 # points it at a directory of its own to take the vcan0 path on a host that has none.
@@ -43,5 +44,21 @@ else
     exit "$code"
   fi
 fi
-echo "== full suite in a private network namespace"
-exec tests/netns.sh python3 -m pytest -q --durations=40 --ignore="$socketcan" --ignore="$real_can" "$@"
+# The rest in two parts. First every test not marked `timing` (pyproject.toml) on two
+# pytest-xdist workers, a file at a time each (module fixtures are built once), each worker in a
+# private loopback-only network namespace of its own (tests/netns-python), so that their udp
+# buses and MAVLink ports never meet. Then the `timing` tests, whose outcome depends on the wall
+# clock, one at a time in a private namespace with nothing beside them. Both parts always run;
+# the command fails if either does. Exit 5 of a part is "no test selected" (the paths given
+# hold tests of the other part only).
+echo "== the suite but its timing tests: two workers, each in a private network namespace"
+code=0
+python3 -m pytest -q --durations=25 --dist loadfile --tx "2*popen//python=tests/netns-python" \
+  -m "not timing" --ignore="$socketcan" --ignore="$real_can" "$@" || code=$?
+[ "$code" = 5 ] && code=0
+echo "== the timing tests, one at a time, in a private network namespace"
+timing=0
+tests/netns.sh python3 -m pytest -q --durations=15 -m timing \
+  --ignore="$socketcan" --ignore="$real_can" "$@" || timing=$?
+[ "$timing" = 5 ] && timing=0
+[ "$code" = 0 ] && [ "$timing" = 0 ]

@@ -31,6 +31,7 @@ def cli_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return log
 
 
+@pytest.mark.timing
 def test_run_gives_the_criteria_and_the_u_trace_of_hil_run(cli_log: Path, tmp_path: Path) -> None:
     run = hil.run(hil.Scenario.load("paper_sec5_2"), bus="virtual", lockstep=True, log=tmp_path / "api.mcap")
     cli = read_log(cli_log)

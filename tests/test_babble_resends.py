@@ -9,6 +9,7 @@ import threading
 import time
 
 import can
+import pytest
 
 from hil.links.can.codec import Encoder
 from hil.links.can.port import CanPort
@@ -59,6 +60,7 @@ def _lockstep(sec52, n: int, ctrl_bus: can.BusABC, plant_bus: can.BusABC, **plan
     return plant_node, node, events
 
 
+@pytest.mark.timing
 def test_lockstep_with_late_and_lost_frames_has_no_babbling_onset(sec52):
     """The controller's every 41st frame goes out 0.3 s late (30 re-send intervals: the plant
     re-sends its state 30 times and the controller answers each with its last command, a

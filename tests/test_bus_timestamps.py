@@ -173,6 +173,7 @@ def test_host_mode_takes_the_read_time_and_still_estimates():
     assert bc.drift_ppm == pytest.approx(300.0, abs=10.0)
 
 
+@pytest.mark.timing
 def test_the_estimate_costs_a_few_microseconds_per_frame():
     bc = BusClock("auto")
     n = 100_000

@@ -54,6 +54,7 @@ def test_udp_bus_is_refused_outside_a_private_namespace(monkeypatch, capsys):
     assert "private network namespace" in capsys.readouterr().err
 
 
+@pytest.mark.timing
 def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
     assert main(["run", SEC52, "--bus", "virtual:cli-test", "--lockstep", "--no-log"]) == 0
     out = capsys.readouterr().out
@@ -104,6 +105,7 @@ def _gone(pid: int, timeout: float) -> bool:
     return False
 
 
+@pytest.mark.timing
 def test_sigint_sends_safe_command_stops_both_processes_and_exits_130():
     require_private_netns()
     proc = _start_run([])
@@ -116,6 +118,7 @@ def test_sigint_sends_safe_command_stops_both_processes_and_exits_130():
     assert _gone(child, 5.0)
 
 
+@pytest.mark.timing
 def test_plant_child_stops_by_itself_when_its_parent_is_killed():
     require_private_netns()
     proc = _start_run([])

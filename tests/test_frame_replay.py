@@ -137,6 +137,7 @@ def test_a_log_without_frames_replays_its_cycle_records_with_a_notice(tmp_path, 
 # ----------------------------------------------------------------------- (b) real time
 
 
+@pytest.mark.timing
 def test_realtime_udp_log_replays_from_its_frames_byte_identical(realtime_log, capsys):
     contents = read_log(realtime_log)
     assert 250 <= len(contents.cycles) <= 300  # 3 s of Ts = 10 ms, less what overruns skipped
@@ -149,6 +150,7 @@ def test_realtime_udp_log_replays_from_its_frames_byte_identical(realtime_log, c
 # ------------------------------------------------------------- (f) a changed watchdog
 
 
+@pytest.mark.timing
 def test_a_one_ms_watchdog_shows_at_the_first_cycle_whose_state_is_older(realtime_log, capsys):
     contents = read_log(realtime_log)
     cycles = contents.cycles
@@ -168,6 +170,7 @@ def test_a_one_ms_watchdog_shows_at_the_first_cycle_whose_state_is_older(realtim
 # ----------------------------------------------------------------------- (c) SAFE cycles
 
 
+@pytest.mark.timing
 def test_log_with_safe_cycles_from_a_paused_plant_replays_byte_identical(tmp_path, capsys):
     require_private_netns()
     log = tmp_path / "paused.mcap"
@@ -216,6 +219,7 @@ class _DropEvery:
         return getattr(self._bus, name)
 
 
+@pytest.mark.timing
 def test_realtime_log_with_every_50th_state_lost_replays_byte_identical(tmp_path, monkeypatch, capsys):
     from hil.links.can.codec import Encoder
 
@@ -320,6 +324,7 @@ def test_a_log_from_before_frame_replay_is_one_line_exit_2_and_replays_by_cycles
 # ------------------------------------------------------------------ a user DBC layout
 
 
+@pytest.mark.timing
 def test_a_user_dbc_run_replays_with_the_dbc_attached_to_its_log(tmp_path, capsys):
     data = ROOT / "tests" / "data"
     config = tmp_path / "actuator_e2e.toml"  # with its DBC here, and nowhere once the run is done

@@ -53,6 +53,7 @@ def test_lockstep_over_virtual_bus_is_bit_identical_to_codec_sim(sec52, sim_code
     check_lockstep_against_sim(sec52, outcome, sim_codec, sim_plain)
 
 
+@pytest.mark.timing
 def test_realtime_over_udp_completes_expected_cycles_and_meets_its_window_criteria(sec52):
     require_private_netns()
     sc = replace(

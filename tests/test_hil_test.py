@@ -181,6 +181,7 @@ BUS_CRITERIA = criteria(
 )
 
 
+@pytest.mark.timing
 def test_bus_and_timing_criteria_measure_zeros_in_a_clean_lockstep_run(tmp_path, capsys):
     # The plant's first state is confirmed by its re-send (E2E synchronisation, not a reject).
     path = scenario(tmp_path, "bus", BUS_CRITERIA)
@@ -237,6 +238,7 @@ def test_trace_metrics_still_need_their_window(tmp_path, capsys):
     )
 
 
+@pytest.mark.timing
 def test_a_crashing_plant_is_an_error_testcase_and_the_next_scenario_still_runs(
     tmp_path, monkeypatch, capsys
 ):

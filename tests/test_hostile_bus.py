@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hil.log.reader import read_log
 from hil.scenario.config import load_scenario
@@ -20,6 +21,8 @@ from hil.sim.simulate import simulate
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 from tests.procs import plant_children
+
+pytestmark = pytest.mark.timing  # every test here runs on the wall clock (pyproject.toml: markers)
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))

@@ -6,6 +6,8 @@ from __future__ import annotations
 import threading
 import time
 
+import pytest
+
 from hil.idle import FLOOR, MARGIN, Cost, IdleWindow
 from hil.log.reader import read_log
 from hil.log.recorder import Recorder
@@ -23,6 +25,7 @@ def test_the_cost_asks_for_twice_the_longest_piece_lately_and_forgets_a_spike_sl
     assert c.room() == FLOOR  # a spike forgotten after a few thousand pieces
 
 
+@pytest.mark.timing
 def test_room_before_the_wake_up_is_given_at_once_and_too_little_waits_for_the_next_idle_period():
     w = IdleWindow(max_hold=10.0)
     w.busy(False, time.monotonic() + 1.0)
@@ -58,6 +61,7 @@ def test_a_loop_that_never_idles_holds_a_worker_for_max_hold_then_lets_it_work()
     assert done == "written" and time.monotonic() - t >= 0.02
 
 
+@pytest.mark.timing
 def test_the_recorder_writes_no_record_while_the_loop_is_busy_or_within_its_room_of_the_wake_up(tmp_path):
     # A loop of 10 ms periods, busy for the first 2 ms of each, announcing its wake-ups; the
     # writer's every piece of work is checked at its start. max_hold is out of reach, so each

@@ -33,6 +33,8 @@ from hil.log.recorder import SCHEMA_NAMES, TOPIC_CYCLE, Recorder
 from tests.conftest import ROOT
 from tests.netns_guard import require_private_netns
 
+pytestmark = pytest.mark.timing  # every test here runs on the wall clock (pyproject.toml: markers)
+
 CLIENT_DIR = ROOT / "tests" / "live"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 DURATION = 10.0

@@ -14,6 +14,8 @@ from hil.nodes.plant import PlantNode
 from hil.sim.plant import PlantSimulator
 from hil.sim.simulate import simulate
 
+pytestmark = pytest.mark.timing  # every test here runs on the wall clock (pyproject.toml: markers)
+
 
 def lossy(bus: can.BusABC, every: int) -> can.BusABC:
     """Drop every ``every``-th frame this bus sends, as a lossy multicast bus might."""

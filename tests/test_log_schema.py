@@ -290,6 +290,7 @@ def test_sim_log_is_valid_and_spans_the_run_time(tmp_path):
     print(f"sim: {checked.total} messages validated, {len(checked.errors)} errors")
 
 
+@pytest.mark.timing
 def test_real_time_udp_log_is_valid_with_wall_clock_log_times(tmp_path):
     require_private_netns()
     path = tmp_path / "rt.mcap"
@@ -304,6 +305,7 @@ def test_real_time_udp_log_is_valid_with_wall_clock_log_times(tmp_path):
     print(f"real time: {checked.total} messages validated, {len(checked.errors)} errors")
 
 
+@pytest.mark.timing
 def test_log_with_safe_cycles_of_a_paused_plant_is_valid(tmp_path):
     """A real-time run whose plant is SIGSTOPped for 0.4 s: SAFE cycles without a state."""
     require_private_netns()
@@ -337,6 +339,7 @@ def test_log_with_safe_cycles_of_a_paused_plant_is_valid(tmp_path):
     print(f"SAFE: {checked.total} messages validated ({len(safe)} SAFE cycles), {len(checked.errors)} errors")
 
 
+@pytest.mark.timing
 def test_sigkilled_run_leaves_an_unfinished_log_whose_messages_are_valid(tmp_path):
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(

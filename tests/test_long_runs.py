@@ -115,6 +115,7 @@ def realtime_run(sec52):
     return outcome, records
 
 
+@pytest.mark.timing
 def test_the_run_summary_timings_agree_with_numpy_over_the_recorded_cycles(realtime_run):
     outcome, records = realtime_run
     assert len(records) >= 150
@@ -406,6 +407,7 @@ def test_hil_run_with_log_split_writes_self_contained_files_whose_cycles_concate
     assert logs[-1].summary["timing"]["cycles"] == 300 and logs[-1].summary["passed"] is True
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize("named", ["base", "files", "dir", "glob"])
 def test_replay_of_the_set_is_bit_identical_across_files(split_run, capsys, named):
     d = split_run.parent
@@ -421,6 +423,7 @@ def test_replay_of_the_set_is_bit_identical_across_files(split_run, capsys, name
     )
 
 
+@pytest.mark.timing
 def test_replay_of_a_set_with_a_missing_segment_says_so_and_exits_1(split_run, capsys):
     d = split_run.parent
     assert main(["replay", str(d / "base-0001.mcap"), str(d / "base-0003.mcap")]) == 1
@@ -434,6 +437,7 @@ def test_replay_of_a_set_with_a_missing_segment_says_so_and_exits_1(split_run, c
     ]
 
 
+@pytest.mark.timing
 def test_replay_of_a_set_that_stops_early_says_later_files_are_missing(split_run, capsys):
     d = split_run.parent
     assert main(["replay", str(d / "base-0001.mcap"), str(d / "base-0002.mcap")]) == 1

@@ -64,6 +64,7 @@ def test_lockstep_over_tcp_gives_the_same_loop_as_udp(sec52, sim_mavlink):
     assert outcome.trace["u"].tobytes() == sim_mavlink["u"][:300].tobytes()
 
 
+@pytest.mark.timing
 def test_realtime_over_mavlink_udp_completes_expected_cycles_and_meets_its_window_criteria(sec52):
     sc = replace(
         sec52,
@@ -126,6 +127,7 @@ def test_vehicle_mirrors_heartbeat_and_attitude_to_the_gcs_endpoint_with_roll_eq
     assert np.max(np.abs(rolls - x1)) <= 1e-6
 
 
+@pytest.mark.timing
 def test_heartbeats_go_out_once_a_second_from_both_nodes(sec52, tmp_path):
     from hil.log.reader import read_log
 
@@ -190,6 +192,7 @@ def test_endpoint_in_use_is_one_line_exit_2(sec52):
     assert out.stderr.strip().count("\n") == 0 and "Address already in use" in out.stderr
 
 
+@pytest.mark.timing
 def test_plant_gone_mid_run_is_peer_lost_then_the_run_ends_with_exit_4(sec52, tmp_path):
     from hil.log.reader import read_log
 

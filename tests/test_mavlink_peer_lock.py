@@ -19,6 +19,7 @@ import sys
 import time
 from dataclasses import replace
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from hil.links.mavlink.connections import parse_endpoint
@@ -156,6 +157,7 @@ class Impostor:
         return self.report
 
 
+@pytest.mark.timing
 def test_second_sender_with_the_vehicles_sysid_gets_nothing_and_is_counted_other_peer(sec52, tmp_path):
     from hil.cli import main
     from hil.log.runlog import close_run_log, open_run_log, recorder_hooks
@@ -227,6 +229,7 @@ def test_second_sender_with_the_vehicles_sysid_gets_nothing_and_is_counted_other
     assert main(["replay", str(log), "--frames"]) == 0
 
 
+@pytest.mark.timing
 def test_lock_moves_to_a_new_address_only_after_the_peer_lost_time(sec52, tmp_path):
     from hil.log.reader import read_log
 

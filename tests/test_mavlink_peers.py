@@ -23,6 +23,8 @@ import pytest
 from hil.log.reader import read_log
 from hil.sim.simulate import simulate
 
+pytestmark = pytest.mark.timing  # every test here runs on the wall clock (pyproject.toml: markers)
+
 PEERS = Path(__file__).parent / "peers"
 ROUTER_ARGS = [  # tests/peers/README.md: nothing of MAVProxy's own on either side, no files
     "--daemon", "--non-interactive", "--no-state", "--nowait", "--default-modules=",

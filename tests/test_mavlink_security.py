@@ -103,6 +103,7 @@ def signed_run(request, tmp_path_factory):
     }
 
 
+@pytest.mark.timing
 def test_signed_lockstep_run_is_bit_identical_to_the_sim_and_every_logged_packet_is_signed(
     signed_run, sim_mavlink
 ):
@@ -153,6 +154,7 @@ def _wait(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
     [(WRONG_PASSPHRASE, "bad_signature"), (None, "unsigned")],
     ids=["wrong_key", "unsigned_plant"],
 )
+@pytest.mark.timing
 def test_controller_rejects_every_state_of_a_wrongly_signed_plant_and_exits_2_in_one_line(
     tmp_path, plant_key, reason
 ):
@@ -193,6 +195,7 @@ def test_controller_rejects_every_state_of_a_wrongly_signed_plant_and_exits_2_in
     assert contents.cycles == []  # never left INIT: not one cycle ran
 
 
+@pytest.mark.timing
 def test_plant_switching_to_a_wrong_key_mid_run_puts_the_controller_in_safe_within_3_cycles(tmp_path):
     port = 14621
     ctrl_sc = write_scenario(tmp_path, PASSPHRASE)
@@ -328,6 +331,7 @@ def _hostile_datagrams(rng: random.Random) -> dict[str, list[bytes]]:
     return out
 
 
+@pytest.mark.timing
 def test_hostile_datagrams_during_a_lockstep_run_are_counted_by_reason_and_the_loop_stays_bit_identical(
     sec52, sim_mavlink
 ):

@@ -80,6 +80,7 @@ def test_tracker_period_estimate_converges_to_the_plant_period():
     assert deadline - (2000 * period + 0.25 * TS) == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.timing
 @pytest.mark.parametrize("ppm", ["2000", "-2000"])
 def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s(ppm):
     # Twice the +-1000 ppm a crystal may be off, for a third of the time: the phase slides by

@@ -24,6 +24,7 @@ def _slow_start(monkeypatch: pytest.MonkeyPatch, shell: str) -> None:
     monkeypatch.setattr(PlantProcess, "start", delayed)
 
 
+@pytest.mark.timing
 def test_plant_slower_to_start_than_the_start_timeout_still_runs(sec52, monkeypatch):
     require_private_netns()
     # The plant takes 3 s to start; the controller waits only 1 s for the first state, which

@@ -105,6 +105,7 @@ def _json(capsys, *args: str) -> tuple[int, dict, str]:
     return code, json.loads(out.out), out.err
 
 
+@pytest.mark.timing
 def test_probe_names_ids_rates_e2e_and_a_clock_without_drift(capsys):
     with sender("probe-all", extra=(0x300, 10.0)):
         code = main(["probe", "--bus", "virtual:probe-all", "--duration", DURATION])
@@ -172,6 +173,7 @@ def test_a_missing_message_is_exit_1_and_named(capsys):
     assert err.strip() == "hil: missing: ActuatorCommand (0x121): no frame in 2 s"
 
 
+@pytest.mark.timing
 def test_a_frame_with_a_bad_crc_is_counted(capsys):
     with sender("probe-crc", kinds=("plant_state",), bad_crc_every=20) as sent:
         code, rep, _ = _json(capsys, "--bus", "virtual:probe-crc", "--role", "controller")
@@ -192,6 +194,7 @@ def test_only_bad_frames_on_an_id_is_invalid_not_present(capsys):
     assert "none valid (" in err and "bad CRC" in err
 
 
+@pytest.mark.timing
 def test_an_adapter_clock_fast_offset_and_batched_is_measured():
     """Stamps of a simulated adapter: 0.5 s ahead, 1000 ppm fast, 3 frames per stamp."""
     bus = can.Bus(interface="virtual", channel="probe-clock")
@@ -207,6 +210,7 @@ def test_an_adapter_clock_fast_offset_and_batched_is_measured():
     assert rep.ok
 
 
+@pytest.mark.timing
 def test_the_probe_never_sends():
     bus = can.Bus(interface="virtual", channel="probe-silent")
 

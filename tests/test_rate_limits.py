@@ -232,6 +232,7 @@ controller = "anneftcs"
 """
 
 
+@pytest.mark.timing
 def test_sec52_real_time_over_udp_at_ts_0_05_and_0_02_refuses_no_genuine_frame(tmp_path):
     """10 s real time each, one after the other (one udp group): neither end refuses a frame,
     the criteria pass as in ``hil sim`` of the same file; a SAFE cycle is only one the

@@ -309,6 +309,7 @@ while True:
 """
 
 
+@pytest.mark.timing
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
     path = tmp_path / "killed.mcap"
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))

@@ -98,6 +98,7 @@ def test_report_overlays_several_logs(hil_log, tmp_path, capsys):
     assert data[0]["phases"][2]["max_abs_y"] == pytest.approx(data[1]["phases"][2]["max_abs_y"], abs=1e-2)
 
 
+@pytest.mark.timing
 def test_sigkilled_controller_leaves_a_log_with_all_cycles_older_than_one_second(tmp_path, capsys):
     log = tmp_path / "killed.mcap"
     proc = subprocess.Popen(

@@ -185,6 +185,7 @@ def test_report_of_a_lockstep_run_says_pass_with_the_summarys_criteria_and_count
     assert "INIT -&gt; RUN: first plant state" in page
 
 
+@pytest.mark.timing
 def test_report_of_a_run_with_safe_cycles_and_overruns_shades_and_counts_them(safe_log, tmp_path):
     contents = read_log(safe_log)
     data, md, page = _report(safe_log, tmp_path / "rep")
@@ -232,6 +233,7 @@ def test_report_of_a_run_with_safe_cycles_and_overruns_shades_and_counts_them(sa
     assert rep.figures["fig3"].time_axes == 5 and rep.figures["fault"].time_axes == 2
 
 
+@pytest.mark.timing
 def test_legends_are_short_and_made_unique_when_two_runs_collide(lockstep_log, safe_log, tmp_path):
     out = tmp_path / "three"
     copy = tmp_path / "copy.mcap"

@@ -335,6 +335,7 @@ def check_dump_matches_trace(frames: list[tuple[int, bytes]], dbc: Path, tr) -> 
     assert np.max(np.abs(u - tr["u"])) <= half(TORQUE)
 
 
+@pytest.mark.timing
 def test_realtime_over_udp_on_a_user_dbc_without_e2e_passes_and_its_mcap_frames_decode_with_cantools(tmp_path):
     require_private_netns()
     log = tmp_path / "rt.mcap"
