@@ -139,9 +139,6 @@ def medians(rows: list[dict]) -> None:
               f"{comp - med('no --live', 'compute_p99_ms'):+.3f} ms")  # fmt: skip
 
 
-if __name__ == "__main__":
-    sys.exit(main())
-
 
 def p99(values: list[float]) -> float:
     ordered = sorted(values)
@@ -172,3 +169,7 @@ def pooled(rows: list[dict]) -> None:
         late, comp = figures[config]
         print(f"{config} client(s) against 0, pooled: lateness p99 x{late / late0 if late0 else float('nan'):.2f} "
               f"({(late - late0) * 1e3:+.0f} us), compute p99 x{comp / comp0:.2f} ({(comp - comp0) * 1e3:+.0f} us)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -325,3 +325,21 @@ def test_the_status_line_only_on_a_terminal():
         line.close()
     assert tty.getvalue().startswith("\rcycles 10  RUN") and tty.getvalue().endswith("\n")
     assert pipe.getvalue() == ""
+
+
+def test_the_servers_own_threads_run_at_nice_10_and_the_loops_thread_keeps_its_priority():
+    # The SDK's Rust runtime encodes and sends to the clients; the control loop's wake-up must
+    # not wait for it on a busy core.
+    from hil.live.server import SERVER_NICE, LiveServer, _thread_ids
+
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    before = _thread_ids()
+    server = LiveServer(parse_address("127.0.0.1:0"), (TOPIC_CYCLE,))
+    server.start()
+    try:
+        new = _thread_ids() - before
+        assert SERVER_NICE == 10 and len(new) >= 1
+        assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in new} == {10}
+        assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
+    finally:
+        server.stop()

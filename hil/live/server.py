@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import json
+import os
 import socket
 from dataclasses import dataclass
 from typing import Any, Final
@@ -109,6 +111,7 @@ class LiveServer:
         self.port = address.port
 
     def start(self) -> None:
+        before = _thread_ids()
         try:
             import foxglove
             from foxglove import Channel, Context, Schema
@@ -131,6 +134,9 @@ class LiveServer:
             why = str(exc).removeprefix("FoxgloveError: ")
             raise UserError(f"--live {self.address}: cannot serve: {why}") from None
         self.port = self._server.port
+        # The SDK's own threads (its Rust runtime) encode and send to the clients: at a lower
+        # priority, a wake-up of the control loop never waits for them on a busy core.
+        _lower_priority(_thread_ids() - before)
 
     def log(self, topic: str, data: bytes, log_time: int) -> None:
         self.channels[topic].log(data, log_time=log_time)
@@ -139,3 +145,19 @@ class LiveServer:
         server, self._server = self._server, None
         if server is not None:
             server.stop()
+
+
+SERVER_NICE: Final = 10
+
+
+def _thread_ids() -> set[int]:
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:  # not Linux: threads keep their priority
+        return set()
+
+
+def _lower_priority(tids: set[int]) -> None:
+    for tid in tids:
+        with contextlib.suppress(OSError):  # a thread that has ended, or no permission
+            os.setpriority(os.PRIO_PROCESS, tid, SERVER_NICE)  # Linux: per thread
