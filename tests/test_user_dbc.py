@@ -287,6 +287,10 @@ def test_lockstep_on_a_user_dbc_with_e2e_is_bit_identical_to_sim_codec_and_passe
             e2e, parse_bus_spec("virtual:user-lockstep"), lockstep=True, duration=None, keep_trace=True
         )
         notifier.stop()
+        # What the notifier's thread had not read yet when the run ended (it lags behind on a
+        # busy machine: CI saw 999 of 1000 states): the virtual bus kept it in the spy's queue.
+        while (msg := spy.recv(0)) is not None:
+            logger(msg)
         logger.stop()
     assert plant_code == 0
     tr = outcome.trace
