@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -10,6 +15,7 @@ from hil.errors import UserError
 from hil.links.can.bus import parse_bus_spec
 from hil.nodes.runner import PlantProcess, run_hil
 from tests.netns_guard import require_private_netns
+from tests.procs import plant_children
 
 
 def _slow_start(monkeypatch: pytest.MonkeyPatch, shell: str) -> None:
@@ -50,3 +56,30 @@ def test_plant_that_never_gets_ready_times_out_with_the_setting_named(sec52, mon
     impatient = replace(sec52, hil=replace(sec52.hil, ready_timeout=1.5))
     with pytest.raises(UserError, match=r"did not get ready within 1.5 s \(\[hil\] ready_timeout\)"):
         run_hil(impatient, parse_bus_spec("udp"), lockstep=True, duration=1.0)
+
+
+def test_hil_runs_plant_child_is_a_fork_named_hil_plant_leading_its_own_session_with_stdin_from_dev_null():
+    # A fork saves the child an interpreter start and the imports done so far (a 5-cycle run
+    # 0.257 against 0.420 s here); it must still look like the spawned `hil plant` it stands for.
+    require_private_netns()
+    run = subprocess.Popen(
+        [sys.executable, "-m", "hil", "run", "paper_sec5_2", "--bus", "udp", "--lockstep", "--no-log"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        kids: list[int] = []
+        while not kids and run.poll() is None:
+            kids = plant_children(run.pid)
+            time.sleep(0.005)
+        assert len(kids) == 1, kids
+        kid = kids[0]
+        comm = Path(f"/proc/{kid}/comm").read_text().strip()
+        cmdline = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+        session, parents, stdin = os.getsid(kid), os.getsid(run.pid), os.readlink(f"/proc/{kid}/fd/0")
+    finally:
+        out, err = run.communicate(timeout=120)
+    assert run.returncode == 0, out + err
+    assert comm == "hil plant" and b"run" in cmdline and b"plant" not in cmdline  # a fork, renamed
+    assert session == kid != parents  # a terminal's Ctrl-C reaches only the parent
+    assert stdin == "/dev/null"
+    assert "plant: 3000 steps, 3000 commands, 0 safe steps" in err  # its output on the parent's stderr

@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 from hil.errors import UserError
 
@@ -88,7 +88,7 @@ class PlantProcess:
         self.error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._proc: subprocess.Popen | None = None
+        self._proc: subprocess.Popen | ForkedChild | None = None
         self._ready_r: int | None = None
         self._ready_timeout = scenario.hil.ready_timeout
         self._go_w: int | None = None
@@ -108,9 +108,7 @@ class PlantProcess:
             self._thread = threading.Thread(target=target, name="hil-plant", daemon=True)
         else:
             cmd = [
-                sys.executable,
-                "-m",
-                "hil",
+                *HIL,
                 "plant",
                 str(scenario.path),
                 *spec.cli_args(),  # the same bus, options included
@@ -137,13 +135,14 @@ class PlantProcess:
         # with a safe command first and then ends the plant.
         ready_r, ready_w = os.pipe()
         go_r, go_w = os.pipe()
+        cmd = [*self._cmd, "--ready-fd", str(ready_w), "--go-fd", str(go_r)]
         try:
-            self._proc = subprocess.Popen(
-                [*self._cmd, "--ready-fd", str(ready_w), "--go-fd", str(go_r)],
-                start_new_session=True,
-                stdin=subprocess.DEVNULL,
-                pass_fds=(ready_w, go_r),
-            )
+            if _may_fork() and cmd[:3] == HIL:  # a wrapped command (tests: a slow start) runs as given
+                self._proc = _fork_plant(cmd[3:], close=(ready_r, go_w))
+            else:
+                self._proc = subprocess.Popen(
+                    cmd, start_new_session=True, stdin=subprocess.DEVNULL, pass_fds=(ready_w, go_r)
+                )
         except BaseException:
             os.close(ready_r)
             os.close(go_w)
@@ -235,7 +234,104 @@ class PlantProcess:
                 os.killpg(self._proc.pid, signal.SIGTERM)
 
 
-def _wait_exit(proc: subprocess.Popen, timeout: float) -> None:
+HIL: Final = [sys.executable, "-m", "hil"]
+PLANT_NAME: Final = b"hil plant"  # the forked child's name (/proc/PID/comm, what top and ps -o comm show)
+
+
+def _may_fork() -> bool:
+    """A fork is a copy of this process with only the calling thread: safe while no other
+    Python thread may hold a lock the child would need (``hil run`` spawns before any; an
+    in-process caller with threads of its own, such as a pytest-xdist worker, gets a fresh
+    interpreter instead)."""
+    return hasattr(os, "fork") and threading.active_count() == 1
+
+
+def _fork_plant(argv: list[str], close: tuple[int, ...]) -> ForkedChild:
+    """``hil plant ARGV`` in a fork of this process: no interpreter start and none of the
+    imports done so far (0.07 s and more here, seconds in an emulated guest), as
+    ``subprocess.Popen(start_new_session=True, stdin=DEVNULL)`` would run it otherwise."""
+    for stream in (sys.stdout, sys.stderr):  # else their buffers would be written twice
+        with contextlib.suppress(Exception):
+            stream.flush()
+    pid = os.fork()
+    if pid:
+        return ForkedChild(pid)
+    code = 1
+    try:
+        os.setsid()  # its own session: a terminal's Ctrl-C reaches only the parent
+        for fd in close:
+            os.close(fd)
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        os.close(null)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # as a fresh interpreter has them
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        # Its output to the file descriptors, as a spawned child's: the parent's sys.stdout may
+        # be a stand-in (a test's capture), whose copy here would keep what is written.
+        sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115 - for the process's life
+        sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
+        _set_name(PLANT_NAME)
+        sys.argv = ["hil", *argv]
+        from hil.cli import main
+
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)  # never back into the parent's code, its atexit or its finally blocks
+
+
+def _set_name(name: bytes) -> None:
+    with contextlib.suppress(Exception):  # Linux: prctl(PR_SET_NAME); elsewhere the name stays
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(15, ctypes.c_char_p(name), 0, 0, 0)
+
+
+class ForkedChild:
+    """What ``PlantProcess`` uses of ``subprocess.Popen``, for a forked child."""
+
+    def __init__(self, pid: int):
+        self.pid = pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped by someone else: its code is lost
+                self.returncode = 255
+                return self.returncode
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            left = 0.05 if end is None else end - time.monotonic()
+            if left <= 0:
+                raise subprocess.TimeoutExpired(["hil", "plant"], timeout or 0.0)
+            _wait_exit(self, min(left, 0.05))
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _wait_exit(proc: subprocess.Popen | ForkedChild, timeout: float) -> None:
     """Block until ``proc`` exits or ``timeout`` s pass, woken by the kernel at its exit.
 
     ``Popen.wait(timeout)`` polls with sleeps growing to 50 ms, which a 5-cycle run paid
