@@ -243,7 +243,12 @@ def test_lockstep_over_vcan0_flooded_by_cangen_stays_bit_identical_and_candump_s
     u = np.array([c["u"] for c in contents.cycles])
     assert u.tobytes() == sim["u"][:200].tobytes()
     rx = [f for f in contents.frames if f["direction"] == "rx" and f["id"] == 0x120]
-    assert sum(1 for f in rx if f.get("reject") == "bad_crc") > 100  # the flood reached the controller
+    # The flood reached the controller at about cangen's rate (100 frames/s) for as long as its
+    # bus was open, which depends on the guest's speed (a fixed > 100 failed once the plant
+    # child became a fork: 94 in a shorter run).
+    flood = [f for f in rx if f.get("reject") == "bad_crc"]
+    span = flood[-1]["wall_time"] - flood[0]["wall_time"] if flood else 0.0
+    assert len(flood) >= 20 and len(flood) / span >= 25, (len(flood), span)
     # ... and the plant, at the rate it reached the controller while the cycles ran (both ids
     # are flooded alike; how long the 200 cycles take depends on the guest's speed: CI saw the
     # plant reject exactly 100 on a quiet day; here 0.96 s of cycles saw 91 at the controller
