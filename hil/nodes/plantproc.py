@@ -271,10 +271,13 @@ def _fork_plant(argv: list[str], close: tuple[int, ...]) -> ForkedChild:
         sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115 - for the process's life
         sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
         _set_name(PLANT_NAME)
+        # What the spawned child runs, `python -m hil plant ...`: the program's entry point, not
+        # an import of the command line from here (the nodes do not depend on the commands).
         sys.argv = ["hil", *argv]
-        from hil.cli import main
+        import runpy
 
-        code = main(argv)
+        runpy.run_module("hil", run_name="__main__", alter_sys=True)  # raises SystemExit
+        code = 0
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except BaseException:
