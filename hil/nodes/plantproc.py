@@ -10,6 +10,7 @@ so that ``hil run`` can start the child before its own imports of the bus and th
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import select
 import signal
@@ -271,12 +272,13 @@ def _fork_plant(argv: list[str], close: tuple[int, ...]) -> ForkedChild:
         sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115 - for the process's life
         sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
         _set_name(PLANT_NAME)
-        # What the spawned child runs, `python -m hil plant ...`: the program's entry point, not
-        # an import of the command line from here (the nodes do not depend on the commands).
+        # What the spawned child runs, `python -m hil plant ...`: the program's entry point
+        # (hil/__main__.py reads sys.argv and raises SystemExit), not an import of the command
+        # line from here: the nodes do not depend on the commands. Not runpy, whose loader
+        # calls fail under pytest's import hook.
         sys.argv = ["hil", *argv]
-        import runpy
-
-        runpy.run_module("hil", run_name="__main__", alter_sys=True)  # raises SystemExit
+        sys.modules.pop("hil.__main__", None)
+        importlib.import_module("hil.__main__")
         code = 0
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
