@@ -52,7 +52,7 @@ from can.interfaces.udp_multicast import UdpMulticastBus
 
 def _record(event):
     with open(os.environ["HIL_TEST_IFACE_LOG"], "a") as f:
-        f.write(json.dumps({"pid": os.getpid(), **event}) + "\\n")
+        f.write(json.dumps({"pid": os.getpid(), "ppid": os.getppid(), **event}) + "\\n")
 
 
 class RecordingBus(UdpMulticastBus):
@@ -127,7 +127,9 @@ def test_plugin_interface_gets_bitrate_fd_and_data_bitrate_in_both_processes_and
     for e in opens:
         assert e["channel"] == GROUP
         assert e["kwargs"] == {"bitrate": 500000, "fd": True, "data_bitrate": 2000000}
-    controller, plant = (e["pid"] for e in opens)  # hil run opens its bus before it starts the plant
+    # The plant is hil run's child (a fork, which may open its bus first).
+    (plant,) = (e["pid"] for e in opens if e["ppid"] in {o["pid"] for o in opens})
+    (controller,) = (e["pid"] for e in opens if e["pid"] != plant)
     # python-can's own set_filters(None) as a bus opens aside: one call per node, its ids only.
     filters = {e["pid"]: e["filters"] for e in events if e["event"] == "filters" and e["filters"]}
     assert sum(1 for e in events if e["event"] == "filters" and e["filters"]) == 2
