@@ -62,9 +62,10 @@ def command(args: argparse.Namespace) -> int:
     if not spec.in_process:
         # The plant child starts now, held until the loop is ready: its interpreter and imports
         # overlap this process's own (the bus, the log, the controller), not follow them.
+        from hil.cli import main
         from hil.nodes.plantproc import PlantProcess, plant_cpu
 
-        plant = PlantProcess(sc, spec, args.lockstep, duration, args.realtime, plant_cpu(args.cpu))
+        plant = PlantProcess(sc, spec, args.lockstep, duration, args.realtime, plant_cpu(args.cpu), entry=main)
         plant.spawn()
     try:
         return _run(args, sc, spec, duration, plant)

@@ -10,7 +10,6 @@ so that ``hil run`` can start the child before its own imports of the bus and th
 from __future__ import annotations
 
 import contextlib
-import importlib
 import os
 import select
 import signal
@@ -82,9 +81,14 @@ class PlantProcess:
         realtime: bool = False,
         cpu: int | None = None,
         make_node: Callable[[threading.Event], tuple[Any, Any]] | None = None,
+        entry: Callable[[list[str]], int] | None = None,
     ):
         """``make_node(stop)`` -> (node, link): the plant node of an in-process bus, run in a
-        thread (``hil.nodes.runner.plant_thread_node`` makes it; this module stays light)."""
+        thread (``hil.nodes.runner.plant_thread_node`` makes it; this module stays light).
+        ``entry``: the command line's ``main``, given by ``hil run``, so that the child can be a
+        fork that runs ``main(["plant", ...])`` (the nodes do not import the commands);
+        without it the child is spawned."""
+        self._entry = entry
         self.spec = spec
         self.error: BaseException | None = None
         self._stop = threading.Event()
@@ -138,8 +142,9 @@ class PlantProcess:
         go_r, go_w = os.pipe()
         cmd = [*self._cmd, "--ready-fd", str(ready_w), "--go-fd", str(go_r)]
         try:
-            if _may_fork() and cmd[:3] == HIL:  # a wrapped command (tests: a slow start) runs as given
-                self._proc = _fork_plant(cmd[3:], close=(ready_r, go_w))
+            # A wrapped command (tests: a slow start) runs as given.
+            if self._entry is not None and _may_fork() and cmd[:3] == HIL:
+                self._proc = _fork_plant(self._entry, cmd[3:], close=(ready_r, go_w))
             else:
                 self._proc = subprocess.Popen(
                     cmd, start_new_session=True, stdin=subprocess.DEVNULL, pass_fds=(ready_w, go_r)
@@ -247,10 +252,11 @@ def _may_fork() -> bool:
     return hasattr(os, "fork") and threading.active_count() == 1
 
 
-def _fork_plant(argv: list[str], close: tuple[int, ...]) -> ForkedChild:
-    """``hil plant ARGV`` in a fork of this process: no interpreter start and none of the
-    imports done so far (0.07 s and more here, seconds in an emulated guest), as
-    ``subprocess.Popen(start_new_session=True, stdin=DEVNULL)`` would run it otherwise."""
+def _fork_plant(entry: Callable[[list[str]], int], argv: list[str], close: tuple[int, ...]) -> ForkedChild:
+    """``entry(ARGV)`` (the command line's ``main``, ARGV ``plant ...``) in a fork of this
+    process: no interpreter start and none of the imports done so far (0.07 s and more here,
+    seconds in an emulated guest), as ``subprocess.Popen(start_new_session=True,
+    stdin=DEVNULL)`` would run ``python -m hil ARGV`` otherwise."""
     for stream in (sys.stdout, sys.stderr):  # else their buffers would be written twice
         with contextlib.suppress(Exception):
             stream.flush()
@@ -272,14 +278,8 @@ def _fork_plant(argv: list[str], close: tuple[int, ...]) -> ForkedChild:
         sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115 - for the process's life
         sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
         _set_name(PLANT_NAME)
-        # What the spawned child runs, `python -m hil plant ...`: the program's entry point
-        # (hil/__main__.py reads sys.argv and raises SystemExit), not an import of the command
-        # line from here: the nodes do not depend on the commands. Not runpy, whose loader
-        # calls fail under pytest's import hook.
         sys.argv = ["hil", *argv]
-        sys.modules.pop("hil.__main__", None)
-        importlib.import_module("hil.__main__")
-        code = 0
+        code = entry(argv)
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except BaseException:
