@@ -10,7 +10,8 @@ normal client received; the run process's CPU time per cycle (user + system, wai
 the server's share of it (minus the run without ``--live``). Goal: loop figures within 10 %
 of no clients, 0 overruns. ``cat /proc/loadavg`` is printed before and after: the figures
 mean little on a loaded machine. ``--realtime`` runs the loop as a HIL rig would (SCHED_FIFO:
-the Node clients, the server's threads and the plant then cannot take its core). With ``--repeat N`` (default 5; one run per row says little
+the Node clients, the server's threads and the plant then cannot take its core); with
+``--cpu N`` too, the loop is pinned to CPU N, the plant to N+1 and the server's threads keep off N. With ``--repeat N`` (default 5; one run per row says little
 on a shared machine) the medians per configuration follow, with the ratios of the goal,
 and the p99 over every cycle of all repeats per configuration (steadier than a median of
 per-run p99s, each of which is one run's 10th-worst cycle).
@@ -42,7 +43,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def one(seconds: float, clients: int | None, tmp: Path, realtime: bool = False) -> dict:
+def one(seconds: float, clients: int | None, tmp: Path, realtime: bool = False, cpu: int | None = None) -> dict:
     port = free_port()
     log = tmp / f"run-{clients}.mcap"
     cmd = [sys.executable, "-m", "hil", "run", "paper_sec5_2", "--bus", "udp", "--duration", str(seconds),
@@ -51,6 +52,8 @@ def one(seconds: float, clients: int | None, tmp: Path, realtime: bool = False) 
         cmd += ["--live", f"127.0.0.1:{port}"]
     if realtime:
         cmd.append("--realtime")
+    if cpu is not None:
+        cmd += ["--cpu", str(cpu)]
     run = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     peers = []
     for i in range(clients or 0):
@@ -89,6 +92,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--realtime", action="store_true", help="the runs with --realtime (SCHED_FIFO where permitted)")
+    ap.add_argument("--cpu", type=int, metavar="N",
+                    help="with --realtime: the loop on CPU N, the plant on N+1, the server's threads off N")
     args = ap.parse_args()
     if not in_private_netns():
         print("run under tests/netns.sh (udp multicast in a private namespace)", file=sys.stderr)
@@ -98,7 +103,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         for _ in range(args.repeat):
             for clients in (None, 0, 1, 2):
-                rows.append(one(args.seconds, clients, Path(d), args.realtime))
+                rows.append(one(args.seconds, clients, Path(d), args.realtime, args.cpu))
                 time.sleep(0.5)
     base = next(r["cpu_per_cycle_us"] for r in rows if r["clients"] == "no --live")
     print(f"{'clients':>10} {'late p99':>9} {'comp p99':>9} {'overruns':>8} {'SAFE':>5} {'cycles':>6} "

@@ -330,16 +330,49 @@ def test_the_status_line_only_on_a_terminal():
 def test_the_servers_own_threads_run_at_nice_10_and_the_loops_thread_keeps_its_priority():
     # The SDK's Rust runtime encodes and sends to the clients; the control loop's wake-up must
     # not wait for it on a busy core.
-    from hil.live.server import SERVER_NICE, LiveServer, _thread_ids
+    from hil.live.server import SERVER_NICE, LiveServer
 
     mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-    before = _thread_ids()
     server = LiveServer(parse_address("127.0.0.1:0"), (TOPIC_CYCLE,))
     server.start()
     try:
-        new = _thread_ids() - before
+        new = server.threads  # the runtime's, started with the first server of the process
         assert SERVER_NICE == 10 and len(new) >= 1
         assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in new} == {10}
         assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
     finally:
         server.stop()
+
+
+def test_with_a_pinned_realtime_loop_the_servers_threads_keep_off_its_cpu_and_the_loop_keeps_its_own():
+    # --realtime --cpu N pins the loop to N; the SDK's threads then run on every other CPU the
+    # process may use (on a 1-CPU machine, on that one: nowhere else to go). A later server of
+    # the same process without a pinned loop gives them every CPU back.
+    from hil.live.server import LiveServer
+
+    allowed = os.sched_getaffinity(0)
+    cpu = min(allowed)
+    for loop_cpu, expected in ((cpu, allowed - {cpu} if len(allowed) > 1 else allowed), (None, allowed)):
+        server = LiveServer(parse_address("127.0.0.1:0"), (TOPIC_CYCLE,), loop_cpu=loop_cpu)
+        server.start()
+        try:
+            assert len(server.threads) >= 1
+            assert {frozenset(os.sched_getaffinity(t)) for t in server.threads} == {frozenset(expected)}
+            assert os.sched_getaffinity(0) == allowed
+        finally:
+            server.stop()
+
+
+def test_start_live_passes_the_loops_cpu_only_with_realtime():
+    import argparse
+
+    from hil.cli.common import start_live
+
+    cpu = min(os.sched_getaffinity(0))
+    for realtime, expected in ((True, cpu), (False, None)):
+        args = argparse.Namespace(live="127.0.0.1:0", realtime=realtime, cpu=cpu)
+        server = start_live(args)
+        try:
+            assert server.loop_cpu == expected
+        finally:
+            server.stop()

@@ -271,7 +271,9 @@ def start_live(args: argparse.Namespace, mavlink: bool = False):
     from hil.live.server import LiveServer, parse_address, topics_for
 
     address = parse_address(args.live)
-    server = LiveServer(address, topics_for(mavlink))
+    # --realtime --cpu N pins the loop to N: the server's threads keep off that CPU.
+    loop_cpu = args.cpu if getattr(args, "realtime", False) else None
+    server = LiveServer(address, topics_for(mavlink), loop_cpu=loop_cpu)
     server.start()
     if not address.loopback:
         print(

@@ -101,12 +101,16 @@ class LiveServer:
     the address cannot be bound.
     """
 
-    def __init__(self, address: Address, topics: tuple[str, ...], name: str = "hil"):
+    def __init__(
+        self, address: Address, topics: tuple[str, ...], name: str = "hil", loop_cpu: int | None = None
+    ):
         self.address = address
+        self.loop_cpu = loop_cpu
         self.topics = topics
         self.name = name
         self.channels: dict[str, Any] = {}
         self._server: Any = None
+        self.threads: set[int] = set()  # the SDK's threads (Linux thread ids), once started
         self._context: Any = None
         self.port = address.port
 
@@ -135,8 +139,14 @@ class LiveServer:
             raise UserError(f"--live {self.address}: cannot serve: {why}") from None
         self.port = self._server.port
         # The SDK's own threads (its Rust runtime) encode and send to the clients: at a lower
-        # priority, a wake-up of the control loop never waits for them on a busy core.
-        _lower_priority(_thread_ids() - before)
+        # priority, a wake-up of the control loop never waits for them on a busy core; off the
+        # CPU a --realtime loop is pinned to, they never share its caches or its core.
+        # The runtime is one per process, started with the first server: later servers reuse
+        # its threads, so they are remembered, and placed again for each server's loop.
+        _SDK_THREADS.update(_thread_ids() - before)
+        self.threads = _SDK_THREADS & _thread_ids()
+        _lower_priority(self.threads)
+        _place(self.threads, self.loop_cpu)
 
     def log(self, topic: str, data: bytes, log_time: int) -> None:
         self.channels[topic].log(data, log_time=log_time)
@@ -155,6 +165,19 @@ def _thread_ids() -> set[int]:
         return {int(t) for t in os.listdir("/proc/self/task")}
     except OSError:  # not Linux: threads keep their priority
         return set()
+
+
+_SDK_THREADS: set[int] = set()  # the Foxglove SDK runtime's threads in this process
+
+
+def _place(tids: set[int], loop_cpu: int | None) -> None:
+    """Every CPU this process may use but ``loop_cpu`` (all of them if None, or if that leaves none)."""
+    allowed = os.sched_getaffinity(0)
+    if loop_cpu is not None and len(allowed) > 1:
+        allowed = allowed - {loop_cpu}
+    for tid in tids:
+        with contextlib.suppress(OSError):  # a thread that has ended
+            os.sched_setaffinity(tid, allowed)
 
 
 def _lower_priority(tids: set[int]) -> None:
