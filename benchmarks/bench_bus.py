@@ -1,8 +1,9 @@
 """HIL bridge timing. Run inside the private namespace (udp needs it):
 
-    tests/netns.sh python3 benchmarks/bench_bus.py [--quick] [--khz-seconds 10] [--khz-only]
+    tests/netns.sh python3 benchmarks/bench_bus.py [--quick] [--khz-seconds 10] [--khz-only] [--lockstep-only]
 
-(a) lockstep real-time factor of the 30 s Sec. 5.2 scenario over udp and virtual;
+(a) lockstep real-time factor of the 30 s Sec. 5.2 scenario over udp and virtual, of the loop
+    alone (``--lockstep-only``: this row alone) and of ``run_hil`` with the plant's start-up;
 (b) a 30 s real-time run at Ts = 0.01 s over udp: wake lateness, compute time, state age,
     overruns and drift, next to a plain ``time.sleep(Ts)`` loop measured in the same run;
 (c) the same at Ts = 0.001 s for 10 s (``--khz-seconds``; ``--khz-only``: this row alone, no --realtime);
@@ -40,14 +41,17 @@ def sleep_loop(ts: float, n: int) -> tuple[list[float], float]:
     return late, time.monotonic() - start - n * ts
 
 
-def lockstep_rtf(bus: str, repeats: int) -> float:
+def lockstep_rtf(bus: str, repeats: int) -> tuple[float, float]:
+    """Median real-time factors of ``run_hil`` as called (the plant's start-up included) and of
+    its loop alone (from the plant ready to the last cycle: ``ControllerStats.loop_seconds``)."""
     sc = load_scenario(SEC52)
-    rtf = []
+    whole, loop = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        run_hil(sc, parse_bus_spec(bus), lockstep=True, duration=None)
-        rtf.append(sc.duration / (time.perf_counter() - t0))
-    return statistics.median(rtf)
+        outcome, _ = run_hil(sc, parse_bus_spec(bus), lockstep=True, duration=None)
+        whole.append(sc.duration / (time.perf_counter() - t0))
+        loop.append(sc.duration / outcome.stats.loop_seconds)
+    return statistics.median(whole), statistics.median(loop)
 
 
 def realtime(ts: float, duration: float, rt: bool = False) -> None:
@@ -94,6 +98,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="shorter real-time runs (5 s and 2 s)")
     ap.add_argument("--khz-seconds", type=float, default=10.0, help="length of the Ts = 1 ms runs (the goal: 60)")
     ap.add_argument("--khz-only", action="store_true", help="only (c) without --realtime: the 1 kHz goal's row")
+    ap.add_argument("--lockstep-only", action="store_true", help="only (a), the lockstep factors")
+    ap.add_argument("--lockstep-repeats", type=int, default=3, metavar="N", help="runs per bus for (a) (medians)")
     args = ap.parse_args()
     if not in_private_netns():
         raise SystemExit("run me under tests/netns.sh (udp multicast needs the private namespace)")
@@ -101,10 +107,12 @@ def main() -> None:
     if args.khz_only:
         realtime(0.001, khz)
         return
-    print(
-        f"(a) lockstep 30 s Sec. 5.2, real-time factor: udp {lockstep_rtf('udp', 3):.0f}x, "
-        f"virtual {lockstep_rtf('virtual:bench', 3):.0f}x   [>= 20x]"
-    )
+    for bus in ("udp", "virtual:bench"):
+        whole, loop = lockstep_rtf(bus, args.lockstep_repeats)
+        print(f"(a) lockstep 30 s Sec. 5.2 over {bus}, real-time factor: loop alone {loop:.0f}x   [>= 50x]; "
+              f"run_hil with the plant's start-up {whole:.0f}x")  # fmt: skip
+    if args.lockstep_only:
+        return
     for rt in (False, True):
         realtime(0.01, 5.0 if args.quick else 30.0, rt)
         realtime(0.001, khz, rt)

@@ -385,5 +385,6 @@ def add_rt_args(p: argparse.ArgumentParser) -> None:
         "--cpu",
         type=int,
         metavar="N",
-        help="with --realtime: pin the loop to CPU N (hil run pins the plant emulator to N+1)",
+        help="with --realtime: pin the loop to CPU N (hil run pins the plant emulator to N+1; "
+        "--live's server threads keep off N)",
     )

@@ -81,6 +81,7 @@ class ControllerStats:
     resent_commands: int = 0
     command_faults: int = 0
     skipped_states: int = 0  # fresh states replaced by a newer one before a cycle used them
+    loop_seconds: float = 0.0  # from the plant ready (``on_ready`` returned) to the loop's end: no start-up
     # Streaming (bounded size): a node runs for days.
     lateness: Distribution = field(default_factory=Distribution)
     compute: Distribution = field(default_factory=Distribution)
@@ -336,10 +337,14 @@ class ControllerNode:
         try:
             if on_ready is not None:
                 on_ready()
-            if self.opt.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
+            started = time.perf_counter()
+            try:
+                if self.opt.lockstep:
+                    self._run_lockstep()
+                else:
+                    self._run_realtime()
+            finally:
+                self.stats.loop_seconds = time.perf_counter() - started
         finally:
             if gc_was_enabled:
                 gc.enable()
