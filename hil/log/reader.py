@@ -15,16 +15,19 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections import Counter
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import orjson
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.stream_reader import CRCValidationError, StreamReader
 
+from hil.log.chunks import read_chunk
 from hil.log.recorder import (
     CYCLE_FIELDS,
     LEGACY_SCHEMA_NAMES,
@@ -169,6 +172,22 @@ def _check_head(path: Path) -> None:
         raise LogError(f"log {path}: too short to be an MCAP file ({size} bytes)")
 
 
+def _loads(data: bytes) -> Any:
+    """A message's JSON, exactly as the standard library reads it: by orjson (native, several
+    times faster), except what orjson refuses (NaN, Infinity) and a number token of 20 digits
+    or more (after ``:``, ``[``, ``,``, a space or a sign), which may be an integer beyond 64
+    bits, which orjson would make a float."""
+    if _LONG_DIGITS.search(data) is None:
+        try:
+            return orjson.loads(data)
+        except orjson.JSONDecodeError:
+            pass
+    return json.loads(data)
+
+
+_LONG_DIGITS = re.compile(rb"[:\[,\s-][0-9]{20}")
+
+
 def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None = None) -> LogContents:
     out = LogContents(path=str(path))
     schemas: dict[int, Schema] = {}
@@ -182,9 +201,9 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
     good = len(MCAP_MAGIC)  # end of the last record read completely
     stop_reason: str | None = None
 
-    def on_message(msg: Message) -> None:
+    def on_message(channel_id: int, data: bytes) -> None:
         nonlocal unknown_channel
-        channel = channels.get(msg.channel_id)
+        channel = channels.get(channel_id)
         if channel is None:
             unknown_channel += 1
             return
@@ -204,7 +223,7 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
             skipped_encoding[(topic, channel.message_encoding)] += 1
             return
         try:
-            rec = json.loads(msg.data)
+            rec = _loads(data)
         except (ValueError, UnicodeDecodeError):
             undecodable[topic] += 1
             return
@@ -221,13 +240,19 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
                 rec["name"] = rec.get("kind")
         getattr(out, _LISTS[topic]).append(rec)
 
+    def on_schema(schema: Schema) -> None:
+        schemas[schema.id] = schema
+
+    def on_channel(channel: Channel) -> None:
+        channels[channel.id] = channel
+
     def on_record(record: Any) -> None:
         if isinstance(record, Message):
-            on_message(record)
+            on_message(record.channel_id, record.data)
         elif isinstance(record, Schema):
-            schemas[record.id] = record
+            on_schema(record)
         elif isinstance(record, Channel):
-            channels[record.id] = record
+            on_channel(record)
 
     fh = _BoundedReader(fh, size)
     reader = StreamReader(fh, emit_chunks=True, validate_crcs=False, record_size_limit=max(size, 1))
@@ -260,12 +285,10 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
             try:
                 if record.uncompressed_size > MAX_CHUNK_BYTES:
                     raise ValueError(f"implausible uncompressed size {record.uncompressed_size}")
-                inner = breakup_chunk(record, validate_crc=True)
+                read_chunk(record, on_message, on_schema, on_channel)
             except Exception as exc:
                 stop_reason = f"chunk at byte {good} is damaged: {_describe(exc)}"
                 break
-            for r in inner:
-                on_record(r)
         elif isinstance(record, Header):
             header_seen = True
         elif isinstance(record, Attachment):
