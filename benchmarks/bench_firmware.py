@@ -70,7 +70,7 @@ def main() -> None:
     print(f"numpy RBF layer (p={params.rbf.size}), median : {t_np:8.2f} us")
     print(f"Anneftcs.step, median               : {t_step:8.2f} us")
     print(f"ratio step / numpy RBF              : {t_step / t_np:8.2f}  (goal <= 1.5)")
-    print(f"hil sim Sec. 5.2 real-time factor   : {statistics.median(rtf):8.0f}x (goal >= 100x)")
+    print(f"hil sim Sec. 5.2 real-time factor   : {statistics.median(rtf):8.0f}x (goal >= 1000x; HIL_NO_NATIVE=1: the Python plant)")
 
 
 if __name__ == "__main__":

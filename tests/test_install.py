@@ -31,8 +31,9 @@ from tests.netns_guard import require_private_netns
 BUILTIN = ("paper_sec5_1_ismc", "paper_sec5_2", "tuned_sec5_2")
 PACKAGE_DATA = {"hil.dbc", "hil_crc16.dbc", "paper_sec5_1_ismc.toml", "paper_sec5_2.toml", "tuned_sec5_2.toml"}
 # Not part of the package: caches, build output, logs of earlier runs.
+# *.so: the wheel's native plant is built from its C source, not copied from an editable build.
 _NOT_SOURCE = shutil.ignore_patterns(
-    ".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", ".hypothesis", "runs"
+    "*.so", ".git", "build", "dist", "*.egg-info", "__pycache__", ".*_cache", ".hypothesis", "runs"
 )
 
 
@@ -273,3 +274,20 @@ def test_plant_child_process_finds_the_model_next_to_the_scenario_too(neighbour,
     )
     assert done.returncode == 0, done.stderr
     assert "cycles: 100 run" in done.stdout and "plant: 100 steps" in done.stderr
+
+
+def test_the_wheel_ships_the_native_plant_built_from_its_c_source_and_the_installed_hil_uses_it(installed):
+    # setup.py builds hil/sim/_native.c where a compiler is found (optional: without one the
+    # wheel is pure Python, and tests/test_native_plant.py says so by skipping).
+    from hil.sim.plant import native_available
+
+    if not native_available():
+        pytest.skip("the native plant is not built (no C compiler at install)")
+    names = zipfile.ZipFile(installed.wheel).namelist()
+    assert [n for n in names if n.startswith("hil/sim/_native") and n.endswith(".so")]
+    probe = "import hil.sim.plant as p, hil.sim._native as n; print(p.native_available(), n.__file__)"
+    out = subprocess.run(
+        [str(installed.venv / "bin" / "python"), "-c", probe],
+        capture_output=True, text=True, check=True, cwd=installed.elsewhere, env=_without_pythonpath(),
+    ).stdout.split()  # fmt: skip
+    assert out[0] == "True" and "/site-packages/hil/sim/_native" in out[1]

@@ -21,6 +21,10 @@ def _modules() -> dict[str, Path]:
             parts = path.relative_to(ROOT).with_suffix("").parts
             name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
             found[name] = path
+        # A C extension (hil/sim/_native.c builds hil.sim._native) is a module that imports
+        # nothing of the project: a leaf, not its package.
+        for path in sorted((ROOT / pkg).rglob("*.c")):
+            found[".".join(path.relative_to(ROOT).with_suffix("").parts)] = path
     return found
 
 
@@ -38,6 +42,8 @@ def _resolve(name: str) -> str | None:
 
 def _imports(module: str) -> set[str]:
     path = MODULES[module]
+    if path.suffix == ".c":
+        return set()
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     out = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):

@@ -6,15 +6,52 @@
 The command is held constant over each sample period; the period is split into
 ``substeps`` RK4 steps (default 10, i.e. Ts/10). Times are computed from integer
 indices so that a run is reproducible to the bit.
+
+The built-in models under a fault profile of built-in pieces take a native path
+(``hil.sim._native``, built with the package where a C compiler is found) that gives the same
+bits as ``_rk4`` below, about ten times faster; ``HIL_NO_NATIVE=1`` in the environment turns
+it off (for A/B timing).
 """
 
 from __future__ import annotations
 
 import math
+import os
+import struct
 from collections.abc import Callable
 
-from firmware_model import ModelError, NominalModel
+from firmware_model import SYSTEM_17, SYSTEM_21, ModelError, NominalModel
 from hil.errors import UserError
+from hil.scenario.faults import FaultProfile
+
+try:
+    from hil.sim import _native
+except ImportError:  # built without a C compiler: the Python path alone
+    _native = None  # type: ignore[assignment]
+
+# The models and fault pieces the native path knows, by the codes of hil/sim/_native.c.
+_NATIVE_MODELS = {(SYSTEM_17.G, SYSTEM_17.Q): 17, (SYSTEM_21.G, SYSTEM_21.Q): 21}
+_NATIVE_PIECES = {"constant": 0, "step": 0, "ramp": 1, "chirp": 2, "sine": 3}
+
+
+def native_available() -> bool:
+    """True when the native RK4 is built and not turned off by ``HIL_NO_NATIVE=1``."""
+    return _native is not None and os.environ.get("HIL_NO_NATIVE", "") in ("", "0")
+
+
+def _native_args(model: NominalModel, fault: Callable[[float], float]) -> tuple[int, bytes] | None:
+    """(model code, packed pieces) when the native path can integrate this plant, else None."""
+    code = _NATIVE_MODELS.get((model.G, model.Q))
+    if code is None or not isinstance(fault, FaultProfile) or not native_available():
+        return None
+    if any(p.kind not in _NATIVE_PIECES for p in fault.pieces):
+        return None
+    fields = [
+        (_NATIVE_PIECES[p.kind], p.start, p.end, p.value, p.slope, p.amplitude, p.period, p.phase,
+         p.offset, p.f0, p.f1)
+        for p in fault.pieces
+    ]  # fmt: skip
+    return code, b"".join(struct.pack("<11d", *f) for f in fields)
 
 
 class PlantDiverged(UserError):
@@ -44,7 +81,9 @@ class PlantSimulator:
         x0: tuple[float, float],
         ts: float,
         substeps: int = 10,
+        native: bool = True,
     ):
+        """``native=False``: always the Python path (tests compare the two)."""
         if ts <= 0.0:
             raise ValueError(f"ts must be > 0, got {ts}")
         if substeps < 1:
@@ -54,6 +93,7 @@ class PlantSimulator:
         self.ts = ts
         self.substeps = substeps
         self.x0 = (float(x0[0]), float(x0[1]))
+        self._native = _native_args(model, fault) if native else None
         self.reset()
 
     def reset(self) -> None:
@@ -80,7 +120,10 @@ class PlantSimulator:
         failure: Exception | None = None
         x1 = x2 = math.nan
         try:
-            x1, x2 = self._rk4(u, G, Q, f, n, h, half)
+            if self._native is not None and type(u) is float:
+                x1, x2 = _native.period(self._native[0], self._native[1], self.x1, self.x2, u, self.k * n, n, h)
+            else:
+                x1, x2 = self._rk4(u, G, Q, f, n, h, half)
         except Exception as exc:  # explained below, off the common path
             failure = exc
         if failure is not None or not (math.isfinite(x1) and math.isfinite(x2)):
