@@ -20,10 +20,11 @@ from collections import Counter
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import orjson
 from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
+from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 
@@ -172,6 +173,29 @@ def _check_head(path: Path) -> None:
         raise LogError(f"log {path}: too short to be an MCAP file ({size} bytes)")
 
 
+class _Reader(StreamReader):
+    """mcap's stream reader, skipping the index records (message, chunk, attachment and
+    metadata indexes, statistics, summary offsets): hil reads a log front to back and needs
+    none of them, and a message index is one small read per message of its chunk, most of a
+    log's reading time after the chunks. ``_read_record`` is mcap 1.x's (pinned below 2)."""
+
+    _SKIPPED = frozenset(
+        {
+            Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.METADATA_INDEX,
+            Opcode.STATISTICS, Opcode.SUMMARY_OFFSET,
+        }
+    )  # fmt: skip
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode in self._SKIPPED:
+            self._stream.read(length)
+            return _SKIPPED  # yielded (None is not), so that the caller's count of good bytes moves on
+        return super()._read_record(opcode, length)
+
+
+_SKIPPED: Final = object()  # an index record, read over
+
+
 def _loads(data: bytes) -> Any:
     """A message's JSON, exactly as the standard library reads it: by orjson (native, several
     times faster), except what orjson refuses (NaN, Infinity) and a number token of 20 digits
@@ -255,7 +279,7 @@ def _read_stream(fh: Any, path: Path, size: int, topics: Collection[str] | None 
             on_channel(record)
 
     fh = _BoundedReader(fh, size)
-    reader = StreamReader(fh, emit_chunks=True, validate_crcs=False, record_size_limit=max(size, 1))
+    reader = _Reader(fh, emit_chunks=True, validate_crcs=False, record_size_limit=max(size, 1))
     records = reader.records
     cut_off = f"the record at byte {{good}} is cut off at the end of the file ({size} bytes)"
     unfinished = False  # stopped because the file simply ends (writer killed), not damage
