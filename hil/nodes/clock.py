@@ -5,8 +5,10 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import gc
 import os
 import sys
+import threading
 import time
 from collections.abc import Iterator
 
@@ -82,6 +84,37 @@ def realtime_section(cpu: int | None = None) -> Iterator[list[str]]:
                 os.sched_setaffinity(0, cpus)
         with contextlib.suppress(OSError, AttributeError):
             ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True).munlockall()
+
+
+@contextlib.contextmanager
+def collection_paused() -> Iterator[None]:
+    """No garbage collection inside a ``with`` block: a loop's cycle must not pay for one.
+
+    A full collection of a process holding numpy, python-can and cantools takes milliseconds,
+    longer than a 1 kHz period; the loops allocate no reference cycles to collect. What is
+    garbage when the first block starts is collected first. The collector is one per process
+    and the controller and an in-process plant are two threads: it is on again, if it was,
+    only when the last of the blocks open in any thread ends.
+    """
+    global _paused, _was_enabled
+    with _paused_lock:
+        if _paused == 0:
+            _was_enabled = gc.isenabled()
+            gc.collect()
+            gc.disable()
+        _paused += 1
+    try:
+        yield
+    finally:
+        with _paused_lock:
+            _paused -= 1
+            if _paused == 0 and _was_enabled:
+                gc.enable()
+
+
+_paused_lock = threading.Lock()
+_paused = 0  # blocks of collection_paused open in this process
+_was_enabled = True
 
 
 def die_with_parent() -> None:

@@ -46,7 +46,6 @@ reports a ``command_fault`` event.
 
 from __future__ import annotations
 
-import gc
 import math
 import threading
 import time
@@ -58,7 +57,7 @@ from firmware_model import Controller
 from hil.errors import UserError
 from hil.links.base import Port, Received, Sent
 from hil.log.stats import Distribution
-from hil.nodes.clock import MonotonicClock
+from hil.nodes.clock import MonotonicClock, collection_paused
 from hil.nodes.options import ControllerOptions
 from hil.nodes.supervisor import Supervisor, SupervisorSettings
 from hil.trace import cycle_record
@@ -331,23 +330,19 @@ class ControllerNode:
         ``on_ready`` is called when the node is about to wait for its first state (``hil run``
         starts the plant there).
         """
-        gc_was_enabled = gc.isenabled()
-        gc.collect()
-        gc.disable()  # a collection inside a cycle would cost milliseconds
         try:
-            if on_ready is not None:
-                on_ready()
-            started = time.perf_counter()
-            try:
-                if self.opt.lockstep:
-                    self._run_lockstep()
-                else:
-                    self._run_realtime()
-            finally:
-                self.stats.loop_seconds = time.perf_counter() - started
+            with collection_paused():
+                if on_ready is not None:
+                    on_ready()
+                started = time.perf_counter()
+                try:
+                    if self.opt.lockstep:
+                        self._run_lockstep()
+                    else:
+                        self._run_realtime()
+                finally:
+                    self.stats.loop_seconds = time.perf_counter() - started
         finally:
-            if gc_was_enabled:
-                gc.enable()
             self._shutdown()
         if self.bus_down is not None:
             unsent = self.port.down_for() > 0.0

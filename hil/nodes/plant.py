@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from hil.errors import BusDown
 from hil.links.base import Port, Sent
 from hil.log.stats import Distribution
-from hil.nodes.clock import MonotonicClock
+from hil.nodes.clock import MonotonicClock, collection_paused
 from hil.nodes.controller import PeerLost
 from hil.nodes.options import PlantOptions
 from hil.sim.plant import PlantSimulator
@@ -104,10 +104,11 @@ class PlantNode:
 
     def run(self) -> PlantStats:
         try:
-            if self.opt.lockstep:
-                self._run_lockstep()
-            else:
-                self._run_realtime()
+            with collection_paused():  # as the controller's loop: a period must not pay for one
+                if self.opt.lockstep:
+                    self._run_lockstep()
+                else:
+                    self._run_realtime()
         finally:
             self._safe = True
         return self.stats
