@@ -6,7 +6,8 @@
     alone (``--lockstep-only``: this row alone) and of ``run_hil`` with the plant's start-up;
 (b) a 30 s real-time run at Ts = 0.01 s over udp: wake lateness, compute time, state age,
     overruns and drift, next to a plain ``time.sleep(Ts)`` loop measured in the same run;
-(c) the same at Ts = 0.001 s for 10 s (``--khz-seconds``; ``--khz-only``: this row alone, no --realtime);
+(c) the same at Ts = 0.001 s for 10 s (``--khz-seconds``; ``--khz-only``: this row alone, no --realtime,
+    followed by the machine's floor: two bare wake-up loops without hil, their pauses over 2 Ts);
 each real-time run once as is and once with --realtime (SCHED_FIFO, mlockall, pinned CPUs).
 Figures are medians / percentiles of one run each; goals in brackets.
 """
@@ -15,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -52,6 +55,37 @@ def lockstep_rtf(bus: str, repeats: int) -> tuple[float, float]:
         whole.append(sc.duration / (time.perf_counter() - t0))
         loop.append(sc.duration / outcome.stats.loop_seconds)
     return statistics.median(whole), statistics.median(loop)
+
+
+_BARE_LOOP = """
+import sys, time
+ts, n, spin = float(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+t0, late = time.monotonic(), []
+for k in range(1, n + 1):
+    deadline = t0 + k * ts
+    rest = deadline - time.monotonic() - spin
+    if rest > 0:
+        time.sleep(rest)
+    now = time.monotonic()
+    while now < deadline:
+        now = time.monotonic()
+    late.append(now - deadline)
+print(max(late), sum(x > 2 * ts for x in late))
+"""
+
+
+def machine_floor(ts: float, duration: float) -> None:
+    """What the machine itself does to two bare Python loops (no hil, no bus): each wakes at
+    every k Ts as the nodes do (a sleep, then a spin of Ts / 5), in two processes at once. A
+    wake-up over 2 Ts late is a pause after which the newest state of a node that woke there
+    would be over 3 Ts old: the watchdog's age, the cause of SAFE cycles. Printed beside the
+    run, so that a SAFE figure can be read against what no loop of this interpreter avoids."""
+    n = round(duration / ts)
+    cmd = [sys.executable, "-c", _BARE_LOOP, repr(ts), str(n), repr(min(0.0005, ts / 5))]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    figures = [p.communicate()[0].split() for p in procs]
+    worst = ", ".join(f"max {float(m) * 1e3:.2f} ms, {c} over 2 Ts" for m, c in figures)
+    print(f"   machine floor       : two bare wake-up loops at once, {duration:g} s: {worst}")
 
 
 def realtime(ts: float, duration: float, rt: bool = False) -> None:
@@ -106,6 +140,7 @@ def main() -> None:
     khz = 2.0 if args.quick else args.khz_seconds
     if args.khz_only:
         realtime(0.001, khz)
+        machine_floor(0.001, khz)
         return
     for bus in ("udp", "virtual:bench"):
         whole, loop = lockstep_rtf(bus, args.lockstep_repeats)
