@@ -16,7 +16,7 @@ from firmware_model import SYSTEM_17, SYSTEM_21, NominalModel
 from hil.scenario.config import load_scenario
 from hil.scenario.faults import FaultProfile, Piece, paper_eq18, paper_eq22
 from hil.sim import plant as plant_mod
-from hil.sim.plant import PlantDiverged, PlantSimulator
+from hil.sim.plant import PlantDiverged, PlantSimulator, scaled_model
 from hil.sim.simulate import simulate
 from tests.conftest import ROOT
 
@@ -62,6 +62,21 @@ def test_native_and_python_paths_give_the_same_bits_for_every_state_over_1500_pe
     assert fast.k == slow.k == 1500
 
 
+@pytest.mark.parametrize("g,q", [(1.1, 1.0), (1.0, 0.8), (0.9, 1.25)])
+@pytest.mark.parametrize("model", [SYSTEM_17, SYSTEM_21], ids=lambda m: m.name)
+def test_a_realism_scaled_builtin_model_takes_the_native_path_and_gives_the_python_paths_bits(model, g, q):
+    scaled = scaled_model(model, g, q)
+    fast = PlantSimulator(scaled, paper_eq22(), (0.2, 0.1), 0.01)
+    slow = PlantSimulator(scaled, paper_eq22(), (0.2, 0.1), 0.01, native=False)
+    assert fast._native is not None and fast._native[2:] == (g, q)
+    rng = random.Random(f"{model.name}{g}{q}")
+    for _ in range(3000):
+        u = -4.0 * fast.x1 - 3.0 * fast.x2 - math.exp(0.8 * fast.x1) + rng.gauss(0.0, 0.5)
+        fast.advance(u)
+        slow.advance(u)
+        assert (bits(fast.x1), bits(fast.x2)) == (bits(slow.x1), bits(slow.x2))
+
+
 def test_hil_sim_of_sec_5_2_gives_the_same_trace_to_the_bit_with_and_without_the_native_path(monkeypatch):
     sc = load_scenario(ROOT / "configs" / "paper_sec5_2.toml")
     fast = simulate(sc, "anneftcs")
@@ -72,6 +87,24 @@ def test_hil_sim_of_sec_5_2_gives_the_same_trace_to_the_bit_with_and_without_the
     for column in fast.data:
         assert fast.data[column].tobytes() == slow.data[column].tobytes(), column
     assert len(fast.data["t"]) == 3000
+
+
+def test_hil_sim_with_a_scaled_true_plant_and_sensor_noise_gives_the_same_trace_on_both_paths(tmp_path, monkeypatch):
+    from hil.sim.simulate import build_plant
+
+    text = (ROOT / "configs" / "paper_sec5_2.toml").read_text()
+    table = "[plant.realism]\ng_scale = 1.1\ninput_gain = 0.9\nnoise_std = 0.001\n\n"
+    path = tmp_path / "scaled.toml"
+    path.write_text(text.replace("[fault]\n", table + "[fault]\n", 1))
+    sc = load_scenario(path)
+    assert build_plant(sc).sim._native is not None
+    fast = simulate(sc, "anneftcs")
+    monkeypatch.setenv("HIL_NO_NATIVE", "1")
+    assert build_plant(sc).sim._native is None
+    slow = simulate(sc, "anneftcs")
+    assert "x1_true" in fast.data and fast.data.keys() == slow.data.keys()
+    for column in fast.data:
+        assert fast.data[column].tobytes() == slow.data[column].tobytes(), column
 
 
 def test_a_diverging_plant_is_the_same_one_line_error_on_both_paths():

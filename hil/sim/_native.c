@@ -51,10 +51,11 @@ static double drift(int model, double x1, double x2) {
     return -x1 - 3.0 * x2 + exp(0.8 * x1);
 }
 
-/* period(model, pieces, x1, x2, u, base, n, h) -> (x1, x2): substeps base .. base + n - 1. */
+/* period(model, pieces, x1, x2, u, base, n, h, g, q) -> (x1, x2): substeps base .. base + n - 1,
+ * of the model's drift scaled by g and its (unit) input gain by q, as hil.sim.plant.scaled_model. */
 static PyObject *period(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 8) {
-        PyErr_SetString(PyExc_TypeError, "period() takes 8 arguments");
+    if (nargs != 10) {
+        PyErr_SetString(PyExc_TypeError, "period() takes 10 arguments");
         return NULL;
     }
     int model = (int)PyLong_AsLong(args[0]);
@@ -62,7 +63,7 @@ static PyObject *period(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     if (PyObject_GetBuffer(args[1], &buf, PyBUF_SIMPLE) < 0) return NULL;
     double x1 = PyFloat_AsDouble(args[2]), x2 = PyFloat_AsDouble(args[3]), u = PyFloat_AsDouble(args[4]);
     long long base = PyLong_AsLongLong(args[5]), n = PyLong_AsLongLong(args[6]);
-    double h = PyFloat_AsDouble(args[7]);
+    double h = PyFloat_AsDouble(args[7]), g = PyFloat_AsDouble(args[8]), q = PyFloat_AsDouble(args[9]);
     if (PyErr_Occurred()) {
         PyBuffer_Release(&buf);
         return NULL;
@@ -74,7 +75,7 @@ static PyObject *period(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     }
     const double *pieces = (const double *)buf.buf;
     Py_ssize_t count = buf.len / (Py_ssize_t)(PIECE_FIELDS * sizeof(double));
-    const double q = 1.0; /* both built-in models have the unit input gain */
+    /* Python's q * Q(x) with Q(x) = 1.0 (both built-in models have the unit input gain) is q. */
     double half = 0.5 * h;
     for (long long j = 0; j < n; j++) {
         double t0 = (double)(base + j) * h;
@@ -82,18 +83,18 @@ static PyObject *period(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         double t1 = (double)(base + j + 1) * h;
         double fm = fault_at(pieces, count, tm);
         double a1 = x2 + fault_at(pieces, count, t0);
-        double b1 = drift(model, x1, x2) + q * u;
+        double b1 = g * drift(model, x1, x2) + q * u;
         double y1 = x1 + half * a1, y2 = x2 + half * b1;
         double a2 = y2 + fm;
-        double b2 = drift(model, y1, y2) + q * u;
+        double b2 = g * drift(model, y1, y2) + q * u;
         y1 = x1 + half * a2;
         y2 = x2 + half * b2;
         double a3 = y2 + fm;
-        double b3 = drift(model, y1, y2) + q * u;
+        double b3 = g * drift(model, y1, y2) + q * u;
         y1 = x1 + h * a3;
         y2 = x2 + h * b3;
         double a4 = y2 + fault_at(pieces, count, t1);
-        double b4 = drift(model, y1, y2) + q * u;
+        double b4 = g * drift(model, y1, y2) + q * u;
         x1 += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4);
         x2 += h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4);
     }
@@ -103,7 +104,7 @@ static PyObject *period(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 
 static PyMethodDef methods[] = {
     {"period", (PyCFunction)(void (*)(void))period, METH_FASTCALL,
-     "period(model, pieces, x1, x2, u, base, n, h) -> (x1, x2): one sample period of RK4."},
+     "period(model, pieces, x1, x2, u, base, n, h, g, q) -> (x1, x2): one sample period of RK4."},
     {NULL, NULL, 0, NULL},
 };
 

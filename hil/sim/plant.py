@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 import struct
+import weakref
 from collections.abc import Callable
 
 from firmware_model import SYSTEM_17, SYSTEM_21, ModelError, NominalModel
@@ -34,14 +35,35 @@ _NATIVE_MODELS = {(SYSTEM_17.G, SYSTEM_17.Q): 17, (SYSTEM_21.G, SYSTEM_21.Q): 21
 _NATIVE_PIECES = {"constant": 0, "step": 0, "ramp": 1, "chirp": 2, "sine": 3}
 
 
+def scaled_model(base: NominalModel, g: float, q: float) -> NominalModel:
+    """``base`` with its drift scaled by ``g`` and its input gain by ``q`` (plant realism's
+    ``g_scale`` and ``input_gain``); remembered, so that the native path can integrate it."""
+    G, Q = base.G, base.Q
+    true_G: Callable[[float, float], float] = G if g == 1.0 else (lambda x1, x2: g * G(x1, x2))
+    true_Q: Callable[[float, float], float] = Q if q == 1.0 else (lambda x1, x2: q * Q(x1, x2))
+    scaled = ", ".join(s for s in (f"G x{g:g}" if g != 1.0 else "", f"Q x{q:g}" if q != 1.0 else "") if s)
+    model = NominalModel(f"{base.name} ({scaled})", true_G, true_Q)
+    code = _NATIVE_MODELS.get((G, Q))
+    if code is not None:
+        _SCALED[model] = (code, float(g), float(q))
+    return model
+
+
+# A scaled built-in model -> (model code, g, q), for as long as the model lives. A scale of
+# 1.0 multiplies in C where Python calls the unscaled function: 1.0 * x is x, to the bit.
+_SCALED: weakref.WeakKeyDictionary[NominalModel, tuple[int, float, float]] = weakref.WeakKeyDictionary()
+
+
 def native_available() -> bool:
     """True when the native RK4 is built and not turned off by ``HIL_NO_NATIVE=1``."""
     return _native is not None and os.environ.get("HIL_NO_NATIVE", "") in ("", "0")
 
 
-def _native_args(model: NominalModel, fault: Callable[[float], float]) -> tuple[int, bytes] | None:
-    """(model code, packed pieces) when the native path can integrate this plant, else None."""
-    code = _NATIVE_MODELS.get((model.G, model.Q))
+def _native_args(
+    model: NominalModel, fault: Callable[[float], float]
+) -> tuple[int, bytes, float, float] | None:
+    """(model code, packed pieces, g, q) when the native path can integrate this plant, else None."""
+    code, g, q = _SCALED.get(model, (_NATIVE_MODELS.get((model.G, model.Q)), 1.0, 1.0))
     if code is None or not isinstance(fault, FaultProfile) or not native_available():
         return None
     if any(p.kind not in _NATIVE_PIECES for p in fault.pieces):
@@ -51,7 +73,7 @@ def _native_args(model: NominalModel, fault: Callable[[float], float]) -> tuple[
          p.offset, p.f0, p.f1)
         for p in fault.pieces
     ]  # fmt: skip
-    return code, b"".join(struct.pack("<11d", *f) for f in fields)
+    return code, b"".join(struct.pack("<11d", *f) for f in fields), g, q
 
 
 class PlantDiverged(UserError):
@@ -121,7 +143,8 @@ class PlantSimulator:
         x1 = x2 = math.nan
         try:
             if self._native is not None and type(u) is float:
-                x1, x2 = _native.period(self._native[0], self._native[1], self.x1, self.x2, u, self.k * n, n, h)
+                code, pieces, g, q = self._native
+                x1, x2 = _native.period(code, pieces, self.x1, self.x2, u, self.k * n, n, h, g, q)
             else:
                 x1, x2 = self._rk4(u, G, Q, f, n, h, half)
         except Exception as exc:  # explained below, off the common path

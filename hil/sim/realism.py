@@ -26,13 +26,12 @@ nominal one and runs bit for bit as it always did.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from firmware_model import NominalModel
-from hil.sim.plant import PlantSimulator
+from hil.sim.plant import PlantSimulator, scaled_model
 
 
 @dataclass(frozen=True)
@@ -111,12 +110,7 @@ class Realism:
         base = self.model if self.model is not None else nominal
         if self.g_scale == 1.0 and self.input_gain == 1.0:
             return base
-        G, Q = base.G, base.Q
-        g, q = self.g_scale, self.input_gain
-        true_G: Callable[[float, float], float] = G if g == 1.0 else (lambda x1, x2: g * G(x1, x2))
-        true_Q: Callable[[float, float], float] = Q if q == 1.0 else (lambda x1, x2: q * Q(x1, x2))
-        scaled = ", ".join(s for s in (f"G x{g:g}" if g != 1.0 else "", f"Q x{q:g}" if q != 1.0 else "") if s)
-        return NominalModel(f"{base.name} ({scaled})", true_G, true_Q)
+        return scaled_model(base, self.g_scale, self.input_gain)
 
     # -- the discrete part: state, output, step ------------------------------------------
 
