@@ -131,7 +131,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="shorter real-time runs (5 s and 2 s)")
     ap.add_argument("--khz-seconds", type=float, default=10.0, help="length of the Ts = 1 ms runs (the goal: 60)")
-    ap.add_argument("--khz-only", action="store_true", help="only (c) without --realtime: the 1 kHz goal's row")
+    ap.add_argument("--khz-only", action="store_true", help="only (c), without --realtime unless given: the 1 kHz goal's row")
+    ap.add_argument("--realtime", action="store_true", help="with --khz-only: the run with --realtime")
     ap.add_argument("--lockstep-only", action="store_true", help="only (a), the lockstep factors")
     ap.add_argument("--lockstep-repeats", type=int, default=3, metavar="N", help="runs per bus for (a) (medians)")
     args = ap.parse_args()
@@ -139,7 +140,7 @@ def main() -> None:
         raise SystemExit("run me under tests/netns.sh (udp multicast needs the private namespace)")
     khz = 2.0 if args.quick else args.khz_seconds
     if args.khz_only:
-        realtime(0.001, khz)
+        realtime(0.001, khz, args.realtime)
         machine_floor(0.001, khz)
         return
     for bus in ("udp", "virtual:bench"):
