@@ -25,10 +25,10 @@ def collector_enabled():
 
 def test_the_collector_is_off_inside_and_on_again_after_and_garbage_is_collected_first(collector_enabled):
     class Cycle:
-        pass
+        """An object in a reference cycle: only the collector frees it."""
 
     a, b = Cycle(), Cycle()
-    a.other, b.other = b, a  # a reference cycle: only the collector frees it
+    a.other, b.other = b, a
     ref = __import__("weakref").ref(a)
     del a, b
     with collection_paused():

@@ -279,9 +279,7 @@ def test_plant_child_process_finds_the_model_next_to_the_scenario_too(neighbour,
 def test_the_wheel_ships_the_native_plant_built_from_its_c_source_and_the_installed_hil_uses_it(installed):
     # setup.py builds hil/sim/_native.c where a compiler is found (optional: without one the
     # wheel is pure Python, and tests/test_native_plant.py says so by skipping).
-    from hil.sim.plant import native_available
-
-    if not native_available():
+    if not (shutil.which("cc") or shutil.which("gcc")):
         pytest.skip("the native plant is not built (no C compiler at install)")
     names = zipfile.ZipFile(installed.wheel).namelist()
     assert [n for n in names if n.startswith("hil/sim/_native") and n.endswith(".so")]

@@ -2,13 +2,16 @@
 
 hil/sim/plant.py's ``_rk4`` is the definition; the native path is only its speed. Without a
 C compiler the package is built without it, and these tests skip (a failure in CI, where
-``.ci/run`` builds it: the skip's reason is not one tests/conftest.py allows there).
+``.ci/run`` builds it: the skip's reason is not one tests/conftest.py allows there); with a
+compiler on the machine and no extension, they fail: the build broke.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import random
+import shutil
 
 import pytest
 
@@ -21,6 +24,10 @@ from hil.sim.simulate import simulate
 from tests.conftest import ROOT
 
 if not plant_mod.native_available():
+    if os.environ.get("HIL_NO_NATIVE", "") not in ("", "0"):
+        pytest.skip("HIL_NO_NATIVE is set: the native plant is turned off", allow_module_level=True)
+    if shutil.which("cc") or shutil.which("gcc"):  # a compiler, yet no extension: the build broke
+        pytest.fail("a C compiler is here but hil.sim._native is not built: reinstall", pytrace=False)
     pytest.skip("the native plant is not built (no C compiler at install)", allow_module_level=True)
 
 PROFILES = {

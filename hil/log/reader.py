@@ -13,6 +13,7 @@ as in older logs it was null. Older logs' field names are renamed to the current
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import re
@@ -202,10 +203,8 @@ def _loads(data: bytes) -> Any:
     or more (after ``:``, ``[``, ``,``, a space or a sign), which may be an integer beyond 64
     bits, which orjson would make a float."""
     if _LONG_DIGITS.search(data) is None:
-        try:
+        with contextlib.suppress(orjson.JSONDecodeError):
             return orjson.loads(data)
-        except orjson.JSONDecodeError:
-            pass
     return json.loads(data)
 
 
