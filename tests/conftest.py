@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -83,3 +84,25 @@ def pytest_make_collect_report(collector: pytest.Collector):
     report = yield  # a module-level skip or importorskip skips the whole module here
     _fail_unexplained_skip(report)
     return report
+
+
+# --------------------------------------------------------------------------------------
+# No loop outlives its test. A loop thread left waiting (a simulated bus whose other side
+# failed, a node never stopped) keeps its collection_paused block open: the collector stays
+# off for every later test of the worker, and tests of the collector, of memory and of
+# timing there fail for a cause elsewhere. This names the test that left it.
+
+LOOP_END_GRACE = 5.0  # s: a run's threads may still be leaving their loops as its test returns
+
+
+@pytest.fixture(autouse=True)
+def _no_loop_left_running():
+    from hil.nodes.clock import collection_paused_blocks
+
+    before = collection_paused_blocks()
+    yield
+    deadline = time.monotonic() + LOOP_END_GRACE
+    while collection_paused_blocks() > before and time.monotonic() < deadline:
+        time.sleep(0.01)
+    left = collection_paused_blocks() - before
+    assert left <= 0, f"{left} loop(s) still running {LOOP_END_GRACE} s after the test (collection_paused open)"

@@ -231,14 +231,22 @@ class World:
             p.thread.start()
         self._switch(None)
         assert self.finished.wait(timeout), "the simulated run did not finish"
+        for p in self.procs:  # a thread that failed has woken the others to unwind (_body)
+            assert p.thread is not None
+            p.thread.join(timeout)
+            assert not p.thread.is_alive(), f"the simulated thread {p.name} did not unwind"
         if self.error is not None:
             raise self.error
 
     def block(self, until: float, bus: SimBus | None = None) -> None:
         me = self.current
         assert me is not None
+        if self.error is not None:
+            raise _WorldStopped
         me.until, me.bus = until, bus
         self._switch(me)
+        if self.error is not None:
+            raise _WorldStopped
 
     def _pick(self) -> _Proc | None:
         best, when = None, math.inf
@@ -269,14 +277,30 @@ class World:
     def _body(self, p: _Proc) -> None:
         p.go.wait()
         p.go.clear()
+        if self.error is not None:  # woken to unwind before it had begun
+            return
         try:
             p.fn()
+        except _WorldStopped:
+            pass  # another thread failed first: this one has unwound (its with and finally blocks)
         except BaseException as exc:
             self.error = self.error or exc
             for q in self.procs:
                 q.done = True
+            # Wake every other thread so that it raises _WorldStopped where it waits and leaves
+            # its blocks, as a node's loop must: left waiting, a loop keeps its
+            # collection_paused block open and the collector off for the rest of the session.
+            for q in self.procs:
+                if q is not p:
+                    q.go.set()
+            self.finished.set()
+            return
         p.done = True
         self._switch(None)
+
+
+class _WorldStopped(BaseException):
+    """Raised in a simulated thread's wait once another thread has failed: it unwinds."""
 
 
 @dataclass

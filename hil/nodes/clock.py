@@ -117,6 +117,12 @@ _paused = 0  # blocks of collection_paused open in this process
 _was_enabled = True
 
 
+def collection_paused_blocks() -> int:
+    """How many ``collection_paused`` blocks are open in this process, in any thread: 0 once
+    every loop has ended (a loop left waiting keeps the collector off for the whole process)."""
+    return _paused
+
+
 def die_with_parent() -> None:
     """Linux: have the kernel send SIGTERM to this process when its parent dies."""
     if not sys.platform.startswith("linux"):
