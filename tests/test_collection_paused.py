@@ -1,6 +1,7 @@
 """The loops run without garbage collection (a full one takes milliseconds, longer than a
 1 kHz period), and leave the collector as they found it, also when two loops of one process
-(the controller and an in-process plant) overlap."""
+(the controller and an in-process plant) overlap; a test that leaves a loop running fails
+(the guard of tests/conftest.py), not the later tests of its worker."""
 
 from __future__ import annotations
 
@@ -13,6 +14,9 @@ from hil.links.can.bus import parse_bus_spec
 from hil.nodes.clock import collection_paused
 from hil.nodes.runner import run_hil
 from hil.sim.plant import PlantSimulator
+from tests.conftest import ROOT
+
+pytest_plugins = ["pytester"]
 
 
 @pytest.fixture
@@ -83,3 +87,42 @@ def test_the_plant_node_steps_its_plant_with_the_collector_off_even_where_the_co
     assert code == 0 and outcome.stats.cycles == 50
     assert len(seen) == 50 and not any(seen)
     assert gc.isenabled()
+
+
+LEFT_RUNNING = """
+import threading
+import time
+
+import tests.conftest
+from hil.nodes.clock import collection_paused
+
+tests.conftest.LOOP_END_GRACE = 0.5  # s: this session need not wait the default 5 s
+stuck = threading.Event()
+
+def loop(seconds):
+    with collection_paused():
+        stuck.wait(seconds)
+
+def test_leaves_a_loop_waiting():
+    threading.Thread(target=loop, args=(60.0,), daemon=True).start()
+    time.sleep(0.05)
+
+def test_whose_loop_ends_within_the_grace():
+    threading.Thread(target=loop, args=(0.2,), daemon=True).start()
+    time.sleep(0.05)
+
+def test_after_them():
+    pass
+"""
+
+
+def test_the_test_that_leaves_a_loop_running_fails_and_the_next_ones_do_not(pytester, monkeypatch):
+    # A session of its own in a process of its own (the stuck thread must not reach this one),
+    # with the guard of tests/conftest.py loaded as a plugin.
+    pytester.makepyfile(test_module=LEFT_RUNNING)
+    monkeypatch.setenv("PYTHONPATH", str(ROOT))
+    result = pytester.runpytest_subprocess("-p", "tests.conftest", "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=3, errors=1)
+    result.stdout.fnmatch_lines(
+        ["*ERROR at teardown of test_leaves_a_loop_waiting*", "*1 loop(s) still running 0.5 s after the test*"]
+    )
