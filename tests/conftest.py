@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.nodes.clock import collection_paused_blocks
 from hil.scenario.config import Scenario, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -97,8 +98,6 @@ LOOP_END_GRACE = 5.0  # s: a run's threads may still be leaving their loops as i
 
 @pytest.fixture(autouse=True)
 def _no_loop_left_running():
-    from hil.nodes.clock import collection_paused_blocks
-
     before = collection_paused_blocks()
     yield
     deadline = time.monotonic() + LOOP_END_GRACE

@@ -282,7 +282,7 @@ class World:
         try:
             p.fn()
         except _WorldStopped:
-            pass  # another thread failed first: this one has unwound (its with and finally blocks)
+            return  # another thread failed first (it ended the world): this one has left its blocks
         except BaseException as exc:
             self.error = self.error or exc
             for q in self.procs:

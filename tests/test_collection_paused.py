@@ -94,7 +94,7 @@ import threading
 import time
 
 import tests.conftest
-from hil.nodes.clock import collection_paused
+from hil.nodes.clock import collection_paused, collection_paused_blocks
 
 tests.conftest.LOOP_END_GRACE = 0.5  # s: this session need not wait the default 5 s
 stuck = threading.Event()
@@ -112,7 +112,7 @@ def test_whose_loop_ends_within_the_grace():
     time.sleep(0.05)
 
 def test_after_them():
-    pass
+    assert collection_paused_blocks() == 1  # the stuck loop's, which this test is not blamed for
 """
 
 
