@@ -281,17 +281,14 @@ def test_lockstep_on_a_user_dbc_with_e2e_is_bit_identical_to_sim_codec_and_passe
     sim = simulate(e2e, codec=True)
     log_path = tmp_path / "frames.log"
     with can.Bus(interface="virtual", channel="user-lockstep") as spy:  # a third handle: the dump
-        logger = can.Logger(str(log_path))
-        notifier = can.Notifier(spy, [logger])
         outcome, plant_code = run_hil(
             e2e, parse_bus_spec("virtual:user-lockstep"), lockstep=True, duration=None, keep_trace=True
         )
-        notifier.stop()
-        # What the notifier's thread had not read yet when the run ended (it lags behind on a
-        # busy machine: CI saw 999 of 1000 states): the virtual bus kept it in the spy's queue.
-        while (msg := spy.recv(0)) is not None:
-            logger(msg)
-        logger.stop()
+        # The virtual bus keeps every frame of the run in the spy's (unbounded) queue: dumped
+        # after the run, nothing is lost to a reader thread lagging behind on a busy machine.
+        with can.Logger(str(log_path)) as logger:
+            while (msg := spy.recv(0)) is not None:
+                logger(msg)
     assert plant_code == 0
     tr = outcome.trace
     assert len(tr) == 1000 and outcome.stats.cycles == 1000
