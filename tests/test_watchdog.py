@@ -203,7 +203,7 @@ def test_bus_error_mid_run_ends_with_one_line_error_after_trying_the_safe_comman
 
     class FailingPort(ScriptedPlantPort):
         def send(self, value):
-            if len(self.sent) >= 40:
+            if len(self.sent) >= 41:  # the first command goes out twice (its copy confirms it)
                 self.sent.append((self.clock.t, "FAILED " + type(value).__name__))
                 raise BusError("bus error while sending 0x121: Transmit buffer full")
             return super().send(value)
@@ -216,7 +216,7 @@ def test_bus_error_mid_run_ends_with_one_line_error_after_trying_the_safe_comman
     assert "\n" not in str(exc.value)
     assert node.mode == "STOPPED"
     # the failing cycle, then the shutdown's attempt at the safe command
-    assert [v for _, v in port.sent[40:]] == ["FAILED ActuatorCommand", "FAILED ActuatorCommand"]
+    assert [v for _, v in port.sent[41:]] == ["FAILED ActuatorCommand", "FAILED ActuatorCommand"]
 
 
 def test_realtime_request_refused_gives_warnings_not_errors(monkeypatch):

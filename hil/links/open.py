@@ -21,7 +21,7 @@ PLANT_ENDPOINT = "udpout:127.0.0.1:14560"  # the vehicle speaks first ...
 CONTROLLER_ENDPOINT = "udpin:127.0.0.1:14560"  # ... so that udpin learns where to answer
 GCS_ENDPOINT = "udpout:127.0.0.1:14550"  # where QGroundControl and MAVProxy listen by default
 ROLES = ("plant", "controller")
-ACCEPTS = {"plant": ("actuator_command",), "controller": ("plant_state", "fault_truth")}
+ACCEPTS = {"plant": ("actuator_command", "controller_status"), "controller": ("plant_state", "fault_truth")}
 
 
 @dataclass(frozen=True)

@@ -284,7 +284,10 @@ class ControllerNode:
             self._last_cmd = self.port.send(
                 ActuatorCommand(u, self._answered, k & 0xFFFF, safe=self.mode == "SAFE")
             )
-            if first and opt.lockstep:  # its copy confirms the new sequence at the plant (hil.links.checks.e2e)
+            if first:
+                # Its copy confirms the new sequence at the plant (hil.links.checks.e2e), so the
+                # plant uses this first answer, not the next one: in real time too, where a
+                # waiting plant (plant_start = "wait") starts its clock on it.
                 self.port.resend(self._last_cmd)
             self.port.send(
                 ControllerStatus(self.mode, d.fault_estimate, d.s, min(self.stats.overruns, 0xFFFF))

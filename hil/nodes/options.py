@@ -39,6 +39,10 @@ class ControllerOptions:
         return self.max_state_age if self.max_state_age is not None else 3.0 * self.ts
 
 
+PLANT_STARTS = ("wait", "immediate")
+"""``[hil] plant_start``: how a real-time plant begins (``hil.nodes.plant``)."""
+
+
 @dataclass(frozen=True)
 class PlantOptions:
     """How the emulator runs; the defaults of the fields named as in ``[hil]`` are written here
@@ -56,6 +60,13 @@ class PlantOptions:
     # Real time: this plant's clock runs fast (+) or slow (-) by this much.
     plant_clock_ppm: float = 0.0
     bus_down_timeout: float | None = ControllerOptions.bus_down_timeout  # s with nothing through the bus: end
+    # Real time: "wait" holds x0 (published every Ts, the clock at 0) until a controller
+    # answers, within start_timeout; "immediate" integrates from the first period.
+    plant_start: str = "wait"
+
+    def __post_init__(self) -> None:
+        if self.plant_start not in PLANT_STARTS:
+            raise ValueError(f"plant_start = {self.plant_start!r}: expected one of {', '.join(PLANT_STARTS)}")
 
     @property
     def period(self) -> float:

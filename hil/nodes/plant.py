@@ -1,10 +1,19 @@
 """The plant emulator node: integrates the plant and its fault, publishes state every Ts.
 
-At sample k it publishes ``FaultTruth(k)`` then ``PlantState(k)``; the newest valid
-``ActuatorCommand`` received by the next sample is held over [t_k, t_k+1) (zero-order
-hold) and integrated. Without a valid command for ``command_timeout`` (default 3 Ts)
-it applies the safe command and says so in the state frames' safe flag; a command that
+At sample k it publishes ``FaultTruth(k)`` then ``PlantState(k)``. In real time the interval
+[t_k, t_k+1) is decided at its deadline t_k+1: the newest valid ``ActuatorCommand`` whose
+*arrival* (the port's receive stamp, not when it was read) is at or before that deadline is
+held over it (zero-order hold) and integrated; one that arrived later counts for the next
+interval. Before each decision the port is drained, late or not, so a plant that wakes late
+still uses the commands that were waiting for it (``PlantStats.late_steps``,
+``queued_taken``). A command older than ``command_timeout`` (default 3 Ts) at the deadline,
+or none, gets the safe command, said in the next state frame's safe flag; a command that
 carries the safe flag also gets the plant's own safe command, whatever its u.
+
+The start (real time, ``plant_start``): "wait" holds the plant at x0, publishing it every Ts
+with the scenario clock at 0, until a valid command arrives (the controller answers; its
+receiver has synchronised), at most ``start_timeout`` (``ControllerAbsent``); the state it
+answers is t = 0. "immediate" integrates from the first period whoever answers.
 
 Lockstep (for CI): after publishing state k it waits for the command that answers it
 (``AckAlive`` = the state's alive counter) before integrating to k+1. A lost frame is
@@ -12,6 +21,10 @@ recovered by re-sending the same state frame, same counter, every ``resend_inter
 (the first state goes out twice at once: its copy confirms the new sequence, see ``hil.links.checks.e2e``),
 at most ``max_resends`` times (waiting ``start_timeout`` for the very first answer);
 then the run ends with ``PeerLost``, never a hang.
+
+Every decided step goes to ``on_step`` (``hil.nodes.plantrun``: the plant's log and its
+criteria) one step late, once the ``ControllerStatus`` that followed its command (the
+controller's fault estimate at that state) has had time to come.
 
 Bus faults: a state the port cannot send is dropped; without commands the watchdog applies
 the safe command meanwhile. A bus with nothing sent or received for ``bus_down_timeout``
@@ -24,10 +37,12 @@ from __future__ import annotations
 import collections
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from hil.errors import BusDown
-from hil.links.base import Port, Sent
+from hil.links.base import Port, Received, Sent
 from hil.log.stats import Distribution
 from hil.nodes.clock import MonotonicClock, collection_paused
 from hil.nodes.controller import PeerLost
@@ -37,6 +52,11 @@ from hil.sim.realism import RealisticPlant
 from hil.values import ActuatorCommand, FaultTruth, PlantState
 
 APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
+StepHook = Callable[[dict[str, Any]], None]
+
+
+class ControllerAbsent(PeerLost):
+    """Real time, ``plant_start = "wait"``: no controller answered within ``start_timeout``."""
 
 
 @dataclass
@@ -44,10 +64,36 @@ class PlantStats:
     steps: int = 0
     safe_steps: int = 0
     resends: int = 0
-    commands: int = 0
+    commands: int = 0  # valid commands received
+    statuses: int = 0  # valid ControllerStatus frames received
+    # The start (real time, plant_start = "wait"): states published at t = 0 and the time
+    # held there before the first answer; safe steps before the first fresh command.
+    start_states: int = 0
+    waited: float = 0.0
+    start_safe_steps: int = 0
+    # Real time, a late wake: steps decided more than half a period after their deadline, and
+    # commands read after the deadline they drove (waiting in the port's queue).
+    late_steps: int = 0
+    queued_taken: int = 0
     # real time: how late each step woke after its deadline. A step later than half a period
     # lands its state in the controller's next period beside the following one (a skipped state).
     lateness: Distribution = field(default_factory=Distribution)
+
+    @property
+    def safe_after_start(self) -> int:
+        """Safe steps once a fresh command had been applied (a controller that stopped, was late)."""
+        return self.safe_steps - self.start_safe_steps
+
+
+class _Pending:
+    """A command waiting for the deadline it drives, with the status that followed it."""
+
+    __slots__ = ("read", "received", "status")
+
+    def __init__(self, received: Received, read: float):
+        self.received = received
+        self.read = read
+        self.status: Received | None = None
 
 
 class PlantNode:
@@ -58,16 +104,23 @@ class PlantNode:
         options: PlantOptions,
         clock: MonotonicClock | None = None,
         stop: threading.Event | None = None,
+        on_step: StepHook | None = None,
     ):
         self.plant = plant
         self.port = port
         self.opt = options
         self.clock = clock or MonotonicClock()
         self.stop = stop or threading.Event()
+        self.on_step = on_step
         self.stats = PlantStats()
-        self._cmd: ActuatorCommand | None = None
-        self._cmd_time = -1e300
+        self._cmd: _Pending | None = None  # the command of the last decision
+        self._pending: collections.deque[_Pending] = collections.deque()  # read, not yet due
+        self._last_read: _Pending | None = None  # the newest command read (a status follows it)
+        self._status: Received | None = None  # the newest status read
         self._safe = False
+        self._started = False  # a fresh command has been applied
+        self._sample: dict[str, Any] | None = None  # the state published last (true and measured)
+        self._open: dict[str, Any] | None = None  # the last decided step, until on_step gets it
         # The last commands applied (tests, diagnosis): bounded, a plant runs for days.
         self.applied: collections.deque[float] = collections.deque(maxlen=APPLIED_KEPT)
 
@@ -82,25 +135,81 @@ class PlantNode:
 
     def _publish(self) -> Sent:
         p = self.plant
-        self.port.send(FaultTruth(p.fault_now(), p.k & 0xFFFFFF))
+        f = p.fault_now()
+        self.port.send(FaultTruth(f, p.k & 0xFFFFFF))
         x1, x2 = p.measured()  # with [plant.realism]: noisy and delayed, as the sensor reports it
-        return self.port.send(PlantState(x1, x2, safe=self._safe))
+        sent = self.port.send(PlantState(x1, x2, safe=self._safe))
+        self._sample = {
+            "step": p.k, "t": p.t, "x1": p.x1, "x2": p.x2, "x1_measured": x1, "x2_measured": x2,
+            "f": f, "published": self.clock.now(), "alive": sent.alive if sent is not None else None,
+        }  # fmt: skip
+        return sent
 
     def _take(self, timeout: float) -> tuple[bool, ActuatorCommand | None]:
         """Wait up to ``timeout`` for one frame: (anything arrived?, the new command if any)."""
         r = self.port.receive(timeout)
         if r is None:
             return False, None
-        if r.kind == "actuator_command" and not r.duplicate:
-            self._cmd, self._cmd_time = r.value, r.time
+        if r.duplicate:
+            return True, None
+        if r.kind == "actuator_command":
             self.stats.commands += 1
+            self._last_read = _Pending(r, self.clock.now())
+            self._pending.append(self._last_read)
             return True, r.value
+        if r.kind == "controller_status":
+            self.stats.statuses += 1
+            self._status = r
+            if self._last_read is not None and self._last_read.status is None:
+                self._last_read.status = r
         return True, None
+
+    def _drain(self) -> None:
+        """Everything already queued on the port (a bounded read of a flood: ``CanPort.receive``)."""
+        while self._take(0.0)[0]:
+            pass
+
+    def _due(self, deadline: float) -> _Pending | None:
+        """The newest command that arrived by ``deadline`` (None: none new); the rest stay."""
+        newest = None
+        while self._pending and self._pending[0].received.time <= deadline:
+            newest = self._pending.popleft()
+        return newest
 
     def _apply(self, u: float) -> None:
         self.applied.append(u)
         self.plant.advance(u)
         self.stats.steps += 1
+
+    def _decided(self, u: float, cmd: _Pending | None, deadline: float, wake: float, late: bool) -> None:
+        """Integrate the interval of the state published last with ``u``; its record goes out
+        at the next decision (its status may still be on the way)."""
+        self._emit()
+        sample = self._sample or {}
+        rec = {**sample, "u": u, "safe": self._safe, "deadline": deadline, "wake": wake,
+               "lateness": max(0.0, wake - deadline), "late": late}  # fmt: skip
+        if cmd is not None:
+            c: ActuatorCommand = cmd.received.value
+            rec.update(command_cycle=c.cycle, command_ack=c.ack_alive, command_age=deadline - cmd.received.time,
+                       command_u=c.u, command_safe=c.safe, command=cmd)  # fmt: skip
+        self._open = rec
+        try:
+            self._apply(u)
+        finally:
+            applied = getattr(self.plant, "u_applied", None)
+            if applied is not None and applied == applied:  # [plant.realism]: the actuator's u
+                rec["u_applied"] = applied
+
+    def _emit(self) -> None:
+        rec, self._open = self._open, None
+        if rec is None or self.on_step is None:
+            return
+        cmd = rec.pop("command", None)
+        status = cmd.status if cmd is not None and cmd.status is not None else self._status
+        if status is not None:
+            rec["fault_estimate"], rec["s"] = status.value.fault_estimate, status.value.s
+            rec["controller_mode"] = status.value.mode
+        self.on_step(rec)
 
     def run(self) -> PlantStats:
         try:
@@ -111,6 +220,7 @@ class PlantNode:
                     self._run_realtime()
         finally:
             self._safe = True
+            self._emit()
         return self.stats
 
     def _run_lockstep(self) -> None:
@@ -147,32 +257,70 @@ class PlantNode:
                 # frame again (same counter), so the controller answers it or repeats its answer.
                 self.port.resend(frame)
                 self.stats.resends += 1
-            self._apply(self._commanded(cmd))
+            answer = self._pending.pop()
+            self._pending.clear()  # the repeats and old answers before it
+            now = self.clock.now()
+            self._decided(self._commanded(answer.received.value), answer, now, now, False)
 
     def _commanded(self, cmd: ActuatorCommand) -> float:
         """The u a command asks for: a safe-flagged one asks for this plant's own safe command."""
         return self.opt.safe_command if cmd.safe else cmd.u
 
+    def _receive_until(self, deadline: float) -> None:
+        while not self.stop.is_set():
+            remaining = deadline - self.clock.now()
+            if remaining <= 0:
+                return
+            self._take(remaining)
+
     def _run_realtime(self) -> None:
         opt = self.opt
         t0 = self.clock.now()
-        for k in range(opt.steps + 1):
-            if k > 0:
-                deadline = t0 + k * opt.period
-                while not self.stop.is_set():
-                    remaining = deadline - self.clock.now()
-                    if remaining <= 0:
-                        break
-                    self._take(remaining)  # keeps the newest valid command
-                if self.stop.is_set() or self._parent_gone():
-                    return
-                self.stats.lateness.add(max(0.0, self.clock.now() - deadline))
-                self._check_bus()
-                fresh = self._cmd is not None and self.clock.now() - self._cmd_time <= opt.command_age_limit
-                self._safe = not fresh or (self._cmd is not None and self._cmd.safe)
-                u = self._commanded(self._cmd) if fresh and self._cmd is not None else opt.safe_command
-                if self._safe:
-                    self.stats.safe_steps += 1
-                self._apply(u)
-            if k < opt.steps:
+        waiting = opt.plant_start == "wait"
+        self._publish()
+        self.stats.start_states = 1
+        j = 0  # periods since t0 (the held ones included)
+        while self.stats.steps < opt.steps:
+            j += 1
+            deadline = t0 + j * opt.period
+            self._receive_until(deadline)
+            if self.stop.is_set() or self._parent_gone():
+                return
+            wake = self.clock.now()
+            self._drain()  # late or not: what is queued may have arrived before the deadline
+            self.stats.lateness.add(max(0.0, wake - deadline))
+            self._check_bus()
+            cmd = self._due(deadline)
+            if waiting:
+                if cmd is None:  # nobody answers yet: x0 again, the clock held at 0
+                    if wake - t0 > opt.start_timeout:
+                        raise ControllerAbsent(
+                            f"plant: no controller answered within {opt.start_timeout:g} s ([hil] start_timeout): "
+                            f"waited for a valid ActuatorCommand while publishing x0 every {opt.ts:g} s "
+                            f"({self.stats.start_states} states, {self.stats.commands} commands received)"
+                        )
+                    self._publish()
+                    self.stats.start_states += 1
+                    continue
+                waiting = False
+                self.stats.waited = (j - 1) * opt.period
+            if cmd is not None:
+                self._cmd = cmd
+            late = wake - deadline > 0.5 * opt.period
+            if late:
+                self.stats.late_steps += 1
+            c = self._cmd
+            fresh = c is not None and deadline - c.received.time <= opt.command_age_limit
+            if fresh and c is cmd and c.read > deadline:
+                self.stats.queued_taken += 1
+            self._safe = not fresh or c.received.value.safe  # type: ignore[union-attr]
+            if fresh:
+                self._started = True
+            u = self._commanded(c.received.value) if fresh else opt.safe_command  # type: ignore[union-attr]
+            if self._safe:
+                self.stats.safe_steps += 1
+                if not self._started:
+                    self.stats.start_safe_steps += 1
+            self._decided(u, c if fresh else None, deadline, wake, late)
+            if self.stats.steps < opt.steps:
                 self._publish()

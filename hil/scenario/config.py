@@ -25,7 +25,7 @@ from hil.links.can.timebase import MODES as BUS_TIMESTAMPS
 from hil.links.checks.babble import BabbleSettings
 from hil.links.checks.e2e import E2ESettings
 from hil.links.checks.plausibility import RATE_KEYS, PlausibilitySettings
-from hil.nodes.options import ControllerOptions, PlantOptions
+from hil.nodes.options import PLANT_STARTS, ControllerOptions, PlantOptions
 from hil.scenario.faults import FaultProfile, profile_from_table
 from hil.sim.realism import Realism
 
@@ -147,6 +147,7 @@ class HilSettings:
     bus_down_timeout: float = ControllerOptions.bus_down_timeout  # s with nothing sent or received before a run gives up
     bus_timestamps: str = BUS_TIMESTAMPS_DEFAULT  # CAN arrivals: "auto", "host" (read time), "bus" (hil.links.can.timebase)
     resend_interval: float = PlantOptions.resend_interval
+    plant_start: str = PlantOptions.plant_start  # real time: "wait" for the controller, or "immediate"
     max_resends: int = PlantOptions.max_resends
     e2e_profile: str = DEFAULT_PROFILE
     ids: Mapping[str, int] = field(default_factory=dict)
@@ -198,6 +199,9 @@ _HIL_FIELDS = {
         "str", lambda v: v in BUS_TIMESTAMPS, f"one of {', '.join(BUS_TIMESTAMPS)}", default=HilSettings.bus_timestamps
     ),
     "resend_interval": Field("float", positive, "a time in s > 0", default=HilSettings.resend_interval),
+    "plant_start": Field(
+        "str", lambda v: v in PLANT_STARTS, f"one of {', '.join(PLANT_STARTS)}", default=HilSettings.plant_start
+    ),
     "max_resends": Field("int", lambda v: v >= 1, "a whole number >= 1", default=HilSettings.max_resends),
     "e2e_profile": Field(
         "str", lambda v: v in PROFILES, f"one of {', '.join(PROFILES)}", default=HilSettings.e2e_profile
