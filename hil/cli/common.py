@@ -264,8 +264,10 @@ def add_live_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
-def start_live(args: argparse.Namespace, mavlink: bool = False):
-    """The ``--live`` server, started before anything runs (a port in use is one line), or None."""
+def start_live(args: argparse.Namespace, mavlink: bool = False, plant: bool = False):
+    """The ``--live`` server, started before anything runs (a port in use is one line), or None.
+
+    ``plant``: a plant's run (``hil plant``), which also serves its steps."""
     if getattr(args, "live", None) is None:
         return None
     from hil.live.server import LiveServer, parse_address, topics_for
@@ -273,7 +275,7 @@ def start_live(args: argparse.Namespace, mavlink: bool = False):
     address = parse_address(args.live)
     # --realtime --cpu N pins the loop to N: the server's threads keep off that CPU.
     loop_cpu = args.cpu if getattr(args, "realtime", False) else None
-    server = LiveServer(address, topics_for(mavlink), loop_cpu=loop_cpu)
+    server = LiveServer(address, topics_for(mavlink, plant), loop_cpu=loop_cpu)
     server.start()
     if not address.loopback:
         print(

@@ -20,6 +20,7 @@ from hil.log.recorder import (
     TOPIC_FRAMES,
     TOPIC_HEALTH,
     TOPIC_MAVLINK,
+    TOPIC_PLANT_STEP,
     TOPIC_SUMMARY,
     schema_of,
 )
@@ -30,10 +31,12 @@ BACKLOG: Final = 4096
 """Messages the server buffers per client; beyond, a slow client loses its oldest data messages."""
 
 
-def topics_for(mavlink: bool) -> tuple[str, ...]:
-    """The channels a run publishes: the log's, with the frames of its transport, and health."""
+def topics_for(mavlink: bool, plant: bool = False) -> tuple[str, ...]:
+    """The channels a run publishes: the log's, with the frames of its transport, and health;
+    a plant's run (``hil plant``) its steps too."""
     frames = TOPIC_MAVLINK if mavlink else TOPIC_FRAMES
-    return (TOPIC_CYCLE, frames, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_HEALTH, TOPIC_SUMMARY)
+    steps = (TOPIC_PLANT_STEP,) if plant else ()
+    return (TOPIC_CYCLE, frames, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_HEALTH, TOPIC_SUMMARY, *steps)
 
 
 def schema_bytes(topic: str) -> bytes:

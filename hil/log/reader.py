@@ -42,6 +42,7 @@ from hil.log.recorder import (
     TOPIC_FRAMES,
     TOPIC_HEALTH,
     TOPIC_MAVLINK,
+    TOPIC_PLANT_STEP,
     TOPIC_SUMMARY,
     LogError,
 )
@@ -63,6 +64,7 @@ class LogContents:
     fault_truth: list[dict] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)
     health: list[dict] = field(default_factory=list)  # /hil/health (runs with --live)
+    plant_steps: list[dict] = field(default_factory=list)  # /hil/plant_step (a plant's log)
     summary: dict | None = None
     attachments: dict[str, bytes] = field(default_factory=dict)
     metadata: dict[str, str] = field(default_factory=dict)
@@ -80,6 +82,7 @@ _LISTS = {
     TOPIC_FAULT_TRUTH: "fault_truth",
     TOPIC_EVENTS: "events",
     TOPIC_HEALTH: "health",
+    TOPIC_PLANT_STEP: "plant_steps",
 }
 
 

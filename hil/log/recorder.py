@@ -15,6 +15,8 @@ plot them without a plugin. Topics and the keys of their records:
 * ``/hil/summary`` (``hil.Summary``): one free-form object, written by ``close``
 * ``/hil/health`` (``hil.Health``): see ``HEALTH_FIELDS``; a few a second from ``hil.live``
   (runs with ``--live``), registered with its first record like ``/mavlink/frames``
+* ``/hil/plant_step`` (``hil.PlantStep``): see ``PLANT_STEP_FIELDS``; one per plant step, in
+  the plant's own log (``hil plant``), registered with its first record
 
 Strict logs: every message is valid against its channel's JSON Schema (draft 2020-12,
 as Foxglove's validator checks it). A field with no value is left out, never ``null``:
@@ -80,6 +82,7 @@ __all__ = [
     "HEALTH_FIELDS",
     "LEGACY_SCHEMA_NAMES",
     "MAVLINK_FRAME_FIELDS",
+    "PLANT_STEP_FIELDS",
     "RENAMED",
     "REQUIRED",
     "SCHEMA_NAMES",
@@ -91,6 +94,7 @@ __all__ = [
     "TOPIC_FRAMES",
     "TOPIC_HEALTH",
     "TOPIC_MAVLINK",
+    "TOPIC_PLANT_STEP",
     "TOPIC_SUMMARY",
     "LogError",
     "Recorder",
@@ -118,14 +122,16 @@ TOPIC_FAULT_TRUTH: Final = "/hil/fault_truth"
 TOPIC_EVENTS: Final = "/hil/events"
 TOPIC_SUMMARY: Final = "/hil/summary"
 TOPIC_HEALTH: Final = "/hil/health"
+TOPIC_PLANT_STEP: Final = "/hil/plant_step"
 
 # The attachments of a run's log: what a replay rebuilds the run from.
 CONFIG_ATTACHMENT: Final = "config.toml"  # the scenario file, as it was read
 DBC_ATTACHMENT: Final = "hil.dbc"  # the DBC of the run's frame layout, whichever file that is
 TOPICS: Final = (
     TOPIC_FRAMES, TOPIC_MAVLINK, TOPIC_CYCLE, TOPIC_FAULT_TRUTH, TOPIC_EVENTS, TOPIC_SUMMARY, TOPIC_HEALTH,
+    TOPIC_PLANT_STEP,
 )  # fmt: skip
-_LAZY: Final = (TOPIC_MAVLINK, TOPIC_HEALTH)  # registered with their first record, counted once used
+_LAZY: Final = (TOPIC_MAVLINK, TOPIC_HEALTH, TOPIC_PLANT_STEP)  # registered with their first record, counted once used
 
 SCHEMA_NAMES: Final = {
     TOPIC_FRAMES: "hil.CanFrame",
@@ -135,6 +141,7 @@ SCHEMA_NAMES: Final = {
     TOPIC_EVENTS: "foxglove.Log",
     TOPIC_SUMMARY: "hil.Summary",
     TOPIC_HEALTH: "hil.Health",
+    TOPIC_PLANT_STEP: "hil.PlantStep",
 }
 """Schema name of each topic; the reader skips messages whose schema name differs (and
 takes ``LEGACY_SCHEMA_NAMES`` of older logs)."""
@@ -260,6 +267,10 @@ REQUIRED: Final = {
     ),
     TOPIC_FAULT_TRUTH: ("step", "f", "t", "mono_time", "wall_time"),
     TOPIC_HEALTH: ("t", "wall_time", "node", "frames_accepted", "frames_rejected", "frames_lost", "rejected"),
+    TOPIC_PLANT_STEP: (
+        "step", "t", "x1", "x2", "x1_measured", "x2_measured", "f", "u", "safe", "late", "deadline", "wake",
+        "lateness", "wall_time",
+    ),
 }  # fmt: skip
 """Fields every record of a topic has (the schema's ``required``); the others may be absent."""
 
@@ -327,7 +338,39 @@ HEALTH_FIELDS: Final = {
 }
 """``/hil/health``: what ``hil.live`` says of the run a few times a second."""
 
+_CMD: Final = "; absent if the step had no fresh command (the safe command)"
+_STATUS: Final = "; absent until the first ControllerStatus"
+PLANT_STEP_FIELDS: Final = {
+    "step": ("integer", "plant step k: the interval [t_k, t_k+1) this record decides"),
+    "t": ("number", "run time of the step, k x Ts, s"),
+    "x1": ("number", "true plant state x1 at t_k (what the plant's criteria judge)"),
+    "x2": ("number", "true plant state x2 at t_k"),
+    "x1_measured": ("number", "x1 as the state frame of step k carried it (the sensor: noisy, delayed)"),
+    "x2_measured": ("number", "x2 as the state frame of step k carried it"),
+    "f": ("number", "true actuator fault at t_k"),
+    "u": ("number", "command held over the interval (the safe command when safe)"),
+    "u_applied": ("number", "[plant.realism]: what the actuator applied after its limits" + _ABSENT),
+    "safe": ("boolean", "the plant applied its safe command (no fresh command, or one flagged safe)"),
+    "late": ("boolean", "the step was decided more than half a period after its deadline"),
+    "deadline": ("number", "the step's deadline t_k+1, the node's monotonic clock, s"),
+    "wake": ("number", "when the step was decided, monotonic, s"),
+    "lateness": ("number", "wake - deadline (0 if early), s"),
+    "published": ("number", "when state k was published, monotonic, s" + _ABSENT),
+    "alive": ("integer", "alive counter of state k's frame" + _ABSENT),
+    "command_cycle": ("integer", "the Cycle field of the command applied" + _CMD),
+    "command_ack": ("integer", "the AckAlive of the command applied" + _CMD),
+    "command_age": ("number", "deadline - the command's arrival, s" + _CMD),
+    "command_u": ("number", "the u the command carried" + _CMD),
+    "command_safe": ("boolean", "the command carried the safe flag" + _CMD),
+    "fault_estimate": ("number", "controller's fault estimate (the ControllerStatus after the command)" + _STATUS),
+    "s": ("number", "controller's sliding variable, from the same ControllerStatus" + _STATUS),
+    "controller_mode": ("string", "controller mode from the same ControllerStatus" + _STATUS),
+    "wall_time": _WALL,
+}
+"""``/hil/plant_step``: one plant step as ``hil plant`` logs it (``hil.nodes.plant``)."""
+
 _FIELDS: Final = {
+    TOPIC_PLANT_STEP: PLANT_STEP_FIELDS,
     TOPIC_FRAMES: CAN_FRAME_FIELDS,
     TOPIC_MAVLINK: MAVLINK_FRAME_FIELDS,
     TOPIC_CYCLE: CYCLE_FIELDS,
@@ -783,6 +826,13 @@ class Recorder:
         else:
             self._overflow()
 
+    def plant_step(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/plant_step`` record (the plant's own log)."""
+        if len(self._queue) < self._capacity:
+            self._queue.append((TOPIC_PLANT_STEP, time.time_ns(), rec))
+        else:
+            self._overflow()
+
     def event(self, rec: Mapping[str, Any]) -> None:
         """Enqueue a ``/hil/events`` record."""
         if len(self._queue) < self._capacity:
@@ -835,7 +885,7 @@ class Recorder:
                 t = step * self._ts
             else:
                 t = self._run_t
-        elif topic == TOPIC_CYCLE:
+        elif topic in (TOPIC_CYCLE, TOPIC_PLANT_STEP):
             self._run_t = t
         out["t"] = t
         out.setdefault("wall_time", wall_ns / 1e9)

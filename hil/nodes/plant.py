@@ -133,10 +133,13 @@ class PlantNode:
         if limit is not None and down > limit:
             raise BusDown(f"plant: bus down for {down:.1f} s ({self.port.down_reason})")
 
-    def _publish(self) -> Sent:
+    def _publish(self, truth: bool = True) -> Sent:
+        """State k (``truth``: its FaultTruth first; not while held at x0, where the step stays 0
+        and a receiver refuses a step that does not move with the counter as implausible)."""
         p = self.plant
         f = p.fault_now()
-        self.port.send(FaultTruth(f, p.k & 0xFFFFFF))
+        if truth:
+            self.port.send(FaultTruth(f, p.k & 0xFFFFFF))
         x1, x2 = p.measured()  # with [plant.realism]: noisy and delayed, as the sensor reports it
         sent = self.port.send(PlantState(x1, x2, safe=self._safe))
         self._sample = {
@@ -299,7 +302,7 @@ class PlantNode:
                             f"waited for a valid ActuatorCommand while publishing x0 every {opt.ts:g} s "
                             f"({self.stats.start_states} states, {self.stats.commands} commands received)"
                         )
-                    self._publish()
+                    self._publish(truth=False)
                     self.stats.start_states += 1
                     continue
                 waiting = False

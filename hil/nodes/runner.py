@@ -40,13 +40,16 @@ Hook = Callable[[dict[str, Any]], None]
 
 
 def _warn_event(who: str) -> Hook:
-    """Events of a node that has no log, on stderr; the first sequence adoption is routine."""
-    started = [False]
+    """Events of a node that has no log, on stderr; the first sequence adoption of each frame
+    kind is routine."""
+    started: set[str] = set()
 
     def warn(event: dict[str, Any]) -> None:
-        if event["kind"] == "e2e_sync" and not started[0]:
-            started[0] = True
-            return
+        if event["kind"] == "e2e_sync":
+            kind = str(event["message"]).partition(":")[0]
+            if kind not in started:
+                started.add(kind)
+                return
         if event["kind"] == "bus_clock":  # the bus-timestamp figures: in the summary, not a warning
             return
         print(f"{who}: warning: {event['message']}", file=sys.stderr)
@@ -166,9 +169,10 @@ def run_plant_process(
     finally:
         link.shutdown()
     print(
-        f"plant: {stats.steps} steps, {stats.commands} commands, {stats.safe_steps} safe steps, "
-        f"{stats.resends} re-sends, {rejected_count(node.port.stats)} frames rejected, "
-        f"{sum(node.port.babbling.values())} babbling onsets",
+        f"plant: {stats.steps} steps, {stats.commands} commands, {stats.safe_steps} safe steps "
+        f"({stats.safe_after_start} after the start), {stats.late_steps} decided late, {stats.queued_taken} "
+        f"commands taken from the queue on a late wake, {stats.resends} re-sends, "
+        f"{rejected_count(node.port.stats)} frames rejected, {sum(node.port.babbling.values())} babbling onsets",
         file=sys.stderr,
     )
     if stats.lateness.count:

@@ -152,6 +152,13 @@ class BusClock:
         )
         if self.frames == 0:
             return f"bus timestamps ({self.mode}): no frames"
+        if self.mode == "host":
+            # The interface stamps on this host's wall clock: an "offset" to the monotonic
+            # clock would be the difference of two unrelated clocks, not the bus's.
+            return (
+                f"bus timestamps (host): arrivals from read times, {self.frames} frames; the interface "
+                "stamps them on this host's clock (no bus clock to estimate)"
+            )
         text = (
             f"bus timestamps ({self.mode}): arrivals from {used}, {self.from_stamps} of {self.frames} "
             f"frames from stamps; bus clock {self.drift_ppm:+.1f} ppm, offset {self.offset():+.6f} s"
