@@ -342,11 +342,18 @@ def add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
 
 
 def load_log(path: str, topics=None):
-    from hil.log.reader import read_log
+    """A log read back; a plant's log (``hil plant``) has its steps as its cycles
+    (``hil.log.reader.plant_cycles``), ``contents.metadata["node"] == "plant"``."""
+    from hil.log.reader import plant_cycles, read_log
+    from hil.log.recorder import TOPIC_CYCLE, TOPIC_PLANT_STEP
 
+    if topics is not None and TOPIC_CYCLE in topics:
+        topics = {*topics, TOPIC_PLANT_STEP}
     contents = read_log(path, topics)
     if contents.warning:
         print(f"hil: warning: {contents.warning}", file=sys.stderr)
+    if not contents.cycles and contents.plant_steps:
+        contents.cycles = plant_cycles(contents.plant_steps)
     return contents
 
 

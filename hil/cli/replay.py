@@ -65,11 +65,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=command)
 
 
+def _not_a_plant_log(logset) -> None:
+    """A plant's log (``hil plant``) holds no controller decision to replay: say so, in one line."""
+    from hil.log.reader import read_metadata
+
+    path = logset.segments[0].path
+    if read_metadata(path).get("node") == "plant":
+        raise UserError(
+            f"{path}: a plant's log (hil plant): it holds the plant's side only (states sent, commands "
+            "received and applied), no controller decisions to replay; hil report and hil export read it"
+        )
+
+
 def command(args: argparse.Namespace) -> int:
     sets = log_sets(args.logs)
     if len(sets) != 1:
         raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
     [logset] = sets
+    _not_a_plant_log(logset)
     frames, fast = getattr(args, "frames", False), getattr(args, "fast", False)
     if fast and frames:
         raise UserError("--fast and --frames: choose one (--fast replays the cycle records, --frames the raw frames)")

@@ -48,7 +48,9 @@ from hil.log.recorder import (
 )
 from hil.trace import Trace
 
-__all__ = ["LogContents", "LogError", "check_cycles", "cycles_to_trace", "read_log", "read_metadata"]
+__all__ = [
+    "LogContents", "LogError", "check_cycles", "cycles_to_trace", "plant_cycles", "read_log", "read_metadata",
+]  # fmt: skip
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -422,3 +424,22 @@ def cycles_to_trace(contents: LogContents, label: str) -> Trace:
     trace = Trace.from_cycle_records(contents.cycles, label)
     trace.meta.update({"log": contents.path, "log_complete": contents.complete, **contents.metadata})
     return trace
+
+
+def plant_cycles(steps: list[dict]) -> list[dict]:
+    """A plant's log (``hil plant``: ``/hil/plant_step``) as the cycle records that ``hil
+    report`` and ``hil export`` read: y and x2 the plant's true state, u the command it
+    applied, the fault estimate the controller's status frames gave, SAFE where the plant
+    applied its safe command; the loop figures are the plant's (its wake, no compute)."""
+    out = []
+    for s in steps:
+        rec = {
+            "cycle": s["step"], "t": s["t"], "plant_step": s["step"], "deadline": s["deadline"],
+            "wake": s["wake"], "lateness": s["lateness"], "compute": s["compute"], "state_age": s.get("command_age"),
+            "x1": s["x1"], "x2": s["x2"], "f": s["f"], "u": s["u"], "s": s.get("s"),
+            "fault_estimate": s.get("fault_estimate"), "mode": "SAFE" if s["safe"] else "RUN",
+            "stepped": True, "adapt": False, "restart": False, "command_fault": False,
+            "wall_time": s.get("wall_time"),
+        }  # fmt: skip
+        out.append({k: v for k, v in rec.items() if v is not None})
+    return out

@@ -269,7 +269,7 @@ REQUIRED: Final = {
     TOPIC_HEALTH: ("t", "wall_time", "node", "frames_accepted", "frames_rejected", "frames_lost", "rejected"),
     TOPIC_PLANT_STEP: (
         "step", "t", "x1", "x2", "x1_measured", "x2_measured", "f", "u", "safe", "late", "deadline", "wake",
-        "lateness", "wall_time",
+        "lateness", "compute", "wall_time",
     ),
 }  # fmt: skip
 """Fields every record of a topic has (the schema's ``required``); the others may be absent."""
@@ -355,6 +355,7 @@ PLANT_STEP_FIELDS: Final = {
     "deadline": ("number", "the step's deadline t_k+1, the node's monotonic clock, s"),
     "wake": ("number", "when the step was decided, monotonic, s"),
     "lateness": ("number", "wake - deadline (0 if early), s"),
+    "compute": ("number", "time from the wake to the end of the step's integration, s"),
     "published": ("number", "when state k was published, monotonic, s" + _ABSENT),
     "alive": ("integer", "alive counter of state k's frame" + _ABSENT),
     "command_cycle": ("integer", "the Cycle field of the command applied" + _CMD),

@@ -199,6 +199,7 @@ class PlantNode:
         try:
             self._apply(u)
         finally:
+            rec["compute"] = self.clock.now() - wake
             applied = getattr(self.plant, "u_applied", None)
             if applied is not None and applied == applied:  # [plant.realism]: the actuator's u
                 rec["u_applied"] = applied

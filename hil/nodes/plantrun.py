@@ -246,10 +246,13 @@ def summarize_plant(
             "statuses": st.statuses,
             "lateness_s": st.lateness.summary(),
         },
-        "frames": {"sent": port.sent, "received": port.received, **dec,
-                   "babbling_onsets": sum(port.babbling.values())},  # fmt: skip
-        "bus": {"downs": port.bus_downs, "errors": port.bus_errors, "error_frames": dict(port.error_frames),
-                "ended_down": outcome.bus_down},  # fmt: skip
+        "frames": {"sent": port.sent, "received": port.received, **dec, "babbling_onsets": sum(port.babbling.values())},
+        "bus": {
+            "downs": port.bus_downs,
+            "errors": port.bus_errors,
+            "error_frames": dict(port.error_frames),
+            "ended_down": outcome.bus_down,
+        },
         "bus_timestamps": timebase.summary() if timebase is not None else None,
         "phases": [row.__dict__ for row in phases],
         "diverged": outcome.diverged,
