@@ -124,6 +124,11 @@ class PlantNode:
         # The last commands applied (tests, diagnosis): bounded, a plant runs for days.
         self.applied: collections.deque[float] = collections.deque(maxlen=APPLIED_KEPT)
 
+    @property
+    def last_state(self) -> tuple[float, float] | None:
+        """The true state last published (where the step being integrated began)."""
+        return (self._sample["x1"], self._sample["x2"]) if self._sample is not None else None
+
     def _parent_gone(self) -> bool:
         return self.opt.parent_pid is not None and os.getppid() != self.opt.parent_pid
 
@@ -321,10 +326,10 @@ class PlantNode:
             if fresh:
                 self._started = True
             u = self._commanded(c.received.value) if fresh else opt.safe_command  # type: ignore[union-attr]
+            self._decided(u, c if fresh else None, deadline, wake, late)  # counted once integrated
             if self._safe:
                 self.stats.safe_steps += 1
                 if not self._started:
                     self.stats.start_safe_steps += 1
-            self._decided(u, c if fresh else None, deadline, wake, late)
             if self.stats.steps < opt.steps:
                 self._publish()

@@ -129,8 +129,8 @@ def run_plant_rig(
         try:
             node.run()
         except PlantDiverged as exc:
-            last = node.applied[-1] if node.applied else None
-            outcome.diverged = f"{exc}" + (f"; last command applied u = {last:.6g}" if last is not None else "")
+            x = node.last_state
+            outcome.diverged = f"{exc}; the step began at x1 = {x[0]:.6g}, x2 = {x[1]:.6g}" if x else str(exc)
         except ControllerAbsent as exc:
             outcome.absent = str(exc)
         except BusDown as exc:
