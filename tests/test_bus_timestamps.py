@@ -100,10 +100,10 @@ def test_the_drift_is_found_within_50_ppm_in_20_s_and_arrivals_stay_between_the_
     prev = -math.inf
     late = []
     for truth, read, arrival in frames:
-        assert prev <= arrival <= read  # never before the frame before it was read, never after its read
+        assert prev <= arrival <= read  # never before the frame before it arrived, never after its read
         if read - truth < 2e-3 and truth > frames[0][0] + 3.0:  # not behind a stall, after settling
             late.append(arrival - truth)
-        prev = read
+        prev = arrival
     # The mapped stamp is the least-delayed arrival (0.23 ms after the wire here): within a
     # fraction of a millisecond of the truth but where the clamp to the read before holds it back.
     late.sort()
@@ -127,7 +127,7 @@ def test_batches_of_three_share_a_stamp_and_the_drift_still_comes_out():
     prev = -math.inf
     for _, read, arrival in frames:
         assert prev <= arrival <= read
-        prev = read
+        prev = arrival
 
 
 @pytest.mark.parametrize(

@@ -14,7 +14,7 @@ from hil.links.base import EventLimiter, FrameHook, Received
 from hil.links.can.bus import BusError
 from hil.links.can.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, LayoutSource
 from hil.links.can.layout import FrameIds
-from hil.links.can.timebase import DEFAULT_MODE, BusClock
+from hil.links.can.timebase import DEFAULT_MODE, BusClock, HostStamps
 from hil.links.checks import e2e
 from hil.links.checks.babble import BabbleMonitor, BabbleSettings
 from hil.links.checks.plausibility import PlausibilitySettings
@@ -181,9 +181,13 @@ class CanPort:
         self.sleep = sleep
         # A frame's arrival: its bus stamp mapped onto this clock (hil.links.can.timebase), or
         # what a replay gives back (hil.diagnose.framereplay: the recorded ones, nothing recomputed).
-        if timestamps == "auto" and type(bus).__name__ in HOST_STAMPED:
+        host_stamped = type(bus).__name__ in HOST_STAMPED
+        if timestamps == "auto" and host_stamped:
             timestamps = "host"
         self.timebase = BusClock(timestamps) if arrival is None else None
+        if arrival is None and host_stamped and timestamps == "host":
+            # the read time less the stamp's age on the host's clock (a late reader's backlog)
+            arrival = HostStamps(self.timebase)  # type: ignore[arg-type]
         self.arrival = arrival or self.timebase
         self._tb_seen = (0, False)  # (steps, consistent) last reported
         self._tb_report = -math.inf  # when the estimate is next reported

@@ -25,8 +25,9 @@ least-delayed ones. Per frame (O(1), a few µs in Python):
   A step restarts the minima, keeps the drift (the oscillator did not change), and is
   counted with its size.
 
-A frame's arrival is its stamp mapped through the line, clamped to [previous read, its own
-read]: never before the frame before it was read, never after it was read itself.
+A frame's arrival is its stamp mapped through the line, clamped to [previous arrival, its own
+read]: never before the frame before it arrived, never after it was read itself (frames read
+at once after a stall, a backlog, keep the arrivals their stamps say).
 
 Modes (``[hil] bus_timestamps``): ``"host"`` takes the read time; ``"bus"`` the mapped stamp,
 always; ``"auto"`` (the default) the mapped stamp once the stamps are proven consistent (at
@@ -36,7 +37,9 @@ the read time.
 
 from __future__ import annotations
 
+import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 MODES = ("auto", "host", "bus")
@@ -64,6 +67,7 @@ class BusClock:
         "_fitted",
         "_locked",
         "_points",
+        "_prev_arrival",
         "_prev_read",
         "_prev_stamp",
         "_r_ref",
@@ -96,6 +100,7 @@ class BusClock:
         self._u = 0.0  # the last frame's relative stamp
         self._d = 0.0
         self._prev_read: float | None = None
+        self._prev_arrival = float("-inf")
         self._prev_stamp: float | None = None
         self._win_end = 0.0
         self._win_u = 0.0
@@ -176,7 +181,6 @@ class BusClock:
 
     def arrival(self, stamp: float, read: float) -> float:
         """Feed one frame's bus ``stamp`` and host ``read`` time; return its arrival (host monotonic)."""
-        prev = self._prev_read
         if self._prev_stamp is None:
             self._s_ref, self._r_ref = stamp, read
             self._win_end = read + self.WINDOW
@@ -217,12 +221,12 @@ class BusClock:
             self._close_window(read)
             e = x - self._line(u)
         if self.mode == "host" or (self.mode == "auto" and not self.locked):
+            self._prev_arrival = read
             return read
         self.from_stamps += 1
-        mapped = read - e
-        if prev is not None and mapped < prev:
-            return prev if prev <= read else read
-        return mapped if mapped < read else read
+        mapped = min(read, max(read - e, self._prev_arrival))
+        self._prev_arrival = mapped
+        return mapped
 
     def _line(self, u: float) -> float:
         """The envelope's read - stamp at relative stamp ``u``."""
@@ -274,3 +278,35 @@ def _slope(pts: Any) -> float | None:
     if suu < 1e-6:
         return None
     return sum((u - mu) * (x - mx) for u, x in pts) / suu
+
+
+class HostStamps:
+    """Arrivals on an interface that stamps frames on this host's own wall clock (SocketCAN's
+    kernel receive time, python-can's udp, slcan and virtual buses): ``BusClock``'s read time
+    (``"host"``) less the frame's age on that clock when it was read.
+
+    The read time is when the node got to the frame; a node that woke late reads every frame
+    that waited for it at once, and the read time would put each of them after the deadline
+    it arrived before (a plant that wakes late must still credit the commands that came in
+    time, ``hil.nodes.plant``). The stamp and the wall clock at the read are one clock, so
+    their difference needs no estimate. An age out of [0, ``MAX_AGE``] is no host stamp (an
+    interface that stamps otherwise, a clock step): the read time stands. Arrivals never go
+    back: a frame's is never before the one read before it.
+    """
+
+    MAX_AGE = 10.0  # s
+
+    __slots__ = ("_prev", "clock", "wall")
+
+    def __init__(self, clock: BusClock, wall: Callable[[], float] = time.time):
+        self.clock = clock
+        self.wall = wall
+        self._prev = float("-inf")
+
+    def __call__(self, msg: Any, read: float) -> float:
+        arrival = self.clock(msg, read)  # the estimate goes on (the summary's bus-clock line)
+        age = self.wall() - float(msg.timestamp)
+        if 0.0 < age <= self.MAX_AGE:
+            arrival = min(read, max(read - age, self._prev))
+        self._prev = arrival
+        return arrival
