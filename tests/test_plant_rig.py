@@ -13,12 +13,16 @@ from __future__ import annotations
 
 import itertools
 import os
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from hil.links.can.port import CanPort
 from hil.links.open import ACCEPTS, receive_settings
+from hil.log.reader import read_log
 from hil.nodes.controller import ControllerNode
 from hil.nodes.options import PlantOptions
 from hil.nodes.plant import PlantNode
@@ -26,7 +30,9 @@ from hil.nodes.runner import controller_options, from_settings
 from hil.scenario.config import load_scenario
 from hil.sim.simulate import build_plant
 from tests.conftest import CONFIGS, ROOT
+from tests.netns_guard import require_private_netns
 from tests.test_bus_timestamps import AdapterClock, SimBus, SimClock, World
+from tests.witness import Witness
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -125,3 +131,101 @@ def test_without_the_drain_the_same_stall_puts_the_plant_in_safe(monkeypatch):
     safe = [r["step"] for r in records if r["safe"]]
     assert plant.stats.safe_after_start == len(safe) >= 3  # of the 4 stalls before step 1000
     assert all(k % STALL_EVERY in (0, 1) for k in safe)  # a catch-up decision of a stall, each
+
+
+# --------------------------------------------------------------------------------------
+# the rig in real time: hil plant against a controller over udp (the private namespace)
+
+
+def hil(*args: str, script: str | None = None) -> subprocess.Popen[str]:
+    head = [sys.executable, script] if script else [sys.executable, "-m", "hil"]
+    return subprocess.Popen([*head, *args], cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def pair(tmp_path: Path, plant_args: tuple[str, ...], control_args: tuple[str, ...] | None, script: str | None = None,
+         timeout: float = 120.0) -> dict[str, Any]:  # fmt: skip
+    """``hil plant`` (logging to tmp/plant.mcap) and, unless None, ``hil control`` started after it."""
+    log = tmp_path / "plant.mcap"
+    plant = hil("plant", *plant_args, "--bus", "udp", "--log", str(log), script=script)
+    control = hil("control", *control_args, "--bus", "udp", "--no-log") if control_args is not None else None
+    try:
+        out, err = plant.communicate(timeout=timeout)
+        cout = control.communicate(timeout=30)[0] if control is not None else ""
+    finally:
+        for p in (plant, control):
+            if p is not None:
+                p.kill()
+    return {"code": plant.returncode, "stdout": out, "stderr": err, "log": log, "control": cout}
+
+
+@pytest.mark.timing
+def test_a_plant_process_stalling_3_ts_every_200_steps_in_real_time_applies_the_queued_commands(tmp_path):
+    require_private_netns()
+    with Witness(0.01) as w:
+        r = pair(tmp_path, ("paper_sec5_2", "--duration", "10"), ("paper_sec5_2", "--duration", "11"),
+                 script=str(ROOT / "tests" / "stalled_plant.py"))  # fmt: skip
+    pauses = w.pauses
+    assert pauses is not None
+    assert r["code"] == 0, r["stdout"] + r["stderr"]
+    log = read_log(r["log"])
+    steps = log.plant_steps
+    st = log.summary["plant"]
+    assert len(steps) == st["steps"] == 1000
+    stalls = 1000 // STALL_EVERY
+    late = [s for s in steps if s["late"]]
+    # The stalls' late decisions (two each, the last stall's at the run's end too) and any the
+    # machine's pauses added; every one of them drove its interval with a command that arrived
+    # by its deadline: none of them safe, whatever the load.
+    assert len(late) >= 2 * stalls - 1, f"{pauses}\n{r['stdout']}"
+    assert st["queued_taken"] >= stalls - 1, r["stdout"]  # the last stall, after state 999, ends the run
+    assert not any(s["safe"] for s in late), [s for s in late if s["safe"]][:3]
+    assert all(s["command_age"] <= 0.03 for s in late)
+    # Safe steps at all: only where the machine held a process back for over 2 Ts (the witness,
+    # not hil, says how often); a quiet machine has none.
+    assert st["safe_after_start"] <= 6 * pauses.long, f"{pauses}\n{r['stdout']}"
+    print(f"stalled plant: {st['late_steps']} late, {st['queued_taken']} taken from the queue, "
+          f"{st['safe_after_start']} safe; {pauses}")  # fmt: skip
+
+
+def test_without_a_controller_hil_plant_waits_start_timeout_then_exits_1_with_one_line(tmp_path):
+    require_private_netns()
+    config = tmp_path / "impatient.toml"
+    config.write_text(SEC52.read_text() + '\n[hil]\nstart_timeout = 1.0\n')
+    r = pair(tmp_path, (str(config),), None)
+    assert r["code"] == 1, r["stdout"] + r["stderr"]
+    errors = [line for line in r["stderr"].splitlines() if line.startswith("hil: error:")]
+    assert len(errors) == 1
+    assert "no controller answered within 1 s ([hil] start_timeout)" in errors[0]
+    assert "waited for a valid ActuatorCommand while publishing x0 every 0.01 s" in errors[0]
+    log = read_log(r["log"])
+    assert log.complete and log.summary["controller_absent"] == errors[0].removeprefix("hil: error: ")
+    assert log.plant_steps == [] and log.summary["plant"]["steps"] == 0
+    # x0 went out every Ts for the second: 100 states (give or take the wake-up), no fault truth after the first
+    sent = [f for f in log.frames if f["direction"] == "tx"]
+    states = [f for f in sent if f["kind"] == "plant_state"]
+    assert 95 <= len(states) <= 102 and sum(f["kind"] == "fault_truth" for f in sent) == 1
+
+
+def test_a_controller_that_stops_mid_run_leaves_safe_steps_counted_the_run_judged_and_the_log_complete(tmp_path):
+    require_private_netns()
+    r = pair(tmp_path, ("paper_sec5_2", "--duration", "10"), ("paper_sec5_2", "--duration", "5"))
+    log = read_log(r["log"])
+    assert log.complete, log.warning
+    st = log.summary["plant"]
+    # The controller answered until about 5 s after the start: from 3 Ts after its last
+    # command on, every step is safe, to the end of the run (or until the plant diverged).
+    decided = len(log.plant_steps)
+    assert decided == st["steps"]
+    safe = [s["step"] for s in log.plant_steps if s["safe"]]
+    assert st["safe_after_start"] == len(safe) >= decided - 520
+    assert safe == list(range(safe[0], decided)) and 480 <= safe[0] <= 520
+    # judged: y over [8, 10) after 3 s on the safe command fails (or the plant diverged first,
+    # which ends the run with the time and the state named): exit 1 either way
+    assert r["code"] == 1, r["stdout"] + r["stderr"]
+    if log.summary["diverged"]:
+        assert "run ended: plant state diverged at t = " in r["stdout"]
+        assert "the step began at x1 = " in log.summary["diverged"]
+    else:
+        [y] = [c for c in log.summary["criteria"] if c["criterion"].startswith("max_abs_y over [8, 10)")]
+        assert not y["skipped"] and not y["passed"] and y["value"] > 0.05
+        assert "  FAIL  max_abs_y over [8, 10) s" in r["stdout"]
