@@ -12,6 +12,7 @@ strict, is served live to a Foxglove client no one here wrote, and ``hil report`
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import subprocess
 import sys
@@ -23,6 +24,7 @@ import pytest
 from hil.links.can.port import CanPort
 from hil.links.open import ACCEPTS, receive_settings
 from hil.log.reader import read_log
+from hil.log.recorder import TOPIC_PLANT_STEP
 from hil.nodes.controller import ControllerNode
 from hil.nodes.options import PlantOptions
 from hil.nodes.plant import PlantNode
@@ -229,3 +231,108 @@ def test_a_controller_that_stops_mid_run_leaves_safe_steps_counted_the_run_judge
         [y] = [c for c in log.summary["criteria"] if c["criterion"].startswith("max_abs_y over [8, 10)")]
         assert not y["skipped"] and not y["passed"] and y["value"] > 0.05
         assert "  FAIL  max_abs_y over [8, 10) s" in r["stdout"]
+
+
+def first_answer(log: Path) -> tuple[float, float]:
+    """(t, x1) of the first cycle of a controller's log that used a state."""
+    return next((c["t"], c["x1"]) for c in read_log(log).cycles if c.get("stepped"))
+
+
+def rms_y(log: Path) -> float:
+    [c] = [c for c in read_log(log).summary["criteria"] if c["criterion"].startswith("rms_y over [22, 30)")]
+    assert not c["skipped"]
+    return c["value"]
+
+
+@pytest.mark.timing
+def test_hil_run_in_real_time_waits_for_the_controller_and_matches_lockstep_at_ts_0_05(tmp_path):
+    """The issue's start: with plant_start = "wait" (the default) the first command answers
+    x1 = 1.0 at t = 0, as in lockstep, and RMS y over [22, 30) is lockstep's within 2 %; with
+    "immediate" the plant integrates an uncontrolled period first (x1 = 0.955 at t = 0.05)."""
+    require_private_netns()
+    slow = tmp_path / "ts005.toml"
+    slow.write_text(SEC52.read_text().replace("ts = 0.01 ", "ts = 0.05 "))
+    immediate = tmp_path / "ts005_immediate.toml"
+    immediate.write_text(slow.read_text() + '\n[hil]\nplant_start = "immediate"\n')
+    logs = {}
+    for name, config, extra in (("lockstep", slow, ("--lockstep",)), ("wait", slow, ()),
+                                ("immediate", immediate, ("--duration", "2"))):  # fmt: skip
+        logs[name] = tmp_path / f"{name}.mcap"
+        proc = subprocess.run(
+            [sys.executable, "-m", "hil", "run", str(config), "--bus", "udp", "--log", str(logs[name]), *extra,
+             "--allow-skip"], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert first_answer(logs["lockstep"]) == (0.0, 1.0)
+    assert first_answer(logs["wait"]) == (0.0, 1.0)
+    t, x1 = first_answer(logs["immediate"])
+    assert t == pytest.approx(0.05) and x1 == pytest.approx(0.955, abs=1e-3)
+    lock, wait = rms_y(logs["lockstep"]), rms_y(logs["wait"])
+    assert abs(wait - lock) <= 0.02 * lock, (wait, lock)
+    summary = read_log(logs["wait"]).summary
+    assert summary["passed"] and sum(not c["skipped"] for c in summary["criteria"]) == 6
+
+
+def test_the_plant_log_of_a_lockstep_run_is_strict_judges_as_the_controller_does_and_renders(tmp_path):
+    from tests.test_log_schema import _assert_strict, validate
+
+    require_private_netns()
+    r = pair(tmp_path, ("paper_sec5_2", "--lockstep"), ("paper_sec5_2", "--lockstep"))
+    assert r["code"] == 0, r["stdout"] + r["stderr"]
+    checked = validate(r["log"])
+    _assert_strict(checked, {TOPIC_PLANT_STEP: 3000, "/can/frames": 12000, "/hil/summary": 1})
+    assert checked.counts[TOPIC_PLANT_STEP] == 3000
+    log = read_log(r["log"])
+    assert log.metadata["node"] == "plant" and log.attachments["config.toml"] == SEC52.read_bytes()
+    results = log.summary["criteria"]
+    assert len(results) == 6 and all(c["passed"] and not c["skipped"] for c in results)
+    st = log.summary["plant"]
+    assert st["steps"] == st["fresh_steps"] == st["commands"] == st["statuses"] == 3000 and st["safe_steps"] == 0
+    # The plant judges its own truth: the controller's figures come from the states it was sent
+    # (quantised to the frame's scale), so both agree to that scale.
+    control = {line.split()[1] + line.split()[3]: line for line in r["control"].splitlines() if "  PASS  " in line}
+    assert len(control) == 6
+    for c in results:
+        if c["metric"] in ("max_abs_y", "rms_y", "max_abs_x2"):
+            line = next(v for k, v in control.items() if k == c["metric"] + c["criterion"].split()[2])
+            assert c["value"] == pytest.approx(float(line.split("measured ")[1].split(",")[0]), rel=2e-3, abs=2e-5)
+    step = log.plant_steps[1500]
+    assert step["x1_measured"] == pytest.approx(step["x1"], abs=0.5e-5 + 1e-12)  # the state frame's scale
+    assert {"command_cycle", "command_ack", "command_age", "fault_estimate", "controller_mode"} <= set(step)
+    out = tmp_path / "report"
+    rep = subprocess.run([sys.executable, "-m", "hil", "report", str(r["log"]), "-o", str(out)], cwd=ROOT, env=ENV,
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert rep.returncode == 0, rep.stderr
+    html = (out / "report.html").read_text()
+    assert "max_abs_y" in html and len(html) > 10_000
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics  # the report's figures, from the plant's steps
+
+
+@pytest.mark.timing
+def test_hil_plant_live_serves_its_steps_to_a_foxglove_client(tmp_path):
+    from tests.test_live import client, free_port, require_node
+
+    require_private_netns()
+    node = require_node()
+    port = free_port()
+    log = tmp_path / "plant.mcap"
+    plant = hil("plant", "paper_sec5_2", "--bus", "udp", "--duration", "5", "--log", str(log), "--allow-skip",
+                "--live", f"127.0.0.1:{port}")  # fmt: skip
+    watcher = client(node, port, tmp_path / "client.json")
+    control = hil("control", "paper_sec5_2", "--bus", "udp", "--duration", "6", "--no-log")
+    try:
+        out, err = plant.communicate(timeout=60)
+        watcher.communicate(timeout=30)
+        control.communicate(timeout=30)
+    finally:
+        for p in (plant, watcher, control):
+            p.kill()
+    assert plant.returncode == 0, out + err
+    got = json.loads((tmp_path / "client.json").read_text())
+    assert not got["errors"] and TOPIC_PLANT_STEP in {c["topic"] for c in got["channels"]}
+    live = {m["data"]["step"]: m["data"] for m in got["messages"].get(TOPIC_PLANT_STEP, [])}
+    logged = {s["step"]: s for s in read_log(log).plant_steps}
+    assert len(logged) == 500 and len(live.keys() & logged.keys()) >= 0.95 * len(logged)
+    assert all(live[k] == logged[k] for k in live.keys() & logged.keys())
+    assert got["counts"].get("/hil/summary") == 1

@@ -227,10 +227,20 @@ class PlantNode:
                     self._run_lockstep()
                 else:
                     self._run_realtime()
+                self._await_status()
         finally:
             self._safe = True
             self._emit()
         return self.stats
+
+    def _await_status(self) -> None:
+        """The status that follows the last command, for the last step's record: at most Ts."""
+        cmd = self._open.get("command") if self._open is not None else None
+        end = self.clock.now() + self.opt.ts
+        while cmd is not None and cmd.status is None and not self.stop.is_set():
+            left = end - self.clock.now()
+            if left <= 0 or not self._take(left)[0]:
+                return
 
     def _run_lockstep(self) -> None:
         opt = self.opt

@@ -6,7 +6,7 @@
 // channel advertised, and decodes every message as JSON. --stall: subscribes, then never reads
 // again (its socket paused). Ends when the server closes or after --timeout s, and writes
 // FILE.json: the channels advertised (topic, encoding, schema name, schema), the count of
-// messages per topic, every /hil/cycle, /hil/health, /hil/events and /hil/summary message
+// messages per topic, every /hil/cycle, /hil/plant_step, /hil/health, /hil/events and /hil/summary message
 // (with its logTime in ns as a string), the first frames, and any decoding errors.
 import { writeFileSync } from "node:fs";
 import wsProtocol from "@foxglove/ws-protocol";
@@ -15,7 +15,7 @@ import WebSocket from "ws";
 const { FoxgloveClient } = wsProtocol;
 
 const SUBPROTOCOL = "foxglove.sdk.v1";
-const KEPT = new Set(["/hil/cycle", "/hil/health", "/hil/events", "/hil/summary", "/hil/fault_truth"]);
+const KEPT = new Set(["/hil/cycle", "/hil/health", "/hil/events", "/hil/summary", "/hil/fault_truth", "/hil/plant_step"]);
 
 const args = { delay: 0, timeout: 60, stall: false };
 for (let i = 2; i < process.argv.length; i++) {
