@@ -20,6 +20,7 @@ nav:
   - Results: results.md
   - The HIL bridge:
       - Buses and frames: buses.md
+      - Build a controller for the hil rig: ecu.md
       - Hostile bus, modes, safety: hostile-bus.md
       - MAVLink: mavlink.md
   - Diagnose a run: diagnose.md
