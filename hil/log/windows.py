@@ -54,6 +54,7 @@ class WindowFigures:
         self.start, self.end = start, end
         self.samples = 0  # trace samples (cycles that used a state)
         self.fault_samples = 0  # of those, with a known true fault (a user DBC may carry none)
+        self.estimate_samples = 0  # of those, with a fault estimate (a plant's: the controller's status frames)
         self._max_abs_y = -math.inf
         self._sum_y2 = 0.0
         self._max_abs_x2 = -math.inf
@@ -81,6 +82,7 @@ class WindowFigures:
         err = cols["fault_estimate"][m] - cols["f"][m]
         self.samples += n
         self.fault_samples += int(np.count_nonzero(np.isfinite(cols["f"][m])))
+        self.estimate_samples += int(np.count_nonzero(np.isfinite(cols["fault_estimate"][m])))
         self._max_abs_y = _max(self._max_abs_y, np.abs(y))
         self._sum_y2 += float(np.sum(y * y))
         self._max_abs_x2 = _max(self._max_abs_x2, np.abs(x2))
@@ -110,6 +112,11 @@ class WindowFigures:
     def knows_fault(self) -> bool:
         """Whether the fault-error metrics mean anything here (no samples: NaN says so itself)."""
         return self.fault_samples > 0 or self.samples == 0
+
+    @property
+    def knows_estimate(self) -> bool:
+        """Whether any sample has a fault estimate (a plant's run: whether the controller sent one)."""
+        return self.estimate_samples > 0 or self.samples == 0
 
     def value(self, metric: str) -> float:
         """A metric of ``hil.scenario.config.METRICS`` over this window (the count metrics are the run's)."""

@@ -75,6 +75,9 @@ class PlantStats:
     # commands read after the deadline they drove (waiting in the port's queue).
     late_steps: int = 0
     queued_taken: int = 0
+    # Real time: fresh steps driven by an earlier answer, the answer to their own state having
+    # come after the deadline (or not at all): a controller too slow for the timing contract.
+    late_answers: int = 0
     # real time: how late each step woke after its deadline. A step later than half a period
     # lands its state in the controller's next period beside the following one (a skipped state).
     lateness: Distribution = field(default_factory=Distribution)
@@ -279,7 +282,10 @@ class PlantNode:
             answer = self._pending.pop()
             self._pending.clear()  # the repeats and old answers before it
             now = self.clock.now()
+            self._safe = answer.received.value.safe  # said in the next state's safe flag
             self._decided(self._commanded(answer.received.value), answer, now, now, False)
+            if self._safe:
+                self.stats.safe_steps += 1
 
     def _commanded(self, cmd: ActuatorCommand) -> float:
         """The u a command asks for: a safe-flagged one asks for this plant's own safe command."""
@@ -313,6 +319,7 @@ class PlantNode:
             if waiting:
                 if cmd is None:  # nobody answers yet: x0 again, the clock held at 0
                     if wake - t0 > opt.start_timeout:
+                        self.stats.waited = wake - t0
                         raise ControllerAbsent(
                             f"plant: no controller answered within {opt.start_timeout:g} s ([hil] start_timeout): "
                             f"waited for a valid ActuatorCommand while publishing x0 every {opt.ts:g} s "
@@ -335,6 +342,9 @@ class PlantNode:
             self._safe = not fresh or c.received.value.safe  # type: ignore[union-attr]
             if fresh:
                 self._started = True
+                alive = self._sample.get("alive") if self._sample is not None else None
+                if alive is not None and c.received.value.ack_alive != alive:  # type: ignore[union-attr]
+                    self.stats.late_answers += 1
             u = self._commanded(c.received.value) if fresh else opt.safe_command  # type: ignore[union-attr]
             self._decided(u, c if fresh else None, deadline, wake, late)  # counted once integrated
             if self._safe:

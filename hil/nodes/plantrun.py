@@ -192,15 +192,21 @@ def summarize_plant(
     if outcome.lockstep:
         lines.append(f"start: lockstep, each state answered before the plant integrated on ({st.resends} re-sends)")
     else:
+        answered = "before the first answer" if outcome.absent is None else "and no answer"
         lines.append(
             f"start: waited {st.waited:.3f} s for the controller ({st.start_states} states published at "
-            f"t = 0 before the first answer)"
+            f"t = 0 {answered})"
         )
     fresh = st.steps - st.safe_steps
     lines.append(
         f"steps: {st.steps} run, {fresh} on a fresh command, {st.safe_steps} safe ({st.safe_after_start} after "
         f"the start), {st.late_steps} decided late, {st.queued_taken} commands taken from the queue on a late wake"
     )
+    if not outcome.lockstep:
+        lines.append(
+            f"answers: {st.late_answers} steps driven by an earlier command (the answer to their own state "
+            "came after the deadline)"
+        )
     lines.append(f"controller: {st.commands} commands, {st.statuses} status frames received")
     if st.lateness.count:
         lines.append(f"wake lateness: {st.lateness.describe_wakes(outcome.ts)}")
@@ -239,6 +245,7 @@ def summarize_plant(
             "start_safe_steps": st.start_safe_steps,
             "late_steps": st.late_steps,
             "queued_taken": st.queued_taken,
+            "late_answers": st.late_answers,
             "start_states": st.start_states,
             "waited_s": st.waited,
             "resends": st.resends,

@@ -19,6 +19,7 @@ if TYPE_CHECKING:  # at run time this module stays clear of the bus machinery
 SKIP_BEYOND_RUN = "window beyond the end of the run"
 SKIP_NO_BUS = "no bus in a simulation"
 SKIP_NO_FAULT_TRUTH = "no fault values: the frame layout has no FaultTruth (see [hil.dbc] fault)"
+SKIP_NO_ESTIMATE = "no fault estimate: the controller sent no ControllerStatus frame in this window"
 _FAULT_METRICS = ("max_abs_fault_error", "rms_fault_error")
 
 
@@ -172,8 +173,9 @@ def evaluate(
     out = []
     for c in criteria:
         reason = _skip_reason(c, run)
-        if not reason and c.metric in _FAULT_METRICS and not source.window(c.start, c.end).knows_fault:
-            reason = SKIP_NO_FAULT_TRUTH
+        if not reason and c.metric in _FAULT_METRICS:
+            w = source.window(c.start, c.end)
+            reason = SKIP_NO_FAULT_TRUTH if not w.knows_fault else "" if w.knows_estimate else SKIP_NO_ESTIMATE
         if reason:
             out.append(CriterionResult(c, float("nan"), True, skipped=True, reason=reason))
             continue

@@ -79,6 +79,7 @@ class BusClock:
         "_win_x",
         "frames",
         "from_stamps",
+        "host_stamped",
         "last_step",
         "mode",
         "shared",
@@ -89,6 +90,7 @@ class BusClock:
         if mode not in MODES:
             raise ValueError(f"bus_timestamps must be one of {', '.join(MODES)}, got {mode!r}")
         self.mode = mode
+        self.host_stamped = False  # the stamps are this host's wall clock (``HostStamps`` uses them)
         self.frames = 0
         self.steps = 0
         self.last_step: tuple[float, float] | None = None  # (read, size in s: + stamps went back)
@@ -158,11 +160,13 @@ class BusClock:
         if self.frames == 0:
             return f"bus timestamps ({self.mode}): no frames"
         if self.mode == "host":
-            # The interface stamps on this host's wall clock: an "offset" to the monotonic
-            # clock would be the difference of two unrelated clocks, not the bus's.
-            return (
-                f"bus timestamps (host): arrivals from read times, {self.frames} frames; the interface "
-                "stamps them on this host's clock (no bus clock to estimate)"
+            # An "offset" of the wall-clock stamps to the monotonic clock would be the
+            # difference of two unrelated clocks, not the bus's.
+            return f"bus timestamps (host): {self.frames} frames; " + (
+                "the interface stamps them on this host's clock: arrivals are the read times less each "
+                "stamp's age (no bus clock to estimate)"
+                if self.host_stamped
+                else "arrivals from read times"
             )
         text = (
             f"bus timestamps ({self.mode}): arrivals from {used}, {self.from_stamps} of {self.frames} "
@@ -299,6 +303,7 @@ class HostStamps:
     __slots__ = ("_prev", "clock", "wall")
 
     def __init__(self, clock: BusClock, wall: Callable[[], float] = time.time):
+        clock.host_stamped = True
         self.clock = clock
         self.wall = wall
         self._prev = float("-inf")
