@@ -107,7 +107,10 @@ CONTROLLER_FILTERS = [
     {"can_id": 0x120, "can_mask": 0x7FF, "extended": False},  # PlantState
     {"can_id": 0x122, "can_mask": 0x7FF, "extended": False},  # FaultTruth
 ]
-PLANT_FILTERS = [{"can_id": 0x121, "can_mask": 0x7FF, "extended": False}]  # ActuatorCommand
+PLANT_FILTERS = [  # ActuatorCommand, ControllerStatus (the plant judges the fault estimate from it)
+    {"can_id": 0x121, "can_mask": 0x7FF, "extended": False},
+    {"can_id": 0x123, "can_mask": 0x7FF, "extended": False},
+]
 
 
 # ------------------------------------------------------------------ a plugin interface

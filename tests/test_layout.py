@@ -144,12 +144,13 @@ def test_firmware_model_stands_alone() -> None:
 def test_nodes_import_no_transport_and_no_scenario() -> None:
     # The nodes see a Port (hil.links.base) and the neutral values; the runner, which joins a
     # scenario to its links and nodes, and its half that starts the plant child
-    # (hil.nodes.plantproc: a scenario's path and settings make the child's command) are the
-    # exceptions by design.
+    # (hil.nodes.plantproc: a scenario's path and settings make the child's command), and the
+    # plant's run as a rig (hil.nodes.plantrun: the scenario's criteria on the plant's truth)
+    # are the exceptions by design.
     edges = [
         (m, t)
         for m, t in _reaches("hil.nodes", ("hil.links.can", "hil.links.mavlink", "hil.links.checks", "hil.scenario"))
-        if m not in ("hil.nodes.runner", "hil.nodes.plantproc")
+        if m not in ("hil.nodes.runner", "hil.nodes.plantproc", "hil.nodes.plantrun")
     ]
     assert edges == []
 

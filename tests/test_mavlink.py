@@ -204,7 +204,7 @@ def test_plant_gone_mid_run_is_peer_lost_then_the_run_ends_with_exit_4(sec52, tm
     )  # fmt: skip
     plant = subprocess.Popen(
         [sys.executable, "-m", "hil", "plant", str(sec52.path), "--bus", "mavlink:udpout:127.0.0.1:14578",
-         "--no-gcs", "--duration", "30"],
+         "--no-gcs", "--duration", "30", "--no-log"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:

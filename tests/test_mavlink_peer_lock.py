@@ -243,7 +243,7 @@ def test_lock_moves_to_a_new_address_only_after_the_peer_lost_time(sec52, tmp_pa
     newcomer = Impostor(ctrl_port, gcs_port, rate=100.0, beats=5, wait=0.5)
     plant = subprocess.Popen(
         [sys.executable, "-m", "hil", "plant", str(sec52.path), "--bus", f"mavlink:udpout:127.0.0.1:{ctrl_port}",
-         "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--duration", "30"],
+         "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--duration", "30", "--no-log"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:

@@ -72,7 +72,7 @@ def test_lockstep_loop_through_mavproxy_router_equals_the_direct_loop(sec52, tmp
         )  # fmt: skip
         plant = subprocess.run(
             _hil("plant", str(sec52.path), "--bus", "mavlink:udpout:127.0.0.1:14590", "--lockstep",
-                 "--duration", "5", "--no-gcs"),
+                 "--duration", "5", "--no-gcs", "--no-log", "--allow-skip"),
             capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         out, err = ctrl.communicate(timeout=60)

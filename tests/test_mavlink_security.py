@@ -172,7 +172,7 @@ def test_controller_rejects_every_state_of_a_wrongly_signed_plant_and_exits_2_in
     )  # fmt: skip
     plant = subprocess.Popen(
         hil_cmd("plant", str(plant_sc), "--bus", f"mavlink:udpout:127.0.0.1:{port}", "--no-gcs",
-                "--duration", "30"),
+                "--duration", "30", "--no-log"),
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
@@ -265,11 +265,9 @@ def test_group_readable_key_file_draws_exactly_one_warning_line_naming_it_and_ch
         "plant": "udpout:127.0.0.1:14632",
         "run": "udpin:127.0.0.1:14633",
     }
-    args = ["--bus", f"mavlink:{bus[command]}", "--duration", "0.5"]
+    args = ["--bus", f"mavlink:{bus[command]}", "--duration", "0.5", "--no-log"]
     if command == "plant":
         args.append("--no-gcs")
-    else:
-        args += ["--no-log"]
     if command == "run":
         args += ["--lockstep", "--no-gcs"]
     out = subprocess.run(hil_cmd(command, str(sc), *args), capture_output=True, text=True, timeout=60)
@@ -280,7 +278,8 @@ def test_group_readable_key_file_draws_exactly_one_warning_line_naming_it_and_ch
         f"run: chmod 600 {key_file}"
     ], out.stderr
     assert "SigningKeyWarning" not in out.stderr and "warnings.warn" not in out.stderr
-    expected = {"control": 2, "plant": 0, "run": 0}[command]  # control: no plant there (peer lost)
+    # control: no plant there (peer lost, 2); plant: no controller answers within start_timeout (1)
+    expected = {"control": 2, "plant": 1, "run": 0}[command]
     assert out.returncode == expected, out.stderr
 
 
@@ -462,7 +461,7 @@ def test_lockstep_over_a_serial_pty_pair_is_bit_identical_to_the_sim(sec52, sim_
         )  # fmt: skip
         plant = subprocess.Popen(
             hil_cmd("plant", path, "--bus", f"mavlink:serial:{os.ttyname(s1)}:115200", "--lockstep",
-                    "--duration", "2", "--no-gcs"),
+                    "--duration", "2", "--no-gcs", "--no-log", "--allow-skip"),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         _, err = _wait(ctrl, 90)

@@ -89,7 +89,7 @@ def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candu
     log = tmp_path / "control.mcap"
     try:
         control = _hil("control", str(SEC52), "--bus", "socketcan:can0", "--lockstep", "--duration", d, "--log", str(log), cwd=tmp_path)
-        plant = _hil("plant", str(SEC52), "--bus", "socketcan:can1", "--lockstep", "--duration", d, cwd=tmp_path)
+        plant = _hil("plant", str(SEC52), "--bus", "socketcan:can1", "--lockstep", "--duration", d, "--no-log", cwd=tmp_path)
         c_out, c_err = control.communicate(timeout=900)
         p_out, p_err = plant.communicate(timeout=120)
     finally:
@@ -102,9 +102,11 @@ def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candu
     # The plant's re-sends and the controller's repeated answers are the lockstep protocol,
     # not a babbling node.
     assert "babbling" not in c_out, c_out
-    [plant_line] = [line for line in p_err.splitlines() if line.startswith("plant: ") and " steps, " in line]
-    assert plant_line.endswith(", 0 babbling onsets"), p_err
-    resends = int(plant_line.split(" re-sends,")[0].rsplit(", ", 1)[1])
+    # The plant's own summary (hil plant judges its side too): no babbling line, its re-sends.
+    assert "babbling" not in p_out, p_out
+    [start_line] = [line for line in p_out.splitlines() if line.startswith("start: lockstep")]
+    resends = int(start_line.rsplit("(", 1)[1].split(" re-sends")[0])
+    assert f"steps: {round(LOCKSTEP_S / sc.ts)} run, " in p_out, p_out
     summary = read_log(log).summary
     assert summary is not None and summary["frames"]["babbling_onsets"] == 0
     # Nothing refused but the copies of re-sent states (stale: AUTOSAR's REPEATED), at most
@@ -166,7 +168,7 @@ def test_realtime_over_two_sja1000_controllers_refuses_no_genuine_frame_and_prob
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     control = _hil("control", str(scenario), "--bus", "socketcan:can0", "--duration", d, "--log", str(log), cwd=tmp_path)
-    plant = _hil("plant", str(scenario), "--bus", "socketcan:can1", "--duration", d, cwd=tmp_path)
+    plant = _hil("plant", str(scenario), "--bus", "socketcan:can1", "--duration", d, "--no-log", cwd=tmp_path)
     try:
         c_out, c_err = control.communicate(timeout=600)
         p_out, p_err = plant.communicate(timeout=120)
@@ -193,7 +195,7 @@ def test_realtime_over_two_sja1000_controllers_refuses_no_genuine_frame_and_prob
     # An emulated guest may miss a real-time deadline and so a criterion (exit 1); what it
     # must never do is refuse a genuine frame.
     assert control.returncode in (0, 1), c_out + c_err
-    assert plant.returncode == 0, p_out + p_err
+    assert plant.returncode in (0, 1), p_out + p_err  # the plant judges its side the same way
     summary = read_log(log).summary
     assert summary is not None
     frames = summary["frames"]

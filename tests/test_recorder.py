@@ -220,7 +220,7 @@ def test_schemas_are_json_schemas_foxglove_can_parse(sample_log):
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
     by_topic = {ch.topic: (ch, summary.schemas[ch.schema_id]) for ch in summary.channels.values()}
-    assert set(by_topic) == set(TOPICS) - {"/mavlink/frames", "/hil/health"}  # registered only when used
+    assert set(by_topic) == set(TOPICS) - {"/mavlink/frames", "/hil/health", "/hil/plant_step"}  # registered only when used
     for topic, (channel, schema) in by_topic.items():
         assert channel.message_encoding == "json"
         assert schema.encoding == "jsonschema" and schema.name == SCHEMA_NAMES[topic]

@@ -366,6 +366,9 @@ def check_realtime_dump(frames: list[tuple[int, bytes]], dbc: Path, cycles: list
     assert len(stepped) >= min_stepped  # real time: a loaded machine overruns a few cycles
     assert all((round(c["x1"], 6), round(c["x2"], 6)) in states for c in stepped)
     u = np.array([db.decode_message(i, d)["Torque"] for i, d in frames if i == COMMAND_ID])
+    # The first command goes out twice (its copy confirms the new sequence at the plant).
+    assert u[0] == u[1]
+    u = u[1:]
     logged = np.array([c["u"] for c in cycles if c["mode"] != "INIT"])
     assert len(u) >= len(logged)  # and the shutdown's safe command
     assert np.max(np.abs(u[: len(logged)] - logged)) <= half(TORQUE)
@@ -504,7 +507,10 @@ def test_a_lockstep_run_entering_safe_has_its_safe_commands_accepted_by_the_plan
     assert outcome.stats.command_faults == 1 and outcome.stats.safe_cycles == 5
     assert abs(records[1]["u"]) > sc.hil.plausibility.per_sample("du_rate")  # the jump to the safe command: > du_rate x Ts
     stats = plant.port.decoder.stats
-    assert stats["implausible"] == 0 and stats["accepted"] == 200
+    # 200 commands answered states; a layout without ControllerStatus lets the plant, waiting up to
+    # Ts for the last command's status, read the shutdown's safe command too
+    assert stats["implausible"] == 0 and plant.stats.commands == (200 if keys else 201)
+    assert stats["accepted"] == plant.stats.commands + plant.stats.statuses  # the plant reads ControllerStatus too
     # Else only what lockstep makes on a loaded machine: the first command before its copy
     # confirms the sequence (sync), copies answering a state re-sent after a slow cycle (stale,
     # or unexpected once the plant waits for the next state's answer).

@@ -89,11 +89,14 @@ def _child(args: argparse.Namespace, sc, spec) -> int:
 
 def _rig(args: argparse.Namespace, sc, spec) -> int:
     """``hil plant`` on its own: log, summary, criteria and exit code of the plant's side."""
+    from hil.errors import UserError
     from hil.exitcodes import criteria_exit_code, no_criteria_notice
+    from hil.links.open import preflight
     from hil.log.runlog import close_run_log
     from hil.nodes.plantrun import evaluate_plant, run_plant_rig, summarize_plant
     from hil.nodes.runner import steps_for
 
+    preflight(spec)  # a missing interface is one line, before a log is made for it
     server = start_live(args, is_mavlink(args), plant=True)
     rec = open_log(args, sc, "plant", bus=spec.describe(), lockstep=str(args.lockstep), node="plant")
     live = live_session(args, sc, rec, server, node="plant", total=steps_for(sc, args.duration))
@@ -113,6 +116,8 @@ def _rig(args: argparse.Namespace, sc, spec) -> int:
             live.close()
         if rec is not None:
             rec.close({"node": "plant", "error": f"{type(exc).__name__}: {exc}"})
+            if isinstance(exc, UserError):  # still one line, now naming the log too
+                raise UserError(f"{exc} (log of the failed run: {rec.describe()})") from exc
             print(f"log: {rec.describe()} (run failed)", file=sys.stderr)
         raise
     results = evaluate_plant(sc, outcome)

@@ -11,6 +11,7 @@ windows ``hil run`` judges the controller's cycles on, so both sides use one set
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import threading
 from collections.abc import Callable
@@ -36,6 +37,7 @@ from hil.scenario.criteria import (
     rejected_by_reason,
 )
 from hil.sim.plant import PlantDiverged
+from hil.sim.simulate import build_plant
 
 Hook = Callable[[dict[str, Any]], None]
 
@@ -118,6 +120,7 @@ def run_plant_rig(
         if on_step is not None:
             on_step(rec)
 
+    _check_model(scenario)
     link: Link = open_link(spec, "plant", scenario)
     try:
         node: PlantNode = plant_node(scenario, link, lockstep, steps, parent_pid, stop, hooks)
@@ -141,6 +144,14 @@ def run_plant_rig(
         link.shutdown()
     windows.flush()
     return outcome
+
+
+def _check_model(scenario: Scenario) -> None:
+    """A plant model that fails at x0 is one line now, not once a controller has answered (a
+    waiting plant integrates nothing before): one period of a throw-away copy, on the safe command."""
+    probe = build_plant(scenario)
+    with contextlib.suppress(PlantDiverged):  # from x0 on the safe command: the run will say it
+        probe.advance(scenario.hil.safe_command)
 
 
 def _label(scenario: Scenario, lockstep: bool) -> str:

@@ -6,7 +6,7 @@
  *   ecu --selftest                      the page's worked frames, CRCs and controller steps
  *   ecu --replay REF.csv                u, s, fault_estimate against `hil sim ... --codec --out`
  *   ecu --sim                           offline closed loop with the page's plant (lockstep-like)
- * options: --ts S (0.01), --mistune, --stop-after N, --idle S (socketcan 3), --start-timeout S (60)
+ * options: --ts S (0.01), --mistune, --lockstep, --stop-after N, --idle S (socketcan 3), --start-timeout S (60)
  *
  * The plant is the clock master: the firmware steps once per accepted PlantState and answers it
  * at once. C99, no heap. */
@@ -55,7 +55,7 @@ static double mono(void)
 
 struct options {
     const char *slcan_port, *socketcan, *replay;
-    int selftest, sim, mistune;
+    int selftest, sim, mistune, lockstep;
     double ts, idle, start_timeout;
     long stop_after;
 };
@@ -63,7 +63,7 @@ struct options {
 static void usage(void)
 {
     fprintf(stderr, "usage: ecu (--slcan-listen PORT | --socketcan IFACE | --selftest | --replay REF.csv | --sim)\n"
-                    "           [--ts S] [--mistune] [--stop-after N] [--idle S] [--start-timeout S]\n");
+                    "           [--ts S] [--mistune] [--lockstep] [--stop-after N] [--idle S] [--start-timeout S]\n");
     exit(2);
 }
 
@@ -83,6 +83,7 @@ static void parse_args(int argc, char **argv, struct options *o)
         else if (!strcmp(a, "--selftest")) o->selftest = 1;
         else if (!strcmp(a, "--sim")) o->sim = 1;
         else if (!strcmp(a, "--mistune")) o->mistune = 1;
+        else if (!strcmp(a, "--lockstep")) o->lockstep = 1;
         else if (!strcmp(a, "--ts")) o->ts = atof(NEXT());
         else if (!strcmp(a, "--idle")) o->idle = atof(NEXT());
         else if (!strcmp(a, "--start-timeout")) o->start_timeout = atof(NEXT());
@@ -115,9 +116,12 @@ static void make_settings(const struct options *o, struct node_settings *ns, str
     ns->u_lim = 500.0;
     ns->du_rate = 2000.0;
     ns->stop_after = o->stop_after;
+    ns->lockstep = o->lockstep;
     memset(rs, 0, sizeof *rs);
     rs->ts = o->ts;
-    rs->max_delta = 3;
+    rs->max_delta = o->lockstep ? 1 : 3;          /* [hil.e2e] max_delta_lockstep, max_delta */
+    rs->lockstep = o->lockstep;
+    rs->silence = o->lockstep ? 20 * 0.05 : 3 * o->ts; /* 20 re-send intervals; max_delta sender periods */
     rs->sync_frames = 2;
     rs->x_lim[0] = rs->x_lim[1] = 50.0;
     rs->dx_rate[0] = rs->dx_rate[1] = 100.0;
@@ -194,7 +198,7 @@ static void out_flush(struct outbuf *ob)
 static int poll_timeout_ms(const struct node *nd, double now, double limit)
 {
     double until = limit;
-    if (nd->started && !nd->silent && nd->next_tick < until) until = nd->next_tick;
+    if (nd->started && !nd->silent && !nd->set.lockstep && nd->next_tick < until) until = nd->next_tick;
     double ms = (until - now) * 1e3;
     if (ms < 0) return 0;
     if (ms > 1000) return 1000;
@@ -350,7 +354,7 @@ static int run_slcan(const struct options *o, struct node *nd, struct outbuf *ob
             }
         }
         now = mono();
-        while (nd->started && !nd->silent && now >= nd->next_tick) node_tick(nd, now);
+        while (nd->started && !nd->silent && !nd->set.lockstep && now >= nd->next_tick) node_tick(nd, now);
         out_flush(ob);
     }
     close(cs);
@@ -407,7 +411,13 @@ static int run_socketcan(const struct options *o, struct node *nd, struct outbuf
             while (nb < 256) {
                 struct can_frame cf;
                 ssize_t r = read(s, &cf, sizeof cf);
-                if (r < 0) break; /* EAGAIN: drained; ENETDOWN: the bus went down, wait it out */
+                if (r < 0) { /* EAGAIN: drained; ENETDOWN: the bus went down, wait it out */
+                    if (errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR) {
+                        struct timespec pause = {0, 1000000};
+                        nanosleep(&pause, NULL);
+                    }
+                    break;
+                }
                 if (r != (ssize_t)sizeof cf) continue;
                 struct rx_frame_in *f = &batch[nb++];
                 memset(f, 0, sizeof *f);
@@ -420,7 +430,7 @@ static int run_socketcan(const struct options *o, struct node *nd, struct outbuf
             if (nb) node_batch(nd, batch, nb, now);
         }
         now = mono();
-        while (nd->started && !nd->silent && now >= nd->next_tick) node_tick(nd, now);
+        while (nd->started && !nd->silent && !nd->set.lockstep && now >= nd->next_tick) node_tick(nd, now);
     }
     close(s);
     node_summary(nd, how);

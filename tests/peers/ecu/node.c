@@ -47,6 +47,7 @@ static void send_command(struct node *nd, double u, int safe, unsigned ack_alive
     nd->last_u_sent = u;
     nd->last_sent_safe = safe;
     nd->last_sent_cycle = nd->cycle;
+    memcpy(nd->last_cmd, f, 8);
 
     encode_controller_status(f, nd->st_alive, status_mode, nd->last_dh, nd->last_s, (unsigned)nd->overruns);
     nd->send(nd->send_ctx, ID_CONTROLLER_STATUS, f);
@@ -146,13 +147,18 @@ void node_batch(struct node *nd, const struct rx_frame_in *frames, int n, double
         nd->states_rx++;
         struct rx_result r = rx_frame(&nd->rx, f->data, f->dlc, now);
         if (r.v == V_ACCEPTED && na < 64) acc[na++] = r;
+        if (r.v == V_STALE && nd->set.lockstep && nd->sent_any && !nd->silent) {
+            /* lockstep: a re-send of the state (its answer was lost or late): the last command again, same bytes */
+            nd->send(nd->send_ctx, ID_ACTUATOR_COMMAND, nd->last_cmd);
+            nd->resent++;
+        }
     }
     for (int i = 0; i < na; i++) on_state(nd, &acc[i], now, i == na - 1);
 }
 
 void node_tick(struct node *nd, double now)
 {
-    if (!nd->started || nd->silent) return;
+    if (!nd->started || nd->silent || nd->set.lockstep) return;
     if (now - nd->last_state_arrival > nd->set.max_state_age) {
         enter_safe(nd);
         nd->cycle++;
@@ -188,10 +194,10 @@ void node_summary(const struct node *nd, const char *how)
             "(wrong_length %lu, bad_crc %lu, non_finite %lu, implausible %lu, stale %lu, wrong_sequence %lu, "
             "implausible_change %lu); steps %lu (history restarts %lu, gaps differenced %lu); commands sent %lu "
             "(safe %lu, rate-limited %lu), status %lu; overruns %lu, SAFE entries %lu, command faults %lu; "
-            "plant safe flags %lu; fault_truth %lu, other frames %lu; ignored after --stop-after %lu\n",
+            "plant safe flags %lu; fault_truth %lu, other frames %lu; ignored after --stop-after %lu; lockstep re-sends %lu\n",
             how, nd->states_rx, c[V_ACCEPTED], c[V_SYNC], nd->rx.lost, refused, c[V_WRONG_LENGTH], c[V_BAD_CRC],
             c[V_NON_FINITE], c[V_IMPLAUSIBLE_LIMIT], c[V_STALE], c[V_WRONG_SEQUENCE], c[V_IMPLAUSIBLE_CHANGE],
             nd->steps, nd->restarts, nd->gaps_differenced, nd->commands, nd->safe_commands, nd->rate_limited,
             nd->statuses, nd->overruns, nd->safe_entries, nd->command_faults, nd->plant_safe_flags,
-            nd->fault_truth_rx, nd->other_rx, nd->ignored_after_stop);
+            nd->fault_truth_rx, nd->other_rx, nd->ignored_after_stop, nd->resent);
 }

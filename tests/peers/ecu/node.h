@@ -19,6 +19,7 @@ struct node_settings {
     double u_lim;          /* [hil.plausibility] u: |u| <= 500 */
     double du_rate;        /* per second: 2000 */
     long stop_after;       /* answer at most this many states (< 0: no limit) */
+    int lockstep;          /* no wall-clock watchdog; a repeated state gets the last command again */
 };
 
 struct node {
@@ -47,12 +48,13 @@ struct node {
     double last_u_sent;
     int last_sent_safe;
     uint32_t last_sent_cycle;
+    uint8_t last_cmd[8];
     double last_dh, last_s;
 
     /* counts */
     unsigned long states_rx, other_rx, fault_truth_rx;
     unsigned long steps, commands, statuses, safe_commands, rate_limited, overruns, safe_entries;
-    unsigned long command_faults, restarts, plant_safe_flags, ignored_after_stop, gaps_differenced;
+    unsigned long command_faults, restarts, plant_safe_flags, ignored_after_stop, gaps_differenced, resent;
 };
 
 void node_init(struct node *nd, const struct node_settings *set, const struct ann_params *prm,

@@ -37,7 +37,7 @@ static int extend_candidate(struct receiver *rx, const uint8_t *d, unsigned aliv
     if (rx->have_cand) {
         int delta = (int)((alive - rx->cand_alive) & 0xF);
         int repeat = delta == 0 && memcmp(d, rx->cand_bytes, 8) == 0;
-        if (repeat || (delta >= 1 && delta <= rx->set.max_delta)) {
+        if (repeat || (!rx->set.lockstep && delta >= 1 && delta <= rx->set.max_delta)) {
             rx->cand_count++;
             rx->cand_alive = alive;
             memcpy(rx->cand_bytes, d, 8);
@@ -103,7 +103,7 @@ struct rx_result rx_frame(struct receiver *rx, const uint8_t *d, int dlc, double
     }
     /* WRONGSEQUENCE: a candidate, adopted once confirmed and the old reference silent for as
      * long as its window spans (max_delta sender periods) */
-    if (extend_candidate(rx, d, r.ps.alive) && arrival - rx->ref_heard >= rx->set.max_delta * rx->set.ts) {
+    if (extend_candidate(rx, d, r.ps.alive) && arrival - rx->ref_heard >= rx->set.silence) {
         take_reference(rx, d, &r.ps, arrival); /* checked against the limits only */
         rx->adopted++;
         r.v = V_ACCEPTED;

@@ -28,6 +28,8 @@ struct rx_settings {
     int sync_frames;   /* 2 */
     double x_lim[2];   /* |x1|, |x2| <= 50 */
     double dx_rate[2]; /* per second, 100 */
+    int lockstep;      /* a candidate is confirmed only by a byte-identical copy */
+    double silence;    /* how long the old reference must be silent before a candidate is adopted */
 };
 
 struct receiver {

@@ -1,0 +1,105 @@
+"""The outside C ECU (tests/peers/ecu) against ``hil plant`` over a raw SocketCAN socket on vcan0.
+
+The same pair as tests/test_outside_controller.py, with the ECU on ``PF_CAN``/``SOCK_RAW``/
+``CAN_RAW`` (kernel filters on 0x120 and 0x122) and the plant on ``--bus socketcan:vcan0``, at
+Ts = 0.05 s (a copy of paper_sec5_2.toml with ``ts = 0.05``; the ECU runs with ``--ts 0.05``).
+These tests need a ``vcan0``: where there is none they skip, except under
+``tests/vm/run-in-vm.sh`` (``HIL_IN_VM=1``) or ``HIL_REQUIRE_SOCKETCAN=1``, where that is a
+failure::
+
+    tests/vm/run-in-vm.sh python3 -m pytest -q tests/test_outside_controller_vcan.py
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.test_outside_controller import (
+    MISTUNE_FAILS,
+    build_ecu,
+    check_clean_loop,
+    figures,
+    judged,
+    run_pair,
+)
+from tests.witness import Witness
+
+SEC52 = ROOT / "hil" / "configs" / "paper_sec5_2.toml"
+VCAN0 = Path("/sys/class/net/vcan0")
+IN_VM = os.environ.get("HIL_IN_VM") == "1"
+REQUIRED = IN_VM or os.environ.get("HIL_REQUIRE_SOCKETCAN") == "1"
+TS = 0.05
+STEPS = 600  # 30 s at Ts 0.05
+# --idle: the ECU ends this long after the plant's last state (and sends its safe command and STOPPED)
+IDLE = 3.0
+
+
+@pytest.fixture(scope="module", autouse=True)
+def require_vcan0() -> None:
+    if VCAN0.exists():
+        return
+    if IN_VM:
+        pytest.fail("HIL_IN_VM=1 but there is no vcan0 interface: the VM's vcan setup failed")
+    if REQUIRED:
+        pytest.fail("HIL_REQUIRE_SOCKETCAN=1 but there is no vcan0 interface here")
+    pytest.skip("no vcan0 interface; run under tests/vm/run-in-vm.sh")
+
+
+@pytest.fixture(scope="module")
+def ecu(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_ecu(tmp_path_factory)
+
+
+def ts_config(tmp_path: Path) -> Path:
+    """paper_sec5_2 at Ts 0.05 (everything else as shipped: the rate limits are per second)."""
+    text, n = re.subn(r"(?m)^ts\s*=\s*0\.01\b", f"ts = {TS}", SEC52.read_text(), count=1)
+    assert n == 1, "paper_sec5_2.toml has no [run] ts = 0.01 line to change"
+    config = tmp_path / "paper_sec5_2_ts005.toml"
+    config.write_text(text)
+    return config
+
+
+def vcan_pair(ecu: Path, tmp_path: Path, *ecu_args: str):
+    with Witness(TS) as w:
+        r = run_pair(ecu, ("--socketcan", "vcan0", "--ts", str(TS), "--idle", str(IDLE), *ecu_args),
+                     (str(ts_config(tmp_path)), "--bus", "socketcan:vcan0"), tmp_path / "plant.mcap",
+                     timeout=180.0)  # fmt: skip
+    assert w.pauses is not None
+    return r, w.pauses
+
+
+@pytest.mark.timing
+def test_the_outside_ecu_over_raw_socketcan_at_ts_0_05_passes_all_six_criteria_with_no_frame_refused(
+    ecu, tmp_path
+):
+    r, pauses = vcan_pair(ecu, tmp_path)
+    assert r["code"] == 0, r["stdout"] + r["stderr"] + r["ecu_stderr"]
+    summary, crit = judged(r)
+    print("\nvcan0, Ts 0.05, tuned:", figures(summary, r, pauses))
+    check_clean_loop(summary, r, pauses, STEPS)
+    assert len(crit) == 6
+    assert all(c["passed"] and not c["skipped"] for c in crit.values()), crit
+    assert summary["passed"] is True
+    # offline with the page's plant at Ts 0.05 (ecu --sim --ts 0.05, and hil sim --codec): 0.07482
+    assert crit["rms_y over [22, 30) s <= 0.08"]["value"] == pytest.approx(0.07482, rel=0.05)
+    assert crit["max_abs_x2 over [0, 30) s <= 5"]["value"] == pytest.approx(3.529, rel=0.02)
+
+
+@pytest.mark.timing
+def test_the_mistuned_outside_ecu_over_raw_socketcan_at_ts_0_05_fails_rms_y_and_exits_1(ecu, tmp_path):
+    r, pauses = vcan_pair(ecu, tmp_path, "--mistune")
+    assert r["code"] == 1, r["stdout"] + r["stderr"] + r["ecu_stderr"]
+    summary, crit = judged(r)
+    print("\nvcan0, Ts 0.05, mistuned:", figures(summary, r, pauses))
+    check_clean_loop(summary, r, pauses, STEPS)
+    assert len(crit) == 6 and not any(c["skipped"] for c in crit.values())
+    assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS
+    assert crit["rms_y over [22, 30) s <= 0.08"]["value"] > 0.3  # offline 0.554
+    assert crit["max_abs_x2 over [0, 30) s <= 5"]["value"] < 5  # bounded
+    assert re.search(r"^  FAIL  rms_y over \[22, 30\) s ", r["stdout"], re.M), r["stdout"]
+    assert re.search(r"^  PASS  max_abs_y over \[8, 10\) s ", r["stdout"], re.M), r["stdout"]
