@@ -13,6 +13,7 @@ raw SocketCAN socket on vcan0.
 
 from __future__ import annotations
 
+import csv
 import os
 import re
 import shutil
@@ -152,8 +153,18 @@ def check_clean_loop(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses,
     assert st["statuses"] == st["commands"], figures(summary, r, pauses)
 
 
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``hil sim paper_sec5_2 --codec --out ref.csv``: the page's offline reference, every step."""
+    ref = tmp_path_factory.mktemp("ref") / "ref.csv"
+    sim = subprocess.run([sys.executable, "-m", "hil", "sim", "paper_sec5_2", "--codec", "--out", str(ref)],
+                         cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert sim.returncode == 0, sim.stdout + sim.stderr
+    return ref
+
+
 def test_the_outside_ecu_reproduces_the_pages_worked_examples_and_every_step_of_hil_sim_to_the_bit(
-    ecu, tmp_path
+    ecu, reference
 ):
     # The page's frames, CRCs, initial weights and first three controller steps ...
     r = subprocess.run([str(ecu), "--selftest"], capture_output=True, text=True, timeout=30)
@@ -162,13 +173,47 @@ def test_the_outside_ecu_reproduces_the_pages_worked_examples_and_every_step_of_
     assert sum(line.startswith("ok ") for line in r.stdout.splitlines()) == 40, r.stdout
     # ... and the page's offline check: fed the x1, x2 of `hil sim --codec --out`, every u, s and
     # fault_estimate of the 3000 steps equal to the bit.
-    ref = tmp_path / "ref.csv"
-    sim = subprocess.run([sys.executable, "-m", "hil", "sim", "paper_sec5_2", "--codec", "--out", str(ref)],
-                         cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert sim.returncode == 0, sim.stdout + sim.stderr
-    r = subprocess.run([str(ecu), "--replay", str(ref)], capture_output=True, text=True, timeout=30)
+    r = subprocess.run([str(ecu), "--replay", str(reference)], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stdout + r.stderr
     assert f"{STEPS} rows; differ in u 0, s 0, fault_estimate 0; max |du| 0" in r.stdout, r.stdout
+
+
+def test_the_outside_ecu_in_lockstep_over_slcan_drives_the_plant_through_hil_sims_3000_steps_exactly(
+    ecu, reference, tmp_path
+):
+    # docs/ecu.md: a lockstep run is bit-identical to `hil sim --codec` for any controller that
+    # computes the same commands. Every step's x1 as the bus carries it and every applied u.
+    port = free_port()
+    r = run_pair(ecu, ("--slcan-listen", str(port), "--lockstep"),
+                 ("paper_sec5_2", "--lockstep", "--bus", f"slcan:socket://127.0.0.1:{port}"), tmp_path / "plant.mcap")  # fmt: skip
+    assert r["code"] == 0, r["stdout"] + r["stderr"] + r["ecu_stderr"]
+    log = read_log(r["log"])
+    summary, steps = log.summary, log.plant_steps
+    with reference.open() as f:
+        ref = list(csv.DictReader(f))
+    assert len(steps) == len(ref) == STEPS
+    x1_differ = [s["step"] for s, q in zip(steps, ref) if round(s["x1"] * 1e5) != round(float(q["x1"]) * 1e5)]
+    u_differ = [s["step"] for s, q in zip(steps, ref) if round(s["u"] * 1e4) != round(float(q["u"]) * 1e4)]
+    assert x1_differ == [] and u_differ == [], (x1_differ[:5], u_differ[:5])
+    assert summary["plant"]["safe_steps"] == 0
+    assert (
+        all(c["passed"] and not c["skipped"] for c in summary["criteria"]) and len(summary["criteria"]) == 6
+    )
+    # a re-send of a state (an answer later than 0.05 s: a pause of the machine) is answered with a
+    # copy, which the plant may refuse as a repeat; nothing else is refused
+    others = {k: v for k, v in refused(summary).items() if k not in ("stale", "unexpected")}
+    assert others == dict.fromkeys(others, 0), summary["frames"]
+    assert r["ecu_code"] == 0 and r["ecu"]["refused"] == _stale(r), r[
+        "ecu_stderr"
+    ]  # only the plant's re-sends
+    print(f"\nslcan, lockstep: {STEPS} steps equal to hil sim --codec; re-sends {summary['plant']['resends']}; "
+          f"frames {summary['frames']}; ecu {r['ecu']}")  # fmt: skip
+
+
+def _stale(r: dict[str, Any]) -> int:
+    m = re.search(r"stale (\d+)", r["ecu_stderr"])
+    assert m is not None, r["ecu_stderr"]
+    return int(m.group(1))
 
 
 @pytest.mark.timing
