@@ -17,12 +17,14 @@ cd "$(dirname "$0")/.."
 # emulated guest, which sees this tree read-only and could not write them anyway).
 python3 -m compileall -q -j 0 hil firmware_model tests >/dev/null
 socketcan=tests/test_socketcan.py
+# the outside controller in C (tests/peers/ecu) against hil plant over a raw SocketCAN socket
+ecu_vcan=tests/test_outside_controller_vcan.py
 real_can=tests/test_real_can.py  # two emulated SJA1000 controllers: only the guest has them
 required=${HIL_REQUIRE_VM:-0}
 if [ -e "${HIL_NET_SYSFS:-/sys/class/net}/vcan0" ]; then
   echo "== vcan0 exists here: the SocketCAN tests run on this host"
   # HIL_REQUIRE_SOCKETCAN=1: a test that finds no usable vcan0 fails instead of skipping.
-  HIL_REQUIRE_SOCKETCAN=1 python3 -m pytest -q -p no:cacheprovider "$socketcan"
+  HIL_REQUIRE_SOCKETCAN=1 python3 -m pytest -q -p no:cacheprovider "$socketcan" "$ecu_vcan"
   echo "== $real_can not run: its two SJA1000 controllers exist only in the QEMU guest"
 elif [ "${HIL_SKIP_VM:-0}" = 1 ]; then
   if [ "$required" = 1 ]; then
@@ -35,7 +37,7 @@ else
   echo "== SocketCAN tests in a QEMU guest with a real vcan0 and two SJA1000 CAN controllers"
   code=0
   HIL_VM_CAN_CARDS=2 tests/vm/run-in-vm.sh --timeout 1500 \
-    python3 -m pytest -q -p no:cacheprovider --durations=15 "$socketcan" "$real_can" || code=$?
+    python3 -m pytest -q -p no:cacheprovider --durations=15 "$socketcan" "$ecu_vcan" "$real_can" || code=$?
   if [ "$code" = 125 ] && [ "$required" != 1 ]; then
     # 125: no guest could be provided here (packages, kernel, qemu); the tests did not run.
     echo "== WARNING: SocketCAN tests NOT run: the VM could not be provided (see above);" \
@@ -54,11 +56,11 @@ fi
 echo "== the suite but its timing tests: two workers, each in a private network namespace"
 code=0
 python3 -m pytest -q --durations=25 --dist loadfile --tx "2*popen//python=tests/netns-python" \
-  -m "not timing" --ignore="$socketcan" --ignore="$real_can" "$@" || code=$?
+  -m "not timing" --ignore="$socketcan" --ignore="$ecu_vcan" --ignore="$real_can" "$@" || code=$?
 [ "$code" = 5 ] && code=0
 echo "== the timing tests, one at a time, in a private network namespace"
 timing=0
 tests/netns.sh python3 -m pytest -q --durations=15 -m timing \
-  --ignore="$socketcan" --ignore="$real_can" "$@" || timing=$?
+  --ignore="$socketcan" --ignore="$ecu_vcan" --ignore="$real_can" "$@" || timing=$?
 [ "$timing" = 5 ] && timing=0
 [ "$code" = 0 ] && [ "$timing" = 0 ]

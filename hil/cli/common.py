@@ -218,12 +218,13 @@ def open_log(args: argparse.Namespace, sc, kind: str, **extra):
     return open_run_log(sc, path, split, run_kind=run_kind, **extra)
 
 
-def logged(rec, sc, work, total: int | None = None, live=None):
+def logged(rec, sc, work, total: int | None = None, live=None, plant: bool = False):
     """Run ``work(hooks)``; always close the log, with the summary or the error.
 
     An error of the scenario's model names its file; a user error also names the log, on
     its one line. With ``total`` cycles known, a progress bar follows the run on a terminal
     (unless ``live``, a ``hil.live.session.LiveSession``, draws its status line there).
+    ``plant``: a plant's run (``hil plant``), whose log takes its steps.
     """
     from hil.log.runlog import logged_run
     from hil.progress import ProgressBar
@@ -244,7 +245,7 @@ def logged(rec, sc, work, total: int | None = None, live=None):
         live.start()
     try:
         with naming_file(sc):
-            return logged_run(rec, work, on_cycle)
+            return logged_run(rec, work, on_cycle, plant)
     except BaseException:
         if live is not None:
             live.close()
@@ -302,11 +303,18 @@ def live_session(args: argparse.Namespace, sc, rec, server, node: str = "control
     return session if session.active else None
 
 
-def finish_run(sc, outcome, rec, allow_skip: bool, bus: object, live=None) -> int:
+def finish_run(sc, outcome, rec, allow_skip: bool, bus: object, live=None, judge=None) -> int:
+    """Judge, print and log the end of a run; its exit code. ``judge``: (evaluate, summarize)
+    of the run's side (default the controller's, ``hil.nodes.runner``; ``hil plant`` gives the
+    plant's); an outcome's ``failures`` (reasons a run failed whatever its criteria) are errors."""
     from hil.log.runlog import close_run_log
-    from hil.nodes.runner import evaluate_run, summarize
 
-    results = evaluate_run(sc, outcome)
+    if judge is None:
+        from hil.nodes.runner import evaluate_run, summarize
+
+        judge = (evaluate_run, summarize)
+    evaluate, summarize = judge
+    results = evaluate(sc, outcome)
     text, passed, data = summarize(sc, outcome, results)
     if live is not None:  # its last health and the summary go out (and the status line ends) first
         live.finish(data)
@@ -319,6 +327,9 @@ def finish_run(sc, outcome, rec, allow_skip: bool, bus: object, live=None) -> in
     if outcome.bus_down:
         print(f"hil: error: bus '{bus}' {outcome.bus_down}", file=sys.stderr)
         return BUS_DOWN
+    for why in getattr(outcome, "failures", ()):
+        print(f"hil: error: {why}", file=sys.stderr)
+        return FAILED
     if not passed:
         return FAILED
     if not results:

@@ -4,7 +4,6 @@ the child process of ``hil run``)."""
 from __future__ import annotations
 
 import argparse
-import sys
 
 from hil.cli.common import (
     add_allow_skip,
@@ -14,15 +13,16 @@ from hil.cli.common import (
     add_rt_args,
     bus_scenario,
     bus_spec,
+    finish_run,
     is_mavlink,
     live_session,
+    logged,
     naming_file,
     open_log,
-    said,
     start_live,
     with_plant_clock,
 )
-from hil.exitcodes import BUS_DOWN, EPILOG, FAILED, INTERRUPTED
+from hil.exitcodes import EPILOG
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -89,58 +89,19 @@ def _child(args: argparse.Namespace, sc, spec) -> int:
 
 def _rig(args: argparse.Namespace, sc, spec) -> int:
     """``hil plant`` on its own: log, summary, criteria and exit code of the plant's side."""
-    from hil.errors import UserError
-    from hil.exitcodes import criteria_exit_code, no_criteria_notice
     from hil.links.open import preflight
-    from hil.log.runlog import close_run_log
     from hil.nodes.plantrun import evaluate_plant, run_plant_rig, summarize_plant
     from hil.nodes.runner import steps_for
 
     preflight(spec)  # a missing interface is one line, before a log is made for it
     server = start_live(args, is_mavlink(args), plant=True)
     rec = open_log(args, sc, "plant", bus=spec.describe(), lockstep=str(args.lockstep), node="plant")
-    live = live_session(args, sc, rec, server, node="plant", total=steps_for(sc, args.duration))
-    hooks: dict = {}
-    if rec is not None:
-        hooks = {"on_frame": rec.frame, "on_event": rec.event, "on_step": rec.plant_step}
-    if live is not None:
-        hooks = live.wrap(hooks)
-        live.start()
-    try:
-        with naming_file(sc):
-            outcome = run_plant_rig(
-                sc, spec, args.lockstep, steps_for(sc, args.duration), args.realtime, args.cpu, hooks
-            )
-    except BaseException as exc:
-        if live is not None:
-            live.close()
-        if rec is not None:
-            rec.close({"node": "plant", "error": f"{type(exc).__name__}: {exc}"})
-            if isinstance(exc, UserError):  # still one line, now naming the log too
-                raise UserError(f"{exc} (log of the failed run: {rec.describe()})") from exc
-            print(f"log: {rec.describe()} (run failed)", file=sys.stderr)
-        raise
-    results = evaluate_plant(sc, outcome)
-    text, passed, data = summarize_plant(sc, outcome, results)
-    if live is not None:
-        live.finish(data)
-    print(text)
-    if rec is not None:
-        close_run_log(rec, data)
-        print(f"log: {rec.describe()}")
-    if outcome.interrupted:
-        return INTERRUPTED
-    if outcome.bus_down:
-        print(f"hil: error: bus '{spec}': {outcome.bus_down}", file=sys.stderr)
-        return BUS_DOWN
-    if outcome.absent:
-        print(f"hil: error: {outcome.absent}", file=sys.stderr)
-        return FAILED
-    if outcome.diverged:
-        print(f"hil: error: {outcome.diverged}", file=sys.stderr)
-        return FAILED
-    if not passed:
-        return FAILED
-    if not results:
-        print(no_criteria_notice(sc.path, sc.controller), file=sys.stderr)
-    return said(criteria_exit_code(results, args.allow_skip))
+    live = live_session(args, sc, rec, server, node="plant")
+    outcome = logged(
+        rec,
+        sc,
+        lambda hooks: run_plant_rig(sc, spec, args.lockstep, steps_for(sc, args.duration), args.realtime, args.cpu, hooks),
+        live=live,
+        plant=True,
+    )
+    return finish_run(sc, outcome, rec, args.allow_skip, spec, live, judge=(evaluate_plant, summarize_plant))

@@ -52,7 +52,11 @@ def open_run_log(
     )
 
 
-def recorder_hooks(rec: Recorder, frames: bool = True) -> dict[str, Any]:
+def recorder_hooks(rec: Recorder, frames: bool = True, plant: bool = False) -> dict[str, Any]:
+    """The hooks that feed ``rec``: a controller's run's, or (``plant``) a plant's (``hil plant``:
+    its steps, frames and events)."""
+    if plant:
+        return {"on_frame": rec.frame, "on_event": rec.event, "on_step": rec.plant_step}
     hooks: dict[str, Any] = {
         "on_cycle": rec.cycle,
         "on_event": rec.event,
@@ -68,12 +72,14 @@ def logged_run(
     rec: Recorder | None,
     work: Callable[[dict[str, Any]], T],
     on_cycle: Callable[[dict[str, Any]], None] | None = None,
+    plant: bool = False,
 ) -> T:
-    """Run ``work(hooks)`` feeding ``rec`` (and ``on_cycle``, e.g. a progress bar).
+    """Run ``work(hooks)`` feeding ``rec`` (and ``on_cycle``, e.g. a progress bar; ``plant``: a
+    plant's run, see ``recorder_hooks``).
 
     A run that raises still leaves a finished log, closed with the error.
     """
-    hooks = recorder_hooks(rec) if rec is not None else {}
+    hooks = recorder_hooks(rec, plant=plant) if rec is not None else {}
     if on_cycle is not None:
         log_cycle = hooks.get("on_cycle")
 

@@ -81,6 +81,11 @@ class PlantOutcome:
         """Why the run ended before its time, or None."""
         return self.diverged or self.absent or self.bus_down
 
+    @property
+    def failures(self) -> list[str]:
+        """Why the run failed whatever its criteria: no controller, a diverging plant."""
+        return [why for why in (self.absent, self.diverged) if why]
+
 
 def run_plant_rig(
     scenario: Scenario,
@@ -137,7 +142,7 @@ def run_plant_rig(
         except ControllerAbsent as exc:
             outcome.absent = str(exc)
         except BusDown as exc:
-            outcome.bus_down = str(exc)
+            outcome.bus_down = str(exc).removeprefix("plant: bus ")  # "down for 5.1 s (...)", as a controller's
         outcome.interrupted = stop.is_set() and outcome.ended is None and node.stats.steps < steps
     finally:
         restore_signals(previous)
@@ -240,7 +245,7 @@ def summarize_plant(
     if outcome.absent:
         lines.append(f"run ended: {outcome.absent}")
     if outcome.bus_down:
-        lines.append(f"run ended: {outcome.bus_down}")
+        lines.append(f"run ended: bus {outcome.bus_down}")
     if outcome.interrupted:
         lines.append("run interrupted")
     dec = port.stats
