@@ -187,6 +187,12 @@ static void out_send(void *ctx, uint16_t id, const uint8_t d[8])
     }
 }
 
+/* an SLCAN reply byte, in order with the frames */
+static void out_char(struct outbuf *ob, char c)
+{
+    if (ob->len < sizeof ob->text) ob->text[ob->len++] = c;
+}
+
 static void out_flush(struct outbuf *ob)
 {
     if (ob->slcan && ob->len) {
@@ -330,36 +336,37 @@ static int run_slcan(const struct options *o, struct node *nd, struct outbuf *ob
                     struct rx_frame_in f;
                     int pr2 = slcan_parse(line, llen, &f);
                     if (pr2 == 1) {
-                        if (open_ && nb < 256) batch[nb++] = f;
-                        else if (!open_) { const char bel = '\a'; write_all(ob, &bel, 1); }
+                        if (!open_) {
+                            out_char(ob, '\a'); /* Lawicel: no transmission while the channel is closed */
+                        } else {
+                            batch[nb++] = f;
+                            if (nb == 256) { node_batch(nd, batch, nb, now); nb = 0; }
+                        }
                     } else if (pr2 < 0) {
                         bad_lines++;
-                        const char bel = '\a';
-                        write_all(ob, &bel, 1);
+                        out_char(ob, '\a');
                     } else {
                         /* a command: C close, O / L open, S / s bitrate, empty ... answered OK */
                         commands++;
                         if (llen >= 1 && (line[0] == 'O' || line[0] == 'L')) open_ = 1;
                         if (llen >= 1 && line[0] == 'C') open_ = 0;
-                        const char ok = '\r';
-                        write_all(ob, &ok, 1);
+                        out_char(ob, '\r');
                     }
                 }
                 llen = 0;
                 overlong = 0;
             }
-            if (nb) {
-                node_batch(nd, batch, nb, now);
-                out_flush(ob);
-            }
+            if (nb) node_batch(nd, batch, nb, now);
+            out_flush(ob);
         }
         now = mono();
         while (nd->started && !nd->silent && !nd->set.lockstep && now >= nd->next_tick) node_tick(nd, now);
         out_flush(ob);
     }
     close(cs);
-    fprintf(stderr, "ecu: slcan: %lu host commands answered, %lu bad lines\n", commands, bad_lines);
-    node_summary(nd, how);
+    static char how2[160];
+    snprintf(how2, sizeof how2, "%s (slcan: %lu host commands answered, %lu bad lines)", how, commands, bad_lines);
+    node_summary(nd, how2);
     return 0;
 }
 

@@ -132,7 +132,7 @@ static void on_state(struct node *nd, const struct rx_result *r, double arrival,
 
 void node_batch(struct node *nd, const struct rx_frame_in *frames, int n, double now)
 {
-    struct rx_result acc[64];
+    struct rx_result acc[256];
     int na = 0;
     for (int i = 0; i < n; i++) {
         const struct rx_frame_in *f = &frames[i];
@@ -146,7 +146,7 @@ void node_batch(struct node *nd, const struct rx_frame_in *frames, int n, double
         }
         nd->states_rx++;
         struct rx_result r = rx_frame(&nd->rx, f->data, f->dlc, now);
-        if (r.v == V_ACCEPTED && na < 64) acc[na++] = r;
+        if (r.v == V_ACCEPTED && na < 256) acc[na++] = r;
         if (r.v == V_STALE && nd->set.lockstep && nd->sent_any && !nd->silent) {
             /* lockstep: a re-send of the state (its answer was lost or late): the last command again, same bytes */
             nd->send(nd->send_ctx, ID_ACTUATOR_COMMAND, nd->last_cmd);
