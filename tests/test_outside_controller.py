@@ -88,7 +88,10 @@ def start_ecu(ecu: Path, *args: str) -> tuple[subprocess.Popen[str], list[str]]:
         head.append(line)
         if not line:
             break
-    assert any("listening" in line or "socketcan on" in line for line in head), "".join(head)
+    if not any("listening" in line or "socketcan on" in line for line in head):
+        proc.kill()
+        rest = proc.communicate(timeout=10)[1]
+        pytest.fail(f"the ECU did not start: {''.join(head)}{rest}")
     return proc, head
 
 
@@ -170,7 +173,7 @@ def test_the_outside_ecu_reproduces_the_pages_worked_examples_and_every_step_of_
     r = subprocess.run([str(ecu), "--selftest"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "PASS: 0 failure(s)" in r.stdout
-    assert sum(line.startswith("ok ") for line in r.stdout.splitlines()) == 40, r.stdout
+    assert sum(line.startswith("ok ") for line in r.stdout.splitlines()) == 41, r.stdout
     # ... and the page's offline check: fed the x1, x2 of `hil sim --codec --out`, every u, s and
     # fault_estimate of the 3000 steps equal to the bit.
     r = subprocess.run([str(ecu), "--replay", str(reference)], capture_output=True, text=True, timeout=30)

@@ -68,7 +68,7 @@ def vcan_pair(ecu: Path, tmp_path: Path, *ecu_args: str):
     with Witness(TS) as w:
         r = run_pair(ecu, ("--socketcan", "vcan0", "--ts", str(TS), "--idle", str(IDLE), *ecu_args),
                      (str(ts_config(tmp_path)), "--bus", "socketcan:vcan0"), tmp_path / "plant.mcap",
-                     timeout=180.0)  # fmt: skip
+                     timeout=150.0)  # fmt: skip
     assert w.pauses is not None
     return r, w.pauses
 

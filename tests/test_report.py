@@ -73,11 +73,11 @@ def safe_log(tmp_path_factory) -> Path:
     publish, cycle = PlantNode._publish, ControllerNode.cycle
     paused: list[bool] = []
 
-    def stalled_publish(self):
+    def stalled_publish(self, truth=True):
         if self.plant.k == 120 and not paused:
             paused.append(True)
             time.sleep(0.3)
-        return publish(self)
+        return publish(self, truth)
 
     def stalled_cycle(self, k, deadline, wake):
         out = cycle(self, k, deadline, wake)

@@ -24,6 +24,22 @@ int ecu_sim_run(double ts, int mistune, int verbose);
 
 static int failures = 0;
 
+struct capture {
+    int have_cmd, have_status;
+    uint8_t cmd[8], status[8];
+    int ncmd;
+};
+
+static void capture_send(void *ctx, uint16_t id, const uint8_t d[8])
+{
+    struct capture *c = ctx;
+    if (id == ID_ACTUATOR_COMMAND) { memcpy(c->cmd, d, 8); c->have_cmd = 1; c->ncmd++; }
+    if (id == ID_CONTROLLER_STATUS) { memcpy(c->status, d, 8); c->have_status = 1; }
+}
+
+static void capture_send_any(void *ctx, uint16_t id, const uint8_t d[8]) { capture_send(ctx, id, d); }
+
+
 static int hexframe(const char *s, uint8_t f[8])
 {
     unsigned v[8];
@@ -155,6 +171,53 @@ int ecu_selftest(void)
     if (!rxok) { failures++; printf("FAIL  receiver %d %d %d %d %d %d %d\n", v0, v1, v2, v3, v4, v5, v6); }
     else printf("ok    receiver: sync, accepted, stale, wrong_sequence, accepted, implausible, bad_crc\n");
 
+    /* the node: gaps of 2 and 3 periods are differenced, a larger one restarts the history; 3 Ts
+     * without a state: SAFE (safe command, Safe bit); 5 fresh states in SAFE, then RUN again */
+    {
+        static struct node nd;
+        static struct capture cap;
+        memset(&cap, 0, sizeof cap);
+        node_init(&nd, &ns, &p, &rs, capture_send_any, &cap);
+        double t = 0.0;
+        unsigned al = 0;
+        struct rx_frame_in fr;
+        memset(&fr, 0, sizeof fr);
+        fr.id = ID_PLANT_STATE;
+        fr.dlc = 8;
+#define FEED(alive_, time_) do { encode_plant_state(fr.data, (alive_), 1.0, -1.0, 0); t = (time_); node_batch(&nd, &fr, 1, t); } while (0)
+        FEED(0, 0.00); FEED(1, 0.01); FEED(2, 0.02); /* sync, then 2 steps */
+        FEED(4, 0.04);                               /* 1 lost: n = 2 */
+        FEED(7, 0.07);                               /* 2 lost: n = 3 */
+        int ok1 = nd.steps == 4 && nd.gaps_differenced == 2 && nd.restarts == 0 && nd.rx.lost == 3;
+        al = 7;
+        /* a jump of 5 is out of the window: refused by the receiver until re-synchronised */
+        FEED(12, 0.12); FEED(13, 0.13);
+        int ok2 = nd.rx.counts[V_WRONG_SEQUENCE] == 1 && nd.steps == 5 && nd.restarts == 1;
+        al = 13;
+        /* silence: the watchdog sends the safe command once the state is older than 3 Ts */
+        double tick = nd.next_tick;
+        node_tick(&nd, tick);
+        double u; unsigned a2, fl, ack, cyc;
+        decode_actuator_command(cap.cmd, &u, &a2, &fl, &ack, &cyc);
+        int ok3 = nd.mode == MODE_SAFE && (fl & FLAG_SAFE) && u == 0.0 && get_bits(cap.status, 12, 4) == MODE_SAFE;
+        int safe_cmds = 0;
+        for (int i = 1; i <= 6; i++) {
+            al = (al + 1) & 0xF;
+            FEED(al, tick + 0.01 * i);
+            decode_actuator_command(cap.cmd, &u, &a2, &fl, &ack, &cyc);
+            if (fl & FLAG_SAFE) safe_cmds++;
+        }
+        int ok4 = safe_cmds == 5 && nd.mode == MODE_RUN && !(fl & FLAG_SAFE) && ack == al && nd.restarts == 1;
+#undef FEED
+        if (!(ok1 && ok2 && ok3 && ok4)) {
+            failures++;
+            printf("FAIL  node: gaps %d, resync %d, watchdog %d, recovery %d (safe commands %d)\n", ok1, ok2, ok3, ok4,
+                   safe_cmds);
+        } else {
+            printf("ok    node: gaps of 2 and 3 differenced, re-sync restarts, SAFE after 3 Ts, RUN after 5 fresh\n");
+        }
+    }
+
     printf("%s: %d failure(s)\n", failures ? "FAIL" : "PASS", failures);
     return failures ? 1 : 0;
 }
@@ -233,19 +296,6 @@ static void plant_interval(double *x1p, double *x2p, long k, double ts, int n, d
     }
     *x1p = x1;
     *x2p = x2;
-}
-
-struct capture {
-    int have_cmd, have_status;
-    uint8_t cmd[8], status[8];
-    int ncmd;
-};
-
-static void capture_send(void *ctx, uint16_t id, const uint8_t d[8])
-{
-    struct capture *c = ctx;
-    if (id == ID_ACTUATOR_COMMAND) { memcpy(c->cmd, d, 8); c->have_cmd = 1; c->ncmd++; }
-    if (id == ID_CONTROLLER_STATUS) { memcpy(c->status, d, 8); c->have_status = 1; }
 }
 
 #define SIM_MAX 200000

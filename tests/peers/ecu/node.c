@@ -58,13 +58,10 @@ static void send_command(struct node *nd, double u, int safe, unsigned ack_alive
 /* step the firmware on one accepted state; answer it when `answer` */
 static void on_state(struct node *nd, const struct rx_result *r, double arrival, int answer)
 {
-    if (nd->silent) {
+    if (!nd->silent && nd->set.stop_after >= 0 && (long)nd->steps >= nd->set.stop_after) nd->silent = 1;
+    if (nd->silent) { /* --stop-after: received, never answered (the idle timer still sees it) */
         nd->ignored_after_stop++;
-        return;
-    }
-    if (nd->set.stop_after >= 0 && (long)nd->steps >= nd->set.stop_after) {
-        nd->silent = 1;
-        nd->ignored_after_stop++;
+        nd->last_state_arrival = arrival;
         return;
     }
     if (r->ps.flags & FLAG_SAFE) nd->plant_safe_flags++;
