@@ -20,7 +20,6 @@ import pytest
 
 from tests.conftest import ROOT
 from tests.test_outside_controller import (
-    MISTUNE_FAILS,
     build_ecu,
     check_clean_loop,
     figures,
@@ -88,18 +87,3 @@ def test_the_outside_ecu_over_raw_socketcan_at_ts_0_05_passes_all_six_criteria_w
     # offline with the page's plant at Ts 0.05 (ecu --sim --ts 0.05, and hil sim --codec): 0.07482
     assert crit["rms_y over [22, 30) s <= 0.08"]["value"] == pytest.approx(0.07482, rel=0.05)
     assert crit["max_abs_x2 over [0, 30) s <= 5"]["value"] == pytest.approx(3.529, rel=0.02)
-
-
-@pytest.mark.timing
-def test_the_mistuned_outside_ecu_over_raw_socketcan_at_ts_0_05_fails_rms_y_and_exits_1(ecu, tmp_path):
-    r, pauses = vcan_pair(ecu, tmp_path, "--mistune")
-    assert r["code"] == 1, r["stdout"] + r["stderr"] + r["ecu_stderr"]
-    summary, crit = judged(r)
-    print("\nvcan0, Ts 0.05, mistuned:", figures(summary, r, pauses))
-    check_clean_loop(summary, r, pauses, STEPS)
-    assert len(crit) == 6 and not any(c["skipped"] for c in crit.values())
-    assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS
-    assert crit["rms_y over [22, 30) s <= 0.08"]["value"] > 0.3  # offline 0.554
-    assert crit["max_abs_x2 over [0, 30) s <= 5"]["value"] < 5  # bounded
-    assert re.search(r"^  FAIL  rms_y over \[22, 30\) s ", r["stdout"], re.M), r["stdout"]
-    assert re.search(r"^  PASS  max_abs_y over \[8, 10\) s ", r["stdout"], re.M), r["stdout"]

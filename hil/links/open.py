@@ -8,8 +8,11 @@ the link for its node's ``Port``: nothing above this module knows which transpor
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Protocol
+
+import can
 
 from hil.errors import UserError
 from hil.links.base import FrameHook, Port
@@ -128,7 +131,12 @@ class CanLink:
         )
 
     def shutdown(self) -> None:
-        self.bus.shutdown()
+        try:
+            self.bus.shutdown()
+        except can.CanError as exc:
+            # The device went away first (an slcan device that closed its end: python-can's
+            # shutdown writes "C" to it): the run is over either way, its summary still due.
+            print(f"hil: warning: closing bus '{self.spec}': {exc}", file=sys.stderr)
 
 
 def receive_settings(scenario: Scenario, lockstep: bool, kinds: tuple[str, ...]) -> Any:
