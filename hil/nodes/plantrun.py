@@ -221,7 +221,7 @@ def summarize_plant(
     if not outcome.lockstep:
         lines.append(
             f"answers: {st.late_answers} steps driven by an earlier command (the answer to their own state "
-            "came after the deadline)"
+            "came after the deadline, or none came)"
         )
     lines.append(f"controller: {st.commands} commands, {st.statuses} status frames received")
     if st.lateness.count:
