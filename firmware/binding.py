@@ -54,7 +54,10 @@ class Diag(ctypes.Structure):
 
 
 class Input(ctypes.Structure):
-    _fields_ = [("x1", c_double), ("x2", c_double), ("adapt", c_int32), ("periods", c_int32), ("restart", c_int32)]
+    _fields_ = [
+        ("x1", c_double), ("x2", c_double), ("adapt", c_int32), ("periods", c_int32), ("restart", c_int32),
+        ("reset", c_int32),
+    ]  # fmt: skip
 
 
 class Output(ctypes.Structure):
@@ -214,9 +217,9 @@ def _run(fn: Any, args: tuple[Any, Any], state_type: Any, *columns: Any) -> tupl
 
     n = len(columns[0])
     if any(len(c) != n for c in columns):
-        raise ValueError("x1, x2, adapt, periods and restart must have one entry per step")
+        raise ValueError("x1, x2, adapt, periods, restart and reset must have one entry per step")
     inputs = np.zeros(n, dtype=np.dtype(Input))
-    for name, col in zip(("x1", "x2", "adapt", "periods", "restart"), columns):
+    for name, col in zip(("x1", "x2", "adapt", "periods", "restart", "reset"), columns):
         inputs[name] = col
     out = np.zeros(n, dtype=np.dtype(Output))
     states = np.zeros(n, dtype=np.dtype(state_type))
@@ -225,73 +228,55 @@ def _run(fn: Any, args: tuple[Any, Any], state_type: Any, *columns: Any) -> tupl
     return out, states
 
 
-class CAnneftcs:
-    """The C ANNEFTCS with ``firmware_model.Anneftcs``'s interface."""
+class _CController:
+    """What both C controllers share: one foreign call per step, the state as raw bytes."""
 
-    def __init__(self, core: Core, params: AnneftcsParams | ctypes.Structure):
+    _prefix = ""  # fw_<prefix>_step and the rest
+
+    def __init__(self, core: Core, c_params: ctypes.Structure, state_type: Any):
         self.core = core
-        c_params = core.anneftcs_params(params) if isinstance(params, AnneftcsParams) else _copy(params)
-        if core.lib.fw_anneftcs_check_params(ctypes.byref(c_params)) != FW_OK:
-            raise ValueError("the firmware refuses these parameters (fw_anneftcs_check_params)")
+        check = getattr(core.lib, f"fw_{self._prefix}_check_params")
+        if check(ctypes.byref(c_params)) != FW_OK:
+            raise ValueError(f"the firmware refuses these parameters (fw_{self._prefix}_check_params)")
         self.c_params = c_params
-        self.n_centres = c_params.rbf.n_centres
-        self._state = core.AnneftcsState()
+        self._state_type = state_type
+        self._state = state_type()
         self._diag = Diag()
         self._u = c_double()
-        # byref objects made once: a step is one foreign call and no allocation of them.
+        # byref objects made once: a step is one foreign call, no allocation of them.
         self._args = (ctypes.byref(c_params), ctypes.byref(self._state))
         self._out = (ctypes.byref(self._u), ctypes.byref(self._diag))
-        self._step = core.lib.fw_anneftcs_step
-        self._state_type = core.AnneftcsState
+        self._step = getattr(core.lib, f"fw_{self._prefix}_step")
         self.reset()
 
-    @classmethod
-    def from_scenario(cls, core: Core, name: str) -> CAnneftcs:
-        """The generated header's parameters of scenario ``name``, as the firmware carries them."""
-        entry = core.scenario(name)
-        if not entry.anneftcs:
-            raise KeyError(f"scenario {name!r} has no [controller.anneftcs] in the header")
-        return cls(core, entry.anneftcs.contents)
-
     def reset(self) -> None:
-        self.core.lib.fw_anneftcs_reset(*self._args)
+        """Back to the initial state (fw_*_reset); diagnostics zero."""
+        getattr(self.core.lib, f"fw_{self._prefix}_reset")(*self._args)
         self.diagnostics = Diagnostics()
 
     def restart_history(self) -> None:
-        self.core.lib.fw_anneftcs_restart_history(self._args[1])
+        """The next sample is not consecutive (fw_*_restart_history)."""
+        getattr(self.core.lib, f"fw_{self._prefix}_restart_history")(self._args[1])
 
     def step(self, x1: float, x2: float, adapt: bool = True, periods: int = 1) -> float:
+        """One sample period, as firmware_model's ``step``: ``ModelError`` on a model error (the
+        state and ``diagnostics`` left as they were), ``ValueError`` for periods < 1."""
         status = self._step(*self._args, x1, x2, 1 if adapt else 0, periods, *self._out)
         if status != FW_OK:
             _raise_for(status, self.c_params.model, x1, x2)
         self.diagnostics = self._diag.to_python()
         return self._u.value
 
-
-    def run(self, x1: Any, x2: Any, adapt: Any, periods: Any, restart: Any) -> tuple[Any, Any]:
-        """Steps with these inputs (equal-length sequences) in one foreign call (fw_anneftcs_run):
-        ``restart[i]`` restarts the history before step i. Returns numpy structured arrays of
-        the outputs (status, u, diag) and of the state after each step; the controller ends in
-        the last one. ``diagnostics`` is left as it was."""
-        return _run(self.core.lib.fw_anneftcs_run, self._args, self._state_type, x1, x2, adapt, periods, restart)
-
-    @property
-    def state(self) -> AnneftcsState:
-        st = self._state
-        prev = (st.prev_x1, st.prev_x2) if st.has_prev else (None, None)
-        return AnneftcsState(tuple(st.weights[: self.n_centres]), st.u2, st.d_hat, *prev)
-
-    @state.setter
-    def state(self, value: AnneftcsState) -> None:
-        if len(value.weights) != self.n_centres:
-            raise ValueError(f"state has {len(value.weights)} weights, controller has {self.n_centres} centres")
-        st = self.core.AnneftcsState()
-        for i, w in enumerate(value.weights):
-            st.weights[i] = w
-        st.u2, st.d_hat = value.u2, value.d_hat
-        if value.prev_x1 is not None and value.prev_x2 is not None:
-            st.prev_x1, st.prev_x2, st.has_prev = value.prev_x1, value.prev_x2, 1
-        ctypes.memmove(ctypes.byref(self._state), ctypes.byref(st), ctypes.sizeof(st))
+    def run(
+        self, x1: Any, x2: Any, adapt: Any, periods: Any, restart: Any, reset: Any = None
+    ) -> tuple[Any, Any]:
+        """Steps with these inputs (equal-length sequences) in one foreign call (fw_*_run):
+        ``reset[i]`` resets the controller and ``restart[i]`` restarts its history before step
+        i. Returns numpy structured arrays of the outputs (status, u, diag) and of the state
+        after each step; the controller ends in the last one. ``diagnostics`` is left as it was."""
+        fn = getattr(self.core.lib, f"fw_{self._prefix}_run")
+        reset = [0] * len(x1) if reset is None else reset
+        return _run(fn, self._args, self._state_type, x1, x2, adapt, periods, restart, reset)
 
     @property
     def raw_state(self) -> bytes:
@@ -305,52 +290,60 @@ class CAnneftcs:
         ctypes.memmove(ctypes.byref(self._state), value, len(value))
 
 
-class CIsmc:
+class CAnneftcs(_CController):
+    """The C ANNEFTCS with ``firmware_model.Anneftcs``'s interface."""
+
+    _prefix = "anneftcs"
+
+    def __init__(self, core: Core, params: AnneftcsParams | ctypes.Structure):
+        c_params = core.anneftcs_params(params) if isinstance(params, AnneftcsParams) else _copy(params)
+        self.n_centres = c_params.rbf.n_centres
+        super().__init__(core, c_params, core.AnneftcsState)
+
+    @classmethod
+    def from_scenario(cls, core: Core, name: str) -> CAnneftcs:
+        """The generated header's parameters of scenario ``name``, as the firmware carries them."""
+        entry = core.scenario(name)
+        if not entry.anneftcs:
+            raise KeyError(f"scenario {name!r} has no [controller.anneftcs] in the header")
+        return cls(core, entry.anneftcs.contents)
+
+    @property
+    def state(self) -> AnneftcsState:
+        """firmware_model's immutable state (prev_x1/prev_x2 None without a previous sample)."""
+        st = self._state
+        prev = (st.prev_x1, st.prev_x2) if st.has_prev else (None, None)
+        return AnneftcsState(tuple(st.weights[: self.n_centres]), st.u2, st.d_hat, *prev)
+
+    @state.setter
+    def state(self, value: AnneftcsState) -> None:
+        if len(value.weights) != self.n_centres:
+            raise ValueError(f"state has {len(value.weights)} weights, controller has {self.n_centres} centres")
+        st = self.core.AnneftcsState()  # zeros: the C state's bytes of "no previous sample" too
+        for i, w in enumerate(value.weights):
+            st.weights[i] = w
+        st.u2, st.d_hat = value.u2, value.d_hat
+        if value.prev_x1 is not None and value.prev_x2 is not None:
+            st.prev_x1, st.prev_x2, st.has_prev = value.prev_x1, value.prev_x2, 1
+        ctypes.memmove(ctypes.byref(self._state), ctypes.byref(st), ctypes.sizeof(st))
+
+
+class CIsmc(_CController):
     """The C ISMC baseline with ``firmware_model.Ismc``'s interface."""
 
+    _prefix = "ismc"
+
     def __init__(self, core: Core, params: IsmcParams | IsmcParamsC):
-        self.core = core
         c_params = core.ismc_params(params) if isinstance(params, IsmcParams) else _copy(params)
-        if core.lib.fw_ismc_check_params(ctypes.byref(c_params)) != FW_OK:
-            raise ValueError("the firmware refuses these parameters (fw_ismc_check_params)")
-        self.c_params = c_params
-        self._state = IsmcStateC()
-        self._diag = Diag()
-        self._u = c_double()
-        self._args = (ctypes.byref(c_params), ctypes.byref(self._state))
-        self._out = (ctypes.byref(self._u), ctypes.byref(self._diag))
-        self._step = core.lib.fw_ismc_step
-        self._state_type = IsmcStateC
-        self.reset()
+        super().__init__(core, c_params, IsmcStateC)
 
     @classmethod
     def from_scenario(cls, core: Core, name: str) -> CIsmc:
+        """The generated header's parameters of scenario ``name``, as the firmware carries them."""
         entry = core.scenario(name)
         if not entry.ismc:
             raise KeyError(f"scenario {name!r} has no [controller.ismc] in the header")
         return cls(core, entry.ismc.contents)
-
-    def reset(self) -> None:
-        self.core.lib.fw_ismc_reset(*self._args)
-        self.diagnostics = Diagnostics()
-
-    def restart_history(self) -> None:
-        self.core.lib.fw_ismc_restart_history(self._args[1])
-
-    def step(self, x1: float, x2: float, adapt: bool = True, periods: int = 1) -> float:
-        status = self._step(*self._args, x1, x2, 1 if adapt else 0, periods, *self._out)
-        if status != FW_OK:
-            _raise_for(status, self.c_params.model, x1, x2)
-        self.diagnostics = self._diag.to_python()
-        return self._u.value
-
-
-    def run(self, x1: Any, x2: Any, adapt: Any, periods: Any, restart: Any) -> tuple[Any, Any]:
-        """Steps with these inputs (equal-length sequences) in one foreign call (fw_ismc_run):
-        ``restart[i]`` restarts the history before step i. Returns numpy structured arrays of
-        the outputs (status, u, diag) and of the state after each step; the controller ends in
-        the last one. ``diagnostics`` is left as it was."""
-        return _run(self.core.lib.fw_ismc_run, self._args, self._state_type, x1, x2, adapt, periods, restart)
 
     @property
     def state(self) -> IsmcState:

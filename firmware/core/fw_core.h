@@ -190,13 +190,15 @@ fw_status fw_ismc_step(const fw_ismc_params *p, fw_ismc_state *st, double x1, do
 
 /* ---- a sequence of steps (fw_run.c): for replays and the back-to-back test ---------------- */
 
-/* One step's input: restart_history first when restart is non-zero, then the step. */
+/* One step's input: reset first when reset is non-zero (a new run from the initial state),
+ * then restart_history when restart is non-zero, then the step. */
 typedef struct {
     double x1;
     double x2;
     int32_t adapt;
     int32_t periods;
     int32_t restart;
+    int32_t reset;
 } fw_input;
 
 /* One step's result: the status, and u and the diagnostics after an FW_OK step (all zero

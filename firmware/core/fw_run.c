@@ -10,6 +10,8 @@ void fw_anneftcs_run(const fw_anneftcs_params *p, fw_anneftcs_state *st, size_t 
     size_t i;
     for (i = 0; i < n; i++) {
         memset(&out[i], 0, sizeof out[i]);
+        if (in[i].reset)
+            fw_anneftcs_reset(p, st);
         if (in[i].restart)
             fw_anneftcs_restart_history(st);
         out[i].status = fw_anneftcs_step(p, st, in[i].x1, in[i].x2, in[i].adapt, in[i].periods, &out[i].u,
@@ -25,6 +27,8 @@ void fw_ismc_run(const fw_ismc_params *p, fw_ismc_state *st, size_t n, const fw_
     size_t i;
     for (i = 0; i < n; i++) {
         memset(&out[i], 0, sizeof out[i]);
+        if (in[i].reset)
+            fw_ismc_reset(p, st);
         if (in[i].restart)
             fw_ismc_restart_history(st);
         out[i].status = fw_ismc_step(p, st, in[i].x1, in[i].x2, in[i].adapt, in[i].periods, &out[i].u,
