@@ -3,10 +3,11 @@
 firmware/core is a port of firmware_model with the same floating-point operations in the same
 order; on this host (glibc's exp and sqrt in both) every command, every diagnostic and every
 state after every step must be the same bits. Driven here through ctypes (firmware.binding):
-100,000 random steps per configuration (the Sec. 5.2 ANNEFTCS, the Sec. 5.1 ISMC, and option
-variants), with gaps, restarts, frozen adaptation and unusable states among them, and the
-paper's closed loops through ``hil.sim.simulate`` with the C controller in firmware_model's
-place. The parameters the C side uses come from the generated header, which must not be stale.
+100,000 random steps of the Sec. 5.2 ANNEFTCS and of the Sec. 5.1 ISMC (30,000 of each ANNEFTCS
+option variant, 100,000 of each ISMC one), with gaps, restarts, resets, frozen adaptation and
+unusable states among them, and the built-in scenarios' closed loops through
+``hil.sim.simulate`` with the C controller in firmware_model's place. The parameters the C side
+uses come from the generated header, which must not be stale.
 """
 
 from __future__ import annotations
@@ -496,8 +497,12 @@ def _with(scenario: Scenario, make: Callable[[str], Any]) -> Scenario:
 
 @pytest.mark.parametrize(
     ("config", "controller", "steps", "wrapper"),
-    [("paper_sec5_2", "anneftcs", 3000, CAnneftcs), ("paper_sec5_1_ismc", "ismc", 2000, CIsmc)],
-    ids=["anneftcs sec5_2", "ismc sec5_1"],
+    [
+        ("paper_sec5_2", "anneftcs", 3000, CAnneftcs),
+        ("paper_sec5_1_ismc", "ismc", 2000, CIsmc),
+        ("tuned_sec5_2", "anneftcs", 3000, CAnneftcs),  # sigma-modification in the loop
+    ],
+    ids=["anneftcs sec5_2", "ismc sec5_1", "anneftcs tuned"],
 )
 def test_the_closed_loop_with_the_c_controller_is_bit_identical_at_every_step(
     core: Core, config: str, controller: str, steps: int, wrapper: Any
