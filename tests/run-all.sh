@@ -36,6 +36,13 @@ elif [ "${HIL_SKIP_VM:-0}" = 1 ]; then
 else
   echo "== SocketCAN tests in a QEMU guest with a real vcan0 and two SJA1000 CAN controllers"
   code=0
+  # The outside ECU of $ecu_vcan, built here (gcc in the emulated guest takes ~15 s); the
+  # guest sees this machine's files read-only, and the test takes it when newer than its sources.
+  if command -v gcc >/dev/null 2>&1; then
+    ecu_dir=$(mktemp -d)
+    python3 -c 'import sys; from tests.test_outside_controller import compile_ecu; compile_ecu(sys.argv[1])' \
+      "$ecu_dir/ecu" && export HIL_ECU_BIN="$ecu_dir/ecu"
+  fi
   HIL_VM_CAN_CARDS=2 tests/vm/run-in-vm.sh --timeout 1500 \
     python3 -m pytest -q -p no:cacheprovider --durations=15 "$socketcan" "$ecu_vcan" "$real_can" || code=$?
   if [ "$code" = 125 ] && [ "$required" != 1 ]; then

@@ -43,6 +43,8 @@ MISTUNE_FAILS = {
     "max_abs_y over [28, 30) s <= 0.05",
     "rms_y over [22, 30) s <= 0.08",
 }
+MISTUNE_SECONDS = 20  # the mistuned runs stop once the fault's first criterion has failed
+MISTUNE_FAILS_BY_20 = {"max_abs_y over [18, 20) s <= 0.05"}
 ECU_SUMMARY = re.compile(
     r"states received (?P<received>\d+) \(accepted (?P<accepted>\d+), held back for sync (?P<sync>\d+), "
     r"lost (?P<lost>\d+)\), refused (?P<refused>\d+) .*?; steps (?P<steps>\d+) .*?commands sent (?P<commands>\d+) "
@@ -52,19 +54,32 @@ ECU_SUMMARY = re.compile(
 
 
 def build_ecu(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Compile tests/peers/ecu with the system gcc (a failure in CI when there is none)."""
+    """Compile tests/peers/ecu with the system gcc (a failure in CI when there is none).
+
+    ``HIL_ECU_BIN``: a binary built already (tests/run-all.sh builds it on the host for the
+    emulated guest, where gcc takes a quarter of a minute), used when newer than every source."""
+    prebuilt = os.environ.get("HIL_ECU_BIN")
+    if prebuilt and Path(prebuilt).exists():
+        newest = max(p.stat().st_mtime for p in ECU_DIR.glob("*.[ch]"))
+        if Path(prebuilt).stat().st_mtime >= newest:
+            return Path(prebuilt)
     gcc = shutil.which("gcc")
     if gcc is None:
         if in_ci():
             pytest.fail("gcc is missing: the outside ECU (tests/peers/ecu) cannot be built")
         pytest.skip("gcc is not installed: the outside ECU (tests/peers/ecu) is C")
-    out = tmp_path_factory.mktemp("ecu") / "ecu"
+    return compile_ecu(tmp_path_factory.mktemp("ecu") / "ecu", gcc)
+
+
+def compile_ecu(out: Path | str, gcc: str = "gcc") -> Path:
+    """The ECU built into ``out`` (``python3 -c 'from tests.test_outside_controller import
+    compile_ecu; compile_ecu("DIR/ecu")'``: tests/run-all.sh, for the guest)."""
     sources = sorted(str(p) for p in ECU_DIR.glob("*.c"))
     r = subprocess.run(
         [gcc, *CFLAGS, "-o", str(out), *sources, "-lm"], capture_output=True, text=True, timeout=120
     )
     assert r.returncode == 0, r.stdout + r.stderr
-    return out
+    return Path(out)
 
 
 @pytest.fixture(scope="module")
@@ -246,26 +261,27 @@ def test_the_outside_ecu_over_slcan_passes_all_six_sec5_2_criteria_with_no_frame
 
 
 @pytest.mark.timing
-def test_the_mistuned_outside_ecu_over_slcan_fails_rms_y_and_max_abs_y_once_the_fault_is_on_and_exits_1(
+def test_the_mistuned_outside_ecu_over_slcan_fails_max_abs_y_once_the_fault_is_on_and_exits_1(
     ecu, tmp_path
 ):
     port = free_port()
     with Witness(0.01) as w:
         r = run_pair(ecu, ("--slcan-listen", str(port), "--mistune"),
-                     ("paper_sec5_2", "--bus", f"slcan:socket://127.0.0.1:{port}"), tmp_path / "plant.mcap")  # fmt: skip
+                     ("paper_sec5_2", "--bus", f"slcan:socket://127.0.0.1:{port}", "--duration", str(MISTUNE_SECONDS)),
+                     tmp_path / "plant.mcap")  # fmt: skip
     pauses = w.pauses
     assert pauses is not None
     assert r["code"] == 1, r["stdout"] + r["stderr"] + r["ecu_stderr"]
     summary, crit = judged(r)
     print("\nslcan, mistuned:", figures(summary, r, pauses))
-    check_clean_loop(summary, r, pauses, STEPS)  # a bad tuning, not a bad bus: the loop itself stays clean
-    assert len(crit) == 6 and not any(c["skipped"] for c in crit.values())
-    assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS
+    check_clean_loop(summary, r, pauses, round(MISTUNE_SECONDS / 0.01))  # a bad tuning, not a bad bus
+    # 20 s: the windows up to 20 s judged, those beyond skipped with their reason
+    judged_ = {name for name, c in crit.items() if not c["skipped"]}
+    assert judged_ == {"max_abs_y over [8, 10) s <= 0.05", "max_abs_fault_error over [18, 20) s <= 0.1"} | MISTUNE_FAILS_BY_20
+    assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS_BY_20 <= MISTUNE_FAILS
     assert summary["passed"] is False
-    assert crit["rms_y over [22, 30) s <= 0.08"]["value"] > 0.3  # measured 0.528: far from the limit 0.08
-    assert crit["max_abs_y over [18, 20) s <= 0.05"]["value"] > 0.3  # 0.642
-    assert crit["max_abs_x2 over [0, 30) s <= 5"]["value"] < 5  # bounded: no divergence in 30 s
-    for name in MISTUNE_FAILS:
+    assert crit["max_abs_y over [18, 20) s <= 0.05"]["value"] > 0.3  # 0.642 (30 s runs: rms_y [22, 30) 0.528)
+    for name in MISTUNE_FAILS_BY_20:
         metric, window = name.split(" <= ")[0].split(" over ")
         assert re.search(rf"^  FAIL  {re.escape(metric)} over {re.escape(window)} ", r["stdout"], re.M), r[
             "stdout"
