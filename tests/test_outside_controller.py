@@ -146,8 +146,8 @@ def refused(summary: dict[str, Any]) -> dict[str, int]:
 
 
 def figures(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses | None) -> str:
-    crit = ", ".join(f"{c['metric']}[{c['criterion'].split('[')[1].split(')')[0]})={c['value']:.6g}"
-                     for c in summary["criteria"])  # fmt: skip
+    crit = ", ".join(f"{c['metric']}[{c['criterion'].split('[')[1].split(')')[0]})="
+                     + ("skipped" if c["skipped"] else f"{c['value']:.6g}") for c in summary["criteria"])  # fmt: skip
     st = summary["plant"]
     return (f"plant exit {r['code']}, ecu exit {r['ecu_code']}; {crit}; steps {st['steps']}, safe after start "
             f"{st['safe_after_start']}, late {st['late_steps']}, late answers {st.get('late_answers')}, commands {st['commands']}, statuses {st['statuses']}; "
