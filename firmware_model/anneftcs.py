@@ -350,7 +350,12 @@ class Anneftcs:
             else:  # the paper's (A6)
                 new_w = [w + gain * ph for w, ph in zip(weights, phi)]
             if p.weight_bound is not None:
-                norm = math.sqrt(sum(w * w for w in new_w))
+                # Added in order, as firmware does (and CPython 3.11's sum): from 3.12 on sum()
+                # of floats is compensated, so its last bits would depend on the interpreter.
+                sq = 0.0
+                for w in new_w:
+                    sq += w * w
+                norm = math.sqrt(sq)
                 if norm > p.weight_bound:
                     factor = p.weight_bound / norm
                     new_w = [w * factor for w in new_w]

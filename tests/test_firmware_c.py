@@ -393,21 +393,7 @@ ANNEFTCS_VARIANTS: dict[str, tuple[dict[str, Any], Counter, int]] = {
 }
 
 
-@pytest.mark.parametrize(
-    "variant",
-    [
-        pytest.param(
-            v,
-            marks=pytest.mark.xfail(
-                v == "weight_bound" and sys.version_info >= (3, 12),
-                reason="firmware_model's projection takes ||W|| with sum(), compensated (Neumaier) "
-                "from CPython 3.12 on; the firmware adds in order, as CPython 3.11 does",
-                strict=True,
-            ),
-        )
-        for v in ANNEFTCS_VARIANTS
-    ],
-)
+@pytest.mark.parametrize("variant", ANNEFTCS_VARIANTS)
 def test_anneftcs_option_variant_is_bit_identical_over_30000_random_steps(
     core: Core, sec52: Scenario, variant: str
 ) -> None:
