@@ -1,13 +1,16 @@
-# The controller firmware's core, for the host and for later targets.
+# The controller firmware: its core, the node around it, and the host port (SIL).
 #
 #   make                 build/host/libfwcore.so (for ctypes) and build/host/libfwcore.a
 #   make static          the object set and libfwcore.a only (a cross compiler has no .so):
 #                        make static CC=arm-none-eabi-gcc BUILD=build/mps2-an500 TARGET_CFLAGS="-mcpu=cortex-m7"
-#   make check           the generated header is not stale (python -m firmware.gen_params --check)
+#   make sil             build/host/hil-fw-sil: the whole node as a host program, an SLCAN device on TCP
+#   make node-static     libfwnode.a: core + node (frames, E2E, receiver, node, SLCAN), no port: for a target
+#   make check           the generated files are not stale (firmware.gen_params, firmware.gen_frames --check)
 #   make clean
 #
-# firmware/build.py reads CFLAGS and SOURCES from the lines below (tests/test_firmware_c.py
-# builds with it): keep each a single `NAME := ...` line.
+# firmware/build.py reads CFLAGS, SOURCES, NODE_SOURCES and HOST_SOURCES from the lines below
+# (tests/test_firmware_c.py, tests/test_firmware_sil.py and hil run --firmware sil build with
+# it): keep each a single `NAME := ...` line.
 
 AR ?= ar
 PYTHON ?= python3
@@ -19,6 +22,11 @@ TARGET_CFLAGS ?=
 CFLAGS := -std=c99 -O2 -ffp-contract=off -Wall -Wextra -Werror -Wpedantic -Wshadow -Wstrict-prototypes -Wmissing-prototypes -Wcast-qual
 SOURCES := core/fw_model.c core/fw_sign.c core/fw_rbf.c core/fw_anneftcs.c core/fw_ismc.c core/fw_run.c core/fw_layout.c core/fw_scenarios.c
 HEADERS := core/fw_core.h generated/params.h
+# The node: portable C (no OS call, no heap), over the frame layer cantools generated from the DBC.
+NODE_SOURCES := node/fw_e2e.c node/fw_frames.c node/fw_rx.c node/fw_node.c node/fw_node_params.c node/fw_slcan.c generated/hil.c
+NODE_HEADERS := node/fw_e2e.h node/fw_frames.h node/fw_rx.h node/fw_node.h node/fw_slcan.h generated/hil.h generated/hil_signals.h generated/node_params.h
+# The host port: a TCP socket, the monotonic clock, signals.
+HOST_SOURCES := port/host/main.c
 
 OBJS := $(SOURCES:core/%.c=$(BUILD)/obj/%.o)
 PIC_OBJS := $(SOURCES:core/%.c=$(BUILD)/pic/%.o)
@@ -28,7 +36,10 @@ ifeq ($(origin CC),default)
 CC := gcc
 endif
 
-.PHONY: all static shared check clean
+NODE_OBJS := $(NODE_SOURCES:%.c=$(BUILD)/nodeobj/%.o)
+SIL := $(BUILD)/hil-fw-sil
+
+.PHONY: all static shared sil node-static check clean
 
 all: shared static
 
@@ -49,8 +60,24 @@ $(BUILD)/libfwcore.a: $(OBJS)
 $(BUILD)/libfwcore.so: $(PIC_OBJS)
 	$(CC) -shared -o $@ $^ -lm
 
+sil: $(SIL)
+
+# One compiler run, as firmware/build.py's build_sil makes it.
+$(SIL): $(SOURCES) $(NODE_SOURCES) $(HOST_SOURCES) $(HEADERS) $(NODE_HEADERS)
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) $(TARGET_CFLAGS) -o $@ $(SOURCES) $(NODE_SOURCES) $(HOST_SOURCES) -lm
+
+node-static: $(BUILD)/libfwnode.a
+
+$(BUILD)/nodeobj/%.o: %.c $(HEADERS) $(NODE_HEADERS)
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) $(TARGET_CFLAGS) -c $< -o $@
+
+$(BUILD)/libfwnode.a: $(OBJS) $(NODE_OBJS)
+	$(AR) rcs $@ $^
+
 check:
-	cd .. && $(PYTHON) -m firmware.gen_params --check
+	cd .. && $(PYTHON) -m firmware.gen_params --check && $(PYTHON) -m firmware.gen_frames --check
 
 clean:
 	rm -rf build
