@@ -1,13 +1,20 @@
-"""Compile the firmware core into a shared library with the system compiler (no make needed).
+"""Compile the firmware with the system compiler (no make needed).
 
-The flags and sources are read from firmware/Makefile's ``CFLAGS :=`` and ``SOURCES :=``
-lines, so the library a test builds is the one ``make`` builds: one list, not two.
+The flags and sources are read from firmware/Makefile's ``CFLAGS :=``, ``SOURCES :=``,
+``NODE_SOURCES :=`` and ``HOST_SOURCES :=`` lines, so what a test or ``hil run --firmware sil``
+builds is what ``make`` builds: one list, not two.
 
     python -m firmware.build [OUT_DIR]     # OUT_DIR/libfwcore.so (default firmware/build/host)
+    python -m firmware.build --sil [PATH]  # the SIL program (default firmware/build/host/hil-fw-sil)
+    python -m firmware.build --node-lib DIR  # DIR/libfwnode.so: core + node, for ctypes (tests)
+
+The SIL program and the node library are written under a temporary name and renamed into
+place: a second build running at the same time (test workers) never runs a half-written file.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
@@ -17,6 +24,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 MAKEFILE = HERE / "Makefile"
 LIBRARY = "libfwcore.so"
+NODE_LIBRARY = "libfwnode.so"
+SIL_PROGRAM = HERE / "build" / "host" / "hil-fw-sil"
 
 
 class BuildError(RuntimeError):
@@ -40,6 +49,16 @@ def sources() -> list[Path]:
     return [HERE / s for s in make_variable("SOURCES")]
 
 
+def node_sources() -> list[Path]:
+    """The node's sources (frames, E2E, receiver, node, SLCAN, the generated frame layer)."""
+    return [HERE / s for s in make_variable("NODE_SOURCES")]
+
+
+def host_sources() -> list[Path]:
+    """The host port of the SIL program."""
+    return [HERE / s for s in make_variable("HOST_SOURCES")]
+
+
 def find_compiler() -> str | None:
     """The system gcc (the host build's compiler, as the Makefile's), or None."""
     return shutil.which("gcc")
@@ -61,11 +80,45 @@ def build_shared(out_dir: Path, cc: str | None = None, extra_flags: Sequence[str
     return out
 
 
+def _compile(out: Path, cc: str | None, flags: Sequence[str], files: Sequence[Path]) -> Path:
+    """``cc`` with the Makefile's flags, ``flags`` and ``files`` into ``out``, renamed into place."""
+    cc = cc or find_compiler()
+    if cc is None:
+        raise BuildError("gcc is not installed: the firmware is C")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    cmd = [cc, *cflags(), *flags, "-o", str(tmp), *map(str, files), "-lm"]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        if proc.returncode != 0:
+            raise BuildError(f"{' '.join(cmd)}\nexit {proc.returncode}\n{proc.stdout}{proc.stderr}")
+        if proc.stderr.strip():  # -Werror makes any warning an error; anything else said is news
+            raise BuildError(f"{' '.join(cmd)}\nthe compiler said:\n{proc.stderr}")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out
+
+
+def build_sil(out: Path = SIL_PROGRAM, cc: str | None = None) -> Path:
+    """The SIL program (core + node + host port) at ``out``; ``BuildError`` on failure."""
+    return _compile(out, cc, (), [*sources(), *node_sources(), *host_sources()])
+
+
+def build_node_shared(out_dir: Path, cc: str | None = None) -> Path:
+    """``out_dir/libfwnode.so``: the core and the node without a port, for ctypes."""
+    return _compile(out_dir / NODE_LIBRARY, cc, ("-fPIC", "-shared"), [*sources(), *node_sources()])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
-    out_dir = Path(args[0]) if args else HERE / "build" / "host"
     try:
-        print(build_shared(out_dir))
+        if args[:1] == ["--sil"]:
+            print(build_sil(Path(args[1]) if len(args) > 1 else SIL_PROGRAM))
+        elif args[:1] == ["--node-lib"] and len(args) == 2:
+            print(build_node_shared(Path(args[1])))
+        else:
+            print(build_shared(Path(args[0]) if args else HERE / "build" / "host"))
     except BuildError as exc:
         print(f"build: error: {exc}", file=sys.stderr)
         return 1
