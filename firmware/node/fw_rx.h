@@ -70,7 +70,7 @@ void fw_rx_init(fw_rx *rx, const fw_rx_params *p);
 fw_rx_verdict fw_rx_frame(fw_rx *rx, uint32_t id, int32_t extended, const uint8_t *data, size_t len, double now,
                           fw_rx_state *out);
 
-/* For a binding (ctypes): the struct's size and the verdict of a frame without the struct. */
+/* For a binding (ctypes): the struct's size. */
 size_t fw_rx_size(void);
 
 #endif /* FW_RX_H */

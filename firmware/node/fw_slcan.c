@@ -283,6 +283,11 @@ void fw_slcan_send(fw_slcan *s, const fw_can_frame *frame)
     s->frames_out++;
 }
 
+uint32_t fw_slcan_refused_count(const fw_slcan *s, int32_t reason)
+{
+    return reason >= 0 && reason < FW_SLCAN_REFUSALS ? s->refused[reason] : 0u;
+}
+
 uint32_t fw_slcan_refused_total(const fw_slcan *s)
 {
     uint32_t total = 0;

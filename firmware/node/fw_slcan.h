@@ -86,7 +86,8 @@ int fw_slcan_sending(const fw_slcan *s);
 void fw_slcan_send(fw_slcan *s, const fw_can_frame *frame);
 /* The frame's line with its CR into out (at least FW_SLCAN_FRAME_TEXT_MAX bytes); its length. */
 size_t fw_slcan_format(const fw_can_frame *frame, char *out);
-/* Total refused lines. */
+/* Refused lines for one reason (fw_slcan_refusal), and in all. */
+uint32_t fw_slcan_refused_count(const fw_slcan *s, int32_t reason);
 uint32_t fw_slcan_refused_total(const fw_slcan *s);
 
 size_t fw_slcan_size(void);

@@ -64,7 +64,8 @@ class SilFirmware:
     def __exit__(
         self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.stop()
+        # After an error the plant may never have connected: nothing would end the program.
+        self.stop(grace=STOP_GRACE if kind is None else 0.0)
 
     def _listening(self, out: IO[str]) -> int:
         """The port from the program's first line, within ``START_TIMEOUT``."""
@@ -94,18 +95,19 @@ class SilFirmware:
         pid = self.proc.pid if self.proc is not None else None
         return f"{self.spec} (firmware sil: {self.argv[0]}, pid {pid}, scenario {self.scenario})"
 
-    def stop(self) -> int | None:
-        """End the program (it ends by itself once the bus is closed) and reap it; its exit code."""
+    def stop(self, grace: float = STOP_GRACE) -> int | None:
+        """End the program (it ends by itself once the bus is closed; SIGTERM after ``grace`` s,
+        SIGKILL after ``KILL_GRACE`` more) and reap it; its exit code."""
         proc = self.proc
         if proc is None or self.returncode is not None:
             return self.returncode
         if proc.stdout is not None and not proc.stdout.closed:
             proc.stdout.close()
-        for sig, grace in ((None, STOP_GRACE), (signal.SIGTERM, KILL_GRACE), (signal.SIGKILL, None)):
+        for sig, wait in ((None, grace), (signal.SIGTERM, KILL_GRACE), (signal.SIGKILL, None)):
             if sig is not None:
                 proc.send_signal(sig)
             try:
-                self.returncode = proc.wait(grace)
+                self.returncode = proc.wait(wait)
                 break
             except subprocess.TimeoutExpired:
                 continue
