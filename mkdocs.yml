@@ -17,6 +17,7 @@ nav:
   - Overview: index.md
   - Set up: setup.md
   - The controllers: controllers.md
+  - From model to firmware: firmware.md
   - Results: results.md
   - The HIL bridge:
       - Buses and frames: buses.md

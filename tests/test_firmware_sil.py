@@ -74,6 +74,8 @@ def lib(tmp_path_factory: pytest.TempPathFactory) -> ctypes.CDLL:
     so.fw_node_frame.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int32, ctypes.c_char_p,
                                  ctypes.c_size_t, ctypes.c_double]  # fmt: skip
     so.fw_rx_verdict_name.restype = ctypes.c_char_p
+    so.fw_node_tick.argtypes = [ctypes.c_void_p, ctypes.c_double]
+    so.fw_node_next_tick.argtypes = [ctypes.c_void_p, ctypes.POINTER(ctypes.c_double)]
     so.fw_slcan_refusal_name.restype = ctypes.c_char_p
     so.fw_slcan_init.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
     so.fw_slcan_feed_bytes.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_size_t]
@@ -140,6 +142,20 @@ class CNode:
     def frame(self, can_id: int, data: bytes, extended: bool = False, now: float = 0.0) -> str:
         v = self.lib.fw_node_frame(self.buf, can_id, int(extended), data, len(data), now)
         return self.lib.fw_rx_verdict_name(v).decode()
+
+    def next_tick(self) -> float | None:
+        when = ctypes.c_double()
+        return when.value if self.lib.fw_node_next_tick(self.buf, ctypes.byref(when)) else None
+
+    def tick(self, now: float) -> None:
+        self.lib.fw_node_tick(self.buf, now)
+
+    def taken(self) -> list[tuple[str, Any]]:
+        """The frames sent since the last call, decoded by hil's decoder (in order, no checks)."""
+        dec = Decoder()
+        out = [(f"0x{i:X}", dec.decode(i, d).value) for i, d in self.sent]
+        self.sent.clear()
+        return out
 
 
 def hil_decoder(sc: Scenario, lockstep: bool) -> Decoder:
@@ -261,6 +277,33 @@ def test_the_c_receiver_and_hils_decoder_agree_on_20000_randomly_damaged_frames(
     assert disagree == [], disagree[:10]
     assert {"accepted", "bad_crc", "wrong_length", "non_finite", "implausible", "wrong_sequence", "stale",
             "unknown_id"} <= seen  # fmt: skip
+
+
+def test_the_watchdog_puts_the_node_in_safe_after_max_state_age_and_back_in_run_on_the_fifth_fresh_state(
+    lib: ctypes.CDLL,
+) -> None:
+    # docs/ecu.md: SAFE once the newest state is older than max_state_age (3 Ts); RUN again after
+    # recover_cycles (5) fresh cycles, the cycle of the 5th already RUN, the 4 before it safe.
+    node, ts = CNode(lib, "paper_sec5_2", lockstep=False), 0.01
+    x = [(1.0, -1.0), (0.98881, -1.23651), (0.97542, -1.44111)]
+    assert [node.frame(PLANT_STATE, state_frame(*x[k], k), now=k * ts) for k in range(3)] == ["sync", "accepted", "accepted"]
+    sent = node.taken()
+    assert [v.mode for i, v in sent if i == "0x123"] == ["RUN", "RUN"] and len(sent) == 5  # the first command twice
+    assert node.next_tick() == pytest.approx(2 * ts + 3 * ts)
+    node.tick(0.049)  # not yet: the newest state is 29 ms old
+    assert node.taken() == []
+    node.tick(0.0501)
+    (_, cmd), (_, status) = node.taken()
+    assert (cmd.safe, cmd.u, cmd.ack_alive, cmd.cycle, status.mode) == (True, 0.0, 2, 2, "SAFE")
+    node.tick(0.0601)  # a safe command every period while no state comes
+    assert [v.safe if i == "0x121" else v.mode for i, v in node.taken()] == [True, "SAFE"]
+    modes = []
+    for k in range(3, 9):
+        assert node.frame(PLANT_STATE, state_frame(0.97 - 0.01 * k, -1.4, k), now=0.07 + (k - 3) * ts) == "accepted"
+        (_, cmd), (_, status) = node.taken()
+        modes.append((cmd.safe, status.mode, cmd.ack_alive, cmd.cycle))
+    assert modes == [(True, "SAFE", 3, 4), (True, "SAFE", 4, 5), (True, "SAFE", 5, 6), (True, "SAFE", 6, 7),
+                     (False, "RUN", 7, 8), (False, "RUN", 8, 9)]  # fmt: skip
 
 
 # ---- (c) the SLCAN device ---------------------------------------------------------------------
