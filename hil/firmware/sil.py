@@ -114,11 +114,15 @@ class SilFirmware:
         return self.returncode
 
     def checked(self, code: int) -> int:
-        """The run's exit code, FAILED when the firmware itself failed although the run passed."""
-        if self.returncode not in (0, None) and code in (OK, ALL_SKIPPED):
-            print(f"hil: error: the firmware exited with code {self.returncode}", file=sys.stderr)
-            return FAILED
-        return code
+        """The run's exit code; a firmware that failed is said in one line, and makes a run that
+        passed FAILED (a crash mid-run shows first as the plant's bus going down: exit 4)."""
+        rc = self.returncode
+        if rc in (0, None):
+            return code
+        how = f"was killed by {signal.Signals(-rc).name}" if rc < 0 else f"exited with code {rc}"
+        pid = self.proc.pid if self.proc is not None else "?"
+        print(f"hil: error: the firmware (pid {pid}) {how}", file=sys.stderr)
+        return FAILED if code in (OK, ALL_SKIPPED) else code
 
 
 def check_options(args: argparse.Namespace) -> None:
