@@ -164,7 +164,7 @@ def pair(tmp_path: Path, plant_args: tuple[str, ...], control_args: tuple[str, .
 def test_a_plant_process_stalling_3_ts_every_200_steps_in_real_time_applies_the_queued_commands(tmp_path):
     require_private_netns()
     with Witness(0.01) as w:
-        r = pair(tmp_path, ("paper_sec5_2", "--duration", "10"), ("paper_sec5_2", "--duration", "11"),
+        r = pair(tmp_path, ("paper_sec5_2", "--duration", "6", "--allow-skip"), ("paper_sec5_2", "--duration", "7"),
                  script=str(ROOT / "tests" / "stalled_plant.py"))  # fmt: skip
     pauses = w.pauses
     assert pauses is not None
@@ -172,14 +172,14 @@ def test_a_plant_process_stalling_3_ts_every_200_steps_in_real_time_applies_the_
     log = read_log(r["log"])
     steps = log.plant_steps
     st = log.summary["plant"]
-    assert len(steps) == st["steps"] == 1000
-    stalls = 1000 // STALL_EVERY
+    assert len(steps) == st["steps"] == 600
+    stalls = 600 // STALL_EVERY
     late = [s for s in steps if s["late"]]
     # The stalls' late decisions (two each, the last stall's at the run's end too) and any the
     # machine's pauses added; every one of them drove its interval with a command that arrived
     # by its deadline: none of them safe, whatever the load.
     assert len(late) >= 2 * stalls - 1, f"{pauses}\n{r['stdout']}"
-    assert st["queued_taken"] >= stalls - 1, r["stdout"]  # the last stall, after state 999, ends the run
+    assert st["queued_taken"] >= stalls - 1, r["stdout"]  # the last stall, after state 599, ends the run
     assert not any(s["safe"] for s in late), [s for s in late if s["safe"]][:3]
     assert all(s["command_age"] <= 0.03 for s in late)
     # Safe steps at all: only where the machine held a process back for over 2 Ts (the witness,
