@@ -552,7 +552,9 @@ def test_sigint_mid_run_stops_the_firmware_exits_130_and_leaves_a_complete_log(
     assert gone(pid), f"firmware pid {pid} still running"
     log = read_log(log_path)
     assert log.complete and log.summary is not None and log.summary["interrupted"] is True
-    assert 1 <= log.summary["plant"]["steps"] < 3000 and len(log.plant_steps) == log.summary["plant"]["steps"]
+    steps = log.summary["plant"]["steps"]
+    assert 1 <= steps < 3000  # interrupted mid-run, after 2 s of a 30 s run
+    assert [s["step"] for s in log.plant_steps] == list(range(steps))  # every step decided is in the log, in order
     assert "run interrupted" in out
     m = FW_SUMMARY.search(err)
     assert m is not None and m["end"] == "the host closed the connection", err

@@ -177,8 +177,9 @@ class PlantNode:
 
     def _drain(self) -> None:
         """Everything already queued on the port (a bounded read of a flood: ``CanPort.receive``)."""
-        while self._take(0.0)[0]:
-            pass
+        arrived = True
+        while arrived:
+            arrived = self._take(0.0)[0]
 
     def _due(self, deadline: float) -> _Pending | None:
         """The newest command that arrived by ``deadline`` (None: none new); the rest stay."""

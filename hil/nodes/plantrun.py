@@ -25,6 +25,7 @@ from hil.log.windows import CycleWindows
 from hil.nodes.clock import die_with_parent, enable_realtime
 from hil.nodes.plant import ControllerAbsent, PlantNode, PlantStats
 from hil.nodes.plantproc import signal_ready, wait_go
+from hil.nodes.runner import frames_line
 from hil.scenario.config import Scenario
 from hil.scenario.criteria import (
     CriterionResult,
@@ -178,19 +179,6 @@ def plant_figures(outcome: PlantOutcome) -> RunFigures:
 def evaluate_plant(scenario: Scenario, outcome: PlantOutcome) -> list[CriterionResult]:
     """The scenario's criteria for its controller, judged on the plant's truth."""
     return evaluate(outcome.windows, scenario.criteria_for(scenario.controller), plant_figures(outcome))
-
-
-def frames_line(port: Port) -> str:
-    """``frames: sent N, received M (accepted, lost, rejected by reason; held back while synchronising)``."""
-    dec = port.stats
-    rejected = {k: v for k, v in rejected_by_reason(dec).items() if v}
-    return (
-        f"frames: sent {port.sent}, received {port.received} "
-        f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
-        + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
-        + (f"; {dec['sync']} held back while synchronising" if "sync" in dec else "")
-        + ")"
-    )
 
 
 def summarize_plant(

@@ -294,6 +294,19 @@ def _control(
     )
 
 
+def frames_line(port: Port) -> str:
+    """``frames: sent N, received M (accepted, lost, rejected by reason; held back while synchronising)``."""
+    dec = port.stats
+    rejected = {k: v for k, v in rejected_by_reason(dec).items() if v}
+    return (
+        f"frames: sent {port.sent}, received {port.received} "
+        f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
+        + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
+        + (f"; {dec['sync']} held back while synchronising" if "sync" in dec else "")
+        + ")"
+    )
+
+
 def timing_summary(stats: ControllerStats) -> dict[str, Any]:
     return {
         "cycles": stats.cycles,
@@ -344,14 +357,7 @@ def summarize(
         f"state age:     {st.state_age.describe_ms()}",
     ]
     dec = outcome.port.stats
-    rejected = {k: v for k, v in rejected_by_reason(dec).items() if v}
-    lines.append(
-        f"frames: sent {outcome.port.sent}, received {outcome.port.received} "
-        f"(accepted {dec['accepted']}, lost {dec['lost']}, rejected "
-        + (", ".join(f"{k} {v}" for k, v in rejected.items()) or "0")
-        + (f"; {dec['sync']} held back while synchronising" if "sync" in dec else "")
-        + ")"
-    )
+    lines.append(frames_line(outcome.port))
     babbling = {k: n for k, n in outcome.port.babbling.items() if n}
     if babbling:
         lines.append(
