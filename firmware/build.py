@@ -6,6 +6,7 @@ builds is what ``make`` builds: one list, not two.
 
     python -m firmware.build [OUT_DIR]     # OUT_DIR/libfwcore.so (default firmware/build/host)
     python -m firmware.build --sil [PATH]  # the SIL program (default firmware/build/host/hil-fw-sil)
+    python -m firmware.build --pil [PATH]  # the PIL image (default firmware/build/mps2-an500/hil-fw-pil.elf)
     python -m firmware.build --node-lib DIR  # DIR/libfwnode.so: core + node, for ctypes (tests)
 
 The SIL program and the node library are written under a temporary name and renamed into
@@ -26,6 +27,7 @@ MAKEFILE = HERE / "Makefile"
 LIBRARY = "libfwcore.so"
 NODE_LIBRARY = "libfwnode.so"
 SIL_PROGRAM = HERE / "build" / "host" / "hil-fw-sil"
+PIL_IMAGE = HERE / "build" / "mps2-an500" / "hil-fw-pil.elf"
 
 
 class BuildError(RuntimeError):
@@ -83,8 +85,8 @@ def build_shared(out_dir: Path, cc: str | None = None, extra_flags: Sequence[str
 def _compile(out: Path, cc: str | None, flags: Sequence[str], files: Sequence[Path]) -> Path:
     """``cc`` with the Makefile's flags, ``flags`` and ``files`` into ``out``, renamed into place."""
     cc = cc or find_compiler()
-    if cc is None:
-        raise BuildError("gcc is not installed: the firmware is C")
+    if cc is None or shutil.which(cc) is None:
+        raise BuildError(f"{cc or 'gcc'} is not installed: the firmware is C")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     cmd = [cc, *cflags(), *flags, "-o", str(tmp), *map(str, files), "-lm"]
@@ -105,6 +107,14 @@ def build_sil(out: Path = SIL_PROGRAM, cc: str | None = None) -> Path:
     return _compile(out, cc, (), [*sources(), *node_sources(), *host_sources()])
 
 
+def build_pil(out: Path = PIL_IMAGE) -> Path:
+    """The PIL image (core + node + the mps2-an500 port) at ``out``; ``BuildError`` on failure."""
+    # The linker script's path is relative to firmware/, as in the Makefile.
+    ldflags = [str(HERE / w) if w.startswith("port/") else w for w in make_variable("PIL_LDFLAGS")]
+    files = [*sources(), *node_sources(), *(HERE / s for s in make_variable("PIL_SOURCES"))]
+    return _compile(out, make_variable("PIL_CC")[0], [*make_variable("PIL_CFLAGS"), *ldflags], files)
+
+
 def build_node_shared(out_dir: Path, cc: str | None = None) -> Path:
     """``out_dir/libfwnode.so``: the core and the node without a port, for ctypes."""
     return _compile(out_dir / NODE_LIBRARY, cc, ("-fPIC", "-shared"), [*sources(), *node_sources()])
@@ -115,6 +125,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args[:1] == ["--sil"]:
             print(build_sil(Path(args[1]) if len(args) > 1 else SIL_PROGRAM))
+        elif args[:1] == ["--pil"]:
+            print(build_pil(Path(args[1]) if len(args) > 1 else PIL_IMAGE))
         elif args[:1] == ["--node-lib"] and len(args) == 2:
             print(build_node_shared(Path(args[1])))
         else:

@@ -572,7 +572,7 @@ def test_an_error_after_the_start_still_stops_the_firmware(program: Path, tmp_pa
 @pytest.mark.parametrize(
     ("args", "says"),
     [
-        (("--firmware", "pil"), "--firmware pil (the firmware on an emulated Cortex-M7) is not there yet"),
+        (("--firmware", "pil", "--fd"), "--firmware pil: --fd does not apply"),
         (("--firmware", "sil", "--bus", "virtual"), "--firmware sil: --bus does not apply"),
         (("--firmware", "sil", "--log-split", "10s"), "--firmware sil: --log-split does not apply"),
     ],

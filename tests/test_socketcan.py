@@ -15,6 +15,7 @@ import re
 import shutil
 import subprocess
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -386,6 +387,7 @@ class FaultRun:
     stdout: str
     stderr: str
     down_at: float  # time.monotonic() of ip link set vcan0 down
+    up_at: float | None  # and of ip link set vcan0 up (None: down for good)
     ended: float  # and of the process having ended
     log: Path
 
@@ -402,14 +404,27 @@ def _bus_fault_run(tmp_path: Path, down_for: float | None) -> FaultRun:
         [sys.executable, "-m", "hil", "run", str(bus_fault_scenario(tmp_path)), "--bus", "socketcan:vcan0", "--log", str(log)],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    said: list[str] = []  # stderr, read as it comes: the link stays down until both ends said so
+    reader = threading.Thread(target=lambda: said.extend(iter(proc.stderr.readline, "")), daemon=True)
+    reader.start()
     try:
         _after_status_frames(100)
-        down_at = time.monotonic()
+        down_at, up_at = time.monotonic(), None
         _link("down")
         if down_for is not None:
             time.sleep(down_for)
+            # Under emulation on a loaded host a process may not run at all for half a second:
+            # the link comes up once the controller and the plant both met it down (30 s at most).
+            end = time.monotonic() + 30
+            while not all(any(f"{who}: warning: bus down" in s for s in said) for who in ("hil", "hil plant")):
+                assert time.monotonic() < end, "".join(said)
+                time.sleep(0.05)
             _link("up")
-        out, err = proc.communicate(timeout=300)
+            up_at = time.monotonic()
+        proc.wait(timeout=300)  # its stdout is the summary: far less than a pipe holds
+        out = proc.stdout.read()
+        reader.join(30)
+        err = "".join(said)
         ended = time.monotonic()
     finally:
         _link("up")  # the next tests need vcan0
@@ -417,14 +432,15 @@ def _bus_fault_run(tmp_path: Path, down_for: float | None) -> FaultRun:
             proc.kill()
             proc.communicate()
     assert "Traceback" not in err, err
-    return FaultRun(proc.returncode, out, err, down_at, ended, log)
+    return FaultRun(proc.returncode, out, err, down_at, up_at, ended, log)
 
 
 def test_realtime_run_over_vcan0_rides_out_the_link_down_for_half_a_second_safe_then_run_again(tmp_path):
     run = _bus_fault_run(tmp_path, 0.5)
     assert run.code == 0, run.stdout + run.stderr
     assert "bus faults: down 1 time(s)" in run.stdout
-    assert "hil plant: warning: bus down:" in run.stderr and "hil plant: warning: bus up again" in run.stderr
+    for who in ("hil", "hil plant"):  # both ends say it as it happens
+        assert f"{who}: warning: bus down:" in run.stderr and f"{who}: warning: bus up again" in run.stderr
     contents = read_log(run.log)
     assert contents.complete and contents.summary is not None
     events = contents.events
@@ -433,7 +449,8 @@ def test_realtime_run_over_vcan0_rides_out_the_link_down_for_half_a_second_safe_
     assert len(downs) == 1 and len(ups) == 1, events
     assert "Network is down" in downs[0]["message"]
     t_down, t_up = downs[0]["mono_time"], ups[0]["mono_time"]
-    assert 0.4 < t_up - t_down < 1.5
+    held = run.up_at - run.down_at  # >= 0.5 s: until both ends met the link down
+    assert 0.4 < t_up - t_down < held + 1.0, (t_up - t_down, held)
     cycles = contents.cycles
     after = [c for c in cycles if c["deadline"] > t_down]
     first_safe = next(i for i, c in enumerate(after) if c["mode"] == "SAFE")

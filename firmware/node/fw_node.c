@@ -30,6 +30,12 @@ int fw_node_init(fw_node *nd, const fw_node_params *p, const fw_scenario *sc, fw
     return 0;
 }
 
+void fw_node_set_meter(fw_node *nd, fw_meter_fn meter, void *ctx)
+{
+    nd->meter = meter;
+    nd->meter_ctx = ctx;
+}
+
 void fw_node_set_sending(fw_node *nd, int32_t sending)
 {
     nd->sending = sending;
@@ -112,9 +118,19 @@ static void step(fw_node *nd, const fw_plant_state *s, double arrival)
     fw_anneftcs_state ann_before = nd->ann;
     fw_ismc_state ismc_before = nd->ismc;
     double u = 0.0;
+    if (nd->meter != NULL)
+        nd->meter(nd->meter_ctx, 1);
     fw_status rc = is_ann ? fw_anneftcs_step(nd->sc->anneftcs, &nd->ann, s->x1, s->x2, adapt, periods, &u, &nd->diag)
                           : fw_ismc_step(nd->sc->ismc, &nd->ismc, s->x1, s->x2, adapt, periods, &u, &nd->diag);
+    if (nd->meter != NULL)
+        nd->meter(nd->meter_ctx, 0);
     nd->n.steps++;
+#ifdef FW_FAULT_AFTER_STEPS
+    /* A test build's crash (tests/test_firmware_*: a firmware that dies mid-run): a store to an
+     * address nothing is mapped at, a SIGSEGV on the host and a bus fault on the board. */
+    if (nd->n.steps == (uint32_t)(FW_FAULT_AFTER_STEPS))
+        *(volatile uint32_t *)(uintptr_t)0xFFFFFFF0u = 0u;
+#endif
     /* "!(lo <= u && u <= hi)" refuses a NaN as well. The diagnostics of a step that computed an
      * unusable u stay (its ControllerStatus tells what went wrong), as firmware_model's do. */
     if (rc != FW_OK || !isfinite(u) || !(nd->p->u_min <= u && u <= nd->p->u_max)) {

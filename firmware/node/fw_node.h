@@ -55,6 +55,10 @@ typedef struct {
 
 const fw_node_params *fw_node_params_find(const char *scenario, int32_t lockstep); /* NULL: unknown */
 
+/* The port's meter around each controller step (begin 1 before, 0 after), for a target that counts
+ * what a step costs (the PIL board counts instructions); NULL: none. */
+typedef void (*fw_meter_fn)(void *ctx, int32_t begin);
+
 /* Sends one classic frame, standard id, 8 bytes (the port formats it for its bus). */
 typedef void (*fw_send_fn)(void *ctx, uint32_t id, const uint8_t data[8]);
 
@@ -80,6 +84,8 @@ typedef struct {
     fw_send_fn send;
     void *send_ctx;
     int32_t sending;       /* 0: the channel is closed or listen-only; nothing goes out */
+    fw_meter_fn meter;
+    void *meter_ctx;
 
     fw_rx rx;
     fw_anneftcs_state ann;
@@ -107,6 +113,8 @@ typedef struct {
 
 /* 0, or -1 for a scenario whose controller has no parameters in generated/params.h. */
 int fw_node_init(fw_node *nd, const fw_node_params *p, const fw_scenario *sc, fw_send_fn send, void *ctx);
+/* The port's meter around each controller step (fw_meter_fn). */
+void fw_node_set_meter(fw_node *nd, fw_meter_fn meter, void *ctx);
 /* The channel opened (1) or closed / listen-only (0): frames go out only while it is open. */
 void fw_node_set_sending(fw_node *nd, int32_t sending);
 /* One frame received at `now` (s); runs a cycle for a fresh state. Returns the verdict. */

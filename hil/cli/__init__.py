@@ -67,6 +67,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "lockstep", False) is None and getattr(args, "firmware", None) != "pil":
+        args.lockstep = False  # unsaid: real time (hil run --firmware pil decides its own default)
     one_line_warnings(quiet=getattr(args, "parent_pid", None) is not None)
     try:
         return args.func(args)

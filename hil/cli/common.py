@@ -346,8 +346,10 @@ def add_bus_args(p: argparse.ArgumentParser, default: str) -> None:
     add_bus_arguments(p, default)
     p.add_argument(
         "--lockstep",
-        action="store_true",
-        help="plant waits for the command answering each state (deterministic, for CI)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="plant waits for the command answering each state (deterministic, for CI); "
+        "--no-lockstep: real time (the default, but for hil run --firmware pil)",
     )
     p.add_argument("--duration", type=float, metavar="S", help="run length in s (default: the scenario's)")
 

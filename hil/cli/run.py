@@ -51,13 +51,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--firmware",
         choices=("sil", "pil"),
-        metavar="{sil}",
         help="run the C firmware (firmware/: the controller core and the node around it) in hil's "
-        "place: sil builds it as a host program (gcc; again when a source is newer), starts it as an "
-        "SLCAN device on a free loopback port and runs hil's plant emulator against it over "
-        "python-can's slcan interface: the plant's side as hil plant judges it (its log, criteria, "
-        "summary and exit codes); --lockstep for the bit-exact run. Built-in scenarios only (their "
-        "generated parameters). pil (the same firmware on an emulated Cortex-M7) is to come",
+        "place, and hil's plant emulator against it over python-can's slcan interface: the plant's "
+        "side as hil plant judges it (its log, criteria, summary and exit codes). sil: a host program "
+        "(gcc), an SLCAN device on a free loopback port; real time unless --lockstep. pil: the image "
+        "for QEMU's mps2-an500 Cortex-M7 (arm-none-eabi-gcc, qemu-system-arm), its UART on loopback; "
+        "lockstep unless --no-lockstep, instructions per control step counted (-icount). Each is "
+        "built when missing or older than a source. Built-in scenarios only (their generated parameters)",
     )
     p.set_defaults(func=command)
 
@@ -66,10 +66,10 @@ def command(args: argparse.Namespace) -> int:
     from hil.links.open import preflight
 
     if args.firmware is not None:
-        from hil.firmware import sil
+        from hil.cli import firmware
 
-        sil.check_options(args)
-        return sil.run(args, with_plant_clock(bus_scenario(args), args.plant_clock_ppm))
+        firmware.check_options(args)
+        return firmware.run(args, with_plant_clock(bus_scenario(args), args.plant_clock_ppm))
     sc = with_plant_clock(bus_scenario(args), args.plant_clock_ppm)
     duration = args.duration
     spec = bus_spec(args)

@@ -57,6 +57,20 @@ def _warn_event(who: str) -> Hook:
     return warn
 
 
+def _bus_warnings(on_event: Hook | None) -> Hook:
+    """The controller's port events, with the bus going down and coming up said on stderr as
+    they happen (the log and the summary have them too): an operator watching a run on a real
+    bus sees a pulled cable at once."""
+
+    def event(e: dict[str, Any]) -> None:
+        if e["kind"] in ("bus_down", "bus_up"):
+            print(f"hil: warning: {e['message']}", file=sys.stderr)
+        if on_event is not None:
+            on_event(e)
+
+    return event
+
+
 def from_settings(h: HilSettings, options: type) -> dict[str, Any]:
     """The ``[hil]`` settings a node's options dataclass names, by name: nothing copied by hand."""
     return {f.name: getattr(h, f.name) for f in dataclasses.fields(options) if hasattr(h, f.name)}
@@ -249,7 +263,7 @@ def _control(
 ) -> ControlOutcome:
     for w in warnings:
         print(f"hil: warning: {w}", file=sys.stderr)
-    port = link.port(scenario, "controller", lockstep, on_frame=on_frame, on_event=on_event)
+    port = link.port(scenario, "controller", lockstep, on_frame=on_frame, on_event=_bus_warnings(on_event))
     if on_port is not None:  # hil.live's health reads the port's counters
         on_port(port)
     opts = controller_options(scenario, lockstep, cycles)

@@ -39,6 +39,7 @@
 
 #include "../../core/fw_core.h"
 #include "../../node/fw_node.h"
+#include "../../node/fw_report.h"
 #include "../../node/fw_slcan.h"
 
 #define PROG "hil-fw-sil"
@@ -210,43 +211,11 @@ static void device_write(void *ctx, const uint8_t *bytes, size_t n)
 
 static void summary(const device *d, const options *o, const char *how)
 {
-    const fw_node *nd = &d->node;
-    const fw_rx *rx = &nd->rx;
-    const fw_node_counts *n = &nd->n;
-    const fw_slcan *s = &d->slcan;
-    unsigned long received = 0, refused = 0;
-    for (int v = 0; v < FW_RX_VERDICTS; v++) {
-        received += rx->counts[v];
-        if (fw_rx_refused(v))
-            refused += rx->counts[v];
-    }
-    char reasons[256] = "";
-    size_t used = 0;
-    for (int v = 0; v < FW_RX_VERDICTS; v++)
-        if (fw_rx_refused(v))
-            used += (size_t)snprintf(reasons + used, sizeof reasons - used, "%s%s %lu", used ? ", " : "",
-                                     fw_rx_verdict_name(v), (unsigned long)rx->counts[v]);
-    char lines[256] = "";
-    used = 0;
-    for (int r = 0; r < FW_SLCAN_REFUSALS; r++)
-        used += (size_t)snprintf(lines + used, sizeof lines - used, "%s%s %lu", used ? ", " : "",
-                                 fw_slcan_refusal_name(r), (unsigned long)s->refused[r]);
-    fprintf(stderr,
-            PROG ": %s (%s, %s): frames received %lu (states accepted %lu, held back for sync %lu, lost %lu; "
-                 "fault_truth ignored %lu; refused %lu: %s); cycles %lu (watchdog %lu), steps %lu (restarts %lu, "
-                 "gaps differenced %lu), commands sent %lu (safe %lu, re-sent %lu), status %lu; SAFE entries %lu, "
-                 "command faults %lu, plant safe flags %lu; slcan lines %lu (commands %lu, frames in %lu, out %lu, "
-                 "dropped %lu; refused %lu: %s); end: %s\n",
-            o->scenario, nd->sc->controller == FW_CONTROLLER_ANNEFTCS ? "anneftcs" : "ismc",
-            o->lockstep ? "lockstep" : "real time", received, (unsigned long)rx->counts[FW_RX_ACCEPTED],
-            (unsigned long)rx->counts[FW_RX_SYNC], (unsigned long)rx->lost, (unsigned long)rx->counts[FW_RX_IGNORED],
-            refused, reasons, (unsigned long)n->cycles, (unsigned long)n->watchdog_cycles, (unsigned long)n->steps,
-            (unsigned long)n->restarts, (unsigned long)n->gaps_differenced, (unsigned long)n->commands,
-            (unsigned long)n->safe_commands, (unsigned long)n->resent, (unsigned long)n->statuses,
-            (unsigned long)n->safe_entries, (unsigned long)n->command_faults, (unsigned long)n->plant_safe_flags,
-            (unsigned long)s->lines, (unsigned long)s->commands, (unsigned long)s->frames_in,
-            (unsigned long)s->frames_out, (unsigned long)s->frames_dropped,
-            (unsigned long)fw_slcan_refused_total(s), lines, how);
+    static char line[1024];
+    fw_text t;
+    fw_text_init(&t, line, sizeof line);
+    fw_report(&t, PROG, o->scenario, o->lockstep, &d->node, &d->slcan, how);
+    fprintf(stderr, "%s\n", line);
 }
 
 /* ---- the loop ----------------------------------------------------------------------------- */

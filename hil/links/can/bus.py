@@ -32,6 +32,7 @@ import ipaddress
 import logging
 import os
 import re
+import socket
 import sys
 import threading
 from collections.abc import Callable, Mapping
@@ -409,4 +410,14 @@ def open_bus(spec: BusSpec) -> can.BusABC:
         raise _open_error(spec, failed) from None
     for message in logged:
         print(f"hil: warning: python-can: {message}", file=sys.stderr)
+    _no_delay(bus)
     return bus
+
+
+def _no_delay(bus: can.BusABC) -> None:
+    """An slcan device on a TCP socket (``socket://HOST:PORT``: pyserial's, which leaves Nagle on):
+    TCP_NODELAY, or each frame after the first of a burst (a plant writes FaultTruth, then
+    PlantState) waits for the device's delayed ACK, ~40 ms a state."""
+    sock = getattr(getattr(bus, "serialPortOrig", None), "_socket", None)
+    if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
