@@ -107,12 +107,14 @@ def build_sil(out: Path = SIL_PROGRAM, cc: str | None = None) -> Path:
     return _compile(out, cc, (), [*sources(), *node_sources(), *host_sources()])
 
 
-def build_pil(out: Path = PIL_IMAGE) -> Path:
-    """The PIL image (core + node + the mps2-an500 port) at ``out``; ``BuildError`` on failure."""
+def build_pil(out: Path = PIL_IMAGE, extra_flags: Sequence[str] = ()) -> Path:
+    """The PIL image (core + node + the mps2-an500 port) at ``out``; ``BuildError`` on failure.
+    ``extra_flags``: a test build's (``-DFW_FAULT_AFTER_STEPS=N``: a firmware that faults)."""
     # The linker script's path is relative to firmware/, as in the Makefile.
     ldflags = [str(HERE / w) if w.startswith("port/") else w for w in make_variable("PIL_LDFLAGS")]
     files = [*sources(), *node_sources(), *(HERE / s for s in make_variable("PIL_SOURCES"))]
-    return _compile(out, make_variable("PIL_CC")[0], [*make_variable("PIL_CFLAGS"), *ldflags], files)
+    flags = [*make_variable("PIL_CFLAGS"), *extra_flags, *ldflags]
+    return _compile(out, make_variable("PIL_CC")[0], flags, files)
 
 
 def build_node_shared(out_dir: Path, cc: str | None = None) -> Path:

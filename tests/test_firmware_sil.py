@@ -41,7 +41,7 @@ ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHO
 PLANT_STATE, FAULT_TRUTH = 0x120, 0x122
 SIL_LINE = re.compile(r"hil: firmware sil: pid (?P<pid>\d+), ")
 FW_SUMMARY = re.compile(
-    r"hil-fw-sil: .*?frames received (?P<received>\d+) \(states accepted (?P<accepted>\d+), held back for sync "
+    r"hil-fw-[sp]il: .*?frames received (?P<received>\d+) \(states accepted (?P<accepted>\d+), held back for sync "
     r"(?P<sync>\d+), lost (?P<lost>\d+); fault_truth ignored (?P<ignored>\d+); refused (?P<refused>\d+): .*?\); "
     r"cycles (?P<cycles>\d+) \(watchdog (?P<watchdog>\d+)\), steps (?P<steps>\d+) .*?commands sent (?P<commands>\d+) "
     r"\(safe (?P<safe>\d+), re-sent (?P<resent>\d+)\), status (?P<status>\d+); SAFE entries (?P<safe_entries>\d+)"
@@ -451,10 +451,10 @@ def firmware_pid(stderr: str) -> int:
     return int(m["pid"])
 
 
-def gone(pid: int) -> bool:
+def gone(pid: int, program: bytes = b"hil-fw-sil") -> bool:
     """No process ``pid``, or one that is not the firmware (the number reused)."""
     try:
-        return b"hil-fw-sil" not in Path(f"/proc/{pid}/cmdline").read_bytes()
+        return program not in Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return True
 

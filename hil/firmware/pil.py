@@ -44,7 +44,8 @@ QEMU_NOISE = ("has no peer",)
 
 COST = re.compile(
     r"instructions per step: min (?P<min>\d+), median (?P<median>\d+), max (?P<max>\d+) over "
-    r"(?P<steps>\d+) steps \(-icount shift (?P<shift>\d+)"
+    r"(?P<steps>\d+) steps \(-icount shift (?P<shift>\d+).*?counts a (?P<loop>\d+)-instruction loop as "
+    r"(?P<counted>\d+)\)"
 )
 STACK = re.compile(r"stack used (?P<used>\d+) of (?P<size>\d+) bytes; uart overruns (?P<overruns>\d+)")
 
@@ -79,8 +80,9 @@ def parse_report(line: str | None) -> dict[str, Any]:
     if line is None:
         return found
     if (m := COST.search(line)) is not None:
-        found["instructions"] = {k: int(v) for k, v in m.groupdict().items() if k != "shift"}
+        found["instructions"] = {k: int(m[k]) for k in ("min", "median", "max", "steps")}
         found["icount_shift"] = int(m["shift"])
+        found["meter_check"] = {"loop": int(m["loop"]), "counted": int(m["counted"])}
     if (m := STACK.search(line)) is not None:
         found["stack_used"], found["stack_size"] = int(m["used"]), int(m["size"])
         found["uart_overruns"] = int(m["overruns"])
@@ -178,7 +180,8 @@ def cost_lines(data: dict[str, Any]) -> list[str]:
     if (ins := data.get("instructions")) is not None:
         lines.append(
             f"firmware pil: {ins['median']} instructions per control step (min {ins['min']}, max {ins['max']}, "
-            f"{ins['steps']} steps; -icount shift={data['icount_shift']}: instructions, not cycles)"
+            f"{ins['steps']} steps; -icount shift={data['icount_shift']}: instructions, not cycles; the meter "
+            f"counts a {data['meter_check']['loop']}-instruction loop as {data['meter_check']['counted']})"
         )
     if "stack_used" in data:
         lines.append(

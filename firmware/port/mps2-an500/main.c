@@ -95,6 +95,7 @@ typedef struct {
     int32_t shift; /* -icount shift; < 0: not counting */
     uint32_t start, primask;
     uint32_t n, min, max;
+    uint32_t calibration; /* what it counted for the CALIBRATION loop */
     uint32_t samples[METER_SAMPLES];
 } meter;
 
@@ -121,6 +122,20 @@ static void meter_step(void *ctx, int32_t begin)
     if (m->n < METER_SAMPLES)
         m->samples[m->n] = insns;
     m->n++;
+}
+
+/* The meter's own check: a loop of CALIBRATION instructions (a MOV, then SUBS and BNE 5000 times)
+ * metered as a step is; what it counts says how far a step's count can be off (the meter's own
+ * few instructions, the rounding). */
+#define CALIBRATION 10001u
+static uint32_t calibrate(meter *m)
+{
+    meter_step(m, 1);
+    __asm__ volatile("movw r0, #5000\n1:\n\tsubs r0, r0, #1\n\tbne 1b" ::: "r0", "cc");
+    meter_step(m, 0);
+    uint32_t counted = m->samples[0];
+    m->n = 0u; /* not a step */
+    return counted;
 }
 
 /* In-place heap sort (no recursion, no heap): the median of the kept samples. */
@@ -258,7 +273,11 @@ static void summary(const device *d, const options *o, meter *m)
         fw_text_u32(&t, m->n);
         fw_text_str(&t, " steps (-icount shift ");
         fw_text_u32(&t, (uint32_t)m->shift);
-        fw_text_str(&t, ": instructions, not cycles)");
+        fw_text_str(&t, ": instructions, not cycles; the meter counts a ");
+        fw_text_u32(&t, CALIBRATION);
+        fw_text_str(&t, "-instruction loop as ");
+        fw_text_u32(&t, m->calibration);
+        fw_text_str(&t, ")");
     } else {
         fw_text_str(&t, "; instructions per step: not counted (no -icount)");
     }
@@ -298,6 +317,8 @@ int main(void)
     SYST_RVR = SYST_MASK;
     SYST_CVR = 0u;
     SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_CLKSOURCE; /* no interrupt: a meter only */
+    if (met.shift >= 0)
+        met.calibration = calibrate(&met);
     TIMER_RELOAD(TIMER0_BASE) = 0xFFFFFFFFu;
     TIMER_VALUE(TIMER0_BASE) = 0xFFFFFFFFu;
     TIMER_CTRL(TIMER0_BASE) = TIMER_CTRL_EN | TIMER_CTRL_INT;

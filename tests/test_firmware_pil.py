@@ -1,0 +1,323 @@
+"""The C firmware on an emulated Cortex-M7: ``hil run CONFIG --firmware pil`` against hil's plant.
+
+The same node as SIL (``firmware/node`` around ``firmware/core``), built with arm-none-eabi-gcc
+for ``firmware/port/mps2-an500`` and run on QEMU's mps2-an500 (the peer: QEMU's board model,
+its UART, its semihosting, its instruction counter), its UART0 a TCP socket that python-can's
+slcan interface reaches. Checked here, each with numbers:
+
+(a) in lockstep the board sends, byte for byte, the commands and statuses of ``hil sim --codec``
+    (firmware_model through the codec) on every step, for ANNEFTCS and ISMC; two runs started
+    together count the same instructions per step, and the meter counts its 10001-instruction
+    loop within 4;
+(b) a flood of random frames on the state id and a malformed SLCAN stream (junk bytes, over-long
+    lines, wrong lengths) through the UART: the board uses none, counts each, and its commands
+    stay byte-identical;
+(c) SIGINT mid-run and a board that faults mid-run (a build that stores to an unmapped address
+    after 300 steps): no QEMU left, the exit codes of docs/firmware.md, the log complete;
+(d) in real time at Ts 0.01 the judged criterion passes with no frame refused.
+"""
+
+from __future__ import annotations
+
+import random
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from firmware import build
+from hil.links.can.codec import e2e_crc
+from hil.log.reader import read_log
+from tests.conftest import ROOT, in_ci
+from tests.test_firmware_sil import (
+    ENV,
+    FW_SUMMARY,
+    expected_frames,
+    gone,
+    hil_run,
+    quantised,
+    received,
+    reference,
+)
+from tests.witness import Witness
+
+PIL_LINE = re.compile(r"hil: firmware pil: pid (?P<pid>\d+), ")
+COST = re.compile(r"instructions per step: min (\d+), median (\d+), max (\d+) over (\d+) steps .*?counts a 10001-"
+                  r"instruction loop as (\d+)\)")  # fmt: skip
+QEMU_PROGRAM = b"hil-fw-pil"  # in QEMU's command line (-kernel .../hil-fw-pil.elf)
+
+
+def _tools() -> None:
+    missing = [t for t in ("arm-none-eabi-gcc", "qemu-system-arm") if shutil.which(t) is None]
+    if missing:
+        if in_ci():
+            pytest.fail(f"{', '.join(missing)} missing: the PIL firmware cannot be built or run")
+        pytest.skip(f"{', '.join(missing)} not installed (apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi "
+                    "qemu-system-arm)")  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def image() -> Path:
+    """firmware/build/mps2-an500/hil-fw-pil.elf, as hil run builds it (once here)."""
+    _tools()
+    from hil.firmware.program import PIL, ensure_program, stale
+
+    path = ensure_program(target=PIL)
+    assert stale(path, target=PIL) is None
+    return path
+
+
+def qemu_pid(stderr: str) -> int:
+    m = PIL_LINE.search(stderr)
+    assert m is not None, stderr
+    return int(m["pid"])
+
+
+# ---- (a) back to back with the model, and the cost on the target ------------------------------
+
+
+@pytest.mark.parametrize(("scenario", "steps", "criteria"), [("paper_sec5_2", 3000, 6), ("paper_sec5_1_ismc", 2000, 2)])
+def test_in_lockstep_the_board_sends_byte_for_byte_the_commands_of_hil_sim_codec_and_two_runs_count_the_same_instructions(
+    image: Path, tmp_path: Path, scenario: str, steps: int, criteria: int
+) -> None:
+    logs = [tmp_path / f"pil{i}.mcap" for i in (1, 2)]
+    procs = [subprocess.Popen([sys.executable, "-m", "hil", "run", scenario, "--firmware", "pil", "--log", str(log)],
+                              cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for log in logs]  # fmt: skip
+    ref = reference(tmp_path, scenario)  # meanwhile
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, out + err
+        assert gone(qemu_pid(err), QEMU_PROGRAM)
+    commands, statuses = expected_frames(ref)
+    costs = []
+    for log_path, (out, err) in zip(logs, outs):
+        log = read_log(log_path)
+        summary = log.summary
+        assert log.complete and summary is not None and log.metadata["firmware"] == "pil"
+        assert len(summary["criteria"]) == criteria
+        assert all(c["passed"] and not c["skipped"] for c in summary["criteria"]), summary["criteria"]
+        got_commands, got_statuses = received(log, "actuator_command"), received(log, "controller_status")
+        assert len(ref) == len(got_commands) == steps
+        assert sum(a == b for a, b in zip(got_commands, commands)) == steps and got_commands == commands
+        assert got_statuses == statuses
+        assert [s["u"] for s in log.plant_steps] == quantised([float(q["u"]) for q in ref])
+        m = FW_SUMMARY.search(err)
+        assert m is not None, err
+        assert (int(m["steps"]), int(m["safe_entries"]), m["bad_lines"]) == (steps, 0, "0"), err
+        fw = summary["firmware"]
+        assert fw["target"] == "pil" and fw["exit"] == 0 and fw["icount_shift"] == 6
+        assert fw["instructions"]["steps"] == steps
+        assert 10001 <= fw["meter_check"]["counted"] <= 10001 + 4, fw  # the meter's own instructions
+        assert fw["uart_overruns"] == 0 and 0 < fw["stack_used"] < fw["stack_size"]
+        assert fw["size"] is None or fw["size"]["flash"] > 10_000
+        assert f"firmware pil: {fw['instructions']['median']} instructions per control step" in out
+        costs.append(fw["instructions"])
+    ins = costs[0]
+    print(f"\n{scenario} on the M7, lockstep: {steps}/{steps} commands byte-identical to hil sim --codec; "
+          f"instructions per step min {ins['min']}, median {ins['median']}, max {ins['max']}")  # fmt: skip
+    assert costs[0] == costs[1]  # -icount: the same instructions in every run
+    assert 0 < ins["min"] <= ins["median"] <= ins["max"]
+
+
+# ---- (b) bad input through the UART -------------------------------------------------------------
+
+
+class Injector:
+    """A TCP relay between the plant and the board's UART that puts bad lines into the plant's
+    stream after every ``every``-th PlantState line (at line ends, so the genuine lines stay whole)."""
+
+    def __init__(self, board_port: int, every: int, bad: list[bytes]) -> None:
+        self.board_port, self.every, self.bad = board_port, every, bad
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.injected: dict[str, int] = {}
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        plant, _ = self.listener.accept()
+        board = socket.create_connection(("127.0.0.1", self.board_port))
+        for s in (plant, board):
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        threading.Thread(target=self._pipe, args=(board, plant), daemon=True).start()
+        pending, states, k = b"", 0, 0
+        while chunk := plant.recv(4096):
+            pending += chunk
+            *lines, pending = pending.split(b"\r")
+            out = b""
+            for line in lines:
+                out += line + b"\r"
+                if line.startswith(b"t120"):
+                    states += 1
+                    if states % self.every == 0:
+                        out += self.bad[k % len(self.bad)]
+                        k += 1
+            board.sendall(out)
+        self.injected["lines"] = k
+        board.close()
+
+    @staticmethod
+    def _pipe(src: socket.socket, dst: socket.socket) -> None:
+        try:
+            while chunk := src.recv(4096):
+                dst.sendall(chunk)
+        except OSError:
+            pass
+
+
+def random_states(n: int, seed: int) -> list[bytes]:
+    """``n`` SLCAN lines on the PlantState id with random payloads whose E2E CRC is wrong (1 in
+    256 random payloads has a right one: that is the sequence check's case, tested on the C
+    receiver with hil's decoder)."""
+    rng = random.Random(seed)
+    lines: list[bytes] = []
+    while len(lines) < n:
+        data = bytes(rng.randrange(256) for _ in range(8))
+        if e2e_crc(0x120, data) != data[0]:
+            lines.append(b"t1208" + data.hex().upper().encode() + b"\r")
+    return lines
+
+
+def test_a_flood_on_the_state_id_and_a_malformed_stream_through_the_uart_are_refused_counted_and_change_no_command(
+    image: Path, tmp_path: Path
+) -> None:
+    from hil.firmware.pil import PilFirmware
+    from hil.links.can.bus import BusSpec
+    from hil.nodes.plantrun import evaluate_plant, run_plant_rig
+    from hil.scenario.config import builtin_scenarios, load_scenario
+
+    sc = load_scenario(builtin_scenarios()["paper_sec5_2"])
+    steps = 1000
+    malformed = [b"\x00\x01junk\r", b"t120" * 10 + b"\r", b"t1207" + b"00" * 8 + b"\r"]  # junk, overlong, bad length
+    bad = []
+    for i, flood in enumerate(random_states(steps // 3, seed=25)):
+        bad.append(flood)
+        if i % 10 == 9:
+            bad[-1] += malformed[(i // 10) % 3]
+    with PilFirmware("paper_sec5_2", True, image) as fw:
+        relay = Injector(fw.port, every=3, bad=bad)  # after every 3rd state: 333 frames, 33 malformed lines
+        spec = BusSpec("slcan", f"socket://127.0.0.1:{relay.port}", origin="relay", settings={"sleep_after_open": 0})
+        frames: list[dict[str, Any]] = []
+        outcome = run_plant_rig(sc, spec, True, steps, hooks={"on_frame": frames.append})
+        fw.stop()
+    commands = [bytes.fromhex(f["data"]) for f in frames
+                if f["direction"] == "rx" and f["kind"] == "actuator_command" and f.get("reject") is None]  # fmt: skip
+    assert commands == expected_frames(reference(tmp_path, "paper_sec5_2")[:steps])[0]  # none of it used
+    results = evaluate_plant(sc, outcome)
+    m = FW_SUMMARY.search(fw.report or "")
+    assert m is not None, fw.report
+    injected = relay.injected["lines"]  # bad[0..injected-1] went in, one after every 3rd state
+    flooded = sum(1 for b in bad[:injected])
+    kinds = [malformed.index(b[b.index(b"\r") + 1 :]) for b in bad[:injected] if b.count(b"\r") == 2]
+    print(f"\nthrough the UART: {flooded} random state frames and {len(kinds)} malformed lines injected; "
+          f"board: refused {m['refused']}, lines refused {m['bad_lines']} ({m['line_reasons']})")  # fmt: skip
+    assert injected == steps // 3 and flooded == injected
+    assert int(m["accepted"]) == steps and int(m["steps"]) == steps and int(m["safe_entries"]) == 0
+    assert int(m["refused"]) == flooded  # every flood frame refused (bad CRC), none used
+    assert m["line_reasons"] == (f"junk {kinds.count(0)}, overlong {kinds.count(1)}, bad_length {kinds.count(2)}, "
+                                 "bad_hex 0, closed 0, unknown_command 0")  # fmt: skip
+    assert int(m["bad_lines"]) == len(kinds) == 33
+    # the loop kept its pace and its numbers: the model's commands, the criterion passed
+    assert outcome.stats.safe_steps == 0 and outcome.stats.steps == steps
+    judged = [r for r in results if not r.skipped]
+    assert judged and all(r.passed for r in judged), results
+
+
+# ---- (c) every way out: SIGINT, a board that faults ----------------------------------------------
+
+
+def test_sigint_mid_run_stops_qemu_exits_130_and_leaves_a_complete_log(image: Path, tmp_path: Path) -> None:
+    log_path = tmp_path / "pil.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", "paper_sec5_2", "--firmware", "pil", "--no-lockstep",
+                             "--log", str(log_path)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        while line and not PIL_LINE.search(line):
+            line = proc.stderr.readline()
+        pid = qemu_pid(line)
+        time.sleep(2.0)  # the plant and the board mid-run (real time, 30 s)
+        assert not gone(pid, QEMU_PROGRAM)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, out + err
+    assert gone(pid, QEMU_PROGRAM), f"QEMU pid {pid} still running"
+    log = read_log(log_path)
+    assert log.complete and log.summary is not None and log.summary["interrupted"] is True
+    steps = log.summary["plant"]["steps"]
+    assert 1 <= steps < 3000
+    assert [s["step"] for s in log.plant_steps] == list(range(steps))
+    m = FW_SUMMARY.search(err)
+    assert m is not None and m["end"].startswith("the host closed the channel"), err
+    assert log.summary["firmware"]["exit"] == 0
+
+
+def test_a_board_that_faults_mid_run_is_named_with_its_fault_and_leaves_no_qemu_and_a_complete_log(
+    image: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    faulty = build.build_pil(tmp_path / "hil-fw-pil-faults.elf", ["-DFW_FAULT_AFTER_STEPS=300"])
+    import hil.cli.firmware as cli_firmware
+    from hil.cli import main
+
+    monkeypatch.setattr(cli_firmware, "ensure_program", lambda target: faulty)
+    log_path = tmp_path / "pil.mcap"
+    code = main(["run", "paper_sec5_2", "--firmware", "pil", "--log", str(log_path)])
+    err = capsys.readouterr().err
+    print(err)
+    pid = qemu_pid(err)
+    assert gone(pid, QEMU_PROGRAM)
+    assert re.search(r"hil-fw-pil: fault \(exception 0?3, CFSR 0x[0-9A-F]{8}\)", err), err
+    (named,) = [s for s in err.splitlines() if s.startswith("hil: error: the firmware")]
+    assert named.startswith(f"hil: error: the firmware (pid {pid}) exited with code 3: fault (exception"), named
+    assert code in (1, 4), err  # the plant lost its controller (1) or its bus (4); never a pass
+    log = read_log(log_path)
+    assert log.complete and log.summary is not None
+    assert log.summary["firmware"]["exit"] == 3
+    answered = [s for s in log.plant_steps if not s["safe"]]
+    assert len(answered) == 299  # its 300th step faults before its command goes out
+
+
+# ---- (d) real time ---------------------------------------------------------------------------------
+
+
+@pytest.mark.timing
+def test_in_real_time_at_ts_0_01_the_board_passes_the_judged_criterion_with_no_frame_refused(
+    image: Path, tmp_path: Path
+) -> None:
+    log_path = tmp_path / "pil.mcap"
+    with Witness(0.01) as w:
+        r = hil_run("paper_sec5_2", "--firmware", "pil", "--no-lockstep", "--duration", "10", "--log", str(log_path))
+    pauses = w.pauses
+    assert pauses is not None
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary: dict[str, Any] | None = read_log(log_path).summary
+    assert summary is not None
+    judged = {c["criterion"]: c for c in summary["criteria"] if not c["skipped"]}
+    plant, frames = summary["plant"], summary["frames"]
+    m = FW_SUMMARY.search(r.stderr)
+    print(f"\nPIL real time 10 s: steps {plant['steps']}, safe after start {plant['safe_after_start']}, late answers "
+          f"{plant['late_answers']}; frames {frames}; {pauses}")  # fmt: skip
+    (criterion,) = judged.values()
+    assert criterion["passed"] and criterion["value"] < 0.001
+    assert plant["steps"] == 1000
+    refused = {k: v for k, v in frames.items() if k not in ("sent", "received", "accepted", "lost", "sync",
+                                                             "babbling_onsets")}  # fmt: skip
+    assert refused == dict.fromkeys(refused, 0), frames
+    assert plant["safe_after_start"] <= 6 * pauses.long, (plant, str(pauses))
+    assert m is not None and m["refused"] == "0" and m["bad_lines"] == "0", r.stderr
+    assert gone(qemu_pid(r.stderr), QEMU_PROGRAM)
+    assert summary["firmware"]["instructions"]["steps"] == int(m["steps"]) >= 1000  # and the state after the last
