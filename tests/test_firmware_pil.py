@@ -121,11 +121,48 @@ def test_in_lockstep_the_board_sends_byte_for_byte_the_commands_of_hil_sim_codec
         assert fw["size"] is None or fw["size"]["flash"] > 10_000
         assert f"firmware pil: {fw['instructions']['median']} instructions per control step" in out
         costs.append(fw["instructions"])
+    # (3b) hil replay: firmware_model on the states the board received, frame for frame
+    replay = subprocess.run([sys.executable, "-m", "hil", "replay", str(logs[0])], cwd=ROOT, env=ENV,
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    answers = steps + 1  # the first command goes out twice
+    assert replay.returncode == 0, replay.stdout + replay.stderr
+    assert replay.stdout.startswith(f"{answers}/{answers} commands byte-identical to firmware_model (largest |delta "
+                                    f"u| 0), statuses {steps}/{steps}"), replay.stdout  # fmt: skip
     ins = costs[0]
     print(f"\n{scenario} on the M7, lockstep: {steps}/{steps} commands byte-identical to hil sim --codec; "
           f"instructions per step min {ins['min']}, median {ins['median']}, max {ins['max']}")  # fmt: skip
     assert costs[0] == costs[1]  # -icount: the same instructions in every run
     assert 0 < ins["min"] <= ins["median"] <= ins["max"]
+
+
+def test_the_replay_of_a_firmware_log_names_the_first_command_that_differs_with_both_values(
+    image: Path, tmp_path: Path
+) -> None:
+    from hil.diagnose.firmwarereplay import firmware_replay
+    from hil.scenario.config import builtin_scenarios, load_scenario
+
+    log_path = tmp_path / "pil.mcap"
+    r = hil_run("paper_sec5_2", "--firmware", "pil", "--duration", "2", "--allow-skip", "--log", str(log_path))
+    assert r.returncode == 0, r.stdout + r.stderr
+    log = read_log(log_path)
+    sc = load_scenario(builtin_scenarios()["paper_sec5_2"])
+    clean = firmware_replay(sc, log.frames, log.metadata)
+    assert clean.ok and clean.identical == clean.commands == 201 and clean.max_du == 0.0, clean.describe()
+    # one bit of the 101st command's u (cycle 99: the first is sent twice) flipped, its CRC made right again
+    frames = [dict(f) for f in log.frames]
+    commands = [f for f in frames if f["direction"] == "rx" and f["kind"] == "actuator_command"]
+    bad = bytearray(bytes.fromhex(commands[100]["data"]))
+    bad[2] ^= 0x01
+    bad[0] = e2e_crc(0x121, bytes(bad))
+    commands[100]["data"] = bad.hex()
+    res = firmware_replay(sc, frames, log.metadata)
+    print("\n" + res.describe())
+    assert not res.ok and res.identical == 100 and res.difference is not None
+    d = res.difference
+    assert (d.cycle, d.index, d.firmware) == (99, 100, bad.hex())
+    assert d.firmware_u is not None and d.model_u is not None and abs(d.firmware_u - d.model_u) == pytest.approx(1e-4)
+    assert res.max_du == pytest.approx(1e-4)
+    assert res.describe().startswith("100/201 commands byte-identical to firmware_model (largest |delta u| 0.0001")
 
 
 # ---- (b) bad input through the UART -------------------------------------------------------------

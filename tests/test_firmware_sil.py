@@ -491,6 +491,13 @@ def test_in_lockstep_the_firmware_sends_byte_for_byte_the_commands_and_statuses_
     assert m is not None, r.stderr
     assert int(m["refused"]) == int(summary["plant"]["resends"]) and m["bad_lines"] == "0", r.stderr  # re-sends: stale
     assert (int(m["steps"]), int(m["safe_entries"]), m["end"]) == (steps, 0, "the host closed the connection")
+    # hil replay: firmware_model on the states the firmware received, frame for frame
+    replay = subprocess.run([sys.executable, "-m", "hil", "replay", str(log_path)], cwd=ROOT, env=ENV,
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert replay.returncode == 0 and replay.stdout.startswith(
+        f"{steps + 1}/{steps + 1} commands byte-identical to firmware_model (largest |delta u| 0), statuses "
+        f"{steps}/{steps}"
+    ), replay.stdout + replay.stderr
 
 
 def quantised(us: list[float]) -> list[float]:

@@ -28,7 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "logs",
         nargs="+",
         metavar="LOG",
-        help="MCAP log of hil run / control / sim --log; or the files of a split log (--log-split), "
+        help="MCAP log of hil run / control / sim --log (of hil run --firmware: the model replayed on the "
+        "states the firmware received, its frames against the firmware's); or the files of a split log (--log-split), "
         "a directory or glob of them, or their base name: replayed in order as one run",
     )
     p.add_argument(
@@ -65,16 +66,45 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=command)
 
 
-def _not_a_plant_log(logset) -> None:
-    """A plant's log (``hil plant``) holds no controller decision to replay: say so, in one line."""
+def _plant_log(logset) -> str | None:
+    """A plant's log: the firmware it ran against ("sil", "pil"), else a ``UserError`` in one line
+    (``hil plant``'s log holds no controller decision to replay); None: not a plant's log."""
     from hil.log.reader import read_metadata
 
     path = logset.segments[0].path
-    if read_metadata(path).get("node") == "plant":
+    meta = read_metadata(path)
+    if meta.get("node") == "plant" and meta.get("firmware") in ("sil", "pil"):
+        return meta["firmware"]
+    if meta.get("node") == "plant":
         raise UserError(
             f"{path}: a plant's log (hil plant): it holds the plant's side only (states sent, commands "
             "received and applied), no controller decisions to replay; hil report and hil export read it"
         )
+    return None
+
+
+def _replay_firmware(args: argparse.Namespace, logset) -> int:
+    """A firmware run's log: hil's controller node on the states the firmware received, its
+    frames against the firmware's (``hil.diagnose.firmwarereplay``)."""
+    from hil.diagnose.firmwarereplay import firmware_replay
+    from hil.diagnose.replay import scenario_from_log
+    from hil.log.recorder import TOPIC_FRAMES
+
+    if args.set or args.closed_loop or getattr(args, "fast", False):
+        raise UserError(
+            "a firmware run's log is replayed as it is (the model against the firmware's frames): "
+            "--set, --closed-loop and --fast do not apply"
+        )
+    if len(logset.segments) != 1:
+        raise UserError("a firmware run's log is one file (hil run --firmware does not split logs)")
+    path = logset.segments[0].path
+    contents = load_log(str(path), {TOPIC_FRAMES})
+    sc = scenario_from_log(contents.attachments, path, ())
+    with naming_file(sc):
+        result = firmware_replay(sc, contents.frames, contents.metadata)
+    unfinished = "" if contents.complete else " (log unfinished: replayed the frames it holds)"
+    print(f"{result.describe()}{unfinished}")
+    return 0 if result.ok else 1
 
 
 def command(args: argparse.Namespace) -> int:
@@ -82,7 +112,8 @@ def command(args: argparse.Namespace) -> int:
     if len(sets) != 1:
         raise UserError(f"hil replay takes one run; the logs given are {len(sets)} runs: replay each alone")
     [logset] = sets
-    _not_a_plant_log(logset)
+    if _plant_log(logset) is not None:
+        return _replay_firmware(args, logset)
     frames, fast = getattr(args, "frames", False), getattr(args, "fast", False)
     if fast and frames:
         raise UserError("--fast and --frames: choose one (--fast replays the cycle records, --frames the raw frames)")
