@@ -32,6 +32,7 @@ import ipaddress
 import logging
 import os
 import re
+import select
 import socket
 import sys
 import threading
@@ -410,8 +411,71 @@ def open_bus(spec: BusSpec) -> can.BusABC:
         raise _open_error(spec, failed) from None
     for message in logged:
         print(f"hil: warning: python-can: {message}", file=sys.stderr)
-    _no_delay(bus)
+    if spec.interface == "slcan" and str(spec.channel).startswith("socket://"):
+        _no_delay(bus)
+        bus.serialPortOrig = _BufferedSocketPort(bus.serialPortOrig)  # type: ignore[attr-defined]
+        _slcan_poll(bus)
     return bus
+
+
+class _BufferedSocketPort:
+    """pyserial's ``socket://`` port under python-can's slcan, its reads served from a buffer.
+
+    python-can reads an SLCAN line a byte at a time, and on a socket each ``read(1)`` is a
+    ``select`` and a ``recv``: 22 of each per frame, most of a lockstep step's time. Here a read
+    takes everything the socket holds at once and hands it out byte by byte; the rest (writes,
+    timeouts, close) is the port's own."""
+
+    def __init__(self, port: Any) -> None:
+        object.__setattr__(self, "_port", port)
+        object.__setattr__(self, "_buf", bytearray())
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._port, name)
+
+    def __setattr__(self, name: str, value: Any) -> None:  # write_timeout, set by python-can's send
+        setattr(self._port, name, value)
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self._buf) or self._port.in_waiting  # the port's: 1 when its socket is readable
+
+    def read(self, size: int = 1) -> bytes:
+        buf = self._buf
+        if len(buf) < size:
+            sock = self._port._socket
+            if select.select([sock], [], [], 0)[0]:  # what is there, all of it, without waiting
+                chunk = sock.recv(65536)
+                if not chunk:
+                    import serial
+
+                    raise serial.SerialException("socket disconnected")  # what pyserial says
+                buf += chunk
+            else:  # else up to the port's timeout for what was asked
+                buf += self._port.read(size - len(buf))
+        out = bytes(buf[:size])
+        del buf[:size]
+        return out
+
+    def reset_input_buffer(self) -> None:
+        self._buf.clear()
+        self._port.reset_input_buffer()
+
+
+def _slcan_poll(bus: can.BusABC) -> None:
+    """python-can's slcan reads its serial port a byte at a time with a 1 ms timeout, so a poll
+    that finds nothing (``recv(0)``, a node draining its queue) waits that 1 ms: a lockstep
+    step's drain would cost more than its frames. A poll with nothing waiting returns at once."""
+    port, queue, internal = getattr(bus, "serialPortOrig", None), getattr(bus, "_queue", None), bus._recv_internal
+    if port is None or queue is None or not hasattr(port, "in_waiting"):
+        return
+
+    def recv_internal(timeout: float | None) -> tuple[can.Message | None, bool]:
+        if timeout == 0 and not queue.qsize() and not getattr(bus, "_buffer", b"") and port.in_waiting == 0:
+            return None, False
+        return internal(timeout)
+
+    bus._recv_internal = recv_internal  # type: ignore[method-assign]
 
 
 def _no_delay(bus: can.BusABC) -> None:
