@@ -165,6 +165,44 @@ def test_the_replay_of_a_firmware_log_names_the_first_command_that_differs_with_
     assert res.describe().startswith("100/201 commands byte-identical to firmware_model (largest |delta u| 0.0001")
 
 
+FAULT_OF_ITS_OWN = """
+[fault]
+[[fault.pieces]]
+kind = "ramp"
+slope = 0.3
+offset = 0.0
+start = 5.0
+end = 15.0
+[[fault.pieces]]
+kind = "step"
+value = -1.5
+start = 15.0
+"""
+
+
+def test_the_tuned_scenario_and_a_fault_of_ones_own_get_on_the_board_the_verdicts_of_hil_sim(
+    image: Path, tmp_path: Path
+) -> None:
+    base = (ROOT / "hil" / "configs" / "paper_sec5_2.toml").read_text()
+    head, _, rest = base.partition("[fault]")
+    mine = tmp_path / "ramp_then_step.toml"  # no built-in's name: run on paper_sec5_2's parameters
+    mine.write_text(head + FAULT_OF_ITS_OWN.lstrip() + "\n[controller.anneftcs]" + rest.partition("[controller.anneftcs]")[2])
+    cases = ["tuned_sec5_2", str(mine)]
+    procs = [subprocess.Popen([sys.executable, "-m", "hil", "run", case, "--firmware", "pil", "--no-log"], cwd=ROOT,
+                              env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for case in cases]  # fmt: skip
+    sims = [subprocess.run([sys.executable, "-m", "hil", "sim", case], cwd=ROOT, env=ENV, capture_output=True,
+                           text=True, timeout=120) for case in cases]  # fmt: skip
+    verdict = re.compile(r"^  (PASS|FAIL|SKIP)  (\w+ over \[[\d., ]+\) s)", re.M)
+    for case, proc, sim in zip(cases, procs, sims):
+        out, err = proc.communicate(timeout=300)
+        board, model = verdict.findall(out), verdict.findall(sim.stdout)
+        print(f"\n{Path(case).name}: on the board {board}")
+        assert len(board) >= 3 and board == model, (out + err, sim.stdout)
+        assert proc.returncode == sim.returncode, err
+        assert "firmware pil: " in out and gone(qemu_pid(err), QEMU_PROGRAM)
+
+
 # ---- (b) bad input through the UART -------------------------------------------------------------
 
 

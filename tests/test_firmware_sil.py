@@ -593,8 +593,8 @@ def test_a_scenario_the_firmware_was_not_generated_from_is_refused_in_one_line(t
     changed = tmp_path / "paper_sec5_2.toml"
     changed.write_text((CONFIGS / "paper_sec5_2.toml").read_text().replace("c1 = 12.0", "c1 = 12.5", 1))
     assert changed.read_text() != (CONFIGS / "paper_sec5_2.toml").read_text()
-    other = tmp_path / "mine.toml"
-    other.write_text((CONFIGS / "paper_sec5_2.toml").read_text())
+    other = tmp_path / "mine.toml"  # agrees with no built-in: not paper_sec5_2's controller, nor another's
+    other.write_text(changed.read_text())
     for path, says in ((changed, "differs from the built-in scenario paper_sec5_2"),
                        (other, "the firmware carries the built-in scenarios' parameters only")):  # fmt: skip
         r = hil_run(str(path), "--firmware", "sil", "--lockstep", "--no-log")

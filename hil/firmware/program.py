@@ -140,19 +140,26 @@ def _firmware_view(sc: Scenario) -> tuple[object, ...]:
 
 
 def builtin_name(sc: Scenario, target: Target = SIL) -> str:
-    """The built-in scenario whose generated parameters run ``sc``; ``UserError`` when none does."""
+    """The built-in scenario whose generated parameters run ``sc``: its namesake, else any
+    built-in that agrees with it in all the firmware was generated from (a scenario of one's own
+    with another fault, plant, duration or criteria runs on them); ``UserError`` when none does."""
     known = builtin_scenarios()
+    mine = _firmware_view(sc)
     name = sc.path.stem
-    if name not in known:
-        raise UserError(
-            f"--firmware {target.name}: {sc.path}: the firmware carries the built-in scenarios' parameters only "
-            f"({', '.join(known)}), generated from them (firmware/gen_params.py)"
-        )
-    if _firmware_view(load_scenario(known[name])) != _firmware_view(sc):
+    if name in known and _firmware_view(load_scenario(known[name])) == mine:
+        return name
+    same = [n for n, path in known.items() if n != name and _firmware_view(load_scenario(path)) == mine]
+    if same:
+        return same[0]
+    what = ("[run] controller, ts, the model, [controller.*], the [hil] settings of the controller node")
+    if name in known:
         raise UserError(
             f"--firmware {target.name}: {sc.path} differs from the built-in scenario {name} in what the firmware's "
-            "parameters were generated from ([run] controller, ts, the model, [controller.*], the [hil] "
-            "settings of the controller node); run the built-in one, or add this one to hil/configs and "
+            f"parameters were generated from ({what}); run the built-in one, or add this one to hil/configs and "
             "regenerate (python -m firmware.gen_params)"
         )
-    return name
+    raise UserError(
+        f"--firmware {target.name}: {sc.path}: the firmware carries the built-in scenarios' parameters only "
+        f"({', '.join(known)}), generated from them (firmware/gen_params.py), and this scenario agrees with none "
+        f"of them in {what}; the fault, the plant, the duration and the criteria may differ"
+    )
