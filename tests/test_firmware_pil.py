@@ -208,10 +208,13 @@ def test_the_tuned_scenario_and_a_fault_of_ones_own_get_on_the_board_the_verdict
 
 class Injector:
     """A TCP relay between the plant and the board's UART that puts bad lines into the plant's
-    stream after every ``every``-th PlantState line (at line ends, so the genuine lines stay whole)."""
+    stream after every ``every``-th PlantState line (at line ends, so the genuine lines stay whole),
+    and drops the states (and their FaultTruth) numbered in ``silent`` (1: the first): a plant
+    gone silent, as the board sees it."""
 
-    def __init__(self, board_port: int, every: int, bad: list[bytes]) -> None:
-        self.board_port, self.every, self.bad = board_port, every, bad
+    def __init__(self, board_port: int, every: int, bad: list[bytes], silent: range = range(0)) -> None:
+        self.board_port, self.every, self.bad, self.silent = board_port, every, bad, silent
+        self.dropped = 0
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.port = self.listener.getsockname()[1]
         self.injected: dict[str, int] = {}
@@ -230,10 +233,16 @@ class Injector:
             *lines, pending = pending.split(b"\r")
             out = b""
             for line in lines:
+                if (line.startswith(b"t122") and states + 1 in self.silent) or (
+                    line.startswith(b"t120") and states + 1 in self.silent
+                ):
+                    states += line.startswith(b"t120")
+                    self.dropped += 1
+                    continue
                 out += line + b"\r"
                 if line.startswith(b"t120"):
                     states += 1
-                    if states % self.every == 0:
+                    if self.every and states % self.every == 0:
                         out += self.bad[k % len(self.bad)]
                         k += 1
             board.sendall(out)
@@ -305,6 +314,39 @@ def test_a_flood_on_the_state_id_and_a_malformed_stream_through_the_uart_are_ref
     assert outcome.stats.safe_steps == 0 and outcome.stats.steps == steps
     judged = [r for r in results if not r.skipped]
     assert judged and all(r.passed for r in judged), results
+
+
+def test_a_plant_silent_for_30_states_sends_the_board_to_safe_within_its_watchdog_and_it_comes_back(
+    image: Path, tmp_path: Path
+) -> None:
+    from hil.firmware.pil import PilFirmware
+    from hil.links.can.bus import BusSpec
+    from hil.nodes.plantrun import run_plant_rig
+    from hil.scenario.config import builtin_scenarios, load_scenario
+
+    sc = load_scenario(builtin_scenarios()["paper_sec5_2"])
+    silent = range(301, 331)  # states 301..330 (steps 300..329): 0.3 s from t = 3 s, in real time at Ts 0.01
+    with PilFirmware("paper_sec5_2", False, image) as fw:
+        relay = Injector(fw.port, every=0, bad=[], silent=silent)
+        spec = BusSpec("slcan", f"socket://127.0.0.1:{relay.port}", origin="relay", settings={"sleep_after_open": 0})
+        steps: list[dict[str, Any]] = []
+        outcome = run_plant_rig(sc, spec, False, 600, hooks={"on_step": steps.append})
+        fw.stop()
+    m = FW_SUMMARY.search(fw.report or "")
+    assert m is not None, fw.report
+    watchdog, entries = int(m["watchdog"]), int(m["safe_entries"])
+    modes = [s.get("controller_mode") for s in steps]
+    back = next(k for k in range(330, len(modes)) if modes[k] == "RUN" and modes[k - 1] != "RUN")
+    print(f"\nsilent for {len(silent)} states: board watchdog cycles {watchdog}, SAFE entries {entries}; "
+          f"plant safe-flagged commands {sum(1 for s in steps if s.get('command_safe'))}; RUN again at step {back}")
+    assert relay.dropped == 2 * len(silent)
+    assert entries == 1  # SAFE once, within its watchdog: 3 Ts without a state
+    assert len(silent) - 4 <= watchdog <= len(silent) + 2  # a cycle per Ts while none came (3 Ts to notice)
+    first_safe = next(k for k, s in enumerate(steps) if s.get("controller_mode") == "SAFE")
+    assert 300 <= first_safe <= 300 + 5, first_safe  # the plant saw SAFE a few steps into the silence
+    assert 330 + 4 <= back <= 330 + 8, back  # RUN on the 5th fresh state after it (step 330 the 1st)
+    assert all(mode == "RUN" for mode in modes[back:-1]), modes[back:]
+    assert outcome.stats.steps == 600
 
 
 # ---- (c) every way out: SIGINT, a board that faults ----------------------------------------------
