@@ -102,9 +102,10 @@ def _compile(out: Path, cc: str | None, flags: Sequence[str], files: Sequence[Pa
     return out
 
 
-def build_sil(out: Path = SIL_PROGRAM, cc: str | None = None) -> Path:
-    """The SIL program (core + node + host port) at ``out``; ``BuildError`` on failure."""
-    return _compile(out, cc, (), [*sources(), *node_sources(), *host_sources()])
+def build_sil(out: Path = SIL_PROGRAM, cc: str | None = None, extra_flags: Sequence[str] = ()) -> Path:
+    """The SIL program (core + node + host port) at ``out``; ``BuildError`` on failure.
+    ``extra_flags``: a test build's (``-DFW_FAULT_AFTER_STEPS=N``: a firmware that crashes)."""
+    return _compile(out, cc, extra_flags, [*sources(), *node_sources(), *host_sources()])
 
 
 def build_pil(out: Path = PIL_IMAGE, extra_flags: Sequence[str] = ()) -> Path:

@@ -567,6 +567,27 @@ def test_sigint_mid_run_stops_the_firmware_exits_130_and_leaves_a_complete_log(
     assert m is not None and m["end"] == "the host closed the connection", err
 
 
+def test_a_firmware_that_crashes_mid_run_is_named_and_leaves_no_process_and_a_complete_log(
+    program: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    crashing = build.build_sil(tmp_path / "hil-fw-sil-crashes", extra_flags=["-DFW_FAULT_AFTER_STEPS=300"])
+    import hil.cli.firmware as cli_firmware
+    from hil.cli import main
+
+    monkeypatch.setattr(cli_firmware, "ensure_program", lambda target: crashing)
+    log_path = tmp_path / "sil.mcap"
+    code = main(["run", "paper_sec5_2", "--firmware", "sil", "--lockstep", "--log", str(log_path)])
+    err = capsys.readouterr().err
+    pid = firmware_pid(err)
+    assert gone(pid)
+    (named,) = [s for s in err.splitlines() if s.startswith("hil: error: the firmware")]
+    assert named == f"hil: error: the firmware (pid {pid}) was killed by SIGSEGV", err
+    assert code in (1, 4), err  # the plant lost its controller or its bus; never a pass
+    log = read_log(log_path)
+    assert log.complete and log.summary is not None and log.summary["firmware"]["exit"] == -signal.SIGSEGV
+    assert len([s for s in log.plant_steps if not s["safe"]]) == 299  # its 300th step crashes before its command
+
+
 def test_an_error_after_the_start_still_stops_the_firmware(program: Path, tmp_path: Path) -> None:
     r = hil_run("paper_sec5_2", "--firmware", "sil", "--lockstep", "--log", "/proc/no/such/dir/sil.mcap")
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("hil: error: --log "), r.stderr
