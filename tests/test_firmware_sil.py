@@ -37,6 +37,8 @@ from hil.values import ActuatorCommand, ControllerStatus, PlantState
 from tests.conftest import CONFIGS, ROOT, in_ci
 from tests.witness import Witness
 
+pytest_plugins = ["pytester"]
+
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 PLANT_STATE, FAULT_TRUTH = 0x120, 0x122
 SIL_LINE = re.compile(r"hil: firmware sil: pid (?P<pid>\d+), ")
@@ -592,6 +594,42 @@ def test_an_error_after_the_start_still_stops_the_firmware(program: Path, tmp_pa
     r = hil_run("paper_sec5_2", "--firmware", "sil", "--lockstep", "--log", "/proc/no/such/dir/sil.mcap")
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("hil: error: --log "), r.stderr
     assert gone(firmware_pid(r.stderr))
+
+
+ON_THE_FIRMWARE = """
+def test_on_the_session_firmware(hil):
+    run = hil.run("paper_sec5_2", duration=10.0)
+    assert hil.firmware == "sil" and run.lockstep
+    assert run.passed and run.firmware["target"] == "sil" and run.firmware["exit"] == 0
+    assert run.criterion("max_abs_y over [8, 10) s").value == MEASURED
+    assert run.counts["frames_rejected"] == 0 and run.log.exists()
+"""
+
+
+def test_hil_test_the_api_and_the_pytest_plugin_run_the_firmware_as_hil_run_does(
+    program: Path, tmp_path: Path, pytester: pytest.Pytester
+) -> None:
+    import hil
+
+    r = hil.run("paper_sec5_2", firmware="sil", lockstep=True, duration=10.0, log=tmp_path / "api.mcap")
+    measured = r.criterion("max_abs_y over [8, 10) s").value
+    assert r.passed and r.exit_code == 0 and r.failures == [] and r.trace is None
+    assert r.firmware is not None and r.firmware["target"] == "sil" and r.firmware["exit"] == 0
+    assert measured == pytest.approx(0.00012365, rel=1e-4)  # the SIL's figure of hil run, above
+    assert read_log(tmp_path / "api.mcap").metadata["firmware"] == "sil"
+    # hil test --firmware: the same run, its table and JUnit XML
+    junit = tmp_path / "suite.xml"
+    t = subprocess.run([sys.executable, "-m", "hil", "test", "paper_sec5_2", "--firmware", "sil", "--duration",
+                        "10", "--allow-skip", "--junit", str(junit)], cwd=ROOT, env=ENV, capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert t.returncode == 0, t.stdout + t.stderr
+    assert "running (anneftcs, lockstep, firmware sil)" in t.stderr
+    assert re.search(r"max_abs_y over \[8, 10\) s\s+0\.00012365\s+<= 0\.05\s+PASS", t.stdout), t.stdout
+    assert junit.read_text().count("<testcase") == 6
+    # the pytest plugin: the rig chosen for the session, the test as it is
+    pytester.makepyfile(test_on_firmware=ON_THE_FIRMWARE.replace("MEASURED", repr(measured)))
+    result = pytester.runpytest("--hil-firmware", "sil", "-p", "no:cacheprovider")
+    result.assert_outcomes(passed=1)
 
 
 # ---- what --firmware refuses, in one line ----------------------------------------------------

@@ -77,7 +77,13 @@ class Run:
     :ivar summary: the run's summary as the log keeps it (``/hil/summary``)
     :ivar text: the printed summary, as ``hil run`` prints it
     :ivar log: the MCAP log written, None without one
-    :ivar trace: every cycle as numpy arrays (None when not kept)
+    :ivar trace: every cycle as numpy arrays (None when not kept; a firmware run keeps none: its
+        log is the plant's)
+    :ivar firmware: a firmware run's (``firmware="sil"|"pil"``): the target, the program's exit
+        code, its summary line, on PIL ``instructions`` (min, median, max, steps), ``stack_used``,
+        ``size`` (flash, RAM)
+    :ivar failures: why the run failed whatever its criteria (no controller, a diverging plant,
+        a firmware that crashed), each in one line
     """
 
     scenario: Scenario
@@ -96,6 +102,8 @@ class Run:
     plant_code: int = 0
     seconds: float = 0.0
     results: list[Any] = field(default_factory=list, repr=False)  # hil.scenario.criteria.CriterionResult
+    firmware: dict[str, Any] | None = None  # a firmware run's: target, exit, report, PIL's cost
+    failures: list[str] = field(default_factory=list)  # why it failed whatever its criteria
 
     @property
     def exit_code(self) -> int:
@@ -214,13 +222,18 @@ def execute(
     cpu: int | None = None,
     trace: bool = True,
     bus_label: str | None = None,
+    firmware: str | None = None,
 ) -> Run:
     """One HIL run as ``hil run`` makes it; raises what ``hil run`` reports as an error.
 
     ``spec`` is a ``LinkSpec`` (see ``link_spec``). ``trace``: keep every cycle record
     (memory grows with the run; ``hil test`` does without). ``bus_label``: the log's ``bus``
-    metadata (default ``spec.describe()``, as ``hil run``).
+    metadata (default ``spec.describe()``, as ``hil run``). ``firmware``: ``"sil"`` or ``"pil"``,
+    the C firmware in the controller's place as ``hil run --firmware`` runs it (``spec`` is
+    then unused: the bus is the firmware's SLCAN socket).
     """
+    if firmware is not None:
+        return _execute_firmware(Scenario.of(scenario), firmware, lockstep, duration, log)
     from hil.links.open import preflight
     from hil.log.runlog import close_run_log, logged_run, open_run_log
     from hil.nodes.runner import evaluate_run, run_hil, summarize
@@ -274,6 +287,61 @@ def execute(
     )
 
 
+def _execute_firmware(sc: Scenario, target: str, lockstep: bool, duration: float | None, log: Path | None) -> Run:
+    """``execute`` with the firmware (``hil.firmware.rig``) against hil's plant, as ``hil run
+    --firmware`` runs it: the plant's log, criteria and summary."""
+    from hil.firmware.program import TARGETS, builtin_name
+    from hil.firmware.rig import check_target, firmware_for, with_firmware
+    from hil.log.runlog import close_run_log, logged_run, open_run_log
+    from hil.nodes.plantrun import evaluate_plant, run_plant_rig, summarize_plant
+    from hil.nodes.runner import steps_for
+
+    check_target(target)
+    config = sc.config
+    _check(config, "firmware", lockstep, duration)
+    name = builtin_name(config, TARGETS[target])
+    steps = steps_for(config, duration)
+    rec = None
+    start = time.monotonic()
+    with firmware_for(target, name, lockstep) as fw:
+        if log is not None:
+            log = Path(log)
+            log.parent.mkdir(parents=True, exist_ok=True)
+            rec = open_run_log(config, log, run_kind="lockstep" if lockstep else "realtime", bus=fw.describe(),
+                               lockstep=str(lockstep), node="plant", firmware=target)  # fmt: skip
+        with _naming_file(config):
+            outcome = logged_run(
+                rec, lambda hooks: run_plant_rig(config, fw.spec, lockstep, steps, hooks=hooks), plant=True
+            )
+        fw.stop()
+    seconds = time.monotonic() - start
+    results = evaluate_plant(config, outcome)
+    text, passed, data = with_firmware(summarize_plant, fw)(config, outcome, results)
+    if rec is not None:
+        close_run_log(rec, data)
+    failures = list(outcome.failures)
+    if (how := fw.failure()) is not None:
+        failures.append(f"the firmware {how}")
+    return Run(
+        scenario=sc,
+        passed=passed and not failures and not outcome.interrupted and not outcome.bus_down,
+        criteria=[CriterionOutcome.of(r) for r in results],
+        figures=list(data["phases"]),
+        counts=_counts(data),
+        summary=data,
+        text=text,
+        log=log,
+        bus=str(fw.spec),
+        lockstep=lockstep,
+        interrupted=outcome.interrupted,
+        bus_down=outcome.bus_down,
+        seconds=seconds,
+        results=list(results),
+        firmware=data["firmware"],
+        failures=failures,
+    )
+
+
 @contextmanager
 def _plant_view(sc: Scenario, spec: Any):
     """The scenario as the plant child must read it: with overrides on a bus where the plant
@@ -298,6 +366,7 @@ def run(
     realtime: bool = False,
     cpu: int | None = None,
     trace: bool = True,
+    firmware: str | None = None,
 ) -> Run:
     """Run a scenario in the loop, as ``hil run SCENARIO --bus BUS [--lockstep]`` does.
 
@@ -315,13 +384,16 @@ def run(
     :param realtime: ask for SCHED_FIFO and mlockall, as ``--realtime``
     :param cpu: with ``realtime``: pin the loop to this CPU
     :param trace: keep every cycle as numpy arrays (``Run.trace``)
+    :param firmware: ``"sil"`` or ``"pil"``: the C firmware in the controller's place, hil's plant
+        against it, as ``hil run --firmware`` (``bus`` unused; the built-in scenarios' parameters)
     :returns: the ``Run``; a failed criterion is ``run.passed == False``, not an exception
     :raises hil.errors.UserError: what ``hil run`` prints as its one-line error (a bad bus,
         duration, scenario, a plant that never got ready, a peer lost)
     """
+    spec = link_spec(bus) if firmware is None else None
     return execute(
-        Scenario.of(scenario), link_spec(bus), lockstep, duration, Path(log) if log is not None else None,
-        realtime=realtime, cpu=cpu, trace=trace,
+        Scenario.of(scenario), spec, lockstep, duration, Path(log) if log is not None else None,
+        realtime=realtime, cpu=cpu, trace=trace, firmware=firmware,
     )  # fmt: skip
 
 

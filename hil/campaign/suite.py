@@ -89,15 +89,20 @@ def log_paths(scenarios: Sequence[Scenario], log_dir: Path) -> list[Path]:
 
 
 def run_scenario(
-    scenario: Scenario, spec: BusSpec, duration: float | None, log: Path | None = None
+    scenario: Scenario,
+    spec: BusSpec | None,
+    duration: float | None,
+    log: Path | None = None,
+    firmware: str | None = None,
 ) -> ScenarioRun:
     """One lockstep run as ``hil run`` does it (``hil.api.core.execute``, the one implementation
-    behind ``hil.run`` too); a failed run is returned, not raised."""
+    behind ``hil.run`` too; ``firmware``: as ``hil run --firmware --lockstep``); a failed run is
+    returned, not raised."""
     from hil.api.core import execute
 
     start = time.monotonic()
     try:
-        done = execute(scenario, spec, True, duration, log, trace=False, bus_label=str(spec))
+        done = execute(scenario, spec, True, duration, log, trace=False, bus_label=str(spec), firmware=firmware)
     except Exception as exc:  # this scenario's failure, reported as such; the suite goes on
         detail = "" if isinstance(exc, UserError) else traceback.format_exc()
         return ScenarioRun(
@@ -114,6 +119,8 @@ def run_scenario(
         run.error, run.error_type = "interrupted", "Interrupted"
     elif done.bus_down:  # an error of this scenario's run (exit 1), as a plant that failed is
         run.error, run.error_type = f"bus {done.bus_down}", "BusDown"
+    elif done.failures:  # no controller, a diverging plant, a firmware that crashed
+        run.error, run.error_type = "; ".join(done.failures), "Failed"
     elif plant_code not in (0, -15):  # -15: the plant ended by our SIGTERM after the run
         run.error, run.error_type = f"the plant emulator exited with code {plant_code}", "PlantExit"
     elif not passed and all(r.passed for r in results):
@@ -123,12 +130,14 @@ def run_scenario(
 
 def run_suite(
     scenarios: Sequence[Scenario],
-    spec: BusSpec,
+    spec: BusSpec | None,
     duration: float | None = None,
     log_dir: Path | None = None,
     progress: TextIO | None = None,
+    firmware: str | None = None,
 ) -> list[ScenarioRun]:
     """Run the scenarios one after the other, a line on ``progress`` as each starts and ends.
+    ``firmware`` ("sil", "pil"): each against the C firmware (``spec`` unused).
 
     An interrupted run (SIGINT/SIGTERM) ends the suite there.
     """
@@ -140,8 +149,9 @@ def run_suite(
     runs: list[ScenarioRun] = []
     for i, (sc, log) in enumerate(zip(scenarios, logs), 1):
         tag = f"[{i}/{len(scenarios)}] {sc.path}"
-        print(f"{tag}: running ({sc.controller}, lockstep, {spec})", file=out, flush=True)
-        run = run_scenario(sc, spec, duration, log)
+        where_to = f"firmware {firmware}" if firmware is not None else str(spec)
+        print(f"{tag}: running ({sc.controller}, lockstep, {where_to})", file=out, flush=True)
+        run = run_scenario(sc, spec, duration, log, firmware)
         runs.append(run)
         where = f", log {log}" if log is not None else ""
         print(f"{tag}: {run.verdict()} ({run.seconds:.1f} s{where})", file=out, flush=True)

@@ -12,11 +12,10 @@ steps on each state it receives).
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from hil.errors import UserError
-from hil.firmware.process import FirmwareProcess
-from hil.firmware.program import PIL, TARGETS, builtin_name, ensure_program
+from hil.firmware.program import TARGETS, builtin_name
+from hil.firmware.rig import firmware_for, lockstep_for, with_firmware
 from hil.scenario.config import Scenario
 
 
@@ -38,38 +37,6 @@ def check_options(args: argparse.Namespace) -> None:
             )
 
 
-def lockstep_of(args: argparse.Namespace) -> bool:
-    """``--lockstep``/``--no-lockstep``; unsaid: lockstep for PIL, real time for SIL."""
-    return args.firmware == "pil" if args.lockstep is None else bool(args.lockstep)
-
-
-def firmware_for(target: str, name: str, lockstep: bool) -> FirmwareProcess:
-    """The firmware of ``target`` for the built-in scenario ``name``, built first when stale."""
-    program = ensure_program(target=TARGETS[target])
-    if target == PIL.name:
-        from hil.firmware.pil import PilFirmware
-
-        return PilFirmware(name, lockstep, program)
-    from hil.firmware.sil import SilFirmware
-
-    return SilFirmware(name, lockstep, program)
-
-
-def with_firmware(summarize: Any, fw: FirmwareProcess) -> Any:
-    """``summarize`` with the firmware in the summary: PIL's cost lines, and ``data["firmware"]``."""
-
-    def summary(sc: Scenario, outcome: Any, results: Any) -> tuple[str, bool, dict[str, Any]]:
-        text, passed, data = summarize(sc, outcome, results)
-        data["firmware"] = fw.summary_data()
-        if fw.target == PIL.name:
-            from hil.firmware.pil import cost_lines
-
-            text = "\n".join([text, *cost_lines(data["firmware"])])
-        return text, passed, data
-
-    return summary
-
-
 def run(args: argparse.Namespace, sc: Scenario) -> int:
     """``hil run`` with ``--firmware``: build, start, run the rig, stop; ``hil plant``'s exit code."""
     from hil.cli.common import finish_run, live_session, logged, open_log, start_live
@@ -77,7 +44,7 @@ def run(args: argparse.Namespace, sc: Scenario) -> int:
     from hil.nodes.runner import steps_for
 
     target = args.firmware
-    lockstep = lockstep_of(args)
+    lockstep = lockstep_for(target, args.lockstep)
     args.lockstep = lockstep  # the log's and the live view's run kind
     name = builtin_name(sc, TARGETS[target])
     steps = steps_for(sc, args.duration)

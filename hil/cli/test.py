@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from hil.cli.common import CONFIG_HELP, add_allow_skip, bus_spec, checked_duration, is_mavlink, said
+from hil.errors import UserError
 from hil.exitcodes import EPILOG
 from hil.links.can.busopts import add_bus_arguments
 
@@ -34,6 +35,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--log-dir", metavar="DIR", help="write one MCAP log per scenario to DIR (default: none)"
     )
+    p.add_argument(
+        "--firmware",
+        choices=("sil", "pil"),
+        help="run each scenario against the C firmware as 'hil run --firmware ... --lockstep' does: sil "
+        "a host program, pil on QEMU's emulated Cortex-M7; criteria judged on the plant's side, the "
+        "logs the plant's. Scenarios that agree with a built-in in what the firmware was generated from",
+    )
     add_allow_skip(p)
     p.set_defaults(func=command)
 
@@ -51,11 +59,21 @@ def command(args: argparse.Namespace) -> int:
     junit = Path(args.junit) if args.junit else None
     if junit is not None:
         check_writable(junit)
-    spec = bus_spec(args)
-    preflight(spec)
-    runs = run_suite(scenarios, spec, duration, Path(args.log_dir) if args.log_dir else None)
+    if args.firmware is not None:
+        from hil.firmware.program import TARGETS, builtin_name
+
+        if args.bus != "auto":
+            raise UserError(f"--firmware {args.firmware}: --bus does not apply (the bus is the firmware's SLCAN socket)")
+        for sc in scenarios:  # each must run on parameters the firmware carries, before any runs
+            builtin_name(sc, TARGETS[args.firmware])
+        spec, where = None, f"firmware {args.firmware}"
+    else:
+        spec = bus_spec(args)
+        preflight(spec)
+        where = str(spec)
+    runs = run_suite(scenarios, spec, duration, Path(args.log_dir) if args.log_dir else None, firmware=args.firmware)
     print(format_table(runs))
     if junit is not None:
-        write_junit(runs, junit, str(spec), duration)
+        write_junit(runs, junit, where, duration)
         print(f"wrote {junit}")
     return said(suite_exit_code(runs, args.allow_skip))

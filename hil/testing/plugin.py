@@ -24,6 +24,7 @@ from typing import Any
 import pytest
 
 ENV_BUS = "HIL_BUS"
+ENV_FIRMWARE = "HIL_FIRMWARE"
 DEFAULT_BUS = "virtual"
 MARKER = "hil_scenarios"
 _LOGS = pytest.StashKey[list]()
@@ -37,6 +38,14 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         default=None,
         help=f"the bus of every hil run of the session, as hil run --bus takes it (virtual, auto, udp, "
         f"vcan0, pcan:PCAN_USBBUS1, mavlink, ...); default ${ENV_BUS}, else {DEFAULT_BUS}",
+    )
+    group.addoption(
+        "--hil-firmware",
+        choices=("sil", "pil"),
+        default=None,
+        help=f"every hil run of the session against the C firmware, as hil run --firmware runs it (sil: a "
+        f"host program; pil: on QEMU's emulated Cortex-M7), the plant's side judged; default ${ENV_FIRMWARE}, "
+        "else hil's own controller on --hil-bus",
     )
     group.addoption(
         "--hil-lockstep",
@@ -66,6 +75,15 @@ def session_bus(config: pytest.Config) -> str:
     return config.getoption("hil_bus") or os.environ.get(ENV_BUS) or DEFAULT_BUS
 
 
+def session_firmware(config: pytest.Config) -> str | None:
+    """The firmware of the session: ``--hil-firmware``, else ``$HIL_FIRMWARE``, else None (hil's
+    own controller)."""
+    chosen = config.getoption("hil_firmware") or os.environ.get(ENV_FIRMWARE) or None
+    if chosen is not None and chosen not in ("sil", "pil"):
+        raise pytest.UsageError(f"${ENV_FIRMWARE}={chosen!r}: sil or pil")
+    return chosen
+
+
 def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
     for mark in metafunc.definition.iter_markers(MARKER):
         argname = mark.kwargs.get("argname", "scenario")
@@ -91,13 +109,15 @@ class HilFixture:
 
     :ivar bus: the session's bus (``--hil-bus``, ``$HIL_BUS``, ``virtual``)
     :ivar lockstep: ``--hil-lockstep`` (default) or not (``--hil-realtime``)
+    :ivar firmware: ``--hil-firmware`` (``$HIL_FIRMWARE``): ``sil``, ``pil``, or None (hil's controller)
     :ivar log_dir: where the test's logs go (its ``tmp_path``)
     :ivar runs: the runs the test made, in order
     """
 
-    def __init__(self, bus: str, lockstep: bool, log_dir: Path, logs: list[Path]):
+    def __init__(self, bus: str, lockstep: bool, log_dir: Path, logs: list[Path], firmware: str | None = None):
         self.bus = bus
         self.lockstep = lockstep
+        self.firmware = firmware
         self.log_dir = log_dir
         self.runs: list[Any] = []
         self._logs = logs
@@ -144,7 +164,10 @@ class HilFixture:
         if overrides:
             sc = sc.with_(**overrides)
         path = self._log_path(sc.name) if log else None
-        r = run(sc, bus=self.bus, lockstep=self.lockstep, duration=duration, log=path, trace=trace)
+        if self.firmware is not None:  # the rig chosen for the session: the test stays the same
+            r = run(sc, lockstep=self.lockstep, duration=duration, log=path, firmware=self.firmware)
+        else:
+            r = run(sc, bus=self.bus, lockstep=self.lockstep, duration=duration, log=path, trace=trace)
         self.runs.append(r)
         return r
 
@@ -158,7 +181,8 @@ class HilFixture:
         return sim(sc, **kwargs)
 
     def __repr__(self) -> str:
-        return f"<hil fixture bus={self.bus} {'lockstep' if self.lockstep else 'real time'}>"
+        where = f"firmware={self.firmware}" if self.firmware is not None else f"bus={self.bus}"
+        return f"<hil fixture {where} {'lockstep' if self.lockstep else 'real time'}>"
 
 
 @pytest.fixture
@@ -166,7 +190,8 @@ def hil(request: pytest.FixtureRequest, tmp_path: Path) -> HilFixture:
     """Run scenarios from a test on the session's bus (``--hil-bus``); see ``HilFixture``."""
     logs: list[Path] = []
     request.node.stash[_LOGS] = logs
-    return HilFixture(session_bus(request.config), request.config.getoption("hil_lockstep"), tmp_path, logs)
+    config = request.config
+    return HilFixture(session_bus(config), config.getoption("hil_lockstep"), tmp_path, logs, session_firmware(config))
 
 
 @pytest.hookimpl(hookwrapper=True)
