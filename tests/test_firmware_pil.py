@@ -203,6 +203,32 @@ def test_the_tuned_scenario_and_a_fault_of_ones_own_get_on_the_board_the_verdict
         assert "firmware pil: " in out and gone(qemu_pid(err), QEMU_PROGRAM)
 
 
+def test_a_monte_carlo_over_the_plant_runs_each_case_on_a_board_of_its_own_the_same_on_the_pool_and_on_dask(
+    image: Path, tmp_path: Path
+) -> None:
+    from hil.cli import main
+    from tests.test_sweep import _same, _table, local_dask
+
+    base = (ROOT / "hil" / "configs" / "paper_sec5_2.toml").read_text()
+    short = tmp_path / "short.toml"  # 3 s of Sec. 5.2 on the built-in's firmware parameters
+    short.write_text(base.replace("duration = 30.0", "duration = 3.0").split("# Pass criteria")[0]
+                     + "[[criteria]]\nmetric = 'max_abs_x2'\nstart = 0.0\nend = 3.0\nmax = 5.0\n")  # fmt: skip
+    argv = ["sweep", str(short), "--set", "plant.realism.input_gain=uniform(0.6,1.0)", "--monte-carlo", "4",
+            "--seed", "5", "--firmware", "pil", "--no-plot"]  # fmt: skip
+    assert main([*argv, "--workers", "2", "-o", str(tmp_path / "pool")]) == 0
+    pool = _table(tmp_path / "pool")
+    with local_dask(tmp_path) as address:
+        assert main([*argv, "--cluster", address, "-o", str(tmp_path / "dask")]) == 0
+    on_dask = _table(tmp_path / "dask")
+    gains = [r["plant.realism.input_gain"] for r in pool]
+    print(f"\n4 boards: gains {[round(g, 3) for g in gains]}, instructions per step (median) "
+          f"{[r['instructions_median'] for r in pool]}")  # fmt: skip
+    assert len(pool) == 4 and len(set(gains)) == 4 and all(0.6 <= g <= 1.0 for g in gains)
+    assert all(r["error"] == "" and r["passed"] for r in pool), pool
+    assert all(0 < r["instructions_min"] <= r["instructions_median"] <= r["instructions_max"] for r in pool)
+    assert _same(on_dask, pool)  # lockstep on each board: the same table wherever it ran
+
+
 # ---- (b) bad input through the UART -------------------------------------------------------------
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
@@ -10,6 +11,7 @@ import subprocess
 import sys
 import time
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -208,7 +210,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_a_real_dask_cluster_gives_the_same_table_as_the_pool(grid_run, short, tmp_path):
+@contextlib.contextmanager
+def local_dask(tmp_path: Path, workers: int = 2) -> Iterator[str]:
+    """A Dask scheduler and ``workers`` worker processes on 127.0.0.1 (one thread each, no
+    nanny): the address; all of them stopped after."""
     from distributed import Client  # the test extra's dask[distributed]: missing, the test fails
 
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -220,7 +225,7 @@ def test_a_real_dask_cluster_gives_the_same_table_as_the_pool(grid_run, short, t
                          cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ]  # fmt: skip
     try:
-        for _ in range(2):  # two worker processes, one thread each, no nanny: exactly 2 processes
+        for _ in range(workers):
             procs.append(
                 subprocess.Popen(
                     [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
@@ -232,21 +237,15 @@ def test_a_real_dask_cluster_gives_the_same_table_as_the_pool(grid_run, short, t
         while True:
             try:
                 with Client(address, timeout=5) as c:
-                    c.wait_for_workers(2, timeout=max(1, deadline - time.monotonic()))
-                    workers = c.scheduler_info()["workers"]
+                    c.wait_for_workers(workers, timeout=max(1, deadline - time.monotonic()))
+                    found = c.scheduler_info()["workers"]
                 break
             except OSError:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.2)
-        assert len(workers) == 2 and {w["host"] for w in workers.values()} == {"127.0.0.1"}
-        out = tmp_path / "dask"
-        argv = ["sweep", str(short), "--set", GRID[0], "--set", GRID[1], "--cluster", address, "-o", str(out)]
-        assert main(argv) == 0
-        dask_rows, pool_rows = _table(out), _table(grid_run)
-        assert len(dask_rows) == 9 and _same(dask_rows, pool_rows)
-        assert all(r["elapsed_simulate"] > 0 for r in dask_rows)
-        assert json.loads((out / "sweep.json").read_text())["keys"] == [K, LR]
+        assert len(found) == workers and {w["host"] for w in found.values()} == {"127.0.0.1"}
+        yield address
     finally:  # the workers first, while the scheduler can still take their goodbye
         for p in reversed(procs):
             p.terminate()
@@ -255,3 +254,14 @@ def test_a_real_dask_cluster_gives_the_same_table_as_the_pool(grid_run, short, t
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+def test_a_real_dask_cluster_gives_the_same_table_as_the_pool(grid_run, short, tmp_path):
+    with local_dask(tmp_path) as address:
+        out = tmp_path / "dask"
+        argv = ["sweep", str(short), "--set", GRID[0], "--set", GRID[1], "--cluster", address, "-o", str(out)]
+        assert main(argv) == 0
+        dask_rows, pool_rows = _table(out), _table(grid_run)
+        assert len(dask_rows) == 9 and _same(dask_rows, pool_rows)
+        assert all(r["elapsed_simulate"] > 0 for r in dask_rows)
+        assert json.loads((out / "sweep.json").read_text())["keys"] == [K, LR]

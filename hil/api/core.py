@@ -223,6 +223,7 @@ def execute(
     trace: bool = True,
     bus_label: str | None = None,
     firmware: str | None = None,
+    quiet: bool = False,
 ) -> Run:
     """One HIL run as ``hil run`` makes it; raises what ``hil run`` reports as an error.
 
@@ -230,10 +231,11 @@ def execute(
     (memory grows with the run; ``hil test`` does without). ``bus_label``: the log's ``bus``
     metadata (default ``spec.describe()``, as ``hil run``). ``firmware``: ``"sil"`` or ``"pil"``,
     the C firmware in the controller's place as ``hil run --firmware`` runs it (``spec`` is
-    then unused: the bus is the firmware's SLCAN socket).
+    then unused: the bus is the firmware's SLCAN socket); ``quiet``: the firmware's lines are kept in
+    ``Run.firmware`` but not echoed on stderr.
     """
     if firmware is not None:
-        return _execute_firmware(Scenario.of(scenario), firmware, lockstep, duration, log)
+        return _execute_firmware(Scenario.of(scenario), firmware, lockstep, duration, log, quiet)
     from hil.links.open import preflight
     from hil.log.runlog import close_run_log, logged_run, open_run_log
     from hil.nodes.runner import evaluate_run, run_hil, summarize
@@ -287,7 +289,9 @@ def execute(
     )
 
 
-def _execute_firmware(sc: Scenario, target: str, lockstep: bool, duration: float | None, log: Path | None) -> Run:
+def _execute_firmware(
+    sc: Scenario, target: str, lockstep: bool, duration: float | None, log: Path | None, quiet: bool = False
+) -> Run:
     """``execute`` with the firmware (``hil.firmware.rig``) against hil's plant, as ``hil run
     --firmware`` runs it: the plant's log, criteria and summary."""
     from hil.firmware.program import TARGETS, builtin_name
@@ -303,7 +307,7 @@ def _execute_firmware(sc: Scenario, target: str, lockstep: bool, duration: float
     steps = steps_for(config, duration)
     rec = None
     start = time.monotonic()
-    with firmware_for(target, name, lockstep) as fw:
+    with firmware_for(target, name, lockstep, quiet) as fw:
         if log is not None:
             log = Path(log)
             log.parent.mkdir(parents=True, exist_ok=True)

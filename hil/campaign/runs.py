@@ -85,8 +85,33 @@ def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
     return row
 
 
-def run_one(text: str, path: str, overrides: Mapping[str, Any], seed: int | None) -> dict[str, Any]:
-    """Simulate the scenario with ``overrides``; one flat row of results.
+def measure_run(done: Any) -> dict[str, Any]:
+    """``measure``'s columns from a run in the loop (``hil.api.Run``: its phase table and the
+    criteria it judged), plus a PIL run's instructions per step."""
+    row: dict[str, Any] = {}
+    for ph in done.figures:
+        for m in ("max_abs_y", "rms_y", "rms_fault_error", "total_variation_u"):
+            row[f"{m}{_span(ph['start'], ph['end'])}"] = float(ph[m])
+    for r in done.results:
+        if r.skipped:
+            continue
+        c = r.criterion
+        name = f"{c.metric}{_span(c.start, c.end)}"
+        row[name] = float(r.value)
+        row[f"pass:{name}{c.limit().replace(' ', '')}"] = bool(r.passed)
+    row["passed"] = bool(done.passed)
+    cost = (done.firmware or {}).get("instructions")
+    if cost is not None:
+        row.update({f"instructions_{k}": cost[k] for k in ("min", "median", "max")})
+    return row
+
+
+def run_one(
+    text: str, path: str, overrides: Mapping[str, Any], seed: int | None, firmware: str | None = None
+) -> dict[str, Any]:
+    """Simulate the scenario with ``overrides``; one flat row of results. ``firmware`` ("sil",
+    "pil"): run it in the loop against the C firmware instead, on a program (a board) of its
+    own, as ``hil run --firmware ... --lockstep``.
 
     A run that fails (the plant diverges, a controller refuses a state) is a result of the
     study, not a crash of it: its row carries ``error`` and no metrics. The parent checked
@@ -100,9 +125,16 @@ def run_one(text: str, path: str, overrides: Mapping[str, Any], seed: int | None
     try:
         scenario = build_scenario(text, path, overrides)
         t1 = time.perf_counter()
-        trace = simulate(scenario)
-        sim_s = time.perf_counter() - t1
-        row.update({"error": "", **measure(scenario, trace)})
+        if firmware is not None:
+            from hil.api.core import execute
+
+            done = execute(scenario, None, True, trace=False, firmware=firmware, quiet=True)
+            sim_s = time.perf_counter() - t1
+            row.update({"error": "; ".join(done.failures), **measure_run(done)})
+        else:
+            trace = simulate(scenario)
+            sim_s = time.perf_counter() - t1
+            row.update({"error": "", **measure(scenario, trace)})
     except Exception as exc:  # recorded in the row; the other runs go on
         row.update({"error": f"{type(exc).__name__}: {exc}".splitlines()[0], "passed": False})
     row["elapsed"] = time.perf_counter() - t0

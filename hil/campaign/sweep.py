@@ -20,7 +20,7 @@ from typing import Any
 from hil.campaign.grid import Param, PlannedRun, parse_set, plan
 from hil.errors import UserError
 
-Task = tuple[str, str, dict[str, Any], int | None]
+Task = tuple[str, str, dict[str, Any], int | None, str | None]  # ..., seed, firmware
 
 class Progress:
     """Runs done/total, rate and ETA on one stderr line (only on a terminal, like ProgressBar)."""
@@ -96,16 +96,25 @@ def run_dask(tasks: Sequence[Task], address: str) -> Iterator[dict[str, Any]]:
         client.close()
 
 
-def _validated(text: str, path: str, runs: Sequence[PlannedRun]) -> None:
+def _validated(text: str, path: str, runs: Sequence[PlannedRun], firmware: str | None = None) -> None:
     """Build every planned run's scenario here, first: a key or value the scenario format
-    refuses is one line naming it, and no run has started."""
+    refuses is one line naming it (with ``firmware``: a run the firmware's parameters cannot
+    make, e.g. a controller key swept), and no run has started."""
     from hil.campaign.runs import build_scenario
 
     seen: set[str] = set()
     for r in runs:
         if r.run_id not in seen:
             seen.add(r.run_id)
-            build_scenario(text, path, r.overrides)
+            sc = build_scenario(text, path, r.overrides)
+            if firmware is not None:
+                from hil.firmware.program import TARGETS, builtin_name
+
+                try:
+                    builtin_name(sc, TARGETS[firmware])
+                except UserError as exc:
+                    given = ", ".join(f"{k}={v!r}" for k, v in r.overrides.items())
+                    raise UserError(f"--set {given}: {exc}") from None
 
 
 def main(args: argparse.Namespace, on_row: Callable[[dict[str, Any]], None] | None = None) -> int:
@@ -124,7 +133,8 @@ def main(args: argparse.Namespace, on_row: Callable[[dict[str, Any]], None] | No
     path = str(scenario_file(args.config))
     text = base.text.decode("utf-8")
     runs = plan(params, args.monte_carlo, args.seed)
-    _validated(text, path, runs)
+    firmware = getattr(args, "firmware", None)
+    _validated(text, path, runs, firmware)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"-o {out}: is a file, not a directory")
@@ -138,14 +148,16 @@ def main(args: argparse.Namespace, on_row: Callable[[dict[str, Any]], None] | No
         {
             "config": path, "scenario_sha256": results.scenario_digest(text), "keys": keys,
             "sets": list(args.sets), "monte_carlo": args.monte_carlo, "seed": args.seed,
+            **({"firmware": firmware} if firmware is not None else {}),
         },
     )  # fmt: skip
     journal = results.Journal(out)
     ids = [r.run_id for r in runs]
     todo = [r for r in runs if r.run_id not in journal]
     where = f"cluster {args.cluster}" if args.cluster else f"{args.workers or os.cpu_count()} local workers"
+    where += f", each run on firmware {firmware} of its own" if firmware is not None else ""
     print(f"sweep: {len(runs)} runs, {len(runs) - len(todo)} already in {out}, {len(todo)} to run on {where}")
-    tasks: list[Task] = [(text, path, dict(r.overrides), r.seed) for r in todo]
+    tasks: list[Task] = [(text, path, dict(r.overrides), r.seed, firmware) for r in todo]
     progress = Progress(len(tasks))
     started = time.perf_counter()
     try:

@@ -83,6 +83,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the column the figures show (default: the last rms_y column, e.g. rms_y@22-30)",
     )  # fmt: skip
     p.add_argument("--no-plot", action="store_true", help="write no figures")
+    p.add_argument(
+        "--firmware", choices=("sil", "pil"),
+        help="run each case in the loop against the C firmware, in lockstep (hil run --firmware): sil a host "
+        "program, pil an emulated Cortex-M7 board of its own per case, on the local workers or the Dask "
+        "workers (which then need a hil checkout, the compiler and QEMU). The keys swept must leave the "
+        "firmware's parameters as generated (plant.*, fault.*, run.duration, criteria.*); PIL rows also "
+        "carry instructions_min, _median, _max",
+    )  # fmt: skip
     p.set_defaults(func=command)
 
 

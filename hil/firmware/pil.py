@@ -25,7 +25,6 @@ import re
 import shutil
 import socket
 import subprocess
-import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -93,8 +92,11 @@ class PilFirmware(FirmwareProcess):
     """QEMU running the PIL image (``with PilFirmware(...) as fw``): its process and its bus."""
 
     target = "pil"
+    prog = PROG
 
-    def __init__(self, scenario: str, lockstep: bool, image: Path, shift: int | None = ICOUNT_SHIFT) -> None:
+    def __init__(
+        self, scenario: str, lockstep: bool, image: Path, shift: int | None = ICOUNT_SHIFT, quiet: bool = False
+    ) -> None:
         if shutil.which(QEMU) is None:
             raise UserError(
                 f"--firmware pil: {QEMU} is not installed: the firmware runs on QEMU's {MACHINE} "
@@ -105,12 +107,12 @@ class PilFirmware(FirmwareProcess):
         self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._listener.bind(("127.0.0.1", 0))  # loopback only: nobody else reaches the loop
         self._listener.listen(1)
-        super().__init__(scenario, lockstep, qemu_argv(image, self._listener.fileno(), scenario, lockstep, shift))
+        super().__init__(
+            scenario, lockstep, qemu_argv(image, self._listener.fileno(), scenario, lockstep, shift), quiet
+        )
         self.port = self._listener.getsockname()[1]
         self._ready = threading.Event()
-        self._reader: threading.Thread | None = None
         self._closer: socket.socket | None = None
-        self.said: list[str] = []  # the firmware's lines other than the ready line
 
     def start(self) -> None:
         fd = self._listener.fileno()
@@ -121,28 +123,19 @@ class PilFirmware(FirmwareProcess):
             )  # fmt: skip
         finally:
             self._listener.close()  # QEMU has it now
-        self._reader = threading.Thread(target=self._read, args=(self.proc.stderr,), daemon=True)
-        self._reader.start()
+        self.read_lines(self.proc.stderr)
         if not self._ready.wait(START_TIMEOUT):
             code = self.proc.poll()
             said = f"exit {code}" if code is not None else f"nothing within {START_TIMEOUT:g} s"
             raise UserError(f"--firmware pil: {QEMU} did not start the firmware ({said}; its words are above)")
 
-    def _read(self, err: Any) -> None:
-        """QEMU's stderr, which carries the firmware's semihosting output: echoed, the summary kept."""
-        for line in iter(err.readline, ""):
-            line = line.rstrip("\n")
-            if line == READY:
-                self._ready.set()
-                continue
-            if any(noise in line for noise in QEMU_NOISE):
-                continue
-            if line.startswith(f"{PROG}: {self.scenario} ("):
-                self.report = line
-            else:
-                self.said.append(line)
-            print(line, file=sys.stderr)
-        self._ready.set()  # QEMU ended: no longer wait for it
+    def heard(self, line: str | None) -> bool:
+        """QEMU's stderr carries the firmware's semihosting output: the ready line releases
+        ``start``, QEMU's noise is dropped; its end releases ``start`` too."""
+        if line is None or line == READY:
+            self._ready.set()
+            return False
+        return not any(noise in line for noise in QEMU_NOISE)
 
     def ask_to_end(self) -> None:
         proc = self.proc
@@ -157,8 +150,7 @@ class PilFirmware(FirmwareProcess):
     def reaped(self) -> None:
         if self._closer is not None:
             self._closer.close()
-        if self._reader is not None:
-            self._reader.join(5.0)
+        super().reaped()
 
     def failure(self) -> str | None:
         how = super().failure()

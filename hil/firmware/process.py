@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from types import TracebackType
 from typing import Any
 
@@ -28,10 +29,15 @@ class FirmwareProcess:
 
     target = "?"  # "sil" or "pil"
 
-    def __init__(self, scenario: str, lockstep: bool, argv: list[str]) -> None:
+    prog = "?"  # the program's name, which starts each of its lines
+
+    def __init__(self, scenario: str, lockstep: bool, argv: list[str], quiet: bool = False) -> None:
         self.scenario = scenario
         self.lockstep = lockstep
         self.argv = argv
+        self.quiet = quiet  # its lines kept, not echoed (a sweep's many runs)
+        self.said: list[str] = []  # its lines other than its summary
+        self._reader: threading.Thread | None = None
         self.proc: subprocess.Popen[str] | None = None
         self.port = 0
         self.returncode: int | None = None
@@ -49,11 +55,36 @@ class FirmwareProcess:
             raise
         mode = "lockstep" if self.lockstep else "real time"
         pid = self.proc.pid if self.proc is not None else None
-        print(
-            f"hil: firmware {self.target}: pid {pid}, {self.scenario} ({mode}), slcan on 127.0.0.1:{self.port}",
-            file=sys.stderr,
-        )
+        if not self.quiet:
+            print(
+                f"hil: firmware {self.target}: pid {pid}, {self.scenario} ({mode}), slcan on 127.0.0.1:{self.port}",
+                file=sys.stderr,
+            )
         return self
+
+    def read_lines(self, stream: Any) -> None:
+        """A reader thread on the program's stderr: each line echoed (unless ``quiet``), its
+        summary line kept as ``report``."""
+
+        def read() -> None:
+            for line in iter(stream.readline, ""):
+                line = line.rstrip("\n")
+                if not self.heard(line):
+                    continue
+                if line.startswith(f"{self.prog}: {self.scenario} ("):
+                    self.report = line
+                else:
+                    self.said.append(line)
+                if not self.quiet:
+                    print(line, file=sys.stderr)
+            self.heard(None)
+
+        self._reader = threading.Thread(target=read, daemon=True)
+        self._reader.start()
+
+    def heard(self, line: str | None) -> bool:
+        """A line of the program's before it is kept (False: not one to keep); None: it ended."""
+        return line is not None
 
     def __exit__(
         self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
@@ -79,6 +110,8 @@ class FirmwareProcess:
 
     def reaped(self) -> None:
         """After the program ended: collect what it said."""
+        if self._reader is not None:
+            self._reader.join(5.0)
 
     def stop(self, grace: float = STOP_GRACE) -> int | None:
         """End the program (by itself, ``ask_to_end``; SIGTERM after ``grace`` s, SIGKILL after

@@ -27,17 +27,18 @@ def lockstep_for(target: str, lockstep: bool | None) -> bool:
     return target == PIL.name if lockstep is None else bool(lockstep)
 
 
-def firmware_for(target: str, name: str, lockstep: bool) -> FirmwareProcess:
-    """The firmware of ``target`` for the built-in scenario ``name``, built first when stale."""
+def firmware_for(target: str, name: str, lockstep: bool, quiet: bool = False) -> FirmwareProcess:
+    """The firmware of ``target`` for the built-in scenario ``name``, built first when stale;
+    ``quiet``: its lines kept, not echoed."""
     check_target(target)
     program = ensure_program(target=TARGETS[target])
     if target == PIL.name:
         from hil.firmware.pil import PilFirmware
 
-        return PilFirmware(name, lockstep, program)
+        return PilFirmware(name, lockstep, program, quiet=quiet)
     from hil.firmware.sil import SilFirmware
 
-    return SilFirmware(name, lockstep, program)
+    return SilFirmware(name, lockstep, program, quiet=quiet)
 
 
 def with_firmware(summarize: Summarize, fw: FirmwareProcess) -> Summarize:

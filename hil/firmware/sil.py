@@ -24,18 +24,22 @@ class SilFirmware(FirmwareProcess):
     """The SIL program running (``with SilFirmware(...) as fw``): its process and its bus."""
 
     target = "sil"
+    prog = "hil-fw-sil"
 
-    def __init__(self, scenario: str, lockstep: bool, program: os.PathLike[str] | str) -> None:
+    def __init__(self, scenario: str, lockstep: bool, program: os.PathLike[str] | str, quiet: bool = False) -> None:
         argv = [str(program), "--slcan-listen", "0", "--scenario", scenario]
         argv += ["--lockstep"] if lockstep else []
         argv += ["--parent-pid", str(os.getpid())]
-        super().__init__(scenario, lockstep, argv)
+        super().__init__(scenario, lockstep, argv, quiet)
 
     def start(self) -> None:
         # A session of its own: a Ctrl-C at the terminal reaches hil, which ends the plant's run
-        # first; the firmware then sees the bus close, not the signal. Its summary line goes to
-        # stderr as it says it.
-        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, text=True, start_new_session=True)
+        # first; the firmware then sees the bus close, not the signal. Its summary line is
+        # echoed as it says it.
+        self.proc = subprocess.Popen(
+            self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        )
+        self.read_lines(self.proc.stderr)
         self.port = self._listening(self.proc.stdout)  # type: ignore[arg-type]
 
     def _listening(self, out: IO[str]) -> int:
