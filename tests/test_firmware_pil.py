@@ -413,10 +413,10 @@ def test_a_board_that_faults_mid_run_is_named_with_its_fault_and_leaves_no_qemu_
     image: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     faulty = build.build_pil(tmp_path / "hil-fw-pil-faults.elf", ["-DFW_FAULT_AFTER_STEPS=300"])
-    import hil.cli.firmware as cli_firmware
+    import hil.firmware.rig as rig
     from hil.cli import main
 
-    monkeypatch.setattr(cli_firmware, "ensure_program", lambda target: faulty)
+    monkeypatch.setattr(rig, "ensure_program", lambda target: faulty)
     log_path = tmp_path / "pil.mcap"
     code = main(["run", "paper_sec5_2", "--firmware", "pil", "--log", str(log_path)])
     err = capsys.readouterr().err

@@ -573,10 +573,10 @@ def test_a_firmware_that_crashes_mid_run_is_named_and_leaves_no_process_and_a_co
     program: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     crashing = build.build_sil(tmp_path / "hil-fw-sil-crashes", extra_flags=["-DFW_FAULT_AFTER_STEPS=300"])
-    import hil.cli.firmware as cli_firmware
+    import hil.firmware.rig as rig
     from hil.cli import main
 
-    monkeypatch.setattr(cli_firmware, "ensure_program", lambda target: crashing)
+    monkeypatch.setattr(rig, "ensure_program", lambda target: crashing)
     log_path = tmp_path / "sil.mcap"
     code = main(["run", "paper_sec5_2", "--firmware", "sil", "--lockstep", "--log", str(log_path)])
     err = capsys.readouterr().err
