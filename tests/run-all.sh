@@ -42,6 +42,8 @@ else
     ecu_dir=$(mktemp -d)
     python3 -c 'import sys; from tests.test_outside_controller import compile_ecu; compile_ecu(sys.argv[1])' \
       "$ecu_dir/ecu" && export HIL_ECU_BIN="$ecu_dir/ecu"
+    # and the SIL firmware, which $socketcan runs on vcan0 (hil-fw-sil --socketcan)
+    python3 -c 'from hil.firmware.program import ensure_program; ensure_program()' >/dev/null
   fi
   HIL_VM_CAN_CARDS=2 tests/vm/run-in-vm.sh --timeout 1500 \
     python3 -m pytest -q -p no:cacheprovider --durations=15 "$socketcan" "$ecu_vcan" "$real_can" || code=$?

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -486,3 +487,37 @@ def test_realtime_run_over_vcan0_down_for_good_ends_within_bus_down_timeout_with
     (limit,) = [e for e in contents.events if e["kind"] == "bus_down_timeout"]
     (down,) = [e for e in contents.events if e["kind"] == "bus_down"]
     assert BUS_DOWN_TIMEOUT < limit["mono_time"] - down["mono_time"] <= BUS_DOWN_TIMEOUT + 4 * BUS_FAULT_TS
+
+
+def test_the_sil_firmware_on_raw_socketcan_is_the_ecu_hil_plant_drives_in_lockstep_with_hil_sims_figure(
+    tmp_path: Path,
+) -> None:
+    """``hil-fw-sil --socketcan vcan0``: the firmware node on a CAN bus as an ECU would be (no
+    SLCAN), ``hil plant --bus socketcan:vcan0 --lockstep`` as the rig. The program is built on the
+    host before the guest starts (tests/run-all.sh): the guest sees the checkout read-only."""
+    from hil.firmware.program import ensure_program
+
+    program = ensure_program()  # in the guest: built already, on a host with vcan0: built here if stale
+    fw = subprocess.Popen([str(program), "--socketcan", "vcan0", "--lockstep", "--scenario", "paper_sec5_2"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert fw.stdout is not None and fw.stdout.readline().strip() == "hil-fw-sil: socketcan on vcan0"
+        log = tmp_path / "plant.mcap"
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
+        plant = subprocess.run([sys.executable, "-m", "hil", "plant", "paper_sec5_2", "--bus", "socketcan:vcan0",
+                                "--lockstep", "--duration", "10", "--allow-skip", "--log", str(log)], cwd=tmp_path,
+                               env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+    finally:
+        fw.send_signal(signal.SIGTERM)
+        _, err = fw.communicate(timeout=30)
+    assert plant.returncode == 0, plant.stdout + plant.stderr
+    assert fw.returncode == 0, err
+    m = re.search(r"states accepted (\d+).*?refused (\d+):.*?steps (\d+) .*?SAFE entries (\d+).*?end: stopped "
+                  r"\(SIGTERM\)", err)  # fmt: skip
+    assert m is not None, err
+    assert (int(m[1]), int(m[2]), int(m[4])) == (1000, 0, 0) and int(m[3]) == 1000, err
+    summary = read_log(log).summary
+    assert summary is not None and summary["plant"]["safe_steps"] == 0
+    (judged,) = [c for c in summary["criteria"] if not c["skipped"]]
+    # the figure of hil sim --codec and of the SIL over slcan: the same commands, byte for byte
+    assert judged["passed"] and judged["value"] == pytest.approx(0.00012365, rel=1e-4), judged

@@ -104,6 +104,11 @@ void fw_report(fw_text *t, const char *prog, const char *scenario, int32_t locks
     counted(t, "; SAFE entries ", n->safe_entries);
     counted(t, ", command faults ", n->command_faults);
     counted(t, ", plant safe flags ", n->plant_safe_flags);
+    if (s == NULL) { /* no SLCAN device: the node is on a CAN bus */
+        fw_text_str(t, "; end: ");
+        fw_text_str(t, how);
+        return;
+    }
     counted(t, "; slcan lines ", s->lines);
     counted(t, " (commands ", s->commands);
     counted(t, ", frames in ", s->frames_in);

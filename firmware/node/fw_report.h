@@ -24,7 +24,8 @@ void fw_text_u32(fw_text *t, uint32_t v);
 void fw_text_fixed(fw_text *t, uint32_t v, uint32_t decimals);
 
 /* "PROG: SCENARIO (CONTROLLER, MODE): frames received ... ; end: HOW" without a newline: what the
- * node and its SLCAN device counted (docs/firmware.md, "The firmware's summary line"). */
+ * node and its SLCAN device counted (docs/firmware.md, "The firmware's summary line"); s NULL:
+ * the node has no SLCAN device (a CAN bus), its part is left out. */
 void fw_report(fw_text *t, const char *prog, const char *scenario, int32_t lockstep, const fw_node *nd,
                const fw_slcan *s, const char *how);
 

@@ -2,6 +2,7 @@
  * TCP socket that python-can's slcan interface reaches as socket://127.0.0.1:PORT.
  *
  *   hil-fw-sil --slcan-listen PORT [--scenario NAME] [--lockstep] [--start-timeout S] [--parent-pid PID]
+ *   hil-fw-sil --socketcan IFACE [--scenario NAME] [--lockstep] [--parent-pid PID]     (Linux)
  *
  * Listens on 127.0.0.1:PORT (0: a free port), says "hil-fw-sil: slcan device listening on
  * 127.0.0.1:PORT" on stdout, accepts one connection (TCP_NODELAY), and runs the node of
@@ -11,7 +12,11 @@
  * stderr at the end. Exit 1: no host within --start-timeout (default 30 s) or the parent
  * (--parent-pid) is gone; 2: usage or socket error.
  *
- * This file is the port: the socket, the clock (CLOCK_MONOTONIC), the signals. firmware/node and
+ * With --socketcan the node is on a raw SocketCAN socket instead (vcan0, can0: the kernel filters
+ * the plant's two ids), a controller on the bus as an ECU is; it says "hil-fw-sil: socketcan on
+ * IFACE" on stdout and runs until SIGINT/SIGTERM or the parent is gone (a bus has no end).
+ *
+ * This file is the port: the sockets, the clock (CLOCK_MONOTONIC), the signals. firmware/node and
  * firmware/core make no OS call; a board's port gives them a UART and a timer instead.
  */
 #define _POSIX_C_SOURCE 200809L
@@ -34,6 +39,10 @@
 #include <sys/socket.h>
 
 #ifdef __linux__
+#include <linux/can.h>
+#include <linux/can/raw.h>
+#include <net/if.h>
+#include <sys/ioctl.h>
 #include <sys/prctl.h>
 #endif
 
@@ -62,6 +71,7 @@ static double mono(void)
 
 typedef struct {
     long port;
+    const char *can_iface; /* --socketcan: the bus instead of the SLCAN socket */
     const char *scenario;
     int lockstep;
     double start_timeout;
@@ -73,6 +83,7 @@ static void usage(const char *why)
     if (why != NULL)
         fprintf(stderr, PROG ": %s\n", why);
     fprintf(stderr, "usage: " PROG " --slcan-listen PORT [--scenario NAME] [--lockstep] [--start-timeout S] "
+                    "[--parent-pid PID]\n       " PROG " --socketcan IFACE [--scenario NAME] [--lockstep] "
                     "[--parent-pid PID]\nscenarios:");
     for (size_t i = 0; i < fw_scenario_count(); i++)
         fprintf(stderr, " %s", fw_scenario_at(i)->name);
@@ -112,6 +123,8 @@ static void parse(int argc, char **argv, options *o)
             o->port = (long)number(v, a);
         else if (strcmp(a, "--scenario") == 0)
             o->scenario = v;
+        else if (strcmp(a, "--socketcan") == 0)
+            o->can_iface = v;
         else if (strcmp(a, "--start-timeout") == 0)
             o->start_timeout = number(v, a);
         else if (strcmp(a, "--parent-pid") == 0)
@@ -120,8 +133,10 @@ static void parse(int argc, char **argv, options *o)
             usage("unknown option");
         i++;
     }
-    if (o->port < 0 || o->port > 65535)
-        usage("--slcan-listen PORT (0..65535; 0: any free port) is required");
+    if (o->can_iface != NULL && o->port >= 0)
+        usage("--slcan-listen or --socketcan, not both");
+    if (o->can_iface == NULL && (o->port < 0 || o->port > 65535))
+        usage("--slcan-listen PORT (0..65535; 0: any free port) or --socketcan IFACE is required");
     if (!(o->start_timeout > 0.0))
         usage("--start-timeout must be > 0 s");
 }
@@ -178,6 +193,7 @@ typedef struct {
     fw_node node;
     link_out out;
     double now; /* the arrival time of the batch being fed */
+    int can_fd; /* --socketcan: the raw CAN socket (-1: SLCAN) */
 } device;
 
 /* fw_slcan's frame callback: a frame from the host goes to the node. */
@@ -214,7 +230,7 @@ static void summary(const device *d, const options *o, const char *how)
     static char line[1024];
     fw_text t;
     fw_text_init(&t, line, sizeof line);
-    fw_report(&t, PROG, o->scenario, o->lockstep, &d->node, &d->slcan, how);
+    fw_report(&t, PROG, o->scenario, o->lockstep, &d->node, d->can_fd >= 0 ? NULL : &d->slcan, how);
     fprintf(stderr, "%s\n", line);
 }
 
@@ -324,6 +340,88 @@ static const char *serve(device *d, const options *o)
     }
 }
 
+/* ---- SocketCAN (Linux): the node on a CAN bus --------------------------------------------- */
+
+#ifdef __linux__
+/* The raw socket on IFACE, the kernel passing the plant's two frame kinds only (as hil's own
+ * controller filters); -1 with errno. */
+static int can_open(const char *iface)
+{
+    struct ifreq ifr;
+    size_t n = strlen(iface);
+    if (n == 0 || n >= sizeof ifr.ifr_name) {
+        errno = ENODEV;
+        return -1;
+    }
+    int s = socket(PF_CAN, SOCK_RAW, CAN_RAW);
+    if (s < 0)
+        return -1;
+    memset(&ifr, 0, sizeof ifr);
+    memcpy(ifr.ifr_name, iface, n + 1);
+    struct can_filter f[2] = {{HIL_PLANT_STATE_FRAME_ID, CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG},
+                              {HIL_FAULT_TRUTH_FRAME_ID, CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG}};
+    struct sockaddr_can a;
+    memset(&a, 0, sizeof a);
+    a.can_family = AF_CAN;
+    if (ioctl(s, SIOCGIFINDEX, &ifr) < 0 || setsockopt(s, SOL_CAN_RAW, CAN_RAW_FILTER, f, sizeof f) < 0) {
+        int e = errno;
+        close(s);
+        errno = e;
+        return -1;
+    }
+    a.can_ifindex = ifr.ifr_ifindex;
+    if (bind(s, (struct sockaddr *)&a, sizeof a) < 0) {
+        int e = errno;
+        close(s);
+        errno = e;
+        return -1;
+    }
+    (void)fcntl(s, F_SETFL, fcntl(s, F_GETFL) | O_NONBLOCK);
+    return s;
+}
+
+/* The node's send on the bus: a full transmit queue (ENOBUFS) or a link down loses the frame,
+ * counted, as a bus would. */
+static void can_send(void *ctx, uint32_t id, const uint8_t data[8])
+{
+    device *d = ctx;
+    struct can_frame f;
+    memset(&f, 0, sizeof f);
+    f.can_id = id;
+    f.can_dlc = 8;
+    memcpy(f.data, data, 8);
+    if (write(d->can_fd, &f, sizeof f) != (ssize_t)sizeof f)
+        d->out.write_errors++;
+}
+
+static const char *serve_can(device *d, const options *o)
+{
+    for (;;) {
+        if (g_stop) {
+            fw_node_stop(&d->node);
+            return g_stop == SIGINT ? "interrupted (SIGINT)" : "stopped (SIGTERM)";
+        }
+        if (parent_gone(o))
+            return "the parent process is gone";
+        struct pollfd pf = {d->can_fd, POLLIN, 0};
+        if (poll(&pf, 1, poll_ms(&d->node, mono())) > 0) {
+            struct can_frame f;
+            ssize_t r;
+            while ((r = read(d->can_fd, &f, sizeof f)) == (ssize_t)sizeof f) {
+                int ext = (f.can_id & CAN_EFF_FLAG) != 0;
+                uint32_t id = f.can_id & (ext ? CAN_EFF_MASK : CAN_SFF_MASK);
+                size_t len = (f.can_id & CAN_RTR_FLAG) ? 0u : f.can_dlc;
+                (void)fw_node_frame(&d->node, id, ext, f.data, len > 8u ? 8u : len, mono());
+            }
+            /* ENETDOWN: the link went down (it is said once); the node's watchdog sees the rest */
+            if (r < 0 && errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR && errno != ENETDOWN)
+                return "CAN socket error";
+        }
+        fw_node_tick(&d->node, mono());
+    }
+}
+#endif
+
 int main(int argc, char **argv)
 {
     options o;
@@ -349,6 +447,30 @@ int main(int argc, char **argv)
     }
 
     static device d;
+    d.can_fd = -1;
+    if (o.can_iface != NULL) {
+#ifdef __linux__
+        if (fw_node_init(&d.node, np, sc, can_send, &d) != 0) {
+            fprintf(stderr, PROG ": %s: no parameters for its controller\n", o.scenario);
+            return 2;
+        }
+        d.can_fd = can_open(o.can_iface);
+        if (d.can_fd < 0) {
+            fprintf(stderr, PROG ": --socketcan %s: %s\n", o.can_iface, strerror(errno));
+            return 2;
+        }
+        printf(PROG ": socketcan on %s\n", o.can_iface);
+        fflush(stdout);
+        const char *ended = serve_can(&d, &o);
+        close(d.can_fd);
+        summary(&d, &o, ended);
+        if (d.out.write_errors)
+            fprintf(stderr, PROG ": %lu frames could not be sent\n", d.out.write_errors);
+        return 0;
+#else
+        usage("--socketcan is Linux's");
+#endif
+    }
     if (fw_node_init(&d.node, np, sc, node_send, &d) != 0) {
         fprintf(stderr, PROG ": %s: no parameters for its controller\n", o.scenario);
         return 2;
