@@ -142,10 +142,10 @@ def main() -> None:
               f"to the last row, overhead {(steady - sim) / sim * 100:.1f} % of the simulation (goal <= 5 %; in "
               f"the task: scenario build, metrics {(task - sim) / sim * 100:.1f} %); whole command with start-up, "
               f"planning, table {per_run * 1e3:.1f} ms/run ({(per_run - sim) / sim * 100:.1f} %)")  # fmt: skip
-        same = all(
+        same = len(rows1) == len(rows2) and all(
             {k: v for k, v in a.items() if not k.startswith("elapsed")}
             == {k: v for k, v in b.items() if not k.startswith("elapsed")}
-            for a, b in zip(rows1, rows2)
+            for a, b in zip(rows1, rows2, strict=True)
         )
         print(f"  1- and 2-worker tables identical (but timing): {same}")
         if not args.no_dask:

@@ -543,7 +543,8 @@ def test_the_issue_s_plant_clock_case_with_the_old_rule_would_go_safe():
     port_module.BusClock = OldRule  # type: ignore[misc]
     try:
         r = closed_loop(AdapterClock(ppm=-1000.0), AdapterClock(ppm=-500.0), 40.0)
-    except PlantDiverged:  # the safe command held for seconds: the plant ran away, as in the issue
+    except PlantDiverged as exc:  # the safe command held for seconds: the plant ran away, as in the issue
+        assert "(command u = 0)" in str(exc), exc  # on the safe command, not on some other cause
         return
     finally:
         port_module.BusClock = original  # type: ignore[misc]

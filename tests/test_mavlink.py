@@ -217,12 +217,17 @@ def test_plant_gone_mid_run_is_peer_lost_then_the_run_ends_with_exit_4(sec52, tm
         plant.kill()
         ctrl.kill()
     assert ctrl.returncode == 4, err
-    # peer lost after 3 s of silence, the run ends bus_down_timeout (5 s) later
-    assert 7.0 <= ended <= 20.0
+    # peer lost after 3 s of silence, the run ends bus_down_timeout (5 s) later: in the node's own
+    # times, and never sooner by the wall clock (a pause only makes it later; communicate's
+    # timeout ends a hang)
+    assert ended >= 7.0
     assert "no MAVLink message from the peer for 3 s" in err
     events = read_log(log).events
     kinds = [e["kind"] for e in events]
     assert "peer_lost" in kinds and "bus_down_timeout" in kinds
+    lost = next(e for e in events if e["kind"] == "peer_lost")
+    limit = next(e for e in events if e["kind"] == "bus_down_timeout")
+    assert kinds.index("peer_lost") < kinds.index("bus_down_timeout") and limit["mono_time"] - lost["mono_time"] >= 5.0
     safe = [e for e in events if e["kind"] == "mode" and "SAFE" in e["message"]]
     lost = next(e for e in events if e["kind"] == "peer_lost")
     assert safe and safe[0]["mono_time"] < lost["mono_time"]  # the watchdog went SAFE within 3 Ts, long before

@@ -28,7 +28,7 @@ def test_skipping_the_guest_while_requiring_the_socketcan_tests_fails_before_any
     proc = _run_all({"HIL_REQUIRE_VM": "1", "HIL_SKIP_VM": "1"}, "tests/test_layout.py")
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "HIL_SKIP_VM=1 with HIL_REQUIRE_VM=1: the SocketCAN tests would not run" in proc.stderr
-    assert "full suite" not in proc.stdout  # stopped before the suite
+    assert "== the suite but its timing tests" not in proc.stdout  # stopped before the suite
 
 
 def test_without_require_skipping_the_guest_runs_the_suite_and_says_so() -> None:
@@ -51,4 +51,4 @@ def test_a_host_with_vcan0_runs_the_socketcan_tests_there_and_none_of_them_skips
     assert re.search(r"^11 errors\b", summary), summary
     assert "skipped" not in summary and "passed" not in summary, summary
     assert "HIL_REQUIRE_SOCKETCAN=1 but there is no vcan0 interface here" in proc.stdout
-    assert "full suite" not in proc.stdout  # set -e: the suite does not run after a red SocketCAN stage
+    assert "== the suite but its timing tests" not in proc.stdout  # the suite does not run after a red SocketCAN stage
