@@ -154,7 +154,7 @@ def main() -> None:
             same = all(
                 {k: v for k, v in a.items() if not k.startswith("elapsed")}
                 == {k: v for k, v in b.items() if not k.startswith("elapsed")}
-                for a, b in zip(rows1, rows_d)
+                for a, b in zip(rows1, rows_d, strict=True)
             )
             print(f"  Dask, 2 local workers: {wall_d:7.2f} s  {n / wall_d:6.2f} runs/s   "
                   f"{n / wall_d / r1:.2f}x of 1 local worker; table identical: {same}")  # fmt: skip

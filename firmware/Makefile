@@ -24,8 +24,8 @@ CFLAGS := -std=c99 -O2 -ffp-contract=off -Wall -Wextra -Werror -Wpedantic -Wshad
 SOURCES := core/fw_model.c core/fw_sign.c core/fw_rbf.c core/fw_anneftcs.c core/fw_ismc.c core/fw_run.c core/fw_layout.c core/fw_scenarios.c
 HEADERS := core/fw_core.h generated/params.h
 # The node: portable C (no OS call, no heap), over the frame layer cantools generated from the DBC.
-NODE_SOURCES := node/fw_e2e.c node/fw_frames.c node/fw_rx.c node/fw_node.c node/fw_node_params.c node/fw_slcan.c node/fw_report.c generated/hil.c
-NODE_HEADERS := node/fw_e2e.h node/fw_frames.h node/fw_rx.h node/fw_node.h node/fw_slcan.h node/fw_report.h generated/hil.h generated/hil_signals.h generated/node_params.h
+NODE_SOURCES := node/fw_e2e.c node/fw_frames.c node/fw_rx.c node/fw_node.c node/fw_node_params.c node/fw_slcan.c node/fw_device.c node/fw_report.c generated/hil.c
+NODE_HEADERS := node/fw_e2e.h node/fw_frames.h node/fw_rx.h node/fw_node.h node/fw_slcan.h node/fw_device.h node/fw_report.h generated/hil.h generated/hil_signals.h generated/node_params.h
 # The host port: a TCP socket, the monotonic clock, signals.
 HOST_SOURCES := port/host/main.c
 # The mps2-an500 port (PIL): the same node on QEMU's Cortex-M7 (double-precision FPU), built

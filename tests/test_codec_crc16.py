@@ -139,7 +139,7 @@ def test_crc16_dbc_has_the_four_messages_of_hil_dbc_with_the_same_ids_and_signal
     assert [(m.name, m.frame_id, m.length) for m in db16.messages] == [
         (m.name, m.frame_id, m.length) for m in db8.messages
     ]
-    for m8, m16 in zip(db8.messages, db16.messages):
+    for m8, m16 in zip(db8.messages, db16.messages, strict=True):
         assert [s.name for s in m16.signals] == [s.name for s in m8.signals]
         assert (m16.get_signal_by_name("CRC").start, m16.get_signal_by_name("CRC").length) == (0, 16)
         assert (m16.get_signal_by_name("Alive").start, m16.get_signal_by_name("Alive").length) == (16, 4)

@@ -58,7 +58,7 @@ def test_frames_read_back_by_python_can_with_same_ids_data_direction_and_order(
     # timestamps: ASC stores them relative to the first frame, the others absolute
     t0 = contents.frames[0]["wall_time"]
     offset = t0 if fmt == "asc" else 0.0
-    for m, f in zip(msgs, contents.frames):
+    for m, f in zip(msgs, contents.frames, strict=True):
         assert m.timestamp + offset == pytest.approx(f["wall_time"], abs=2e-5)
     # the generic reader picks the same frames by suffix
     assert _got(can.LogReader(out)) == _expected(contents)
@@ -69,7 +69,7 @@ def test_csv_has_a_header_and_one_row_per_cycle_with_every_field(contents, tmp_p
     rows = list(csv.reader(out.open()))
     assert rows[0] == list(CYCLE_FIELDS) and len(rows[0]) == 25
     assert len(rows) == 1 + 100
-    for row, rec in zip(rows[1:], contents.cycles):
+    for row, rec in zip(rows[1:], contents.cycles, strict=True):
         cells = dict(zip(rows[0], row))
         assert int(cells["cycle"]) == rec["cycle"] and cells["mode"] == rec["mode"]
         for key in ("t", "u", "u1", "u2", "s", "fhat", "fault_estimate", "x1"):

@@ -94,12 +94,12 @@ def test_in_lockstep_the_board_sends_byte_for_byte_the_commands_of_hil_sim_codec
              for log in logs]  # fmt: skip
     ref = reference(tmp_path, scenario)  # meanwhile
     outs = [p.communicate(timeout=300) for p in procs]
-    for p, (out, err) in zip(procs, outs):
+    for p, (out, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, out + err
         assert gone(qemu_pid(err), QEMU_PROGRAM)
     commands, statuses = expected_frames(ref)
     costs = []
-    for log_path, (out, err) in zip(logs, outs):
+    for log_path, (out, err) in zip(logs, outs, strict=True):
         log = read_log(log_path)
         summary = log.summary
         assert log.complete and summary is not None and log.metadata["firmware"] == "pil"
@@ -107,7 +107,7 @@ def test_in_lockstep_the_board_sends_byte_for_byte_the_commands_of_hil_sim_codec
         assert all(c["passed"] and not c["skipped"] for c in summary["criteria"]), summary["criteria"]
         got_commands, got_statuses = received(log, "actuator_command"), received(log, "controller_status")
         assert len(ref) == len(got_commands) == steps
-        assert sum(a == b for a, b in zip(got_commands, commands)) == steps and got_commands == commands
+        assert sum(a == b for a, b in zip(got_commands, commands, strict=True)) == steps and got_commands == commands
         assert got_statuses == statuses
         assert [s["u"] for s in log.plant_steps] == quantised([float(q["u"]) for q in ref])
         m = FW_SUMMARY.search(err)
@@ -194,7 +194,7 @@ def test_the_tuned_scenario_and_a_fault_of_ones_own_get_on_the_board_the_verdict
     sims = [subprocess.run([sys.executable, "-m", "hil", "sim", case], cwd=ROOT, env=ENV, capture_output=True,
                            text=True, timeout=120) for case in cases]  # fmt: skip
     verdict = re.compile(r"^  (PASS|FAIL|SKIP)  (\w+ over \[[\d., ]+\) s)", re.M)
-    for case, proc, sim in zip(cases, procs, sims):
+    for case, proc, sim in zip(cases, procs, sims, strict=True):
         out, err = proc.communicate(timeout=300)
         board, model = verdict.findall(out), verdict.findall(sim.stdout)
         print(f"\n{Path(case).name}: on the board {board}")
@@ -342,6 +342,7 @@ def test_a_flood_on_the_state_id_and_a_malformed_stream_through_the_uart_are_ref
     assert judged and all(r.passed for r in judged), results
 
 
+@pytest.mark.timing
 def test_a_plant_silent_for_30_states_sends_the_board_to_safe_within_its_watchdog_and_it_comes_back(
     image: Path, tmp_path: Path
 ) -> None:

@@ -477,8 +477,8 @@ def test_in_lockstep_the_firmware_sends_byte_for_byte_the_commands_and_statuses_
     ref = reference(tmp_path, scenario)
     commands, statuses = expected_frames(ref)
     got_commands, got_statuses = received(log, "actuator_command"), received(log, "controller_status")
-    same_c = sum(a == b for a, b in zip(got_commands, commands))
-    same_s = sum(a == b for a, b in zip(got_statuses, statuses))
+    same_c = sum(a == b for a, b in zip(got_commands, commands, strict=True))
+    same_s = sum(a == b for a, b in zip(got_statuses, statuses, strict=True))
     print(f"\n{scenario}, lockstep: commands {same_c}/{len(commands)} byte-identical to hil sim --codec, "
           f"statuses {same_s}/{len(statuses)}; {FW_SUMMARY.search(r.stderr)[0] if FW_SUMMARY.search(r.stderr) else ''}")  # fmt: skip
     assert len(ref) == len(commands) == len(got_commands) == steps

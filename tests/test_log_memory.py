@@ -33,7 +33,10 @@ from tests.fakes import FakeClock, ScriptedPlantPort
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 TS = 0.01
-MARKS = (1499, 3499)  # memory measured after these cycles: warm-up done, 2000 cycles apart
+# Memory measured after these cycles: warm-up done, 1800 cycles apart, each the last cycle of a
+# file when split every 300 (the same point of a file's life: between two marks at different
+# points a file's own buffers, finished or not, hid 100 B a cycle).
+MARKS = (1499, 3299)
 BYTES_PER_CYCLE = 20  # the bound: a fifth of the 100 B a cycle the test must catch
 # A small chunk makes the unsplit file's per-chunk index show: a chunk every ~16 cycles.
 CHUNK_SIZE = 16 * 1024
@@ -145,9 +148,13 @@ def test_a_long_logged_run_keeps_nothing_per_cycle_frame_or_file(tmp_path, what,
     assert growth_per_cycle(sizes) < BYTES_PER_CYCLE, (what, sizes)
 
 
-def test_the_bound_catches_100_bytes_kept_per_cycle(tmp_path):
-    sizes = held_bytes_at_marks(tmp_path, keep_per_cycle=100)
-    assert growth_per_cycle(sizes) > 4 * BYTES_PER_CYCLE, sizes
+@pytest.mark.parametrize(
+    ("what", "recorder"),
+    [("one log file", {}), ("a log split every 300 cycles", {"split_cycles": 300})],
+)
+def test_the_bound_catches_100_bytes_kept_per_cycle(tmp_path, what, recorder):
+    sizes = held_bytes_at_marks(tmp_path, keep_per_cycle=100, **recorder)
+    assert growth_per_cycle(sizes) > 4 * BYTES_PER_CYCLE, (what, sizes)
 
 
 def test_the_packed_chunk_index_writes_the_very_same_file():

@@ -272,9 +272,9 @@ def test_lockstep_log_time_span_is_the_run_duration_within_one_ts(lockstep_log, 
     assert abs(checked.span() - duration) <= TS * 1.001  # the span ends at the last cycle: one Ts short
     # each cycle at start + t, frames and events at their cycle's: the timeline is the run's
     start = checked.log_times[TOPIC_CYCLE][0] - round(cycles[0]["t"] * 1e9)
-    assert all(lt == start + round(c["t"] * 1e9) for lt, c in zip(checked.log_times[TOPIC_CYCLE], cycles))
+    assert all(lt == start + round(c["t"] * 1e9) for lt, c in zip(checked.log_times[TOPIC_CYCLE], cycles, strict=True))
     for topic in ("/can/frames", TOPIC_EVENTS, "/hil/fault_truth"):
-        for lt, r in zip(checked.log_times[topic], checked.records[topic]):
+        for lt, r in zip(checked.log_times[topic], checked.records[topic], strict=True):
             assert lt == start + round(r["t"] * 1e9), topic
     assert read_log(lockstep_log).metadata["run_kind"] == "lockstep"
 
@@ -300,7 +300,7 @@ def test_real_time_udp_log_is_valid_with_wall_clock_log_times(tmp_path):
     checked = validate(path)
     _assert_strict(checked, {TOPIC_CYCLE: 280, "/can/frames": 1000})
     assert all(before <= lt <= after for lts in checked.log_times.values() for lt in lts)
-    for lt, c in zip(checked.log_times[TOPIC_CYCLE], checked.records[TOPIC_CYCLE]):
+    for lt, c in zip(checked.log_times[TOPIC_CYCLE], checked.records[TOPIC_CYCLE], strict=True):
         assert abs(lt / 1e9 - c["wall_time"]) < 0.05  # logTime: the wall clock at the record
     print(f"real time: {checked.total} messages validated, {len(checked.errors)} errors")
 

@@ -200,7 +200,7 @@ def test_streaming_window_figures_equal_the_full_trace_figures(sec52, batch):
 def test_a_window_of_one_batch_is_bit_identical_to_numpy_over_the_whole_trace(sec52):
     trace = simulate(sec52)
     phases = sec52.fault.phases(sec52.duration)
-    for row, (a, b) in zip(phase_table(trace, phases), phases):
+    for row, (a, b) in zip(phase_table(trace, phases), phases, strict=True):
         m = in_window(trace["t"], a, b)
         err = trace["fault_estimate"][m] - trace["f"][m]
         assert row.max_abs_y == np.max(np.abs(trace["x1"][m]))
@@ -221,7 +221,7 @@ def test_the_lockstep_summary_from_streamed_windows_equals_the_one_from_the_kept
     outcome, _ = run_hil(sc, parse_bus_spec("virtual:long-sum"), True, 4.0, keep_trace=True)
     whole = WholeRun(outcome.trace)
     phases = sc.fault.phases(sc.duration)
-    for s, w in zip(phase_table(outcome.windows, phases), phase_table(whole, phases)):
+    for s, w in zip(phase_table(outcome.windows, phases), phase_table(whole, phases), strict=True):
         np.testing.assert_array_equal(s.max_abs_y, w.max_abs_y)  # NaN for a phase past the run's end
         for name in SUMS:
             np.testing.assert_allclose(getattr(s, name), getattr(w, name), rtol=1e-12)

@@ -210,8 +210,8 @@ def test_the_outside_ecu_in_lockstep_over_slcan_drives_the_plant_through_hil_sim
     with reference.open() as f:
         ref = list(csv.DictReader(f))
     assert len(steps) == len(ref) == STEPS
-    x1_differ = [s["step"] for s, q in zip(steps, ref) if round(s["x1"] * 1e5) != round(float(q["x1"]) * 1e5)]
-    u_differ = [s["step"] for s, q in zip(steps, ref) if round(s["u"] * 1e4) != round(float(q["u"]) * 1e4)]
+    x1_differ = [s["step"] for s, q in zip(steps, ref, strict=True) if round(s["x1"] * 1e5) != round(float(q["x1"]) * 1e5)]
+    u_differ = [s["step"] for s, q in zip(steps, ref, strict=True) if round(s["u"] * 1e4) != round(float(q["u"]) * 1e4)]
     assert x1_differ == [] and u_differ == [], (x1_differ[:5], u_differ[:5])
     assert summary["plant"]["safe_steps"] == 0
     assert (

@@ -70,7 +70,7 @@ def test_report_metrics_equal_those_computed_from_the_cycle_records(hil_log, tmp
     data = json.loads((out / "metrics.json").read_text())[0]
     cycles = read_log(hil_log).cycles
     tr = Trace.from_cycle_records(cycles, "direct")
-    for row, (a, b) in zip(data["phases"], [(0, 10), (10, 20), (20, 30)]):
+    for row, (a, b) in zip(data["phases"], [(0, 10), (10, 20), (20, 30)], strict=True):
         assert (row["start"], row["end"]) == (a, b)
         assert row["max_abs_y"] == max(abs(c["x1"]) for c in cycles if a <= c["t"] < b)
         assert row["rms_y"] == pytest.approx(metric(tr, "rms_y", a, b), rel=1e-12)

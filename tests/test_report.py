@@ -270,7 +270,7 @@ def test_without_summary_criteria_are_evaluated_from_the_records_and_agree(locks
     assert [(c["criterion"], c["passed"]) for c in m["criteria"]] == [
         (c["criterion"], c["passed"]) for c in contents.summary["criteria"]
     ]
-    for mine, theirs in zip(m["criteria"], contents.summary["criteria"]):
+    for mine, theirs in zip(m["criteria"], contents.summary["criteria"], strict=True):
         assert mine["value"] == pytest.approx(theirs["value"], rel=1e-9, abs=1e-12)
     assert m["passed"] is True and m["counts"]["lost_frames"] is None
     assert m["counts"]["overruns"] == 0 and m["counts"]["rejected_frames"] == 0

@@ -47,6 +47,7 @@
 #endif
 
 #include "../../core/fw_core.h"
+#include "../../node/fw_device.h"
 #include "../../node/fw_node.h"
 #include "../../node/fw_report.h"
 #include "../../node/fw_slcan.h"
@@ -189,39 +190,10 @@ static void slcan_write(void *ctx, const uint8_t *bytes, size_t n)
 }
 
 typedef struct {
-    fw_slcan slcan;
-    fw_node node;
+    fw_device dev; /* the node behind its SLCAN device (firmware/node/fw_device.h) */
     link_out out;
-    double now; /* the arrival time of the batch being fed */
     int can_fd; /* --socketcan: the raw CAN socket (-1: SLCAN) */
 } device;
-
-/* fw_slcan's frame callback: a frame from the host goes to the node. */
-static void slcan_frame(void *ctx, const fw_can_frame *f)
-{
-    device *d = ctx;
-    /* A frame comes only while the channel is open; an "O" earlier in this batch opened it. */
-    fw_node_set_sending(&d->node, fw_slcan_sending(&d->slcan));
-    (void)fw_node_frame(&d->node, f->id, f->extended, f->data, f->remote ? 0u : f->dlc, d->now);
-}
-
-/* The node's send: a classic frame out through the SLCAN device. */
-static void node_send(void *ctx, uint32_t id, const uint8_t data[8])
-{
-    device *d = ctx;
-    fw_can_frame f;
-    memset(&f, 0, sizeof f);
-    f.id = id;
-    f.dlc = 8;
-    memcpy(f.data, data, 8);
-    fw_slcan_send(&d->slcan, &f);
-}
-
-/* fw_slcan's callbacks get the device; its write needs the link. */
-static void device_write(void *ctx, const uint8_t *bytes, size_t n)
-{
-    slcan_write(&((device *)ctx)->out, bytes, n);
-}
 
 /* ---- the summary line ----------------------------------------------------------------- */
 
@@ -230,7 +202,7 @@ static void summary(const device *d, const options *o, const char *how)
     static char line[1024];
     fw_text t;
     fw_text_init(&t, line, sizeof line);
-    fw_report(&t, PROG, o->scenario, o->lockstep, &d->node, d->can_fd >= 0 ? NULL : &d->slcan, how);
+    fw_report(&t, PROG, o->scenario, o->lockstep, &d->dev.node, d->can_fd >= 0 ? NULL : &d->dev.slcan, how);
     fprintf(stderr, "%s\n", line);
 }
 
@@ -309,14 +281,14 @@ static const char *serve(device *d, const options *o)
     static uint8_t buf[4096];
     for (;;) {
         if (g_stop) {
-            fw_node_stop(&d->node); /* the safe command, then STOPPED, as hil's controller ends */
+            fw_node_stop(&d->dev.node); /* the safe command, then STOPPED, as hil's controller ends */
             flush_out(&d->out);
             return g_stop == SIGINT ? "interrupted (SIGINT)" : "stopped (SIGTERM)";
         }
         if (parent_gone(o))
             return "the parent process is gone";
         struct pollfd pf = {d->out.fd, POLLIN, 0};
-        int pr = poll(&pf, 1, poll_ms(&d->node, mono()));
+        int pr = poll(&pf, 1, poll_ms(&d->dev.node, mono()));
         if (pr > 0) {
             ssize_t r = read(d->out.fd, buf, sizeof buf);
             if (r == 0)
@@ -330,12 +302,11 @@ static const char *serve(device *d, const options *o)
                  * with Nagle on its side, the second waits for our ACK: never delay it. */
                 (void)setsockopt(d->out.fd, IPPROTO_TCP, TCP_QUICKACK, &one, sizeof one);
 #endif
-                d->now = mono(); /* the arrival of this batch: the port's receive time */
-                fw_slcan_feed_bytes(&d->slcan, buf, (size_t)r);
-                fw_node_set_sending(&d->node, fw_slcan_sending(&d->slcan));
+                /* the arrival of this batch: the port's receive time */
+                fw_device_feed(&d->dev, buf, (size_t)r, mono());
             }
         }
-        fw_node_tick(&d->node, mono());
+        fw_node_tick(&d->dev.node, mono());
         flush_out(&d->out);
     }
 }
@@ -398,26 +369,26 @@ static const char *serve_can(device *d, const options *o)
 {
     for (;;) {
         if (g_stop) {
-            fw_node_stop(&d->node);
+            fw_node_stop(&d->dev.node);
             return g_stop == SIGINT ? "interrupted (SIGINT)" : "stopped (SIGTERM)";
         }
         if (parent_gone(o))
             return "the parent process is gone";
         struct pollfd pf = {d->can_fd, POLLIN, 0};
-        if (poll(&pf, 1, poll_ms(&d->node, mono())) > 0) {
+        if (poll(&pf, 1, poll_ms(&d->dev.node, mono())) > 0) {
             struct can_frame f;
             ssize_t r;
             while ((r = read(d->can_fd, &f, sizeof f)) == (ssize_t)sizeof f) {
                 int ext = (f.can_id & CAN_EFF_FLAG) != 0;
                 uint32_t id = f.can_id & (ext ? CAN_EFF_MASK : CAN_SFF_MASK);
                 size_t len = (f.can_id & CAN_RTR_FLAG) ? 0u : f.can_dlc;
-                (void)fw_node_frame(&d->node, id, ext, f.data, len > 8u ? 8u : len, mono());
+                (void)fw_node_frame(&d->dev.node, id, ext, f.data, len > 8u ? 8u : len, mono());
             }
             /* ENETDOWN: the link went down (it is said once); the node's watchdog sees the rest */
             if (r < 0 && errno != EAGAIN && errno != EWOULDBLOCK && errno != EINTR && errno != ENETDOWN)
                 return "CAN socket error";
         }
-        fw_node_tick(&d->node, mono());
+        fw_node_tick(&d->dev.node, mono());
     }
 }
 #endif
@@ -450,7 +421,7 @@ int main(int argc, char **argv)
     d.can_fd = -1;
     if (o.can_iface != NULL) {
 #ifdef __linux__
-        if (fw_node_init(&d.node, np, sc, can_send, &d) != 0) {
+        if (fw_node_init(&d.dev.node, np, sc, can_send, &d) != 0) {
             fprintf(stderr, PROG ": %s: no parameters for its controller\n", o.scenario);
             return 2;
         }
@@ -471,12 +442,10 @@ int main(int argc, char **argv)
         usage("--socketcan is Linux's");
 #endif
     }
-    if (fw_node_init(&d.node, np, sc, node_send, &d) != 0) {
+    if (fw_device_init(&d.dev, np, sc, slcan_write, &d.out) != 0) {
         fprintf(stderr, PROG ": %s: no parameters for its controller\n", o.scenario);
         return 2;
     }
-    fw_slcan_init(&d.slcan, device_write, slcan_frame, &d);
-    fw_node_set_sending(&d.node, 0); /* until the host opens the channel */
 
     int port = 0;
     int ls = listen_on(o.port, &port);

@@ -17,6 +17,7 @@
 #include <string.h>
 
 #include "../../core/fw_core.h"
+#include "../../node/fw_device.h"
 #include "../../node/fw_node.h"
 #include "../../node/fw_report.h"
 #include "../../node/fw_slcan.h"
@@ -168,9 +169,7 @@ static uint32_t median(uint32_t *a, uint32_t n)
 /* ---- the device ------------------------------------------------------------------------------- */
 
 typedef struct {
-    fw_slcan slcan;
-    fw_node node;
-    double now; /* the arrival time of the bytes being fed */
+    fw_device dev; /* the node behind its SLCAN device (firmware/node/fw_device.h) */
     int32_t opened;
 } device;
 
@@ -182,24 +181,6 @@ static void uart_write(void *ctx, const uint8_t *bytes, size_t n)
         }
         UART_DATA(UART0_BASE) = bytes[i];
     }
-}
-
-static void slcan_frame(void *ctx, const fw_can_frame *f)
-{
-    device *d = ctx;
-    fw_node_set_sending(&d->node, fw_slcan_sending(&d->slcan));
-    (void)fw_node_frame(&d->node, f->id, f->extended, f->data, f->remote ? 0u : f->dlc, d->now);
-}
-
-static void node_send(void *ctx, uint32_t id, const uint8_t data[8])
-{
-    device *d = ctx;
-    fw_can_frame f;
-    memset(&f, 0, sizeof f);
-    f.id = id;
-    f.dlc = 8;
-    memcpy(f.data, data, 8);
-    fw_slcan_send(&d->slcan, &f);
 }
 
 /* ---- options ---------------------------------------------------------------------------------- */
@@ -260,7 +241,7 @@ static void summary(const device *d, const options *o, meter *m)
     static char line[1280];
     fw_text t;
     fw_text_init(&t, line, sizeof line);
-    fw_report(&t, PROG, o->scenario, o->lockstep, &d->node, &d->slcan, "the host closed the channel");
+    fw_report(&t, PROG, o->scenario, o->lockstep, &d->dev.node, &d->dev.slcan, "the host closed the channel");
     if (m->shift >= 0 && m->n > 0u) {
         uint32_t kept = m->n < METER_SAMPLES ? m->n : METER_SAMPLES;
         fw_text_str(&t, "; instructions per step: min ");
@@ -305,14 +286,12 @@ int main(void)
     }
     const fw_scenario *sc = fw_scenario_find(o.scenario);
     const fw_node_params *np = fw_node_params_find(o.scenario, o.lockstep);
-    if (sc == NULL || np == NULL || fw_node_init(&dev.node, np, sc, node_send, &dev) != 0) {
+    if (sc == NULL || np == NULL || fw_device_init(&dev.dev, np, sc, uart_write, NULL) != 0) {
         board_puts(PROG ": unknown scenario (the firmware carries the built-in scenarios' parameters)\n");
         return 2;
     }
     met.shift = o.shift;
-    fw_node_set_meter(&dev.node, meter_step, &met);
-    fw_slcan_init(&dev.slcan, uart_write, slcan_frame, &dev);
-    fw_node_set_sending(&dev.node, 0); /* until the host opens the channel */
+    fw_node_set_meter(&dev.dev.node, meter_step, &met);
 
     SYST_RVR = SYST_MASK;
     SYST_CVR = 0u;
@@ -343,17 +322,15 @@ int main(void)
         }
         double now = now_s();
         if (n > 0u) {
-            dev.now = now;
-            fw_slcan_feed_bytes(&dev.slcan, batch, n);
-            fw_node_set_sending(&dev.node, fw_slcan_sending(&dev.slcan));
-            if (dev.slcan.open)
+            fw_device_feed(&dev.dev, batch, n, now);
+            if (dev.dev.slcan.open)
                 dev.opened = 1;
             else if (dev.opened)
                 break; /* "C": the host is done */
         }
-        fw_node_tick(&dev.node, now);
+        fw_node_tick(&dev.dev.node, now);
         double when;
-        if (fw_node_next_tick(&dev.node, &when))
+        if (fw_node_next_tick(&dev.dev.node, &when))
             wake_at(when, now_s());
     }
     summary(&dev, &o, &met);

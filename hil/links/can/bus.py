@@ -36,6 +36,7 @@ import select
 import socket
 import sys
 import threading
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -413,18 +414,20 @@ def open_bus(spec: BusSpec) -> can.BusABC:
         print(f"hil: warning: python-can: {message}", file=sys.stderr)
     if spec.interface == "slcan" and str(spec.channel).startswith("socket://"):
         _no_delay(bus)
-        bus.serialPortOrig = _BufferedSocketPort(bus.serialPortOrig)  # type: ignore[attr-defined]
-        _slcan_poll(bus)
+        port = _BufferedSocketPort(bus.serialPortOrig)  # type: ignore[attr-defined]
+        bus.serialPortOrig = port  # type: ignore[attr-defined]
+        _slcan_lines(bus, port)
     return bus
 
 
 class _BufferedSocketPort:
-    """pyserial's ``socket://`` port under python-can's slcan, its reads served from a buffer.
+    """pyserial's ``socket://`` port under python-can's slcan, read a line at a time.
 
-    python-can reads an SLCAN line a byte at a time, and on a socket each ``read(1)`` is a
-    ``select`` and a ``recv``: 22 of each per frame, most of a lockstep step's time. Here a read
-    takes everything the socket holds at once and hands it out byte by byte; the rest (writes,
-    timeouts, close) is the port's own."""
+    python-can reads an SLCAN line a byte at a time (``slcanBus._read``), and on a socket each
+    ``read(1)`` is a ``select`` and a ``recv``, and a poll that finds nothing waits the port's
+    1 ms timeout: most of a lockstep step's time. Here the socket is read for everything it holds
+    at once and whole lines are handed out (``_slcan_lines``); writes, timeouts and close are the
+    port's own."""
 
     def __init__(self, port: Any) -> None:
         object.__setattr__(self, "_port", port)
@@ -440,21 +443,35 @@ class _BufferedSocketPort:
     def in_waiting(self) -> int:
         return len(self._buf) or self._port.in_waiting  # the port's: 1 when its socket is readable
 
-    def read(self, size: int = 1) -> bytes:
-        buf = self._buf
-        if len(buf) < size:
-            sock = self._port._socket
-            if select.select([sock], [], [], 0)[0]:  # what is there, all of it, without waiting
-                chunk = sock.recv(65536)
-                if not chunk:
-                    import serial
+    def fill(self, timeout: float | None) -> bool:
+        """What the socket holds, within ``timeout`` s (None: until something comes); False: nothing."""
+        sock = self._port._socket
+        if not select.select([sock], [], [], timeout)[0]:
+            return False
+        chunk = sock.recv(65536)
+        if not chunk:
+            import serial
 
-                    raise serial.SerialException("socket disconnected")  # what pyserial says
-                buf += chunk
-            else:  # else up to the port's timeout for what was asked
-                buf += self._port.read(size - len(buf))
-        out = bytes(buf[:size])
-        del buf[:size]
+            raise serial.SerialException("socket disconnected")  # what pyserial says
+        self._buf += chunk
+        return True
+
+    def take_line(self) -> bytes | None:
+        """The first line with its end (CR, or BEL for a refusal), or None when none is whole yet."""
+        buf = self._buf
+        ends = [i for i in (buf.find(b"\r"), buf.find(b"\a")) if i >= 0]
+        if not ends:
+            return None
+        end = min(ends) + 1
+        line = bytes(buf[:end])
+        del buf[:end]
+        return line
+
+    def read(self, size: int = 1) -> bytes:
+        if len(self._buf) < size and not self.fill(0):
+            self._buf += self._port.read(size - len(self._buf))  # up to the port's timeout
+        out = bytes(self._buf[:size])
+        del self._buf[:size]
         return out
 
     def reset_input_buffer(self) -> None:
@@ -462,20 +479,23 @@ class _BufferedSocketPort:
         self._port.reset_input_buffer()
 
 
-def _slcan_poll(bus: can.BusABC) -> None:
-    """python-can's slcan reads its serial port a byte at a time with a 1 ms timeout, so a poll
-    that finds nothing (``recv(0)``, a node draining its queue) waits that 1 ms: a lockstep
-    step's drain would cost more than its frames. A poll with nothing waiting returns at once."""
-    port, queue, internal = getattr(bus, "serialPortOrig", None), getattr(bus, "_queue", None), bus._recv_internal
-    if port is None or queue is None or not hasattr(port, "in_waiting"):
-        return
+def _slcan_lines(bus: can.BusABC, port: _BufferedSocketPort) -> None:
+    """python-can's slcan bus reading whole lines from ``port`` (``_read(timeout)``: a line, or
+    None once ``timeout`` s passed without one), its errors as python-can words them."""
+    from can.exceptions import error_check
 
-    def recv_internal(timeout: float | None) -> tuple[can.Message | None, bool]:
-        if timeout == 0 and not queue.qsize() and not getattr(bus, "_buffer", b"") and port.in_waiting == 0:
-            return None, False
-        return internal(timeout)
+    def read_line(timeout: float | None) -> str | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with error_check("Could not read from serial device"):
+            while True:
+                line = port.take_line()
+                if line is not None:
+                    return line.decode()
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                if not port.fill(left) and left is not None and time.monotonic() >= deadline:  # type: ignore[operator]
+                    return None
 
-    bus._recv_internal = recv_internal  # type: ignore[method-assign]
+    bus._read = read_line  # type: ignore[attr-defined]
 
 
 def _no_delay(bus: can.BusABC) -> None:
