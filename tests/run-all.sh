@@ -2,7 +2,8 @@
 # The project's test command. First the SocketCAN tests on a real vcan0: on this host when it
 # has one (run outside the private namespace below, which holds only loopback), else in a
 # small QEMU guest, which also has two emulated SJA1000 CAN controllers for
-# tests/test_real_can.py (HIL_SKIP_VM=1 leaves the guest out). Then the whole suite in private
+# tests/test_real_can.py (which runs there on a host with vcan0 too; HIL_SKIP_VM=1 leaves the
+# guest out). Then the whole suite in private
 # loopback-only network namespaces (the udp bus tests need them), without the SocketCAN module,
 # which ran above: a parallel part and a one-at-a-time part (see the end). HIL_REQUIRE_VM=1 (set
 # by .ci/run) makes every path on which the SocketCAN tests did not run an error, whatever
@@ -21,20 +22,9 @@ socketcan=tests/test_socketcan.py
 ecu_vcan=tests/test_outside_controller_vcan.py
 real_can=tests/test_real_can.py  # two emulated SJA1000 controllers: only the guest has them
 required=${HIL_REQUIRE_VM:-0}
-if [ -e "${HIL_NET_SYSFS:-/sys/class/net}/vcan0" ]; then
-  echo "== vcan0 exists here: the SocketCAN tests run on this host"
-  # HIL_REQUIRE_SOCKETCAN=1: a test that finds no usable vcan0 fails instead of skipping.
-  HIL_REQUIRE_SOCKETCAN=1 python3 -m pytest -q -p no:cacheprovider "$socketcan" "$ecu_vcan"
-  echo "== $real_can not run: its two SJA1000 controllers exist only in the QEMU guest"
-elif [ "${HIL_SKIP_VM:-0}" = 1 ]; then
-  if [ "$required" = 1 ]; then
-    echo "== error: HIL_SKIP_VM=1 with HIL_REQUIRE_VM=1: the SocketCAN tests would not run" \
-         "(no vcan0 here, and the guest is left out)" >&2
-    exit 1
-  fi
-  echo "== HIL_SKIP_VM=1: SocketCAN tests skipped (no vcan0 here)"
-else
-  echo "== SocketCAN tests in a QEMU guest with a real vcan0 and two SJA1000 CAN controllers"
+# The SocketCAN test files given, in the QEMU guest; 125 from the guest (none could be provided
+# here: packages, kernel, qemu) is a warning unless HIL_REQUIRE_VM=1.
+in_guest() {
   code=0
   # The outside ECU of $ecu_vcan, built here (gcc in the emulated guest takes ~15 s); the
   # guest sees this machine's files read-only, and the test takes it when newer than its sources.
@@ -46,14 +36,39 @@ else
     python3 -c 'from hil.firmware.program import ensure_program; ensure_program()' >/dev/null
   fi
   HIL_VM_CAN_CARDS=2 tests/vm/run-in-vm.sh --timeout 1500 \
-    python3 -m pytest -q -p no:cacheprovider --durations=15 "$socketcan" "$ecu_vcan" "$real_can" || code=$?
+    python3 -m pytest -q -p no:cacheprovider --durations=15 "$@" || code=$?
   if [ "$code" = 125 ] && [ "$required" != 1 ]; then
-    # 125: no guest could be provided here (packages, kernel, qemu); the tests did not run.
-    echo "== WARNING: SocketCAN tests NOT run: the VM could not be provided (see above);" \
+    echo "== WARNING: $* NOT run: the VM could not be provided (see above);" \
          "HIL_REQUIRE_VM=1 makes this an error"
   elif [ "$code" != 0 ]; then
     exit "$code"
   fi
+}
+if [ -e "${HIL_NET_SYSFS:-/sys/class/net}/vcan0" ]; then
+  if [ "${HIL_SKIP_VM:-0}" = 1 ] && [ "$required" = 1 ]; then
+    echo "== error: HIL_SKIP_VM=1 with HIL_REQUIRE_VM=1: $real_can would not run" \
+         "(its two SJA1000 controllers exist only in the QEMU guest)" >&2
+    exit 1
+  fi
+  echo "== vcan0 exists here: the SocketCAN tests run on this host"
+  # HIL_REQUIRE_SOCKETCAN=1: a test that finds no usable vcan0 fails instead of skipping.
+  HIL_REQUIRE_SOCKETCAN=1 python3 -m pytest -q -p no:cacheprovider "$socketcan" "$ecu_vcan"
+  if [ "${HIL_SKIP_VM:-0}" = 1 ]; then
+    echo "== HIL_SKIP_VM=1: $real_can not run (its two SJA1000 controllers exist only in the QEMU guest)"
+  else
+    echo "== $real_can in a QEMU guest: its two SJA1000 controllers exist only there"
+    in_guest "$real_can"
+  fi
+elif [ "${HIL_SKIP_VM:-0}" = 1 ]; then
+  if [ "$required" = 1 ]; then
+    echo "== error: HIL_SKIP_VM=1 with HIL_REQUIRE_VM=1: the SocketCAN tests would not run" \
+         "(no vcan0 here, and the guest is left out)" >&2
+    exit 1
+  fi
+  echo "== HIL_SKIP_VM=1: SocketCAN tests skipped (no vcan0 here)"
+else
+  echo "== SocketCAN tests in a QEMU guest with a real vcan0 and two SJA1000 CAN controllers"
+  in_guest "$socketcan" "$ecu_vcan" "$real_can"
 fi
 # The rest in two parts. First every test not marked `timing` (pyproject.toml) on two
 # pytest-xdist workers, a file at a time each (module fixtures are built once), each worker in a

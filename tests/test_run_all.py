@@ -40,8 +40,8 @@ def test_without_require_skipping_the_guest_runs_the_suite_and_says_so() -> None
 
 def test_a_host_with_vcan0_runs_the_socketcan_tests_there_and_none_of_them_skips(tmp_path: Path) -> None:
     (tmp_path / "vcan0").mkdir()
-    # HIL_SKIP_VM=1 too: a host with vcan0 needs no guest, so skipping it changes nothing.
-    proc = _run_all({"HIL_NET_SYSFS": str(tmp_path), "HIL_SKIP_VM": "1", "HIL_REQUIRE_VM": "1"}, "tests/test_layout.py")
+    # HIL_SKIP_VM=1: test_real_can.py's guest left out (it would come after these, which fail first).
+    proc = _run_all({"HIL_NET_SYSFS": str(tmp_path), "HIL_SKIP_VM": "1"}, "tests/test_layout.py")
     out = proc.stdout + proc.stderr
     assert "== vcan0 exists here: the SocketCAN tests run on this host" in proc.stdout
     # No real vcan0 behind the entry: every SocketCAN test fails, none skips, the command is red.
@@ -52,3 +52,14 @@ def test_a_host_with_vcan0_runs_the_socketcan_tests_there_and_none_of_them_skips
     assert "skipped" not in summary and "passed" not in summary, summary
     assert "HIL_REQUIRE_SOCKETCAN=1 but there is no vcan0 interface here" in proc.stdout
     assert "== the suite but its timing tests" not in proc.stdout  # the suite does not run after a red SocketCAN stage
+
+
+def test_a_host_with_vcan0_still_needs_the_guest_for_the_sja1000_tests_and_skipping_it_is_an_error_when_required(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "vcan0").mkdir()
+    proc = _run_all({"HIL_NET_SYSFS": str(tmp_path), "HIL_SKIP_VM": "1", "HIL_REQUIRE_VM": "1"}, "tests/test_layout.py")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "HIL_SKIP_VM=1 with HIL_REQUIRE_VM=1: tests/test_real_can.py would not run" in proc.stderr
+    assert "== vcan0 exists here" not in proc.stdout  # refused before any test ran
+    assert "== the suite but its timing tests" not in proc.stdout
