@@ -19,7 +19,6 @@ import re
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 import tomllib
 from collections import Counter
@@ -28,8 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from firmware_model.rbf import MAX_CENTRES
 from hil.campaign.grid import MAX_RUNS, parse_set, plan
@@ -229,39 +226,48 @@ def test_the_toml_writer_gives_back_each_builtin_scenario():
 OUTCOMES: Counter[str] = Counter()
 
 
-@st.composite
-def mutations(draw: st.DrawFn) -> tuple[str, Path_, str]:
-    name = draw(st.sampled_from(sorted(DOCS)))
-    return name, draw(st.sampled_from(PATHS[name])), draw(st.sampled_from(list(MUTATIONS)))
-
-
-@settings(
-    max_examples=500,
-    deadline=None,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow],
+#: Kinds of value no key takes: each must be refused (exit 2, one line), never run.
+MUST_REFUSE = frozenset(
+    {"wrong type", "list of nan", "nan", "inf", "-inf", "empty string", "empty list", "empty table", "unknown key"}
 )
-@given(mutations())
-def test_one_mutated_key_runs_or_is_refused_in_one_line_within_the_time_bound(case):
-    name, path, how = case
-    what = f"{name}: {'.'.join(map(str, path))} {how}"
-    doc = mutate(DOCS[name], path, how)
-    with tempfile.TemporaryDirectory() as tmp:
-        file = Path(tmp) / f"{name}.toml"
-        file.write_text(dumps(doc))
-        code, err, took = sim_in_process(file)
-        outcome = assert_run_or_one_line(file, code, err, what)
-    assert took < TIME_BOUND, what
-    OUTCOMES[outcome] += 1
-    OUTCOMES[f"{outcome} (exit {code})"] += 1
+#: Where one of those is a valid value after all: no pass criteria is a scenario (hil says so).
+VALID_AFTER_ALL = {(("criteria",), "empty list")}
+#: Every case is run with the scenario cut to 1 s (its mutation applied after, so a mutated
+#: run.duration is the mutation's): a valid case costs a 1 s simulation, not 30.
+DURATION = 1.0
 
 
-def test_zz_the_mutations_both_ran_and_were_refused():
-    """Not vacuous: the property test above (run first, in file order) saw both outcomes."""
+@pytest.mark.parametrize("name", sorted(DOCS))
+def test_every_mutation_of_every_key_runs_or_is_refused_in_one_line_and_a_bad_value_is_refused(name, tmp_path):
+    """Every (key, kind of bad value) of the scenario, in a fixed order: 50 to 87 keys x 15 kinds."""
+    base = json.loads(json.dumps(DOCS[name]))
+    base["run"]["duration"] = DURATION
+    not_refused = []
+    for path in PATHS[name]:
+        for how in MUTATIONS:
+            what = f"{name}: {'.'.join(map(str, path))} {how}"
+            file = tmp_path / f"{name}.toml"
+            file.write_text(dumps(mutate(base, path, how)))
+            code, err, took = sim_in_process(file)
+            outcome = assert_run_or_one_line(file, code, err, what)
+            assert took < TIME_BOUND, what
+            if how in MUST_REFUSE and outcome != "refused" and (path, how) not in VALID_AFTER_ALL:
+                not_refused.append(f"{what}: {outcome} (exit {code})")
+            OUTCOMES[outcome] += 1
+            OUTCOMES[f"{outcome} (exit {code})"] += 1
+            OUTCOMES[f"case {how}"] += 1
+    assert not not_refused, not_refused
+
+
+def test_zz_the_mutations_both_ran_and_were_refused_and_covered_every_key_and_kind():
+    """Not vacuous: the cases above (run first, in file order) saw both outcomes, each kind of
+    bad value on every key of every built-in scenario."""
     if not OUTCOMES:
-        pytest.skip("the property test did not run in this session (-k)")
+        pytest.skip("the mutation cases did not run in this session (-k)")
     print(f"\nmutation outcomes: {dict(sorted(OUTCOMES.items()))}")
     assert OUTCOMES["ran"] > 0 and OUTCOMES["refused"] > 0, OUTCOMES
+    keys = sum(len(p) for p in PATHS.values())
+    assert keys == 210 and all(OUTCOMES[f"case {how}"] == keys for how in MUTATIONS), OUTCOMES
 
 
 # --- the issue's three defects, in a subprocess: each hung or printed a traceback ---
