@@ -8,6 +8,7 @@ import pytest
 
 from hil.nodes.clock import collection_paused_blocks
 from hil.scenario.config import Scenario, load_scenario
+from tests.leftovers import Snapshot
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
@@ -45,8 +46,8 @@ ALLOWED_CI_SKIPS: dict[str, str] = {
     # tests/test_live.py: Node and @foxglove/ws-protocol; .ci/run runs npm ci --prefix tests/live
     # and sets HIL_REQUIRE_PEERS=1, which turns this skip into a failure.
     "is not installed (npm ci --prefix tests/live)": "a Foxglove client no one here wrote",
-    # tests/test_scenario_limits.py: the summary of the property test, when -k left that test out.
-    "the property test did not run in this session (-k)": "a test deselected by -k",
+    # tests/test_scenario_limits.py: the summary of the mutation cases, when -k left them out.
+    "the mutation cases did not run in this session (-k)": "a test deselected by -k",
 }
 
 
@@ -94,14 +95,31 @@ def pytest_make_collect_report(collector: pytest.Collector):
 # timing there fail for a cause elsewhere. This names the test that left it.
 
 LOOP_END_GRACE = 5.0  # s: a run's threads may still be leaving their loops as its test returns
+BLAMED: set[tuple[str, int]] = set()  # threads and children a test was failed for: not again at its module's end
 
 
 @pytest.fixture(autouse=True)
 def _no_loop_left_running():
     before = collection_paused_blocks()
+    alive = Snapshot.now()
     yield
     deadline = time.monotonic() + LOOP_END_GRACE
     while collection_paused_blocks() > before and time.monotonic() < deadline:
         time.sleep(0.01)
     left = collection_paused_blocks() - before
+    # Threads (a live server, a recorder's writer, a node) and child processes (a plant, a
+    # firmware, QEMU) the test started and did not end; a module's fixtures are looked at when
+    # the module ends (below), with what they started before the test excluded here. Looked at
+    # (and blamed on this test) before either assertion, so that no later test is blamed.
+    behind = alive.left(max(0.0, deadline - time.monotonic()), BLAMED)
     assert left <= 0, f"{left} loop(s) still running {LOOP_END_GRACE} s after the test (collection_paused open)"
+    assert not behind, f"left running {LOOP_END_GRACE} s after the test: {', '.join(behind)}"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _no_fixture_left_running():
+    """What a module's fixtures started and left running once the module is done."""
+    alive = Snapshot.now()
+    yield
+    behind = alive.left(LOOP_END_GRACE, BLAMED)
+    assert not behind, f"left running {LOOP_END_GRACE} s after the module's fixtures ended: {', '.join(behind)}"

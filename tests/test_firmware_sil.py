@@ -628,7 +628,7 @@ def test_hil_test_the_api_and_the_pytest_plugin_run_the_firmware_as_hil_run_does
     assert junit.read_text().count("<testcase") == 6
     # the pytest plugin: the rig chosen for the session, the test as it is
     pytester.makepyfile(test_on_firmware=ON_THE_FIRMWARE.replace("MEASURED", repr(measured)))
-    result = pytester.runpytest("--hil-firmware", "sil", "-p", "no:cacheprovider")
+    result = pytester.runpytest_subprocess("--hil-firmware", "sil", "-p", "no:cacheprovider")  # its own imports
     result.assert_outcomes(passed=1)
 
 

@@ -33,10 +33,11 @@ from tests.fakes import FakeClock, ScriptedPlantPort
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 TS = 0.01
-# Memory measured after these cycles: warm-up done, 1800 cycles apart, each the last cycle of a
-# file when split every 300 (the same point of a file's life: between two marks at different
-# points a file's own buffers, finished or not, hid 100 B a cycle).
-MARKS = (1499, 3299)
+# Memory measured after these cycles: warm-up done, 1800 cycles apart, each the middle of a file
+# when split every 300 (the same point of a file's life, far from a rollover, which the writer
+# thread does in its own time: marks at different points, or at a file's end, let a file's
+# buffers, finished or not, hide 100 B a cycle).
+MARKS = (1649, 3449)
 BYTES_PER_CYCLE = 20  # the bound: a fifth of the 100 B a cycle the test must catch
 # A small chunk makes the unsplit file's per-chunk index show: a chunk every ~16 cycles.
 CHUNK_SIZE = 16 * 1024
