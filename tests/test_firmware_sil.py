@@ -597,18 +597,19 @@ def test_an_error_after_the_start_still_stops_the_firmware(program: Path, tmp_pa
 
 
 ON_THE_FIRMWARE = """
+import pytest
+
+
 def test_on_the_session_firmware(hil):
     run = hil.run("paper_sec5_2", duration=10.0)
     assert hil.firmware == "sil" and run.lockstep
     assert run.passed and run.firmware["target"] == "sil" and run.firmware["exit"] == 0
-    assert run.criterion("max_abs_y over [8, 10) s").value == MEASURED
+    assert run.criterion("max_abs_y over [8, 10) s").value == pytest.approx(0.00012365, rel=1e-4)
     assert run.counts["frames_rejected"] == 0 and run.log.exists()
 """
 
 
-def test_hil_test_the_api_and_the_pytest_plugin_run_the_firmware_as_hil_run_does(
-    program: Path, tmp_path: Path, pytester: pytest.Pytester
-) -> None:
+def test_hil_test_and_the_api_run_the_firmware_as_hil_run_does(program: Path, tmp_path: Path) -> None:
     import hil
 
     r = hil.run("paper_sec5_2", firmware="sil", lockstep=True, duration=10.0, log=tmp_path / "api.mcap")
@@ -626,9 +627,15 @@ def test_hil_test_the_api_and_the_pytest_plugin_run_the_firmware_as_hil_run_does
     assert "running (anneftcs, lockstep, firmware sil)" in t.stderr
     assert re.search(r"max_abs_y over \[8, 10\) s\s+0\.00012365\s+<= 0\.05\s+PASS", t.stdout), t.stdout
     assert junit.read_text().count("<testcase") == 6
-    # the pytest plugin: the rig chosen for the session, the test as it is
-    pytester.makepyfile(test_on_firmware=ON_THE_FIRMWARE.replace("MEASURED", repr(measured)))
-    result = pytester.runpytest_subprocess("--hil-firmware", "sil", "-p", "no:cacheprovider")  # its own imports
+
+
+def test_the_pytest_plugin_runs_the_session_on_the_firmware_the_test_as_it_is(
+    program: Path, pytester: pytest.Pytester
+) -> None:
+    # Nothing of hil is imported in this test: pytester takes back, at its end, the modules
+    # imported after it started (a later test would meet a second copy of hil's classes).
+    pytester.makepyfile(test_on_firmware=ON_THE_FIRMWARE)
+    result = pytester.runpytest_subprocess("--hil-firmware", "sil", "-p", "no:cacheprovider")
     result.assert_outcomes(passed=1)
 
 
