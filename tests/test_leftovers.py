@@ -5,6 +5,8 @@ pytest session of its own (pytester), with the conftest loaded as a plugin."""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from tests.conftest import ROOT
@@ -56,7 +58,9 @@ def test_uses_it(server):
 
 @pytest.fixture
 def run(pytester: pytest.Pytester, monkeypatch: pytest.MonkeyPatch):
-    monkeypatch.syspath_prepend(str(ROOT))
+    # A pytest process of its own (what its tests leave dies with it), which imports the
+    # conftest as a plugin from the checkout.
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
 
     def go(source: str) -> pytest.RunResult:
         pytester.makepyfile(test_module=source)
