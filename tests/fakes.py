@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from typing import Any
 
@@ -62,6 +63,10 @@ class ScriptedPlantPort:
     def send(self, value: Any):
         self.sent.append((self.clock.t, value))
         return Encoder().encode(value)
+
+    def batch(self):
+        """Each value is recorded as it is sent."""
+        return contextlib.nullcontext()
 
     def resend(self, frame) -> None:
         self.sent.append((self.clock.t, frame))

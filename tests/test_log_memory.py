@@ -11,19 +11,16 @@ all threads still hold between two points late in the run. The bound is a fracti
 
 from __future__ import annotations
 
-import io
 import math
 import time
 import tracemalloc
 from pathlib import Path
 
 import pytest
-from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 
 from hil.links.base import Received
 from hil.links.can.codec import Encoder
-from hil.log.recorder import TOPIC_SUMMARY, Recorder, _pack_chunk_indexes
+from hil.log.recorder import TOPIC_SUMMARY, Recorder
 from hil.log.runlog import recorder_hooks
 from hil.nodes.controller import ControllerNode
 from hil.nodes.options import ControllerOptions
@@ -156,27 +153,3 @@ def test_a_long_logged_run_keeps_nothing_per_cycle_frame_or_file(tmp_path, what,
 def test_the_bound_catches_100_bytes_kept_per_cycle(tmp_path, what, recorder):
     sizes = held_bytes_at_marks(tmp_path, keep_per_cycle=100, **recorder)
     assert growth_per_cycle(sizes) > 4 * BYTES_PER_CYCLE, (what, sizes)
-
-
-def test_the_packed_chunk_index_writes_the_very_same_file():
-    def write(pack: bool) -> bytes:
-        out = io.BytesIO()
-        w = Writer(out, chunk_size=1024, compression=CompressionType.ZSTD)
-        if pack:
-            _pack_chunk_indexes(w)
-        w.start(profile="", library="test")
-        schema = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
-        channels = [
-            w.register_channel(topic=f"/{i}", message_encoding="json", schema_id=schema) for i in range(3)
-        ]
-        for k in range(3000):
-            w.add_message(channels[k % 3], log_time=k, data=b'{"k":%d}' % k, publish_time=k)
-            if k % 500 == 0:
-                w.flush()
-        w.finish()
-        return out.getvalue()
-
-    packed = write(True)
-    assert packed == write(False)
-    summary = make_reader(io.BytesIO(packed)).get_summary()
-    assert summary is not None and len(summary.chunk_indexes) > 30

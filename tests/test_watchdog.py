@@ -3,6 +3,7 @@ safe command when commands stop."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import pytest
@@ -162,6 +163,9 @@ class CommandPort:
             return r
         self.clock.t += timeout
         return None
+
+    def batch(self):
+        return contextlib.nullcontext()
 
     def close(self):
         """Nothing to release."""

@@ -62,14 +62,13 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Final
 
-from mcap.data_stream import RecordBuilder
-from mcap.records import ChunkIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 import hil
 from hil.errors import UserError
 from hil.idle import Cost, IdleWindow
+from hil.log.mcapwriter import FittedWriter, end_chunk
 from hil.log.sets import AFTER_CYCLE, RUN_ID, SEGMENT, describe_files, segment_path
 from hil.log.stats import CycleTimings
 
@@ -489,6 +488,8 @@ def _encode(rec: Any, strict: bool = True) -> bytes:
 
 def _run_time(v: Any) -> float | None:
     """``v`` as a finite float (numpy scalars too), else None: a record's own ``t``."""
+    if type(v) is float:  # the common case, first
+        return v if math.isfinite(v) else None
     if v is None or isinstance(v, bool | str):
         return None
     try:
@@ -510,70 +511,6 @@ RENAMED: Final = {
 recorder writes, and ``hil.log.reader.read_log`` returns, the current names only."""
 
 _EVENT_OWN: Final = frozenset(FOXGLOVE_LOG_SCHEMA["properties"])
-
-
-def _end_chunk(writer: Writer) -> None:
-    """End the MCAP chunk in progress and flush the file object to the OS (no fsync).
-
-    ``mcap.writer.Writer.flush()`` (mcap 1.6) does exactly that. Versions without it only
-    have the name-mangled private ``__finalize_chunk``; fall back to it there (the caller
-    flushes the file object itself after every pass).
-    """
-    flush = getattr(writer, "flush", None)
-    if flush is not None:
-        flush()
-    else:  # pragma: no cover - older mcap
-        writer._Writer__finalize_chunk()  # type: ignore[attr-defined]
-
-
-class _PackedChunkIndexes:
-    """The chunk index of one MCAP file as its records' bytes: what a writer keeps per chunk.
-
-    ``mcap.writer.Writer`` keeps a ``ChunkIndex`` object per chunk until ``finish()`` writes
-    them into the summary section: ~550 B of Python objects per chunk (a dataclass and a dict
-    of message index offsets), i.e. ~5 MB an hour of one unsplit log at 2-3 chunks a second.
-    This list stand-in keeps each one as the record ``finish()`` would write (~120 B with the
-    five channels) and writes them back verbatim, so the file is byte for byte the same.
-    """
-
-    __slots__ = ("_n", "_records")
-
-    def __init__(self) -> None:
-        self._records = bytearray()
-        self._n = 0
-
-    def append(self, index: ChunkIndex) -> None:
-        builder = RecordBuilder()
-        index.write(builder)
-        self._records += builder.end()
-        self._n += 1
-
-    def __len__(self) -> int:
-        return self._n
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes of index kept (the records; the bytearray's own overhead is fixed)."""
-        return len(self._records)
-
-    def __iter__(self):  # finish(): ``for index in chunk_indices: index.write(summary_builder)``
-        if self._n:
-            yield self
-
-    def write(self, builder: RecordBuilder) -> None:
-        builder.write(self._records)
-
-
-def _pack_chunk_indexes(writer: Writer) -> None:
-    """Make ``writer`` keep its chunk index packed (``_PackedChunkIndexes``).
-
-    The index is a private list of mcap's ``Writer`` (``__chunk_indices``, mcap 1.x); a
-    writer that has no such empty list (another version) is left as it is.
-    """
-    name = "_Writer__chunk_indices"
-    current = getattr(writer, name, None)
-    if isinstance(current, list) and not current:
-        setattr(writer, name, _PackedChunkIndexes())
 
 
 # ---------------------------------------------------------------------------------------
@@ -767,8 +704,7 @@ class Recorder:
         try:
             # Chunks are ended by _run on size or age, inside the loop's idle time: the
             # writer's own end on size would compress inside whichever add_message crossed it.
-            self._writer = Writer(fh, chunk_size=UNBOUNDED_CHUNK, compression=CompressionType.ZSTD)
-            _pack_chunk_indexes(self._writer)
+            self._writer = FittedWriter(fh, chunk_size=UNBOUNDED_CHUNK, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library=f"hil/{hil.__version__}")
             self._channels: dict[str, int] = {}
             for topic in TOPICS:
@@ -875,10 +811,10 @@ class Recorder:
         if topic == TOPIC_SUMMARY or not isinstance(rec, Mapping):
             return rec, self._log_time(wall_ns, self._run_t)
         renamed = RENAMED.get(topic)
-        out = {}
-        for k, v in rec.items():
-            if v is not None:
-                out[renamed.get(k, k) if renamed else k] = v
+        if renamed:
+            out = {renamed.get(k, k): v for k, v in rec.items() if v is not None}
+        else:
+            out = {k: v for k, v in rec.items() if v is not None}
         t = _run_time(out.get("t"))
         if t is None:
             step = out.get("step")
@@ -999,7 +935,7 @@ class Recorder:
         self._window.busy(busy, until)
 
     def _end_chunk_now(self) -> None:
-        _end_chunk(self._writer)
+        end_chunk(self._writer)
         self._fh.flush()  # older mcap's fallback does not flush
         self._chunk_bytes = 0
 

@@ -146,10 +146,11 @@ class PlantNode:
         and a receiver refuses a step that does not move with the counter as implausible)."""
         p = self.plant
         f = p.fault_now()
-        if truth:
-            self.port.send(FaultTruth(f, p.k & 0xFFFFFF))
         x1, x2 = p.measured()  # with [plant.realism]: noisy and delayed, as the sensor reports it
-        sent = self.port.send(PlantState(x1, x2, safe=self._safe))
+        with self.port.batch():  # one write where the bus can: the controller woken once a state
+            if truth:
+                self.port.send(FaultTruth(f, p.k & 0xFFFFFF))
+            sent = self.port.send(PlantState(x1, x2, safe=self._safe))
         self._sample = {
             "step": p.k, "t": p.t, "x1": p.x1, "x2": p.x2, "x1_measured": x1, "x2_measured": x2,
             "f": f, "published": self.clock.now(), "alive": sent.alive if sent is not None else None,

@@ -32,11 +32,8 @@ import ipaddress
 import logging
 import os
 import re
-import select
-import socket
 import sys
 import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -413,95 +410,7 @@ def open_bus(spec: BusSpec) -> can.BusABC:
     for message in logged:
         print(f"hil: warning: python-can: {message}", file=sys.stderr)
     if spec.interface == "slcan" and str(spec.channel).startswith("socket://"):
-        _no_delay(bus)
-        port = _BufferedSocketPort(bus.serialPortOrig)  # type: ignore[attr-defined]
-        bus.serialPortOrig = port  # type: ignore[attr-defined]
-        _slcan_lines(bus, port)
+        from hil.links.can.slcantcp import adopt
+
+        adopt(bus)
     return bus
-
-
-class _BufferedSocketPort:
-    """pyserial's ``socket://`` port under python-can's slcan, read a line at a time.
-
-    python-can reads an SLCAN line a byte at a time (``slcanBus._read``), and on a socket each
-    ``read(1)`` is a ``select`` and a ``recv``, and a poll that finds nothing waits the port's
-    1 ms timeout: most of a lockstep step's time. Here the socket is read for everything it holds
-    at once and whole lines are handed out (``_slcan_lines``); writes, timeouts and close are the
-    port's own."""
-
-    def __init__(self, port: Any) -> None:
-        object.__setattr__(self, "_port", port)
-        object.__setattr__(self, "_buf", bytearray())
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._port, name)
-
-    def __setattr__(self, name: str, value: Any) -> None:  # write_timeout, set by python-can's send
-        setattr(self._port, name, value)
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self._buf) or self._port.in_waiting  # the port's: 1 when its socket is readable
-
-    def fill(self, timeout: float | None) -> bool:
-        """What the socket holds, within ``timeout`` s (None: until something comes); False: nothing."""
-        sock = self._port._socket
-        if not select.select([sock], [], [], timeout)[0]:
-            return False
-        chunk = sock.recv(65536)
-        if not chunk:
-            import serial
-
-            raise serial.SerialException("socket disconnected")  # what pyserial says
-        self._buf += chunk
-        return True
-
-    def take_line(self) -> bytes | None:
-        """The first line with its end (CR, or BEL for a refusal), or None when none is whole yet."""
-        buf = self._buf
-        ends = [i for i in (buf.find(b"\r"), buf.find(b"\a")) if i >= 0]
-        if not ends:
-            return None
-        end = min(ends) + 1
-        line = bytes(buf[:end])
-        del buf[:end]
-        return line
-
-    def read(self, size: int = 1) -> bytes:
-        if len(self._buf) < size and not self.fill(0):
-            self._buf += self._port.read(size - len(self._buf))  # up to the port's timeout
-        out = bytes(self._buf[:size])
-        del self._buf[:size]
-        return out
-
-    def reset_input_buffer(self) -> None:
-        self._buf.clear()
-        self._port.reset_input_buffer()
-
-
-def _slcan_lines(bus: can.BusABC, port: _BufferedSocketPort) -> None:
-    """python-can's slcan bus reading whole lines from ``port`` (``_read(timeout)``: a line, or
-    None once ``timeout`` s passed without one), its errors as python-can words them."""
-    from can.exceptions import error_check
-
-    def read_line(timeout: float | None) -> str | None:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        with error_check("Could not read from serial device"):
-            while True:
-                line = port.take_line()
-                if line is not None:
-                    return line.decode()
-                left = None if deadline is None else max(0.0, deadline - time.monotonic())
-                if not port.fill(left) and left is not None and time.monotonic() >= deadline:  # type: ignore[operator]
-                    return None
-
-    bus._read = read_line  # type: ignore[attr-defined]
-
-
-def _no_delay(bus: can.BusABC) -> None:
-    """An slcan device on a TCP socket (``socket://HOST:PORT``: pyserial's, which leaves Nagle on):
-    TCP_NODELAY, or each frame after the first of a burst (a plant writes FaultTruth, then
-    PlantState) waits for the device's delayed ACK, ~40 ms a state."""
-    sock = getattr(getattr(bus, "serialPortOrig", None), "_socket", None)
-    if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,6 +15,7 @@ from hil.links.base import EventLimiter, FrameHook, Received
 from hil.links.can.bus import BusError
 from hil.links.can.codec import DEFAULT_DBC, Decoder, EncodedFrame, Encoder, LayoutSource
 from hil.links.can.layout import FrameIds
+from hil.links.can.slcantcp import batched
 from hil.links.can.timebase import DEFAULT_MODE, BusClock, HostStamps
 from hil.links.checks import e2e
 from hil.links.checks.babble import BabbleMonitor, BabbleSettings
@@ -397,6 +399,17 @@ class CanPort:
         if frame is not None:
             self.resend(frame)
         return frame
+
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Frames sent inside go out together where the bus can (an slcan socket: one write, the
+        device woken once); a write that fails then is a bus fault as in ``resend`` (the frames
+        were counted sent: the receiver's E2E counters tell it what was lost)."""
+        try:
+            with batched(self.bus):
+                yield
+        except can.CanOperationError as exc:
+            self._failed(f"send failed: {exc}")
 
     def resend(self, frame: EncodedFrame) -> None:
         """Send ``frame``; on a bus fault it is dropped (counted, not retried: the E2E counter

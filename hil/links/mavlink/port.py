@@ -26,6 +26,7 @@ locked by nature; ``udpout`` sends only to its configured address.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -365,6 +366,10 @@ class MavlinkPort:
 
     def resend(self, sent: MavSent) -> None:  # type: ignore[override]
         self._write(self.pipe, self.codec.encode(sent.value, sent.index))
+
+    def batch(self) -> contextlib.AbstractContextManager[None]:
+        """Each message goes out as it is sent (a datagram each)."""
+        return contextlib.nullcontext()
 
     def close(self) -> None:
         self.pipe.close()
