@@ -314,9 +314,10 @@ def _execute_firmware(
             rec = open_run_log(config, log, run_kind="lockstep" if lockstep else "realtime", bus=fw.describe(),
                                lockstep=str(lockstep), node="plant", firmware=target)  # fmt: skip
         with _naming_file(config):
-            outcome = logged_run(
-                rec, lambda hooks: run_plant_rig(config, fw.spec, lockstep, steps, hooks=hooks), plant=True
-            )
+            def rig(hooks: dict[str, Any]) -> Any:
+                return run_plant_rig(config, fw.spec, lockstep, steps, hooks=hooks, fault_truth=fw.takes_fault_truth)
+
+            outcome = logged_run(rec, rig, plant=True)
         fw.stop()
     seconds = time.monotonic() - start
     results = evaluate_plant(config, outcome)

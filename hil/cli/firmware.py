@@ -57,7 +57,9 @@ def run(args: argparse.Namespace, sc: Scenario) -> int:
         outcome = logged(
             rec,
             sc,
-            lambda hooks: run_plant_rig(sc, fw.spec, lockstep, steps, args.realtime, args.cpu, hooks),
+            lambda hooks: run_plant_rig(
+                sc, fw.spec, lockstep, steps, args.realtime, args.cpu, hooks, fault_truth=fw.takes_fault_truth
+            ),
             live=live,
             plant=True,
         )

@@ -76,7 +76,7 @@ class FirmwareReplayResult:
             f"{self.identical}/{self.commands} commands byte-identical to firmware_model "
             f"(largest |delta u| {self.max_du:.6g}), statuses {self.statuses_identical}/{self.statuses}"
         )
-        tail = f"; {self.frames_in} states and fault truths replayed in lockstep, firmware {self.target}"
+        tail = f"; {self.frames_in} frames the firmware received replayed in lockstep, firmware {self.target}"
         if self.difference is not None:
             return f"{head}, then {self.difference.describe()}"
         if self.other is not None:

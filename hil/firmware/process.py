@@ -9,6 +9,7 @@ started them.
 
 from __future__ import annotations
 
+import abc
 import os
 import signal
 import subprocess
@@ -24,12 +25,17 @@ STOP_GRACE = 5.0  # s for it to end by itself once the plant has closed the bus
 KILL_GRACE = 2.0  # s after SIGTERM before SIGKILL
 
 
-class FirmwareProcess:
+class FirmwareProcess(abc.ABC):
     """A firmware program running (``with ...Firmware(...) as fw``); subclasses start it."""
 
     target = "?"  # "sil" or "pil"
 
     prog = "?"  # the program's name, which starts each of its lines
+
+    #: The firmware takes no FaultTruth (it counts each as ignored; the plant's log has the
+    #: truth): the rig leaves them out. On the emulated board they were half of the bytes its
+    #: UART takes, one byte an interrupt: PIL lockstep 14 s -> 7-10 s on a host at load 4.
+    takes_fault_truth = False
 
     def __init__(self, scenario: str, lockstep: bool, argv: list[str], quiet: bool = False) -> None:
         self.scenario = scenario
@@ -44,8 +50,9 @@ class FirmwareProcess:
         #: The firmware's own summary line (its counters; PIL: the cost on the target), once it ended.
         self.report: str | None = None
 
+    @abc.abstractmethod
     def start(self) -> None:
-        raise NotImplementedError
+        """Start the program; ``port`` is its SLCAN socket's once this returns."""
 
     def __enter__(self) -> FirmwareProcess:
         try:
@@ -105,7 +112,7 @@ class FirmwareProcess:
         pid = self.proc.pid if self.proc is not None else None
         return f"{self.spec} (firmware {self.target}: {self.argv[0]}, pid {pid}, scenario {self.scenario})"
 
-    def ask_to_end(self) -> None:
+    def ask_to_end(self) -> None:  # noqa: B027 - a hook: most programs need nothing (they see EOF)
         """Before the grace period: what makes the program end by itself (nothing: it sees EOF)."""
 
     def reaped(self) -> None:

@@ -63,6 +63,9 @@ class PlantOptions:
     # Real time: "wait" holds x0 (published every Ts, the clock at 0) until a controller
     # answers, within start_timeout; "immediate" integrates from the first period.
     plant_start: str = "wait"
+    # A FaultTruth frame before each state, for a controller that logs the truth (hil's own);
+    # False where the controller takes none (the firmware rigs, ``hil.firmware.process``).
+    fault_truth: bool = True
 
     def __post_init__(self) -> None:
         if self.plant_start not in PLANT_STARTS:

@@ -148,7 +148,7 @@ class PlantNode:
         f = p.fault_now()
         x1, x2 = p.measured()  # with [plant.realism]: noisy and delayed, as the sensor reports it
         with self.port.batch():  # one write where the bus can: the controller woken once a state
-            if truth:
+            if truth and self.opt.fault_truth:
                 self.port.send(FaultTruth(f, p.k & 0xFFFFFF))
             sent = self.port.send(PlantState(x1, x2, safe=self._safe))
         self._sample = {

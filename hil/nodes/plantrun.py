@@ -100,8 +100,10 @@ def run_plant_rig(
     ready_fd: int | None = None,
     go_fd: int | None = None,
     stop: threading.Event | None = None,
+    fault_truth: bool = True,
 ) -> PlantOutcome:
     """Open the bus, run the plant node, judge nothing yet: the outcome for ``summarize_plant``.
+    ``fault_truth``: ``PlantOptions.fault_truth`` (False against a firmware).
 
     ``hooks``: ``on_frame``, ``on_event``, ``on_port`` as for ``hil.nodes.runner.plant_node``,
     and ``on_step`` (each plant step's record, e.g. the recorder's ``plant_step``). The
@@ -129,7 +131,7 @@ def run_plant_rig(
     _check_model(scenario)
     link: Link = open_link(spec, "plant", scenario)
     try:
-        node: PlantNode = plant_node(scenario, link, lockstep, steps, parent_pid, stop, hooks)
+        node: PlantNode = plant_node(scenario, link, lockstep, steps, parent_pid, stop, hooks, fault_truth)
         node.on_step = step
         outcome = PlantOutcome(node.stats, windows, node.port, _label(scenario, lockstep), scenario.ts, lockstep)
         signal_ready(ready_fd)

@@ -106,8 +106,10 @@ def plant_node(
     parent_pid: int | None = None,
     stop: threading.Event | None = None,
     hooks: dict[str, Any] | None = None,
+    fault_truth: bool = True,
 ) -> PlantNode:
-    """``hooks`` (``hil plant --live``): ``on_frame``, ``on_event`` (after the warning), ``on_port``."""
+    """``hooks`` (``hil plant --live``): ``on_frame``, ``on_event`` (after the warning), ``on_port``;
+    ``fault_truth``: ``PlantOptions.fault_truth``."""
     h = scenario.hil
     plant = build_plant(scenario)  # as hil sim's, [plant.realism] included
     hooks = hooks or {}
@@ -126,6 +128,7 @@ def plant_node(
         steps=steps,
         lockstep=lockstep,
         parent_pid=parent_pid,
+        fault_truth=fault_truth,
         **{
             **from_settings(h, PlantOptions),
             # A child of hil run waits longer, so the controller's limit ends the run first.
