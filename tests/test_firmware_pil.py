@@ -19,15 +19,14 @@ slcan interface reaches. Checked here, each with numbers:
 
 from __future__ import annotations
 
+import contextlib
 import random
 import re
 import shutil
-import signal
 import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +42,7 @@ from tests.test_firmware_sil import (
     expected_frames,
     gone,
     hil_run,
+    interrupted_run,
     quantised,
     received,
     reference,
@@ -277,11 +277,9 @@ class Injector:
 
     @staticmethod
     def _pipe(src: socket.socket, dst: socket.socket) -> None:
-        try:
+        with contextlib.suppress(OSError):  # the board's side closing at the end
             while chunk := src.recv(4096):
                 dst.sendall(chunk)
-        except OSError:
-            pass
 
 
 def random_states(n: int, seed: int) -> list[bytes]:
@@ -380,31 +378,8 @@ def test_a_plant_silent_for_30_states_sends_the_board_to_safe_within_its_watchdo
 
 
 def test_sigint_mid_run_stops_qemu_exits_130_and_leaves_a_complete_log(image: Path, tmp_path: Path) -> None:
-    log_path = tmp_path / "pil.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", "paper_sec5_2", "--firmware", "pil", "--no-lockstep",
-                             "--log", str(log_path)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
-    try:
-        assert proc.stderr is not None
-        line = proc.stderr.readline()
-        while line and not PIL_LINE.search(line):
-            line = proc.stderr.readline()
-        pid = qemu_pid(line)
-        time.sleep(2.0)  # the plant and the board mid-run (real time, 30 s)
-        assert not gone(pid, QEMU_PROGRAM)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130, out + err
-    assert gone(pid, QEMU_PROGRAM), f"QEMU pid {pid} still running"
-    log = read_log(log_path)
-    assert log.complete and log.summary is not None and log.summary["interrupted"] is True
-    steps = log.summary["plant"]["steps"]
-    assert 1 <= steps < 3000
-    assert [s["step"] for s in log.plant_steps] == list(range(steps))
+    args = ["run", "paper_sec5_2", "--firmware", "pil", "--no-lockstep", "--log", str(tmp_path / "pil.mcap")]
+    _, _, err, _, log = interrupted_run(args, PIL_LINE, QEMU_PROGRAM)
     m = FW_SUMMARY.search(err)
     assert m is not None and m["end"].startswith("the host closed the channel"), err
     assert log.summary["firmware"]["exit"] == 0

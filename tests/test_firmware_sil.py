@@ -536,21 +536,24 @@ def test_in_real_time_the_firmware_passes_the_judged_criterion_with_no_frame_ref
     assert gone(firmware_pid(r.stderr))
 
 
-def test_sigint_mid_run_stops_the_firmware_exits_130_and_leaves_a_complete_log(
-    program: Path, tmp_path: Path
-) -> None:
-    log_path = tmp_path / "sil.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "hil", "run", "paper_sec5_2", "--firmware", "sil", "--log",
-                             str(log_path)], cwd=ROOT, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+def interrupted_run(args: list[str], started: re.Pattern[str], program: bytes) -> tuple[int, str, str, int, Any]:
+    """``hil ARGS`` (a real-time firmware run, 30 s, logging to ``--log``'s file) sent SIGINT 2 s
+    after its stderr said ``started`` (whose ``pid`` group is the firmware's process, named
+    ``program`` in its command line): (exit code, stdout, stderr, that pid, the log read back),
+    once the log is checked complete and interrupted with every decided step in it, in order."""
+    log_path = Path(args[args.index("--log") + 1])
+    proc = subprocess.Popen([sys.executable, "-m", "hil", *args], cwd=ROOT, env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         assert proc.stderr is not None
         line = proc.stderr.readline()
-        while line and not SIL_LINE.search(line):
+        while line and not started.search(line):
             line = proc.stderr.readline()
-        pid = firmware_pid(line)
-        time.sleep(2.0)  # the plant and the firmware mid-run (real time, 30 s)
-        assert not gone(pid)
+        m = started.search(line)
+        assert m is not None, line
+        pid = int(m["pid"])
+        time.sleep(2.0)  # the plant and the firmware mid-run
+        assert not gone(pid, program)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
     finally:
@@ -558,12 +561,20 @@ def test_sigint_mid_run_stops_the_firmware_exits_130_and_leaves_a_complete_log(
             proc.kill()
             proc.wait()
     assert proc.returncode == 130, out + err
-    assert gone(pid), f"firmware pid {pid} still running"
+    assert gone(pid, program), f"firmware pid {pid} still running"
     log = read_log(log_path)
     assert log.complete and log.summary is not None and log.summary["interrupted"] is True
     steps = log.summary["plant"]["steps"]
     assert 1 <= steps < 3000  # interrupted mid-run, after 2 s of a 30 s run
     assert [s["step"] for s in log.plant_steps] == list(range(steps))  # every step decided is in the log, in order
+    return proc.returncode, out, err, pid, log
+
+
+def test_sigint_mid_run_stops_the_firmware_exits_130_and_leaves_a_complete_log(
+    program: Path, tmp_path: Path
+) -> None:
+    args = ["run", "paper_sec5_2", "--firmware", "sil", "--log", str(tmp_path / "sil.mcap")]
+    _, out, err, _, _ = interrupted_run(args, SIL_LINE, b"hil-fw-sil")
     assert "run interrupted" in out
     m = FW_SUMMARY.search(err)
     assert m is not None and m["end"] == "the host closed the connection", err
