@@ -14,7 +14,8 @@ slcan interface reaches. Checked here, each with numbers:
     stay byte-identical;
 (c) SIGINT mid-run and a board that faults mid-run (a build that stores to an unmapped address
     after 300 steps): no QEMU left, the exit codes of docs/firmware.md, the log complete;
-(d) in real time at Ts 0.01 the judged criterion passes with no frame refused.
+(d) in real time at Ts 0.01 the judged criterion passes with no frame refused;
+(e) without arm-none-eabi-gcc or qemu-system-arm: one line naming the tool and its package.
 """
 
 from __future__ import annotations
@@ -442,3 +443,30 @@ def test_in_real_time_at_ts_0_01_the_board_passes_the_judged_criterion_with_no_f
     assert m is not None and m["refused"] == "0" and m["bad_lines"] == "0", r.stderr
     assert gone(qemu_pid(r.stderr), QEMU_PROGRAM)
     assert summary["firmware"]["instructions"]["steps"] == int(m["steps"]) >= 1000  # and the state after the last
+
+
+# ---- (e) without the tools: one line each -------------------------------------------------------
+
+
+def test_without_arm_none_eabi_gcc_a_missing_image_is_one_line_naming_the_compiler_and_its_package(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from hil.errors import UserError
+    from hil.firmware import program as prog
+
+    monkeypatch.setattr(prog.shutil, "which", lambda name: None)
+    with pytest.raises(UserError) as err:
+        prog.ensure_program(tmp_path / "hil-fw-pil.elf", target=prog.PIL)
+    said = str(err.value)
+    assert said.startswith("--firmware pil: arm-none-eabi-gcc is not installed, and "), said
+    assert "is missing" in said and "gcc-arm-none-eabi" in said and "\n" not in said
+
+
+def test_without_qemu_hil_run_firmware_pil_says_one_line_naming_qemu_and_exits_2(image: Path, tmp_path: Path) -> None:
+    bare = tmp_path / "bin"  # a PATH without qemu-system-arm (the image is built: no compiler needed)
+    bare.mkdir()
+    r = subprocess.run([sys.executable, "-m", "hil", "run", "paper_sec5_2", "--firmware", "pil", "--no-log"], cwd=ROOT,
+                       env=dict(ENV, PATH=str(bare)), capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith("hil: error: --firmware pil: qemu-system-arm is not installed")
+    assert "apt-get install qemu-system-arm" in r.stderr and r.stdout == ""
