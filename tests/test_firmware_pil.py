@@ -352,25 +352,34 @@ def test_a_plant_silent_for_30_states_sends_the_board_to_safe_within_its_watchdo
 
     sc = load_scenario(builtin_scenarios()["paper_sec5_2"])
     silent = range(301, 331)  # states 301..330 (steps 300..329): 0.3 s from t = 3 s, in real time at Ts 0.01
-    with PilFirmware("paper_sec5_2", False, image) as fw:
+    with Witness(sc.ts) as w, PilFirmware("paper_sec5_2", False, image) as fw:
         relay = Injector(fw.port, every=0, bad=[], silent=silent)
         spec = BusSpec("slcan", f"socket://127.0.0.1:{relay.port}", origin="relay", settings={"sleep_after_open": 0})
         steps: list[dict[str, Any]] = []
         outcome = run_plant_rig(sc, spec, False, 600, hooks={"on_step": steps.append})
         fw.stop()
+    assert w.pauses is not None
+    # Each wake-up of the witness over Ts/2 late may move a state (or the board's own watchdog
+    # tick: QEMU is a process of this machine too) into the next period, once; one over 2 Ts may
+    # cost a SAFE entry of its own. Nothing else excuses a difference.
+    half, long = w.pauses.half, w.pauses.long
     m = FW_SUMMARY.search(fw.report or "")
     assert m is not None, fw.report
     watchdog, entries = int(m["watchdog"]), int(m["safe_entries"])
     modes = [s.get("controller_mode") for s in steps]
     back = next(k for k in range(330, len(modes)) if modes[k] == "RUN" and modes[k - 1] != "RUN")
     print(f"\nsilent for {len(silent)} states: board watchdog cycles {watchdog}, SAFE entries {entries}; "
-          f"plant safe-flagged commands {sum(1 for s in steps if s.get('command_safe'))}; RUN again at step {back}")
+          f"plant safe-flagged commands {sum(1 for s in steps if s.get('command_safe'))}; RUN again at step {back}; "
+          f"{w.pauses}")
     assert relay.dropped == 2 * len(silent)
-    assert entries == 1  # SAFE once, within its watchdog: 3 Ts without a state
-    assert len(silent) - 4 <= watchdog <= len(silent) + 2  # a cycle per Ts while none came (3 Ts to notice)
+    assert 1 <= entries <= 1 + long  # SAFE once, within its watchdog: 3 Ts without a state
+    assert len(silent) - 4 - half <= watchdog <= len(silent) + 2 + half  # a cycle per Ts while none came
     first_safe = next(k for k, s in enumerate(steps) if s.get("controller_mode") == "SAFE")
-    assert 300 <= first_safe <= 300 + 5, first_safe  # the plant saw SAFE a few steps into the silence
-    assert 330 + 4 <= back <= 330 + 8, back  # RUN on the 5th fresh state after it (step 330 the 1st)
+    assert 300 <= first_safe <= 300 + 5 + half, first_safe  # the plant saw SAFE a few steps into the silence
+    # RUN on the 5th fresh state after it (step 330 the 1st): step 334, or one step earlier or
+    # later where the emulated board's answer to a state missed or just made that step's deadline
+    # (seen: 333 in 1 of 10 runs with the witness quiet).
+    assert 330 + 3 - half <= back <= 330 + 8 + half, back
     assert all(mode == "RUN" for mode in modes[back:-1]), modes[back:]
     assert outcome.stats.steps == 600
 
