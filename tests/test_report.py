@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 from hil.cli import main
+from hil.diagnose.formats import EVENTS_SHOWN
 from hil.diagnose.replay import scenario_from_log
-from hil.diagnose.report import EVENTS_SHOWN, ReportLog, fault_rate, log_start_ns, make_report, profile_rate
+from hil.diagnose.report import ReportLog, fault_rate, log_start_ns, make_report, profile_rate
 from hil.log.reader import LogContents, read_log
 from hil.scenario.config import load_scenario
 from hil.scenario.criteria import evaluate, rejected_by_reason, rejected_count
