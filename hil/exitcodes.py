@@ -1,7 +1,9 @@
 """Exit codes of the ``hil`` commands, and the one rule that turns criteria into a code.
 
-A run whose criteria were all skipped checked nothing; CI must not read that as a pass,
-so it has a code of its own unless the caller says skipping is fine (``--allow-skip``).
+A run whose criteria were all skipped (not judged) checked nothing; CI must not read that
+as a pass, so it has a code of its own unless the caller says skipping is fine
+(``--allow-skip``). A skipped criterion is neither passed nor failed: the code follows the
+judged ones (``hil.scenario.criteria.CriteriaCounts``).
 """
 
 from __future__ import annotations
@@ -28,14 +30,15 @@ EPILOG = (
 
 
 def criteria_exit_code(results: Sequence[CriterionResult], allow_skip: bool = False) -> int:
-    """1 when one fails; 3 when there are criteria and all were skipped (unless ``allow_skip``); else 0.
+    """1 when a judged one fails; 3 when there are criteria and none was judged (unless
+    ``allow_skip``); else 0.
 
     No criteria at all is 0: the callers print a notice, as a scenario without criteria is a
     plain run, not a test that skipped.
     """
-    if any(not r.passed for r in results):
+    if any(r.failed for r in results):
         return FAILED
-    if results and all(r.skipped for r in results) and not allow_skip:
+    if results and not any(r.judged for r in results) and not allow_skip:
         return ALL_SKIPPED
     return OK
 

@@ -57,7 +57,7 @@ def test_configs_dir_passes_and_its_junit_is_read_back_by_junitparser(tmp_path, 
     report = tmp_path / "out.xml"
     assert main(["test", str(CONFIGS), "--bus", "virtual:suite", "--junit", str(report)]) == 0
     out, err = capsys.readouterr()
-    assert "total: 16 passed, 0 failed, 0 skipped, 0 run errors; 3 scenario(s)" in out
+    assert "total: 16 criteria: 16 judged, 16 passed, 0 failed, 0 not judged; 0 run errors; 3 scenario(s)" in out
     # progress: a line as each scenario starts and as it ends, in sorted order
     progress = [line for line in err.splitlines() if line.startswith("[")]
     assert progress == [
@@ -68,9 +68,9 @@ def test_configs_dir_passes_and_its_junit_is_read_back_by_junitparser(tmp_path, 
         f"[3/3] {TUNED}: running (anneftcs, lockstep, virtual:suite)",
         progress[5],
     ]
-    assert progress[1].startswith(f"[1/3] {SEC51}: PASS: 2 passed, 0 skipped (")
-    assert progress[3].startswith(f"[2/3] {SEC52}: PASS: 6 passed, 0 skipped (")
-    assert progress[5].startswith(f"[3/3] {TUNED}: PASS: 8 passed, 0 skipped (")
+    assert progress[1].startswith(f"[1/3] {SEC51}: PASS: 2 criteria: 2 judged, 2 passed, 0 failed, 0 not judged (")
+    assert progress[3].startswith(f"[2/3] {SEC52}: PASS: 6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged (")
+    assert progress[5].startswith(f"[3/3] {TUNED}: PASS: 8 criteria: 8 judged, 8 passed, 0 failed, 0 not judged (")
 
     xml = JUnitXml.fromfile(str(report))
     assert (xml.tests, xml.failures, xml.errors, xml.skipped) == (16, 0, 0, 0)
@@ -106,7 +106,7 @@ def test_an_impossible_criterion_fails_and_its_failure_carries_measured_value_an
     measured, limit, result = table_rows(out)["max_abs_y over [10, 12) s"]
     assert (limit, result) == ("<= 1e-09", "FAIL") and 1e-9 < float(measured) < 0.02
     assert table_rows(out)["rms_y over [12, 20) s"][2] == "PASS"
-    assert "total: 1 passed, 1 failed, 0 skipped, 0 run errors" in out
+    assert "total: 2 criteria: 2 judged, 1 passed, 1 failed, 0 not judged; 0 run errors" in out
 
     xml = JUnitXml.fromfile(str(report))
     assert (xml.tests, xml.failures, xml.errors) == (2, 1, 0)
@@ -144,7 +144,8 @@ def test_every_criterion_skipped_exits_3_and_0_with_allow_skip(tmp_path, capsys)
     argv = ["test", str(CONFIGS), "--bus", "virtual", "--duration", "2", "--junit", str(report)]
     assert main(argv) == 3
     out, err = capsys.readouterr()
-    assert "total: 0 passed, 0 failed, 16 skipped, 0 run errors" in out
+    assert "total: 16 criteria: 0 judged, 0 passed, 0 failed, 16 not judged; 0 run errors" in out
+    assert f"{SEC52}: SKIP: 6 criteria: 0 judged, 0 passed, 0 failed, 6 not judged (" in err
     assert "every criterion was skipped" in err and "--allow-skip" in err
     xml = JUnitXml.fromfile(str(report))
     assert (xml.tests, xml.failures, xml.skipped) == (16, 0, 16)
@@ -168,7 +169,7 @@ def test_no_criteria_at_all_is_0_with_a_notice(tmp_path, capsys):
     assert main(["test", str(plain), "--bus", "virtual", "--duration", "0.5"]) == 0
     out, err = capsys.readouterr()
     assert f"notice: {plain}: no [[criteria]] for anneftcs: nothing was checked" in err
-    assert "total: 0 passed, 0 failed, 0 skipped, 0 run errors; 1 scenario(s)" in out
+    assert "total: 0 criteria: 0 judged, 0 passed, 0 failed, 0 not judged; 0 run errors; 1 scenario(s)" in out
 
 
 BUS_CRITERIA = criteria(
@@ -262,7 +263,7 @@ def test_a_crashing_plant_is_an_error_testcase_and_the_next_scenario_still_runs(
     assert main(["test", str(tmp_path), "--bus", "virtual", "--junit", str(report)]) == 1
     out = capsys.readouterr().out
     assert "ERROR  the plant emulator failed: RuntimeError('plant model blew up')" in out
-    assert "total: 2 passed, 0 failed, 0 skipped, 1 run errors; 2 scenario(s)" in out
+    assert "total: 2 criteria: 2 judged, 2 passed, 0 failed, 0 not judged; 1 run errors; 2 scenario(s)" in out
     xml = JUnitXml.fromfile(str(report))
     assert (xml.tests, xml.failures, xml.errors) == (3, 0, 1)
     crash_suite, fine_suite = list(xml)
@@ -283,16 +284,17 @@ def test_over_udp_in_two_processes_with_one_log_per_scenario(tmp_path):
     )  # fmt: skip
     # 12 s covers [10, 12) of sec. 5.1 and [8, 10) of sec. 5.2; the other windows lie beyond
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "total: 2 passed, 0 failed, 6 skipped, 0 run errors; 2 scenario(s)" in proc.stdout
+    assert "total: 8 criteria: 2 judged, 2 passed, 0 failed, 6 not judged; 0 run errors; 2 scenario(s)" in proc.stdout
     xml = JUnitXml.fromfile(str(report))
     assert (xml.tests, xml.failures, xml.errors, xml.skipped) == (8, 0, 0, 6)
     assert sorted(p.name for p in logs.iterdir()) == ["paper_sec5_1_ismc.mcap", "paper_sec5_2.mcap"]
     summary = read_log(logs / "paper_sec5_1_ismc.mcap").summary
-    assert [(c["criterion"], c["max"], c["min"], c["passed"]) for c in summary["criteria"]] == [
-        ("max_abs_y over [10, 12) s <= 0.02", 0.02, None, True),
-        ("rms_y over [12, 20) s >= 0.15", None, 0.15, True),
+    assert [(c["criterion"], c["max"], c["min"], c["passed"], c["judged"]) for c in summary["criteria"]] == [
+        ("max_abs_y over [10, 12) s <= 0.02", 0.02, None, True, True),
+        ("rms_y over [12, 20) s >= 0.15", None, 0.15, False, False),  # not judged: neither passed nor failed
     ]
     assert summary["criteria"][1]["reason"] == "window beyond the end of the run"
+    assert summary["criteria_counts"] == {"total": 2, "judged": 1, "passed": 1, "failed": 0, "not_judged": 1}
 
 
 def test_rejected_frames_counts_every_reject_reason_even_ones_it_does_not_know():
@@ -335,8 +337,9 @@ def test_a_window_with_no_cycles_in_it_fails_and_one_beyond_the_run_is_skipped()
         [Criterion("max_state_age", None, None, max=1.0), Criterion("safe_cycles", 2.0, None, max=0)],
         run,
     )
-    assert math.isnan(empty.value) and empty.status == "FAIL"
+    assert math.isnan(empty.value) and empty.status == "FAIL" and empty.judged and empty.failed
     assert beyond.status == "SKIP" and beyond.reason == "window beyond the end of the run"
+    assert not beyond.judged and not beyond.passed and not beyond.failed
 
 
 def test_the_summary_of_hil_run_gives_each_criterion_its_limits(tmp_path):
@@ -349,5 +352,7 @@ def test_the_summary_of_hil_run_gives_each_criterion_its_limits(tmp_path):
     assert passed and "PASS  overruns  measured 0, limit <= 0 and >= 0" in text
     assert data["criteria"] == [
         {"criterion": "overruns <= 0 and >= 0", "metric": "overruns", "value": 0.0, "max": 0.0, "min": 0.0,
-         "passed": True, "skipped": False, "reason": ""}
+         "passed": True, "judged": True, "skipped": False, "reason": ""}
     ]  # fmt: skip
+    assert data["criteria_counts"] == {"total": 1, "judged": 1, "passed": 1, "failed": 0, "not_judged": 0}
+    assert "\n1 criterion: 1 judged, 1 passed, 0 failed, 0 not judged\n" in text

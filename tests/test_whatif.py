@@ -93,7 +93,7 @@ def test_closed_loop_k14_passes_beside_the_recorded_run(hil_log, capsys):
         assert rv == pytest.approx(rec["value"], rel=1e-5) and rs == "PASS"
     assert rows["max_abs_y over [18, 20) s"][3] == pytest.approx(0.0134544, rel=1e-5)
     assert rows["max_abs_y over [18, 20) s"][1] == pytest.approx(0.01823, rel=1e-5)  # CAN-quantised
-    assert "what-if: PASS (6 of 6 criteria hold, 0 skipped)" in out
+    assert "what-if: PASS (6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged)" in out
     assert "recorded: the log's summary" in out
 
 
@@ -107,7 +107,7 @@ def test_closed_loop_k1_fails_the_criterion_at_18_to_20_s(hil_log, capsys):
         _limit, _rv, rs, wv, ws = rows[r.criterion.subject()]
         assert wv == pytest.approx(r.value, rel=1e-5) and ws == r.status and rs == "PASS"
     assert rows["max_abs_y over [18, 20) s"][3] == pytest.approx(0.212089, rel=1e-5)  # > 0.05
-    assert "what-if: FAIL (5 of 6 criteria hold, 0 skipped)" in out
+    assert "what-if: FAIL (6 criteria: 6 judged, 5 passed, 1 failed, 0 not judged)" in out
 
 
 def test_closed_loop_without_set_is_the_recorded_scenario_as_hil_sim_runs_it(sim_log, capsys):

@@ -24,6 +24,7 @@ from hil.api.scenario import Scenario
 from hil.api.trace import Check, Figure, RunTrace
 from hil.errors import UserError
 from hil.exitcodes import ALL_SKIPPED, BUS_DOWN, FAILED, INTERRUPTED, OK, criteria_exit_code
+from hil.scenario.criteria import CriteriaCounts
 
 
 @dataclass(frozen=True)
@@ -33,8 +34,8 @@ class CriterionOutcome:
     :ivar name: e.g. ``max_abs_y over [8, 10) s``
     :ivar value: the measured value (nan when skipped)
     :ivar limit: e.g. ``<= 0.05``
-    :ivar verdict: ``PASS``, ``FAIL`` or ``SKIP``
-    :ivar reason: why it was skipped ("" otherwise)
+    :ivar verdict: ``PASS``, ``FAIL`` or ``SKIP`` (not judged: the run could not measure it)
+    :ivar reason: why it was not judged ("" otherwise)
     """
 
     name: str
@@ -47,9 +48,19 @@ class CriterionOutcome:
     reason: str = ""
 
     @property
+    def judged(self) -> bool:
+        """The run measured it (``PASS`` or ``FAIL``); a ``SKIP`` was not judged."""
+        return self.verdict != "SKIP"
+
+    @property
     def passed(self) -> bool:
-        """True unless it failed (a skipped criterion does not fail)."""
-        return self.verdict != "FAIL"
+        """Judged and held: a skipped criterion is neither passed nor failed."""
+        return self.verdict == "PASS"
+
+    @property
+    def failed(self) -> bool:
+        """Judged and did not hold."""
+        return self.verdict == "FAIL"
 
     def __repr__(self) -> str:
         got = self.reason if self.verdict == "SKIP" else f"measured {self.value:.5g}"
@@ -66,8 +77,10 @@ class Run:
     """What a run leaves: verdict, criteria, figures, counts, log and trace.
 
     :ivar scenario: the scenario run
-    :ivar passed: every criterion held, the run produced samples, ended normally (not
-        interrupted, bus not down, the plant exited cleanly)
+    :ivar passed: the verdict: at least one criterion was judged and every judged one held, the
+        run produced samples and ended normally (not interrupted, bus not down, the plant exited
+        cleanly, no ``failures``). A run that judged nothing (every criterion skipped, or none) has
+        not passed, though ``exit_code`` may be 3 or 0 (see ``criteria_counts``)
     :ivar criteria: the scenario's criteria for its controller, one ``CriterionOutcome`` each
     :ivar figures: the per-fault-phase table of the summary and of ``hil report``: per phase
         ``start``, ``end``, ``max_abs_y``, ``rms_y``, ``rms_fault_error``, ``total_variation_u``
@@ -82,8 +95,8 @@ class Run:
     :ivar firmware: a firmware run's (``firmware="sil"|"pil"``): the target, the program's exit
         code, its summary line, on PIL ``instructions`` (min, median, max, steps), ``stack_used``,
         ``size`` (flash, RAM)
-    :ivar failures: why the run failed whatever its criteria (no controller, a diverging plant,
-        a firmware that crashed), each in one line
+    :ivar failures: why the run failed whatever its criteria (no samples, no controller, a
+        diverging plant, the plant emulator's exit code, a firmware that crashed), each in one line
     """
 
     scenario: Scenario
@@ -112,9 +125,15 @@ class Run:
             return INTERRUPTED
         if self.bus_down:
             return BUS_DOWN
-        if not self.passed:
+        if self.failures:
             return FAILED
         return criteria_exit_code(self.results)
+
+    @property
+    def criteria_counts(self) -> CriteriaCounts:
+        """How many criteria were judged, passed, failed and not judged; ``.line()`` is the
+        summary's ``6 criteria: 3 judged, 3 passed, 0 failed, 3 not judged``."""
+        return CriteriaCounts.of_statuses(c.verdict for c in self.criteria)
 
     @property
     def all_skipped(self) -> bool:
@@ -156,10 +175,17 @@ class Run:
         return self._trace().settles(within, band, after, name, end)
 
     def __repr__(self) -> str:
-        failed = [c.name for c in self.criteria if c.verdict == "FAIL"]
-        verdict = "passed" if self.passed else f"FAILED {failed}" if failed else "FAILED"
+        failed = [c.name for c in self.criteria if c.failed]
+        if self.passed:
+            verdict = "passed"
+        elif failed:
+            verdict = f"FAILED {failed}"
+        elif self.failures or self.interrupted or self.bus_down:
+            verdict = "FAILED"
+        else:
+            verdict = "nothing judged"
         log = f", log {self.log}" if self.log else ""
-        return f"Run({self.scenario.name}, {self.bus}, {verdict}{log})"
+        return f"Run({self.scenario.name}, {self.bus}, {verdict}, {self.criteria_counts.line()}{log})"
 
 
 def link_spec(bus: Any) -> Any:
@@ -268,10 +294,12 @@ def execute(
     text, passed, data = summarize(config, outcome, results)
     if rec is not None:
         close_run_log(rec, data)
-    ended_well = not outcome.interrupted and not outcome.bus_down and plant_code in (0, -15)
+    failures = list(outcome.failures)
+    if plant_code not in (0, -15):  # -15: the plant ended by our SIGTERM after the run
+        failures.append(f"the plant emulator exited with code {plant_code}")
     return Run(
         scenario=sc,
-        passed=passed and ended_well,
+        passed=passed and not failures and not outcome.interrupted and not outcome.bus_down,
         criteria=[CriterionOutcome.of(r) for r in results],
         figures=list(data["phases"]),
         counts=_counts(data),
@@ -286,6 +314,7 @@ def execute(
         plant_code=plant_code,
         seconds=seconds,
         results=list(results),
+        failures=failures,
     )
 
 
@@ -407,7 +436,8 @@ def sim(
     codec: str | None = None,
     log: str | Path | None = None,
 ) -> Run:
-    """Simulate a scenario offline, as ``hil sim`` does (no bus; bus and timing criteria skip).
+    """Simulate a scenario offline, as ``hil sim`` does (no bus: bus and timing criteria are not
+    judged, nor criteria whose window lies beyond ``[run] duration``).
 
     :param scenario: a ``Scenario``, a scenario file or a built-in name
     :param controller: the controller to run (default: the scenario's)
@@ -415,7 +445,7 @@ def sim(
     :param log: write an MCAP log in the layout of a HIL run
     :returns: a ``Run`` with the criteria as ``hil sim`` judges them and the trace
     """
-    from hil.scenario.criteria import evaluate, phase_table
+    from hil.scenario.criteria import evaluate_sim, phase_table, sim_summary
     from hil.sim.simulate import simulate
 
     sc = Scenario.of(scenario)
@@ -437,15 +467,24 @@ def sim(
                 rec.close({"simulation": True, "controller": name})
         else:
             tr = simulate(config, name, codec=codec)
-    results = evaluate(tr, config.criteria_for(name))
+    results = evaluate_sim(config, name, tr)
+    counts = CriteriaCounts.of(results)
     phases = [row.__dict__ for row in phase_table(tr, config.fault.phases(config.duration))]
+    passed = counts.passes and len(tr) > 0
     return Run(
         scenario=sc,
-        passed=all(r.passed for r in results) and len(tr) > 0,
+        passed=passed,
         criteria=[CriterionOutcome.of(r) for r in results],
         figures=phases,
         counts={"cycles": len(tr), "stepped": len(tr)},
-        summary={"criteria": [r.as_dict() for r in results], "phases": phases, "simulation": True},
+        text=sim_summary(config, tr, results),
+        summary={
+            "criteria": [r.as_dict() for r in results],
+            "criteria_counts": counts.as_dict(),
+            "passed": passed,
+            "phases": phases,
+            "simulation": True,
+        },
         log=Path(log) if log is not None else None,
         trace=RunTrace.from_trace(tr, str(log) if log is not None else None),
         bus="none (simulation)",
@@ -506,4 +545,4 @@ def replay(log: str | Path, frames: bool = True, overrides: Sequence[str] = ()) 
     return Replay(r.ok, text, r.cycles, r.identical, False, r)
 
 
-__all__ = ["OK", "CriterionOutcome", "Replay", "Run", "execute", "link_spec", "replay", "run", "sim"]
+__all__ = ["OK", "CriteriaCounts", "CriterionOutcome", "Replay", "Run", "execute", "link_spec", "replay", "run", "sim"]

@@ -11,13 +11,16 @@ from __future__ import annotations
 import functools
 import time
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.campaign.grid import apply_overrides, run_id
 from hil.errors import ConfigError, UserError
 from hil.scenario.config import Scenario, scenario_from_dict
+
+if TYPE_CHECKING:  # a worker imports the criteria (numpy) with its first run, not with this module
+    from hil.scenario.criteria import CriterionResult
 
 #: Columns every row has, before its parameters; ``elapsed``/``elapsed_simulate`` come last.
 HEAD = ("run_id", "seed")
@@ -57,23 +60,24 @@ def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
 
     Columns: ``<metric>@<start>-<end>`` (e.g. ``max_abs_y@10-20``; a criterion over a fault
     phase shares its column, as it is the same number), ``pass:<metric>@<window><limit>``
-    per criterion, and ``passed`` (all held). Criteria a simulation cannot measure (bus and
-    timing metrics, windows beyond the run) get no columns.
+    per criterion, and ``passed`` (at least one judged and all judged held,
+    ``CriteriaCounts.passes``). Criteria a simulation cannot judge (bus and timing metrics,
+    windows beyond a swept-short ``run.duration``) get no columns, as ``hil sim`` skips them.
     """
-    from hil.scenario.criteria import PHASE_METRICS, evaluate, phase_table
+    from hil.scenario.criteria import PHASE_METRICS, CriteriaCounts, evaluate_sim, phase_table
 
     row: dict[str, Any] = {}
     for ph in phase_table(trace, scenario.fault.phases(scenario.duration)):
         for m in PHASE_METRICS:
             row[f"{m}{_span(ph.start, ph.end)}"] = float(getattr(ph, m))
-    # As hil sim judges, except that a criterion whose window lies beyond a swept-short
-    # run.duration is not measured (as in a shortened HIL run) instead of failing on nothing.
-    T = scenario.duration
-    criteria = [
-        c for c in scenario.criteria_for(scenario.controller)
-        if not ((c.end is not None and c.end > T + 1e-9) or (c.start is not None and c.start >= T - 1e-9))
-    ]  # fmt: skip
-    results = evaluate(trace, criteria)
+    results = evaluate_sim(scenario, scenario.controller, trace)
+    _criteria_columns(row, results)
+    row["passed"] = CriteriaCounts.of(results).passes
+    return row
+
+
+def _criteria_columns(row: dict[str, Any], results: Sequence[CriterionResult]) -> None:
+    """The value and ``pass:`` columns of each judged criterion."""
     for r in results:
         if r.skipped:
             continue
@@ -81,8 +85,6 @@ def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
         name = f"{c.metric}{_span(c.start, c.end)}"
         row[name] = float(r.value)
         row[f"pass:{name}{c.limit().replace(' ', '')}"] = bool(r.passed)
-    row["passed"] = all(r.passed for r in results)
-    return row
 
 
 def measure_run(done: Any) -> dict[str, Any]:
@@ -92,13 +94,7 @@ def measure_run(done: Any) -> dict[str, Any]:
     for ph in done.figures:
         for m in ("max_abs_y", "rms_y", "rms_fault_error", "total_variation_u"):
             row[f"{m}{_span(ph['start'], ph['end'])}"] = float(ph[m])
-    for r in done.results:
-        if r.skipped:
-            continue
-        c = r.criterion
-        name = f"{c.metric}{_span(c.start, c.end)}"
-        row[name] = float(r.value)
-        row[f"pass:{name}{c.limit().replace(' ', '')}"] = bool(r.passed)
+    _criteria_columns(row, done.results)
     row["passed"] = bool(done.passed)
     cost = (done.firmware or {}).get("instructions")
     if cost is not None:

@@ -19,7 +19,7 @@ from hil.errors import UserError
 from hil.exitcodes import FAILED, INTERRUPTED, criteria_exit_code, no_criteria_notice
 from hil.links.can.bus import BusSpec
 from hil.scenario.config import Scenario, load_scenario, scenario_file
-from hil.scenario.criteria import CriterionResult
+from hil.scenario.criteria import CriteriaCounts, CriterionResult
 
 
 @dataclass
@@ -39,23 +39,22 @@ class ScenarioRun:
     def name(self) -> str:
         return str(self.scenario.path)
 
+    @property
+    def criteria_counts(self) -> CriteriaCounts:
+        return CriteriaCounts.of(self.results)
+
     def counts(self) -> dict[str, int]:
-        return {
-            "passed": sum(r.status == "PASS" for r in self.results),
-            "failed": sum(r.status == "FAIL" for r in self.results),
-            "skipped": sum(r.status == "SKIP" for r in self.results),
-            "errors": int(self.error is not None),
-        }
+        """The JUnit counts: criteria passed, failed, skipped (not judged), and run errors."""
+        c = self.criteria_counts
+        return {"passed": c.passed, "failed": c.failed, "skipped": c.not_judged, "errors": int(self.error is not None)}
 
     def verdict(self) -> str:
-        c = self.counts()
+        """``PASS``/``FAIL``/``SKIP`` (nothing judged) and the counts line, or the run's error."""
+        c = self.criteria_counts
         if self.error is not None:
             return f"ERROR: {self.error}"
-        if c["failed"]:
-            return f"FAIL: {c['failed']} of {len(self.results)} criteria failed"
-        if self.results and c["skipped"] == len(self.results):
-            return f"SKIP: all {c['skipped']} criteria skipped"
-        return f"PASS: {c['passed']} passed, {c['skipped']} skipped"
+        word = "FAIL" if c.failed else "SKIP" if self.results and not c.judged else "PASS"
+        return f"{word}: {c.line()}"
 
 
 def scenario_files(paths: Sequence[str | Path]) -> list[Path]:
@@ -113,18 +112,16 @@ def run_scenario(
             summary=detail or str(exc),
             seconds=time.monotonic() - start,
         )
-    results, plant_code, passed = done.results, done.plant_code, done.passed
+    results, plant_code = done.results, done.plant_code
     run = ScenarioRun(scenario, results, done.text, seconds=done.seconds, interrupted=done.interrupted)
     if done.interrupted:
         run.error, run.error_type = "interrupted", "Interrupted"
     elif done.bus_down:  # an error of this scenario's run (exit 1), as a plant that failed is
         run.error, run.error_type = f"bus {done.bus_down}", "BusDown"
-    elif done.failures:  # no controller, a diverging plant, a firmware that crashed
-        run.error, run.error_type = "; ".join(done.failures), "Failed"
     elif plant_code not in (0, -15):  # -15: the plant ended by our SIGTERM after the run
         run.error, run.error_type = f"the plant emulator exited with code {plant_code}", "PlantExit"
-    elif not passed and all(r.passed for r in results):
-        run.error, run.error_type = "the run produced no samples", "EmptyRun"
+    elif done.failures:  # no samples, no controller, a diverging plant, a firmware that crashed
+        run.error, run.error_type = "; ".join(done.failures), "Failed"
     return run
 
 
@@ -172,7 +169,8 @@ def suite_exit_code(runs: Sequence[ScenarioRun], allow_skip: bool = False) -> in
 
 
 def format_table(runs: Sequence[ScenarioRun]) -> str:
-    """One row per criterion (one per failed run), then the total line."""
+    """One row per criterion (one per failed run), then the total line: the criteria counts of
+    the whole suite (``CriteriaCounts.line``), its run errors, scenarios and time."""
     rows = [("scenario", "criterion", "measured", "limit", "result")]
     for run in runs:
         for r in run.results:
@@ -185,10 +183,8 @@ def format_table(runs: Sequence[ScenarioRun]) -> str:
     widths = [max(len(row[i]) for row in rows) for i in range(4)]
     lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)) + "  " + row[4] for row in rows]
     lines.insert(1, "-" * max(len(line) for line in lines))
-    total = {k: sum(r.counts()[k] for r in runs) for k in ("passed", "failed", "skipped", "errors")}
+    counts = CriteriaCounts.of(c for r in runs for c in r.results)
+    errors = sum(r.error is not None for r in runs)
     seconds = sum(r.seconds for r in runs)
-    lines.append(
-        f"total: {total['passed']} passed, {total['failed']} failed, {total['skipped']} skipped, "
-        f"{total['errors']} run errors; {len(runs)} scenario(s) in {seconds:.1f} s"
-    )
+    lines.append(f"total: {counts.line()}; {errors} run errors; {len(runs)} scenario(s) in {seconds:.1f} s")
     return "\n".join(lines)

@@ -306,7 +306,10 @@ def live_session(args: argparse.Namespace, sc, rec, server, node: str = "control
 def finish_run(sc, outcome, rec, allow_skip: bool, bus: object, live=None, judge=None) -> int:
     """Judge, print and log the end of a run; its exit code. ``judge``: (evaluate, summarize)
     of the run's side (default the controller's, ``hil.nodes.runner``; ``hil plant`` gives the
-    plant's); an outcome's ``failures`` (reasons a run failed whatever its criteria) are errors."""
+    plant's); an outcome's ``failures`` (reasons a run failed whatever its criteria: no samples,
+    no controller, ...) are errors. Else the judged criteria decide (``criteria_exit_code``):
+    the summary's verdict is no exit code, as a run that judged nothing did not pass but exits 3
+    (0 with ``allow_skip``, or without criteria)."""
     from hil.log.runlog import close_run_log
 
     if judge is None:
@@ -315,7 +318,7 @@ def finish_run(sc, outcome, rec, allow_skip: bool, bus: object, live=None, judge
         judge = (evaluate_run, summarize)
     evaluate, summarize = judge
     results = evaluate(sc, outcome)
-    text, passed, data = summarize(sc, outcome, results)
+    text, _passed, data = summarize(sc, outcome, results)
     if live is not None:  # its last health and the summary go out (and the status line ends) first
         live.finish(data)
     print(text)
@@ -327,10 +330,8 @@ def finish_run(sc, outcome, rec, allow_skip: bool, bus: object, live=None, judge
     if outcome.bus_down:
         print(f"hil: error: bus '{bus}' {outcome.bus_down}", file=sys.stderr)
         return BUS_DOWN
-    for why in getattr(outcome, "failures", ()):
+    for why in outcome.failures:
         print(f"hil: error: {why}", file=sys.stderr)
-        return FAILED
-    if not passed:
         return FAILED
     if not results:
         print(no_criteria_notice(sc.path, sc.controller), file=sys.stderr)

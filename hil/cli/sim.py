@@ -18,8 +18,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="offline closed-loop simulation (no bus)",
         description="Simulate the closed loop of a scenario offline: the plant integrated with RK4 "
         "under zero-order hold, the firmware controller at Ts. Prints a per-fault-phase table and "
-        "the scenario's pass criteria; exit 1 if one fails. Bus and timing criteria (overruns, "
-        "lost_frames, ...) are skipped: there is no bus in a simulation.",
+        "the scenario's pass criteria, then how many were judged; exit 1 if one fails. Bus and timing "
+        "criteria (overruns, lost_frames, ...) are not judged: there is no bus in a simulation; nor "
+        "are criteria whose window lies beyond [run] duration.",
         epilog=EPILOG,
     )
     p.add_argument("config", nargs="+", help=f"{CONFIG_HELP}; several are overlaid in --plot")
@@ -45,7 +46,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def command(args: argparse.Namespace) -> int:
     from hil.scenario.config import load_scenario
-    from hil.scenario.criteria import evaluate, format_criteria, format_phase_table, phase_table
+    from hil.scenario.criteria import evaluate_sim, sim_summary
     from hil.sim.simulate import simulate
 
     scenarios = [load_scenario(p) for p in args.config]
@@ -91,12 +92,9 @@ def command(args: argparse.Namespace) -> int:
             runs.append((sc, name, trace))
     checked = []
     for sc, name, trace in runs:
-        print(format_phase_table(phase_table(trace, sc.fault.phases(sc.duration)), title=f"== {trace.label}"))
-        results = evaluate(trace, sc.criteria_for(name))  # no run figures: bus metrics skip
-        if results:
-            print("criteria:")
-            print(format_criteria(results))
-        else:
+        results = evaluate_sim(sc, name, trace)  # no bus: bus metrics, and windows past the end, skip
+        print(sim_summary(sc, trace, results))
+        if not results:
             print(no_criteria_notice(sc.path, name), file=sys.stderr)
         checked += results
         print()

@@ -6,6 +6,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from hil.scenario.criteria import CriteriaCounts
+
 EVENTS_SHOWN = 50
 """Events listed per run in a report (the log keeps all of them)."""
 
@@ -14,8 +16,19 @@ def fmt(v: float | None, spec: str = ".5f") -> str:
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
 
-def verdict(passed: bool | None) -> str:
-    return "n/a" if passed is None else "PASS" if passed else "FAIL"
+def verdict(passed: bool | None, counts: Mapping[str, int] | None = None) -> str:
+    """A run's ``PASS``/``FAIL``, ``n/a`` when unknown; ``SKIP`` for a run that did not pass
+    because it judged nothing (``counts``: metrics.json's ``criteria_counts``), not that failed."""
+    if passed is None:
+        return "n/a"
+    if passed:
+        return "PASS"
+    return "SKIP" if counts is not None and counts["judged"] == 0 else "FAIL"
+
+
+def counts_line(counts: Mapping[str, int]) -> str:
+    """metrics.json's ``criteria_counts`` said as every summary says them."""
+    return CriteriaCounts(counts["total"], counts["passed"], counts["failed"]).line()
 
 
 def criterion_value(c: Mapping[str, Any]) -> str:

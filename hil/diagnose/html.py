@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from hil.diagnose.formats import EVENTS_SHOWN, criterion_value, fmt, limit_text, verdict
+from hil.diagnose.formats import EVENTS_SHOWN, counts_line, criterion_value, fmt, limit_text, verdict
 from hil.diagnose.plots import Drawn
 
 STYLE = """
@@ -65,11 +65,17 @@ def _ms(v: Mapping[str, Any] | None, key: str) -> str:
     return "n/a" if v is None else f"{v[key] * 1e3:.3f}"
 
 
+def _verdict(m: Mapping[str, Any]) -> tuple[str, str]:
+    """A run's verdict and its CSS class (an unknown one greyed as a skip)."""
+    v = verdict(m.get("passed"), m.get("criteria_counts"))
+    return v, v if v != "n/a" else "SKIP"
+
+
 def _run_section(m: Mapping[str, Any]) -> str:
-    v = verdict(m.get("passed"))
+    v, cls = _verdict(m)
     r, c = m["run"], m["counts"]
     parts = [
-        f'<h2>{_e(m["legend"])} <span class="verdict {v if v != "n/a" else "SKIP"}">{_e(v)}</span></h2>',
+        f'<h2>{_e(m["legend"])} <span class="verdict {cls}">{_e(v)}</span></h2>',
         '<p class="meta">log '
         + _e(m["label"])
         + "".join(f", {_e(k)} {_e(r[k])}" for k in ("controller", "seed", "start", "hil_version") if r.get(k))
@@ -90,6 +96,7 @@ def _run_section(m: Mapping[str, Any]) -> str:
         parts += [
             f"<h3>Criteria ({_e(src)})</h3>",
             _table(["result", "criterion", "measured", "limit", "note"], rows),
+            f"<p>{_e(counts_line(m['criteria_counts']))}</p>",
         ]
     else:
         parts.append("<p>No criteria: the log has no summary criteria and no attached scenario.</p>")
@@ -178,10 +185,7 @@ def render_html(metrics: Sequence[Mapping[str, Any]], figures: Mapping[str, Draw
         [
             [
                 _td(m["legend"]),
-                _td(
-                    verdict(m.get("passed")),
-                    verdict(m.get("passed")) if m.get("passed") is not None else "SKIP",
-                ),
+                _td(*_verdict(m)),
                 _td(m["counts"]["overruns"], "num"),
                 _td(m["counts"]["safe_cycles"], "num"),
                 _td("n/a" if m["counts"]["lost_frames"] is None else m["counts"]["lost_frames"], "num"),

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hil.diagnose.formats import EVENTS_SHOWN, criterion_value, fmt, limit_text, verdict
+from hil.diagnose.formats import EVENTS_SHOWN, counts_line, criterion_value, fmt, limit_text, verdict
 
 
 def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
@@ -65,7 +65,7 @@ def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
 def _markdown_verdict(m: Mapping[str, Any]) -> list[str]:
     r, c = m["run"], m["counts"]
     out = [
-        f"**{verdict(m['passed'])}** — {m['legend']}"
+        f"**{verdict(m['passed'], m['criteria_counts'])}** — {m['legend']}"
         + (f", controller {r['controller']}" if r.get("controller") else "")
         + (f", started {r['start']}" if r.get("start") else ""),
         "",
@@ -83,7 +83,7 @@ def _markdown_verdict(m: Mapping[str, Any]) -> list[str]:
                 f"| {cr['status']} | {cr.get('criterion', cr.get('metric'))} | {criterion_value(cr)} | "
                 f"{limit_text(cr)} | {cr.get('reason') or ''} |"
             )
-        out.append("")
+        out += ["", f"{counts_line(m['criteria_counts'])}.", ""]
     else:
         out += ["Criteria: none (no summary criteria and no attached scenario).", ""]
     rej = ", ".join(f"{k} {v}" for k, v in c["rejected_by_reason"].items()) or "none"

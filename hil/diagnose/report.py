@@ -37,7 +37,15 @@ from hil.diagnose.plots import (
 from hil.errors import UserError
 from hil.log.stats import CycleTimings
 from hil.log.windows import WholeRun
-from hil.scenario.criteria import NOT_REJECTED, RunFigures, evaluate, phase_table, rejected_by_reason
+from hil.scenario.criteria import (
+    NOT_REJECTED,
+    CriteriaCounts,
+    RunFigures,
+    evaluate,
+    phase_table,
+    rejected_by_reason,
+    status_of,
+)
 from hil.trace import Trace
 
 if TYPE_CHECKING:
@@ -316,27 +324,25 @@ def run_counts(log: ReportLog, marks: RunMarks, overrun_source: str) -> dict[str
     }
 
 
-def _status(c: Mapping[str, Any]) -> str:
-    return "SKIP" if c.get("skipped") else "PASS" if c.get("passed") else "FAIL"
-
-
 def criteria_results(
     log: ReportLog, counts: Mapping[str, Any]
 ) -> tuple[list[dict[str, Any]], bool | None, str]:
     """(criteria with ``status``, whether the run passed, where they come from).
 
     The summary's when the log has them: the verdict the run ended with, not a second
-    opinion. Else evaluated from the cycle records with the attached scenario's criteria
-    (``hil.scenario.criteria.evaluate``), with the counts above; a sim log's bus metrics skip as in
-    ``hil sim``, and without a summary ``lost_frames`` cannot be judged.
+    opinion (a log from before a skipped criterion stopped counting as passed says passed
+    where nothing was judged). Else evaluated from the cycle records with the attached
+    scenario's criteria (``hil.scenario.criteria.evaluate``), with the counts above; a sim log's
+    bus metrics, and windows beyond its records, skip as in ``hil sim``, and without a summary
+    ``lost_frames`` cannot be judged. Passed: at least one judged, none failed.
     """
     summary = log.summary or {}
     if isinstance(summary.get("criteria"), list):
-        rows = [{**c, "status": _status(c)} for c in summary["criteria"]]
+        rows = [{**c, "status": status_of(c)} for c in summary["criteria"]]
         passed = summary.get("passed")
         return (
             rows,
-            bool(passed) if passed is not None else all(r["status"] != "FAIL" for r in rows),
+            bool(passed) if passed is not None else CriteriaCounts.of_statuses(r["status"] for r in rows).passes,
             "summary",
         )
     sc = log.scenario
@@ -344,7 +350,7 @@ def criteria_results(
         return [], None, "none"
     criteria = sc.criteria_for(_controller(log) or sc.controller)
     ts = float(sc.ts)
-    figures = None
+    figures, end = None, len(log.cycles) * ts
     if run_mode(log.metadata, log.summary) != "sim":
         figures = RunFigures(
             end=(len(log.cycles) + counts["overruns"]) * ts,
@@ -353,20 +359,21 @@ def criteria_results(
             lost_frames=counts["lost_frames"] or 0,
             rejected_frames=counts["rejected_frames"],
         )
-    results = evaluate(WholeRun.of_records(log.cycles, log.label), criteria, figures)
+    results = evaluate(WholeRun.of_records(log.cycles, log.label), criteria, figures, end=end)
     rows = []
     for r in results:
         row = r.as_dict()
         if counts["lost_frames"] is None and r.criterion.metric == "lost_frames" and figures is not None:
             row.update(
                 value=float("nan"),
-                passed=True,
+                passed=False,
+                judged=False,
                 skipped=True,
                 reason="no run summary in the log: lost frames unknown",
             )
-        rows.append({**row, "status": _status(row)})
+        rows.append({**row, "status": status_of(row)})
     stepped = any(c.get("stepped") for c in log.cycles)
-    return rows, all(r["passed"] for r in rows) and stepped, "records"
+    return rows, CriteriaCounts.of_statuses(r["status"] for r in rows).passes and stepped, "records"
 
 
 def event_rows(
@@ -467,6 +474,7 @@ def run_metrics(
         },
         passed=passed,
         criteria=criteria,
+        criteria_counts=CriteriaCounts.of_statuses(c["status"] for c in criteria).as_dict(),
         criteria_source=source,
         counts=counts,
         safe_spans=[s.__dict__ for s in marks.safe],

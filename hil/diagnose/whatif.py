@@ -24,7 +24,7 @@ from typing import Any
 from hil.diagnose.replay import scenario_from_log
 from hil.log.windows import WholeRun
 from hil.scenario.config import Criterion, Scenario
-from hil.scenario.criteria import CriterionResult, evaluate
+from hil.scenario.criteria import CriteriaCounts, CriterionResult, evaluate, evaluate_sim, status_of
 from hil.scenario.overrides import parse_assignment
 from hil.sim.simulate import simulate
 
@@ -85,8 +85,7 @@ def _from_summary(summary: Mapping[str, Any], criteria: Sequence[Criterion]) -> 
         d = by_text.get(c.describe())
         if d is None:
             continue
-        status = "SKIP" if d.get("skipped") else "PASS" if d.get("passed") else "FAIL"
-        out[_subject(c)] = RecordedFigure(c.describe(), c.limit(), _number(d.get("value")), status)
+        out[_subject(c)] = RecordedFigure(c.describe(), c.limit(), _number(d.get("value")), status_of(d))
     return out
 
 
@@ -105,7 +104,7 @@ def recorded_figures(
     criteria = recorded.criteria_for(controller)
     if summary is not None and "criteria" in summary:
         return _from_summary(summary, criteria), "the log's summary"
-    results = evaluate(WholeRun.of_records(cycles), criteria) if cycles else []
+    results = evaluate(WholeRun.of_records(cycles), criteria, end=len(cycles) * recorded.ts) if cycles else []
     figures = {_subject(r.criterion): RecordedFigure.of(r) for r in results}
     return figures, f"computed from the log's {len(cycles)} cycle records"
 
@@ -132,7 +131,7 @@ def what_if(
         controller = changed.controller
     figures, source = recorded_figures(recorded, controller, summary, cycles)
     trace = simulate(changed, controller)
-    results = evaluate(trace, changed.criteria_for(controller))  # no run figures: bus metrics skip
+    results = evaluate_sim(changed, controller, trace)  # no run figures: bus metrics skip
     rows = tuple(WhatIfRow(r, figures.get(_subject(r.criterion))) for r in results)
     return WhatIf(changed, controller, tuple(overrides), rows, source)
 
@@ -170,9 +169,7 @@ def format_what_if(w: WhatIf) -> str:
         lines.append(f"  {a:<{widths[0]}}  {b:<{widths[1]}}  {c:<{widths[2]}}  {d}".rstrip())
         if i == 0:
             lines.append("  " + "-" * (sum(widths) + 4 + len("what-if") + 2))
-    failed = sum(1 for r in w.results if not r.passed)
-    checked = sum(1 for r in w.results if not r.skipped)
-    verdict = "FAIL" if failed else "PASS" if checked else "nothing checked"
-    lines.append(f"what-if: {verdict} ({checked - failed} of {checked} criteria hold, "
-                 f"{len(w.results) - checked} skipped)")
+    counts = CriteriaCounts.of(w.results)
+    verdict = "FAIL" if counts.failed else "PASS" if counts.judged else "nothing checked"
+    lines.append(f"what-if: {verdict} ({counts.line()})")
     return "\n".join(lines)

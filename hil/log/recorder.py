@@ -379,6 +379,16 @@ _FIELDS: Final = {
     TOPIC_HEALTH: HEALTH_FIELDS,
     TOPIC_SUMMARY: {
         "log_dropped": ("integer", "records the recorder dropped because its queue was full"),
+        "passed": (
+            "boolean",
+            "the run's verdict: at least one criterion judged and every judged one held, and the run "
+            "went through; absent in a simulation's log",
+        ),
+        "criteria_counts": (
+            "object",
+            "total, judged, passed, failed, not_judged: of the criteria results (a skipped one is not "
+            "judged, so neither passed nor failed); absent in a simulation's log",
+        ),
     },
 }
 

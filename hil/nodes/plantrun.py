@@ -28,10 +28,11 @@ from hil.nodes.plantproc import signal_ready, wait_go
 from hil.nodes.runner import frames_line
 from hil.scenario.config import Scenario
 from hil.scenario.criteria import (
+    CriteriaCounts,
     CriterionResult,
     RunFigures,
+    criteria_lines,
     evaluate,
-    format_criteria,
     format_phase_table,
     judged_windows,
     phase_table,
@@ -84,8 +85,12 @@ class PlantOutcome:
 
     @property
     def failures(self) -> list[str]:
-        """Why the run failed whatever its criteria: no controller, a diverging plant."""
-        return [why for why in (self.absent, self.diverged) if why]
+        """Why the run failed whatever its criteria: no controller, a diverging plant, no step
+        at all (nothing to judge on; a run that never started for one of the others says that)."""
+        out = [why for why in (self.absent, self.diverged) if why]
+        if not out and self.stats.steps == 0 and not self.bus_down:
+            out.append("the plant ran no step")
+        return out
 
 
 def run_plant_rig(
@@ -184,15 +189,16 @@ def evaluate_plant(scenario: Scenario, outcome: PlantOutcome) -> list[CriterionR
 def summarize_plant(
     scenario: Scenario, outcome: PlantOutcome, results: list[CriterionResult] | None = None
 ) -> tuple[str, bool, dict[str, Any]]:
-    """The printed summary of a plant run, whether it passed, and the same as data."""
+    """The printed summary of a plant run, its verdict (as ``hil.nodes.runner.summarize``'s:
+    at least one criterion judged, none failed, and the run went to its end), and the same as data."""
     st = outcome.stats
     phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration))
     if results is None:
         results = evaluate_plant(scenario, outcome)
-    passed = all(r.passed for r in results) and st.steps > 0 and outcome.ended is None
+    counts = CriteriaCounts.of(results)
+    passed = counts.passes and not outcome.failures and outcome.ended is None
     lines = [format_phase_table(phases, f"== {outcome.label}")]
-    if results:
-        lines += ["criteria:", format_criteria(results)]
+    lines += criteria_lines(results)
     if outcome.lockstep:
         lines.append(f"start: lockstep, each state answered before the plant integrated on ({st.resends} re-sends)")
     else:
@@ -240,6 +246,7 @@ def summarize_plant(
     data = {
         "node": "plant",
         "criteria": [r.as_dict() for r in results],
+        "criteria_counts": counts.as_dict(),
         "passed": passed,
         "plant": {
             "steps": st.steps,

@@ -23,10 +23,11 @@ from hil.nodes.plant import PlantNode
 from hil.nodes.plantproc import PlantProcess, plant_cpu, signal_ready, wait_go
 from hil.scenario.config import HilSettings, Scenario
 from hil.scenario.criteria import (
+    CriteriaCounts,
     CriterionResult,
     RunFigures,
+    criteria_lines,
     evaluate,
-    format_criteria,
     format_phase_table,
     judged_windows,
     phase_table,
@@ -214,6 +215,11 @@ class ControlOutcome:
     warnings: list[str] = field(default_factory=list)
     bus_down: str | None = None  # the run ended on a bus down too long: why (ControllerNode.bus_down)
 
+    @property
+    def failures(self) -> list[str]:
+        """Why the run failed whatever its criteria: it never used a state (nothing to judge on)."""
+        return [] if self.stats.stepped > 0 else ["the run produced no samples"]
+
 
 def control(
     scenario: Scenario,
@@ -350,18 +356,20 @@ def evaluate_run(scenario: Scenario, outcome: ControlOutcome) -> list[CriterionR
 def summarize(
     scenario: Scenario, outcome: ControlOutcome, results: list[CriterionResult] | None = None
 ) -> tuple[str, bool, dict[str, Any]]:
-    """The printed summary, whether the pass criteria hold, and the same as data.
+    """The printed summary, the verdict, and the same as data.
 
-    ``results`` are those of ``evaluate_run`` when the caller has them already.
+    The verdict (``passed``): the run produced samples, at least one criterion was judged and
+    every judged one held (``CriteriaCounts.passes``). ``results`` are those of
+    ``evaluate_run`` when the caller has them already.
     """
     st = outcome.stats
     phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration))
     lines = [format_phase_table(phases, f"== {outcome.label}")]
     if results is None:
         results = evaluate_run(scenario, outcome)
-    passed = all(r.passed for r in results) and st.stepped > 0
-    if results:
-        lines += ["criteria:", format_criteria(results)]
+    counts = CriteriaCounts.of(results)
+    passed = counts.passes and not outcome.failures
+    lines += criteria_lines(results)
     lines += [
         f"cycles: {st.cycles} run, {st.stepped} with a fresh state, {st.overruns} overrun (skipped), "
         f"{st.safe_cycles} in SAFE, {st.resent_commands} commands re-sent, "
@@ -396,6 +404,7 @@ def summarize(
         lines.append("run interrupted: safe command sent")
     data = {
         "criteria": [r.as_dict() for r in results],
+        "criteria_counts": counts.as_dict(),
         "passed": passed,
         "timing": timing_summary(st),
         "frames": {

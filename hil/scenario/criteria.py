@@ -113,11 +113,25 @@ def format_phase_table(rows: Sequence[PhaseRow], title: str = "") -> str:
 
 @dataclass(frozen=True)
 class CriterionResult:
+    """One criterion checked against a run: judged (PASS or FAIL on ``value``) or not (SKIP).
+
+    ``passed`` is True only for a judged criterion that held: one the run could not judge (a
+    window beyond its end, a bus metric in a simulation) is neither passed nor failed.
+    """
+
     criterion: Criterion
     value: float
     passed: bool
     skipped: bool = False
-    reason: str = ""  # why it was skipped
+    reason: str = ""  # why it was not judged
+
+    @property
+    def judged(self) -> bool:
+        return not self.skipped
+
+    @property
+    def failed(self) -> bool:
+        return self.judged and not self.passed
 
     @property
     def status(self) -> str:
@@ -142,17 +156,89 @@ class CriterionResult:
             "max": c.max,
             "min": c.min,
             "passed": self.passed,
+            "judged": self.judged,
             "skipped": self.skipped,
             "reason": self.reason,
         }
 
 
-def _skip_reason(c: Criterion, run: RunFigures | None) -> str:
-    if run is None:
-        return SKIP_NO_BUS if c.metric in RUN_METRICS else ""
-    beyond = (c.end is not None and c.end > run.end + 1e-9) or (
-        c.start is not None and c.start >= run.end - 1e-9
-    )
+STATUSES = ("PASS", "FAIL", "SKIP")
+
+
+def status_of(row: Mapping[str, Any]) -> str:
+    """The status of a result as data (``CriterionResult.as_dict``, a log's summary).
+
+    ``skipped`` decides first: logs written before a skip stopped counting as passed have
+    ``passed`` true on their skipped criteria."""
+    return "SKIP" if row.get("skipped") else "PASS" if row.get("passed") else "FAIL"
+
+
+@dataclass(frozen=True)
+class CriteriaCounts:
+    """How many of a run's criteria were judged, passed, failed and not judged.
+
+    The one place these are counted and said: ``line()`` is what every summary prints
+    (``hil sim``, ``run``, ``plant``, ``test``, ``replay --closed-loop``, ``hil.api.Run``)
+    and ``as_dict()`` what the logs' summaries and metrics.json carry.
+    """
+
+    total: int
+    passed: int
+    failed: int
+
+    @classmethod
+    def of_statuses(cls, statuses: Iterable[str]) -> CriteriaCounts:
+        seen = list(statuses)
+        unknown = set(seen) - set(STATUSES)
+        if unknown:
+            raise ValueError(f"unknown criterion status {sorted(unknown)}; expected one of {STATUSES}")
+        return cls(len(seen), seen.count("PASS"), seen.count("FAIL"))
+
+    @classmethod
+    def of(cls, results: Iterable[CriterionResult]) -> CriteriaCounts:
+        return cls.of_statuses(r.status for r in results)
+
+    @property
+    def judged(self) -> int:
+        return self.passed + self.failed
+
+    @property
+    def not_judged(self) -> int:
+        return self.total - self.judged
+
+    @property
+    def passes(self) -> bool:
+        """The criteria's verdict: at least one judged, and every judged one held.
+
+        A run that judged nothing has not passed, whatever its exit code (3, or 0 with
+        ``--allow-skip`` or without criteria: ``hil.exitcodes.criteria_exit_code``)."""
+        return self.judged > 0 and self.failed == 0
+
+    def line(self) -> str:
+        """``6 criteria: 3 judged, 3 passed, 0 failed, 3 not judged``."""
+        noun = "criterion" if self.total == 1 else "criteria"
+        return (
+            f"{self.total} {noun}: {self.judged} judged, {self.passed} passed, {self.failed} failed, "
+            f"{self.not_judged} not judged"
+        )
+
+    def as_dict(self) -> dict[str, int]:
+        return {
+            "total": self.total,
+            "judged": self.judged,
+            "passed": self.passed,
+            "failed": self.failed,
+            "not_judged": self.not_judged,
+        }
+
+
+def _skip_reason(c: Criterion, run: RunFigures | None, end: float | None) -> str:
+    if run is None and c.metric in RUN_METRICS:
+        return SKIP_NO_BUS
+    end = run.end if run is not None else end
+    if end is None:
+        return ""
+    beyond = (c.end is not None and c.end > end + 1e-9) or (c.start is not None and c.start >= end - 1e-9)
     return SKIP_BEYOND_RUN if beyond else ""
 
 
@@ -162,22 +248,28 @@ def _holds(c: Criterion, v: float) -> bool:
 
 
 def evaluate(
-    windows: WindowSource | Trace, criteria: Sequence[Criterion], run: RunFigures | None = None
+    windows: WindowSource | Trace,
+    criteria: Sequence[Criterion],
+    run: RunFigures | None = None,
+    *,
+    end: float | None = None,
 ) -> list[CriterionResult]:
     """Check each criterion against the run's windows (a trace: any window) and counts.
 
-    Without ``run`` (a simulation) run metrics are skipped; with it, criteria whose window
-    the run did not cover (a shortened ``--duration``) are skipped.
+    Without ``run`` (a simulation) run metrics are not judged. Criteria whose window the
+    run did not cover (a shortened ``--duration`` or ``[run] duration``) are not judged
+    either, the run's extent being ``run.end`` or, without ``run``, ``end`` (s of plant
+    time: ``samples * ts``; None: unknown, every window judged).
     """
     source = _source(windows)
     out = []
     for c in criteria:
-        reason = _skip_reason(c, run)
+        reason = _skip_reason(c, run, end)
         if not reason and c.metric in _FAULT_METRICS:
             w = source.window(c.start, c.end)
             reason = SKIP_NO_FAULT_TRUTH if not w.knows_fault else "" if w.knows_estimate else SKIP_NO_ESTIMATE
         if reason:
-            out.append(CriterionResult(c, float("nan"), True, skipped=True, reason=reason))
+            out.append(CriterionResult(c, float("nan"), False, skipped=True, reason=reason))
             continue
         whole_run = c.start is None and c.end is None
         if c.metric in COUNT_METRICS or (c.metric == "safe_cycles" and whole_run):
@@ -189,7 +281,15 @@ def evaluate(
     return out
 
 
+def evaluate_sim(scenario: Scenario, controller: str, trace: Trace) -> list[CriterionResult]:
+    """The criteria of ``controller`` judged on a simulation of ``scenario``, as ``hil sim``
+    judges them: bus metrics not judged (no bus), and windows beyond the simulated samples
+    not judged, as a HIL run of the same length says (``SKIP_BEYOND_RUN``)."""
+    return evaluate(trace, scenario.criteria_for(controller), end=len(trace) * scenario.ts)
+
+
 def format_criteria(results: Sequence[CriterionResult]) -> str:
+    """The criteria table of a summary: one line per criterion, then ``CriteriaCounts.line``."""
     width = max(len(r.criterion.subject()) for r in results) if results else 0
     lines = []
     for r in results:
@@ -198,4 +298,17 @@ def format_criteria(results: Sequence[CriterionResult]) -> str:
             lines.append(f"  SKIP  {subject:<{width}}  {r.criterion.limit()}: {r.reason}")
         else:
             lines.append(f"  {r.status}  {subject:<{width}}  {r.message()}")
+    lines.append(CriteriaCounts.of(results).line())
     return "\n".join(lines)
+
+
+def criteria_lines(results: Sequence[CriterionResult]) -> list[str]:
+    """A summary's criteria: ``criteria:``, the table and its counts line; none without criteria
+    (the commands say so in a notice instead)."""
+    return ["criteria:", format_criteria(results)] if results else []
+
+
+def sim_summary(scenario: Scenario, trace: Trace, results: Sequence[CriterionResult]) -> str:
+    """What ``hil sim`` prints of one simulation: its phase table and its criteria."""
+    table = format_phase_table(phase_table(trace, scenario.fault.phases(scenario.duration)), f"== {trace.label}")
+    return "\n".join([table, *criteria_lines(results)])
