@@ -15,7 +15,8 @@ import pytest
 
 def test_sec5_2_meets_its_criteria_before_and_after_the_fault(hil):
     run = hil.run("paper_sec5_2", duration=20.0)  # the criteria of windows beyond 20 s are skipped
-    assert run.passed, run.criteria
+    assert run.passed, run.criteria  # every judged criterion held, and at least one was judged
+    assert run.criteria_counts.judged == 3  # [8, 10) and [18, 20) (y, fault error); 3 lie beyond 20 s
     assert run.max_abs("y", 8, 10) <= 0.05  # the spec: |y| < 0.05 over [8, 10) s
     assert run.settles(within=3.0, band=0.05, after=10.0, end=20.0)  # after the fault step at 10 s
     assert run.never("SAFE")

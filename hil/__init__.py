@@ -10,7 +10,7 @@ __version__ = "0.1.0"
 #: name -> the module it lives in, imported on first use (PEP 562)
 _LAZY = {
     **dict.fromkeys(("Scenario", "run", "replay", "Run", "RunTrace", "CriterionOutcome"), "hil.api"),
-    **dict.fromkeys(("Figure", "Check", "Replay", "sim"), "hil.api"),
+    **dict.fromkeys(("Figure", "Check", "Replay", "CriteriaCounts", "sim"), "hil.api"),
     **dict.fromkeys(("UserError", "ConfigError", "BusDown"), "hil.errors"),
 }
 __all__ = ["__version__", *_LAZY]

@@ -38,6 +38,9 @@ def test_run_gives_the_criteria_and_the_u_trace_of_hil_run(cli_log: Path, tmp_pa
     assert run.passed and run.exit_code == 0
     assert [c.value for c in run.criteria] == [c["value"] for c in cli.summary["criteria"]]
     assert [c.verdict for c in run.criteria] == ["PASS"] * 6
+    assert run.criteria_counts.as_dict() == cli.summary["criteria_counts"] == run.summary["criteria_counts"]
+    assert (run.criteria_counts.judged, run.criteria_counts.not_judged) == (6, 0)
+    assert "\n6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged\n" in run.text
     u_cli = np.array([r["u"] for r in cli.cycles], dtype=float)
     assert len(run.trace) == len(u_cli) == 3000
     assert run.trace.u.tobytes() == u_cli.tobytes()  # bit-identical
@@ -79,6 +82,8 @@ def test_a_gain_of_one_fails_the_sec5_2_criteria() -> None:
     assert sc.config.controller_tables["anneftcs"]["k"] == 1
     run = hil.run(sc, bus="virtual", lockstep=True, duration=20.0)
     assert not run.passed and run.exit_code == 1
+    # 20 s: the windows ending at 30 s are not judged; of the three judged one fails
+    assert run.criteria_counts.line() == "6 criteria: 3 judged, 2 passed, 1 failed, 3 not judged"
     failed = {c.name: c for c in run.criteria if c.verdict == "FAIL"}
     assert "max_abs_y over [18, 20) s" in failed
     assert failed["max_abs_y over [18, 20) s"].value > 0.05

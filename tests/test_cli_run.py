@@ -55,10 +55,11 @@ def test_udp_bus_is_refused_outside_a_private_namespace(monkeypatch, capsys):
 
 
 @pytest.mark.timing
-def test_run_over_virtual_bus_exits_0_when_criteria_pass(capsys):
+def test_run_over_virtual_bus_exits_0_when_all_6_criteria_are_judged_and_pass(capsys):
     assert main(["run", SEC52, "--bus", "virtual:cli-test", "--lockstep", "--no-log"]) == 0
     out = capsys.readouterr().out
     assert out.count("PASS") == 6 and "(accepted 6000, lost 0, rejected " in out
+    assert "6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged" in out.splitlines()
     # The plant's first state is used once its re-send confirms it (E2E synchronisation).
     assert "rejected 0; 1 held back while synchronising)" in out
 

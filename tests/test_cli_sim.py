@@ -8,11 +8,12 @@ from hil.cli import main
 from tests.conftest import CONFIGS
 
 
-def test_sim_prints_phase_table_and_passes_criteria(capsys):
+def test_sim_prints_phase_table_and_judges_all_6_criteria(capsys):
     code = main(["sim", str(CONFIGS / "paper_sec5_2.toml")])
     out = capsys.readouterr().out
     assert code == 0
     assert "10-20" in out and "20-30" in out and out.count("PASS") == 6 and "FAIL" not in out
+    assert "6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged" in out.splitlines()
 
 
 def test_sim_writes_every_sample_to_csv(tmp_path, capsys):
@@ -51,4 +52,6 @@ def test_sim_exits_1_when_a_criterion_fails(tmp_path, capsys):
     path = tmp_path / "strict.toml"
     path.write_text(text)
     assert main(["sim", str(path)]) == 1
-    assert "FAIL  rms_y" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "FAIL  rms_y" in out
+    assert "6 criteria: 6 judged, 5 passed, 1 failed, 0 not judged" in out.splitlines()

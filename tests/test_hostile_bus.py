@@ -81,6 +81,7 @@ def test_flood_of_random_frames_on_state_and_command_ids_reaches_neither_node(tm
         flood_out = flood.communicate(timeout=60)[0]  # it stops by itself after 13 s
     assert run.returncode == 0, out + err
     assert out.count("PASS") == 2 and "FAIL" not in out
+    assert "\n2 criteria: 2 judged, 2 passed, 0 failed, 0 not judged\n" in out  # both windows lie in the 10 s
     sent = int(re.search(r"sent (\d+) frames", flood_out).group(1))  # type: ignore[union-attr]
     assert sent > 20_000  # ~2 kHz on each id while it ran
     # The plant saw the flood on the command id, refused it and said so.
@@ -116,6 +117,7 @@ def test_flood_of_random_frames_on_state_and_command_ids_reaches_neither_node(tm
     assert np.max(dx1) <= 0.1
     summary = contents.summary
     assert summary is not None and summary["passed"] is True
+    assert summary["criteria_counts"] == {"total": 2, "judged": 2, "passed": 2, "failed": 0, "not_judged": 0}
 
 
 def _plant_child(parent: int, timeout: float = 60.0) -> int:

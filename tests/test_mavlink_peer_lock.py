@@ -213,6 +213,9 @@ def test_second_sender_with_the_vehicles_sysid_gets_nothing_and_is_counted_other
     )
     assert st.cycles >= 990 and st.safe_cycles == 0, text
     assert passed, text
+    # both windows lie within the 10 s: judged, not passed for being skipped
+    assert "\n2 criteria: 2 judged, 2 passed, 0 failed, 0 not judged\n" in text, text
+    assert data["criteria_counts"] == {"total": 2, "judged": 2, "passed": 2, "failed": 0, "not_judged": 0}
     assert sent >= 1500  # 200 Hz for ~9 s
     assert report["received"] == []  # not one packet of the controller's went to it
     # Every packet it sent is counted, whatever it carried (it started after the lock was taken).

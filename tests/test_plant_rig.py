@@ -231,6 +231,8 @@ def test_a_controller_that_stops_mid_run_leaves_safe_steps_counted_the_run_judge
         [y] = [c for c in log.summary["criteria"] if c["criterion"].startswith("max_abs_y over [8, 10)")]
         assert not y["skipped"] and not y["passed"] and y["value"] > 0.05
         assert "  FAIL  max_abs_y over [8, 10) s" in r["stdout"]
+        # the other five windows lie beyond the 10 s: not judged, so neither passed nor failed
+        assert "6 criteria: 1 judged, 0 passed, 1 failed, 5 not judged" in r["stdout"].splitlines()
 
 
 def first_answer(log: Path) -> tuple[float, float]:
@@ -286,6 +288,9 @@ def test_the_plant_log_of_a_lockstep_run_is_strict_judges_as_the_controller_does
     assert log.metadata["node"] == "plant" and log.attachments["config.toml"] == SEC52.read_bytes()
     results = log.summary["criteria"]
     assert len(results) == 6 and all(c["passed"] and not c["skipped"] for c in results)
+    assert log.summary["criteria_counts"] == {"total": 6, "judged": 6, "passed": 6, "failed": 0, "not_judged": 0}
+    full = "6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged"  # the plant's summary says as the controller's
+    assert full in r["stdout"].splitlines() and full in r["control"].splitlines()
     st = log.summary["plant"]
     assert st["steps"] == st["fresh_steps"] == st["commands"] == st["statuses"] == 3000 and st["safe_steps"] == 0
     # The plant judges its own truth: the controller's figures come from the states it was sent

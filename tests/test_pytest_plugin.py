@@ -45,8 +45,9 @@ def test_the_plant_is_a_process_of_its_own(hil, monkeypatch):
         return popen(cmd, *args, **kwargs)
 
     monkeypatch.setattr(subprocess, "Popen", spy)
-    run = hil.run("paper_sec5_2", duration=3.0)
+    run = hil.run("paper_sec5_2", duration=10.0)
     assert run.passed and run.bus.startswith("udp")
+    assert run.criteria_counts.line() == "6 criteria: 1 judged, 1 passed, 0 failed, 5 not judged"
     plants = [c for c in started if isinstance(c, list) and c[1:4] == ["-m", "hil", "plant"]]
     assert len(plants) == 1, started  # python -m hil plant CONFIG --bus udp ...
 '''

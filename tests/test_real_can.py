@@ -95,8 +95,13 @@ def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candu
     finally:
         dump.terminate()
         dump.wait(timeout=30)
-    assert control.returncode == 0, c_out + c_err  # 0: every criterion of the scenario passed
+    assert control.returncode == 0, c_out + c_err  # 0: every judged criterion of the scenario passed
+    # 10 s judge max |y| over [8, 10) alone; the other five windows lie beyond the run. Both
+    # sides say so alike.
+    judged_line = "6 criteria: 1 judged, 1 passed, 0 failed, 5 not judged"
+    assert judged_line in c_out.splitlines(), c_out
     assert plant.returncode == 0, p_out + p_err
+    assert judged_line in p_out.splitlines(), p_out  # the plant judges its side on the same windows
     n = round(LOCKSTEP_S / sc.ts)
     assert f"cycles: {n} run, {n} with a fresh state, 0 overrun (skipped), 0 in SAFE" in c_out, c_out
     # The plant's re-sends and the controller's repeated answers are the lockstep protocol,
@@ -116,6 +121,7 @@ def test_lockstep_over_two_sja1000_controllers_passes_with_no_babbling_and_candu
     assert refused == {} and frames["lost"] == 0, frames
     assert frames.get("stale", 0) <= resends, (frames, resends)
     assert summary["passed"] is True
+    assert summary["criteria_counts"] == {"total": 6, "judged": 1, "passed": 1, "failed": 0, "not_judged": 5}
     judged = {c["criterion"]: c for c in summary["criteria"] if not c["skipped"]}
     assert list(judged) == ["max_abs_y over [8, 10) s <= 0.05"], summary["criteria"]  # the rest lie beyond 10 s
     assert judged["max_abs_y over [8, 10) s <= 0.05"]["passed"] is True

@@ -61,6 +61,9 @@ def test_log_holds_every_cycle_and_frame_and_the_files_used(hil_log):
     meta = contents.metadata
     assert meta["seed"] == "1" and meta["bus"] == "virtual:replay-test" and meta["hil_version"]
     assert contents.summary["passed"] is True and contents.summary["frames"]["accepted"] == 6000
+    # the whole 30 s run: every criterion judged, none passed for being skipped
+    assert contents.summary["criteria_counts"] == {"total": 6, "judged": 6, "passed": 6, "failed": 0, "not_judged": 0}
+    assert [c["judged"] for c in contents.summary["criteria"]] == [True] * 6
     assert any(e["kind"] == "mode" and "INIT -> RUN" in e["message"] for e in contents.events)
 
 

@@ -21,7 +21,7 @@ from hil.diagnose.replay import scenario_from_log
 from hil.diagnose.report import ReportLog, fault_rate, log_start_ns, make_report, profile_rate
 from hil.log.reader import LogContents, read_log
 from hil.scenario.config import load_scenario
-from hil.scenario.criteria import evaluate, rejected_by_reason, rejected_count
+from hil.scenario.criteria import CriteriaCounts, evaluate, rejected_by_reason, rejected_count
 from hil.trace import Trace
 from tests.conftest import CONFIGS
 
@@ -141,6 +141,7 @@ def _check_criteria(data: dict, summary: dict) -> None:
         (c["criterion"], c["passed"], c["skipped"]) for c in summary["criteria"]
     ]
     assert data["passed"] is summary["passed"]
+    assert data["criteria_counts"] == summary["criteria_counts"]
 
 
 def _check_counts(data: dict, contents: LogContents) -> None:
@@ -167,6 +168,9 @@ def test_report_of_a_lockstep_run_says_pass_with_the_summarys_criteria_and_count
     _check_criteria(data, contents.summary)
     assert data["passed"] is True and len(data["criteria"]) == 6
     assert all(c["status"] == "PASS" for c in data["criteria"])
+    assert data["criteria_counts"] == {"total": 6, "judged": 6, "passed": 6, "failed": 0, "not_judged": 0}
+    assert "\n6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged.\n" in md
+    assert "<p>6 criteria: 6 judged, 6 passed, 0 failed, 0 not judged</p>" in page
     _check_counts(data, contents)
     assert data["counts"]["overruns"] == 0 and data["counts"]["safe_cycles"] == 0
     assert data["safe_spans"] == [] and data["overrun_spans"] == []
@@ -288,7 +292,8 @@ def test_sim_log_criteria_are_evaluated_as_hil_sim_does(tmp_path):
     assert [(c["criterion"], c["status"]) for c in data["criteria"]] == [
         (r.criterion.describe(), r.status) for r in expected
     ]
-    assert data["passed"] is all(r.passed for r in expected)
+    assert data["passed"] is CriteriaCounts.of(expected).passes is True
+    assert data["criteria_counts"] == CriteriaCounts.of(expected).as_dict()
     _check_self_contained(page, 4)
 
 

@@ -521,3 +521,5 @@ def test_the_sil_firmware_on_raw_socketcan_is_the_ecu_hil_plant_drives_in_lockst
     (judged,) = [c for c in summary["criteria"] if not c["skipped"]]
     # the figure of hil sim --codec and of the SIL over slcan: the same commands, byte for byte
     assert judged["passed"] and judged["value"] == pytest.approx(0.00012365, rel=1e-4), judged
+    assert summary["criteria_counts"] == {"total": 6, "judged": 1, "passed": 1, "failed": 0, "not_judged": 5}
+    assert "6 criteria: 1 judged, 1 passed, 0 failed, 5 not judged" in plant.stdout.splitlines(), plant.stdout

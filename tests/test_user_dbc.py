@@ -298,7 +298,9 @@ def test_lockstep_on_a_user_dbc_with_e2e_is_bit_identical_to_sim_codec_and_passe
     assert np.max(np.abs(tr["x1"] - simulate(e2e)["x1"])) <= 0.02
     _, passed, data = summarize(e2e, outcome)
     assert passed
-    assert [(c["passed"], c["skipped"]) for c in data["criteria"]] == [(True, False), (True, False), (True, True)]
+    # the fault criterion is not judged (no FaultTruth): neither passed nor failed
+    assert [(c["passed"], c["skipped"]) for c in data["criteria"]] == [(True, False), (True, False), (False, True)]
+    assert data["criteria_counts"] == {"total": 3, "judged": 2, "passed": 2, "failed": 0, "not_judged": 1}
     assert "no FaultTruth" in data["criteria"][2]["reason"]
     assert np.isnan(tr["f"]).all()
     dec = outcome.port.decoder.stats

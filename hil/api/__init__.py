@@ -12,7 +12,7 @@ The stable names are exported from ``hil`` itself (``hil.Scenario``, ``hil.run``
     assert r.never("SAFE")
 """
 
-from hil.api.core import CriterionOutcome, Replay, Run, execute, link_spec, replay, run, sim
+from hil.api.core import CriteriaCounts, CriterionOutcome, Replay, Run, execute, link_spec, replay, run, sim
 from hil.api.scenario import Scenario
 from hil.api.trace import Check, Figure, RunTrace
 from hil.errors import BusDown, ConfigError, UserError
@@ -21,6 +21,7 @@ __all__ = [
     "BusDown",
     "Check",
     "ConfigError",
+    "CriteriaCounts",
     "CriterionOutcome",
     "Figure",
     "Replay",
