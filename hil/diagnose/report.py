@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hil.diagnose.formats import EVENTS_SHOWN, criterion_value, fmt, limit_text, verdict
 from hil.diagnose.html import write_html
+from hil.diagnose.markdown import markdown
 from hil.diagnose.plots import (
     Drawn,
     FaultRate,
@@ -37,7 +37,15 @@ from hil.diagnose.plots import (
 from hil.errors import UserError
 from hil.log.stats import CycleTimings
 from hil.log.windows import WholeRun
-from hil.scenario.criteria import NOT_REJECTED, RunFigures, evaluate, phase_table, rejected_by_reason
+from hil.scenario.criteria import (
+    NOT_REJECTED,
+    CriteriaCounts,
+    RunFigures,
+    evaluate,
+    phase_table,
+    rejected_by_reason,
+    status_of,
+)
 from hil.trace import Trace
 
 if TYPE_CHECKING:
@@ -316,27 +324,25 @@ def run_counts(log: ReportLog, marks: RunMarks, overrun_source: str) -> dict[str
     }
 
 
-def _status(c: Mapping[str, Any]) -> str:
-    return "SKIP" if c.get("skipped") else "PASS" if c.get("passed") else "FAIL"
-
-
 def criteria_results(
     log: ReportLog, counts: Mapping[str, Any]
 ) -> tuple[list[dict[str, Any]], bool | None, str]:
     """(criteria with ``status``, whether the run passed, where they come from).
 
     The summary's when the log has them: the verdict the run ended with, not a second
-    opinion. Else evaluated from the cycle records with the attached scenario's criteria
-    (``hil.scenario.criteria.evaluate``), with the counts above; a sim log's bus metrics skip as in
-    ``hil sim``, and without a summary ``lost_frames`` cannot be judged.
+    opinion (a log from before a skipped criterion stopped counting as passed says passed
+    where nothing was judged). Else evaluated from the cycle records with the attached
+    scenario's criteria (``hil.scenario.criteria.evaluate``), with the counts above; a sim log's
+    bus metrics, and windows beyond its records, skip as in ``hil sim``, and without a summary
+    ``lost_frames`` cannot be judged. Passed: at least one judged, none failed.
     """
     summary = log.summary or {}
     if isinstance(summary.get("criteria"), list):
-        rows = [{**c, "status": _status(c)} for c in summary["criteria"]]
+        rows = [{**c, "status": status_of(c)} for c in summary["criteria"]]
         passed = summary.get("passed")
         return (
             rows,
-            bool(passed) if passed is not None else all(r["status"] != "FAIL" for r in rows),
+            bool(passed) if passed is not None else CriteriaCounts.of_statuses(r["status"] for r in rows).passes,
             "summary",
         )
     sc = log.scenario
@@ -344,7 +350,7 @@ def criteria_results(
         return [], None, "none"
     criteria = sc.criteria_for(_controller(log) or sc.controller)
     ts = float(sc.ts)
-    figures = None
+    figures, end = None, len(log.cycles) * ts
     if run_mode(log.metadata, log.summary) != "sim":
         figures = RunFigures(
             end=(len(log.cycles) + counts["overruns"]) * ts,
@@ -353,20 +359,21 @@ def criteria_results(
             lost_frames=counts["lost_frames"] or 0,
             rejected_frames=counts["rejected_frames"],
         )
-    results = evaluate(WholeRun.of_records(log.cycles, log.label), criteria, figures)
+    results = evaluate(WholeRun.of_records(log.cycles, log.label), criteria, figures, end=end)
     rows = []
     for r in results:
         row = r.as_dict()
         if counts["lost_frames"] is None and r.criterion.metric == "lost_frames" and figures is not None:
             row.update(
                 value=float("nan"),
-                passed=True,
+                passed=False,
+                judged=False,
                 skipped=True,
                 reason="no run summary in the log: lost frames unknown",
             )
-        rows.append({**row, "status": _status(row)})
+        rows.append({**row, "status": status_of(row)})
     stepped = any(c.get("stepped") for c in log.cycles)
-    return rows, all(r["passed"] for r in rows) and stepped, "records"
+    return rows, CriteriaCounts.of_statuses(r["status"] for r in rows).passes and stepped, "records"
 
 
 def event_rows(
@@ -467,6 +474,7 @@ def run_metrics(
         },
         passed=passed,
         criteria=criteria,
+        criteria_counts=CriteriaCounts.of_statuses(c["status"] for c in criteria).as_dict(),
         criteria_source=source,
         counts=counts,
         safe_spans=[s.__dict__ for s in marks.safe],
@@ -477,118 +485,6 @@ def run_metrics(
         events_by_kind=dict(sorted(Counter(e["kind"] for e in events).items())),
     )
     return m
-
-
-def markdown(metrics: Sequence[Mapping[str, Any]]) -> str:
-    out = ["# Run report", ""]
-    for m in metrics:
-        out += [f"## {m['label']}", ""]
-        if "legend" in m:
-            out += _markdown_verdict(m)
-        out += [
-            "| phase [s] | max abs y | RMS y | RMS fault-estimate error | TV(u) |",
-            "|---|---|---|---|---|",
-        ]
-        for p in m["phases"]:
-            out.append(
-                f"| {p['start']:g}-{p['end']:g} | {fmt(p['max_abs_y'])} | {fmt(p['rms_y'])} | "
-                f"{fmt(p['rms_fault_error'])} | {fmt(p['total_variation_u'], '.2f')} |"
-            )
-        f = m["frames"]
-        rej = ", ".join(f"{k} {v}" for k, v in f["rejected"].items()) or "none"
-        # CAN keeps the line it always had ("Frames: ..."); MAVLink counts packets.
-        what = {"mavlink": "MAVLink packets", "can+mavlink": "Frames and MAVLink packets"}.get(
-            f.get("transport", "can"), "Frames"
-        )
-        out += [
-            "",
-            f"{what}: received {f['received']}, sent {f['sent']}, accepted {f['accepted']}, rejected: {rej}.",
-            "",
-        ]
-        if f.get("messages"):
-            out += ["| MAVLink message | received | sent |", "|---|---|---|"]
-            out += [f"| {n} | {c.get('rx', 0)} | {c.get('tx', 0)} |" for n, c in f["messages"].items()]
-            out.append("")
-        t = m["timing"]
-        out += [
-            f"Cycles: {t['cycles']} ({t['stepped']} with a fresh state, {t['safe_cycles']} in SAFE).",
-            "",
-            "| timing | p50 [ms] | p99 [ms] | max [ms] |",
-            "|---|---|---|---|",
-        ]
-        for key, name in (
-            ("lateness_s", "wake lateness"),
-            ("compute_s", "compute"),
-            ("state_age_s", "state age"),
-        ):
-            v = t[key]
-            if v is None:
-                out.append(f"| {name} | n/a | n/a | n/a |")
-            else:
-                out.append(f"| {name} | {v['p50'] * 1e3:.3f} | {v['p99'] * 1e3:.3f} | {v['max'] * 1e3:.3f} |")
-        out.append("")
-        if "events" in m:
-            out += _markdown_events(m)
-    return "\n".join(out)
-
-
-def _markdown_verdict(m: Mapping[str, Any]) -> list[str]:
-    r, c = m["run"], m["counts"]
-    out = [
-        f"**{verdict(m['passed'])}** — {m['legend']}"
-        + (f", controller {r['controller']}" if r.get("controller") else "")
-        + (f", started {r['start']}" if r.get("start") else ""),
-        "",
-    ]
-    if m["criteria"]:
-        src = "the run's summary" if m["criteria_source"] == "summary" else "evaluated from the cycle records"
-        out += [
-            f"Criteria ({src}):",
-            "",
-            "| result | criterion | measured | limit | note |",
-            "|---|---|---|---|---|",
-        ]
-        for cr in m["criteria"]:
-            out.append(
-                f"| {cr['status']} | {cr.get('criterion', cr.get('metric'))} | {criterion_value(cr)} | "
-                f"{limit_text(cr)} | {cr.get('reason') or ''} |"
-            )
-        out.append("")
-    else:
-        out += ["Criteria: none (no summary criteria and no attached scenario).", ""]
-    rej = ", ".join(f"{k} {v}" for k, v in c["rejected_by_reason"].items()) or "none"
-    lost = "n/a (no summary)" if c["lost_frames"] is None else c["lost_frames"]
-    out += [
-        "| run count | value |",
-        "|---|---|",
-        f"| overruns (skipped cycles) | {c['overruns']} |",
-        f"| SAFE cycles | {c['safe_cycles']} |",
-        f"| lost frames | {lost} |",
-        f"| rejected frames | {c['rejected_frames']} ({rej}) |",
-        "",
-        f"Counts from {'the run summary' if c['source'] == 'summary' else 'the log records'}; "
-        f"SAFE stretches {len(m['safe_spans'])}, overrun marks {len(m['overrun_spans'])} "
-        f"(from {c['overruns_marked_from']}); f' drawn {m['fault_rate'] or 'n/a'}.",
-        "",
-    ]
-    return out
-
-
-def _markdown_events(m: Mapping[str, Any]) -> list[str]:
-    events = m["events"][:EVENTS_SHOWN]
-    if not events:
-        return ["Events: none.", ""]
-    out = [f"Events ({m['events_total']}):", "", "| t [s] | kind | message |", "|---|---|---|"]
-    for e in events:
-        msg = e["message"].replace("|", "\\|")
-        out.append(f"| {fmt(e['t'], '.3f')} | {e['kind']} | {msg} |")
-    rest = m["events_total"] - len(events)
-    if rest > 0:
-        out.append(
-            f"| | | ... and {rest} more ({', '.join(f'{k} {v}' for k, v in m['events_by_kind'].items())}) |"
-        )
-    out.append("")
-    return out
 
 
 # ---------------------------------------------------------------------------------------
