@@ -24,7 +24,7 @@ from hil.api.scenario import Scenario
 from hil.api.trace import Check, Figure, RunTrace
 from hil.errors import UserError
 from hil.exitcodes import ALL_SKIPPED, BUS_DOWN, FAILED, INTERRUPTED, OK, criteria_exit_code
-from hil.scenario.criteria import CriteriaCounts
+from hil.scenario.criteria import CriteriaCounts, CriterionResult
 
 
 @dataclass(frozen=True)
@@ -297,25 +297,9 @@ def execute(
     failures = list(outcome.failures)
     if plant_code not in (0, -15):  # -15: the plant ended by our SIGTERM after the run
         failures.append(f"the plant emulator exited with code {plant_code}")
-    return Run(
-        scenario=sc,
-        passed=passed and not failures and not outcome.interrupted and not outcome.bus_down,
-        criteria=[CriterionOutcome.of(r) for r in results],
-        figures=list(data["phases"]),
-        counts=_counts(data),
-        summary=data,
-        text=text,
-        log=log,
-        trace=RunTrace.from_records(records, outcome.label, str(log) if log else None) if records is not None else None,
-        bus=str(spec),
-        lockstep=lockstep,
-        interrupted=outcome.interrupted,
-        bus_down=outcome.bus_down,
-        plant_code=plant_code,
-        seconds=seconds,
-        results=list(results),
-        failures=failures,
-    )
+    trace = RunTrace.from_records(records, outcome.label, str(log) if log else None) if records is not None else None
+    return _loop_run(sc, outcome, results, (text, passed, data), log, str(spec), lockstep, seconds, failures,
+                     trace=trace, plant_code=plant_code)  # fmt: skip
 
 
 def _execute_firmware(
@@ -356,6 +340,26 @@ def _execute_firmware(
     failures = list(outcome.failures)
     if (how := fw.failure()) is not None:
         failures.append(f"the firmware {how}")
+    return _loop_run(sc, outcome, results, (text, passed, data), log, str(fw.spec), lockstep, seconds, failures,
+                     firmware=data["firmware"])  # fmt: skip
+
+
+def _loop_run(
+    sc: Scenario,
+    outcome: Any,
+    results: Sequence[CriterionResult],
+    summarized: tuple[str, bool, dict[str, Any]],
+    log: Path | None,
+    bus: str,
+    lockstep: bool,
+    seconds: float,
+    failures: list[str],
+    **extra: Any,
+) -> Run:
+    """The ``Run`` of a run in the loop (hil's controller or a firmware against the plant):
+    ``summarized`` is the summary's (text, passed, data); it passed only when nothing failed
+    and it was neither interrupted nor ended by a bus down."""
+    text, passed, data = summarized
     return Run(
         scenario=sc,
         passed=passed and not failures and not outcome.interrupted and not outcome.bus_down,
@@ -365,14 +369,14 @@ def _execute_firmware(
         summary=data,
         text=text,
         log=log,
-        bus=str(fw.spec),
+        bus=bus,
         lockstep=lockstep,
         interrupted=outcome.interrupted,
         bus_down=outcome.bus_down,
         seconds=seconds,
         results=list(results),
-        firmware=data["firmware"],
         failures=failures,
+        **extra,
     )
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import time
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -64,16 +64,21 @@ def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
     ``CriteriaCounts.passes``). Criteria a simulation cannot judge (bus and timing metrics,
     windows beyond a swept-short ``run.duration``) get no columns, as ``hil sim`` skips them.
     """
-    from hil.scenario.criteria import PHASE_METRICS, CriteriaCounts, evaluate_sim, phase_table
+    from hil.scenario.criteria import CriteriaCounts, evaluate_sim, phase_table
 
-    row: dict[str, Any] = {}
-    for ph in phase_table(trace, scenario.fault.phases(scenario.duration)):
-        for m in PHASE_METRICS:
-            row[f"{m}{_span(ph.start, ph.end)}"] = float(getattr(ph, m))
+    row = _phase_columns(ph.__dict__ for ph in phase_table(trace, scenario.fault.phases(scenario.duration)))
     results = evaluate_sim(scenario, scenario.controller, trace)
     _criteria_columns(row, results)
     row["passed"] = CriteriaCounts.of(results).passes
     return row
+
+
+def _phase_columns(phases: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """Every phase-table figure of each fault phase (a ``PhaseRow``'s fields, as a run's summary
+    and ``phase_table`` both give them): ``<metric>@<start>-<end>``."""
+    from hil.scenario.criteria import PHASE_METRICS
+
+    return {f"{m}{_span(ph['start'], ph['end'])}": float(ph[m]) for ph in phases for m in PHASE_METRICS}
 
 
 def _criteria_columns(row: dict[str, Any], results: Sequence[CriterionResult]) -> None:
@@ -90,10 +95,7 @@ def _criteria_columns(row: dict[str, Any], results: Sequence[CriterionResult]) -
 def measure_run(done: Any) -> dict[str, Any]:
     """``measure``'s columns from a run in the loop (``hil.api.Run``: its phase table and the
     criteria it judged), plus a PIL run's instructions per step."""
-    row: dict[str, Any] = {}
-    for ph in done.figures:
-        for m in ("max_abs_y", "rms_y", "rms_fault_error", "total_variation_u"):
-            row[f"{m}{_span(ph['start'], ph['end'])}"] = float(ph[m])
+    row = _phase_columns(done.figures)
     _criteria_columns(row, done.results)
     row["passed"] = bool(done.passed)
     cost = (done.firmware or {}).get("instructions")
