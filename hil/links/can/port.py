@@ -201,6 +201,10 @@ class CanPort:
         self._limit = EventLimiter()
         if kernel_filter:
             bus.set_filters(id_filters(ids, self.accepts))
+        # python-can's own recv loop, whose software filter (udp_multicast, virtual, slcan and
+        # every interface without kernel or hardware filters) ends a recv(0) at the first
+        # frame it drops: ``_poll`` reads past those (a late node's drain, ``receive(0)``).
+        self._standard_recv = type(bus).recv is can.BusABC.recv
 
     @property
     def stats(self) -> dict[str, int]:
@@ -336,7 +340,7 @@ class CanPort:
                 if late > self.DRAIN_AFTER_DEADLINE:
                     return None
             try:
-                msg = self.bus.recv(max(0.0, remaining))
+                msg = self.bus.recv(remaining) if remaining > 0.0 else self._poll()
             except can.CanOperationError as exc:
                 # SocketCAN reports an interface going down once per socket (ENETDOWN), then
                 # recv blocks as usual: go on waiting, frames flow again once it is up. A bus
@@ -386,6 +390,23 @@ class CanPort:
                 return Received(res.kind, res.value, res.alive, res.lost, now)
             if res.reject == "stale" and res.kind in self.accepts:
                 return Received(res.kind, None, res.alive, 0, now, duplicate=True)
+
+    def _poll(self) -> can.Message | None:
+        """The next frame already queued that passes the bus's filters, None when there is none.
+
+        ``bus.recv(0)`` returns None as soon as python-can's software filter drops a frame,
+        whatever is queued behind it: on udp a node's own frames come back to it, so a plant
+        that woke late stopped its drain at its own PlantState with the commands that arrived
+        in time still queued behind it, and applied an older one. Here the frames it drops are
+        read past, at most ``DRAIN_AFTER_DEADLINE`` of them (a flood must not hold the node)."""
+        bus = self.bus
+        if not self._standard_recv:  # a bus with a recv of its own (a test's, a replay's)
+            return bus.recv(0.0)
+        for _ in range(self.DRAIN_AFTER_DEADLINE + 1):
+            msg, filtered = bus._recv_internal(0.0)
+            if msg is None or filtered or bus._matches_filters(msg):
+                return msg
+        return None
 
     def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
         """Take only values of ``kind`` that pass ``check`` (``hil.links.can.codec.Decoder.expect``)."""
