@@ -207,6 +207,11 @@ class PlantNode:
         self._open = rec
         try:
             self._apply(u)
+        except BaseException:
+            # Not integrated (the plant diverged, the model failed): no step was run, so none is
+            # recorded or judged; the run's summary names the state it began from.
+            self._open = None
+            raise
         finally:
             rec["compute"] = self.clock.now() - wake
             applied = getattr(self.plant, "u_applied", None)
