@@ -139,12 +139,15 @@ class BusClock:
         return self._r_ref - self._s_ref + self._c + self._d * (u - self._u_c)
 
     def summary(self) -> dict[str, Any]:
-        """The estimate for a run's summary."""
+        """The estimate for a run's summary. On an interface that stamps frames on this host's
+        wall clock, read in "host" mode, there is no bus clock: ``offset_s`` and ``drift_ppm``
+        are None (the line fitted would be the wall clock against the monotonic one)."""
+        no_bus_clock = self.host_stamped and self.mode == "host"
         return {
             "mode": self.mode,
             "consistent": self._locked,
-            "offset_s": self.offset(),
-            "drift_ppm": self.drift_ppm,
+            "offset_s": None if no_bus_clock else self.offset(),
+            "drift_ppm": None if no_bus_clock else self.drift_ppm,
             "steps": self.steps,
             "last_step_s": self.last_step[1] if self.last_step is not None else None,
             "frames": self.frames,
