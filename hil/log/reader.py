@@ -430,7 +430,10 @@ def plant_cycles(steps: list[dict]) -> list[dict]:
     """A plant's log (``hil plant``: ``/hil/plant_step``) as the cycle records that ``hil
     report`` and ``hil export`` read: y and x2 the plant's true state, u the command it
     applied, the fault estimate the controller's status frames gave, SAFE where the plant
-    applied its safe command; the loop figures are the plant's (its wake, no compute)."""
+    applied its safe command; the loop figures are the plant's (its wake and compute). The
+    step's own fields the cycle has no place for follow under their names (``alive``,
+    ``x1_measured``, ``command_cycle``, ``command_age``, ``safe``, ...: which command drove
+    the step), so that ``hil export --format csv`` keeps them."""
     out = []
     for s in steps:
         rec = {
@@ -441,5 +444,6 @@ def plant_cycles(steps: list[dict]) -> list[dict]:
             "stepped": True, "adapt": False, "restart": False, "command_fault": False,
             "wall_time": s.get("wall_time"),
         }  # fmt: skip
+        rec.update((k, v) for k, v in s.items() if k not in rec and k != "step")
         out.append({k: v for k, v in rec.items() if v is not None})
     return out
