@@ -212,15 +212,16 @@ def test_summary_passed_to_close_is_written_with_log_dropped(tmp_path):
     assert [c["cycle"] for c in log.cycles] == [0]
 
 
-def test_schemas_are_json_schemas_foxglove_can_parse(sample_log):
-    """Foxglove needs "type": "object", "properties", and one type string per field."""
+def foxglove_schemas(path: str | Path):
+    """The MCAP summary of the log at ``path`` and its channels by topic, each checked as
+    Foxglove reads it: JSON messages, a JSON Schema of "type": "object" with "properties",
+    and one type string per field."""
     from mcap.reader import make_reader
 
-    path, _ = sample_log
     with open(path, "rb") as fh:
         summary = make_reader(fh).get_summary()
+    assert summary is not None
     by_topic = {ch.topic: (ch, summary.schemas[ch.schema_id]) for ch in summary.channels.values()}
-    assert set(by_topic) == set(TOPICS) - {"/mavlink/frames", "/hil/health", "/hil/plant_step"}  # registered only when used
     for topic, (channel, schema) in by_topic.items():
         assert channel.message_encoding == "json"
         assert schema.encoding == "jsonschema" and schema.name == SCHEMA_NAMES[topic]
@@ -228,6 +229,14 @@ def test_schemas_are_json_schemas_foxglove_can_parse(sample_log):
         assert doc["type"] == "object" and isinstance(doc["properties"], dict)
         for prop in doc["properties"].values():
             assert prop.get("type", "object") in {"number", "integer", "string", "boolean", "object"}
+    return summary, by_topic
+
+
+def test_schemas_are_json_schemas_foxglove_can_parse(sample_log):
+    """Foxglove needs "type": "object", "properties", and one type string per field."""
+    path, _ = sample_log
+    summary, by_topic = foxglove_schemas(path)
+    assert set(by_topic) == set(TOPICS) - {"/mavlink/frames", "/hil/health", "/hil/plant_step"}  # registered only when used
     cycle_props = json.loads(by_topic["/hil/cycle"][1].data)["properties"]
     assert list(cycle_props) == list(CYCLE_FIELDS) and len(cycle_props) == 25
     assert cycle_props["stepped"]["type"] == "boolean" and cycle_props["mode"]["type"] == "string"
