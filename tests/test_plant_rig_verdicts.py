@@ -291,6 +291,9 @@ def test_the_start_line_says_the_plant_waited_at_least_as_long_as_the_controller
     assert "offset" not in line and "ppm" not in line
     bt = read_log(log).summary["bus_timestamps"]
     assert bt["mode"] == "host" and bt["offset_s"] is None and bt["drift_ppm"] is None
+    assert bt["steps"] == 0 and bt["last_step_s"] is None
+    assert not any(e["kind"] == "bus_clock_step" for e in read_log(log).events)
+    assert "offset" not in err
     assert bt["frames"] == int(line.split()[3]) > 0
 
 

@@ -242,7 +242,7 @@ class CanPort:
         assert tb is not None
         steps, consistent = self._tb_seen
         self._tb_seen = (tb.steps, tb.consistent)
-        if tb.steps != steps and tb.last_step is not None:
+        if tb.steps != steps and tb.last_step is not None and tb.has_bus_clock:
             self._bus_event(
                 "bus_clock_step",
                 now,

@@ -127,6 +127,13 @@ class BusClock:
         return self._locked
 
     @property
+    def has_bus_clock(self) -> bool:
+        """False on an interface that stamps frames on this host's wall clock, read in "host"
+        mode: its line is the wall clock against the monotonic one, no bus clock, so no
+        offset, drift or step of it is reported."""
+        return not (self.host_stamped and self.mode == "host")
+
+    @property
     def drift_ppm(self) -> float:
         """How fast the bus clock runs against the host's, ppm (+: the stamps gain)."""
         return (1.0 / (1.0 + self._d) - 1.0) * 1e6
@@ -139,17 +146,16 @@ class BusClock:
         return self._r_ref - self._s_ref + self._c + self._d * (u - self._u_c)
 
     def summary(self) -> dict[str, Any]:
-        """The estimate for a run's summary. On an interface that stamps frames on this host's
-        wall clock, read in "host" mode, there is no bus clock: ``offset_s`` and ``drift_ppm``
-        are None (the line fitted would be the wall clock against the monotonic one)."""
-        no_bus_clock = self.host_stamped and self.mode == "host"
+        """The estimate for a run's summary; without a bus clock (``has_bus_clock``) ``offset_s``,
+        ``drift_ppm`` and ``last_step_s`` are None and ``steps`` 0."""
+        clock = self.has_bus_clock
         return {
             "mode": self.mode,
             "consistent": self._locked,
-            "offset_s": None if no_bus_clock else self.offset(),
-            "drift_ppm": None if no_bus_clock else self.drift_ppm,
-            "steps": self.steps,
-            "last_step_s": self.last_step[1] if self.last_step is not None else None,
+            "offset_s": self.offset() if clock else None,
+            "drift_ppm": self.drift_ppm if clock else None,
+            "steps": self.steps if clock else 0,
+            "last_step_s": self.last_step[1] if clock and self.last_step is not None else None,
             "frames": self.frames,
             "from_stamps": self.from_stamps,
             "shared_stamps": self.shared,
