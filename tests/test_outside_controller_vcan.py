@@ -20,6 +20,8 @@ import pytest
 
 from tests.conftest import ROOT
 from tests.test_outside_controller import (
+    MISTUNE_FAILS_BY_20,
+    MISTUNE_SECONDS,
     build_ecu,
     check_clean_loop,
     figures,
@@ -64,12 +66,12 @@ def ts_config(tmp_path: Path) -> Path:
     return config
 
 
-def vcan_pair(ecu: Path, tmp_path: Path, *ecu_args: str):
+def vcan_pair(ecu: Path, tmp_path: Path, *ecu_args: str, seconds: float = SECONDS):
     with Witness(TS) as w:
         r = run_pair(ecu, ("--socketcan", "vcan0", "--ts", str(TS), "--idle", str(IDLE), *ecu_args),
-                     (str(ts_config(tmp_path)), "--bus", "socketcan:vcan0", "--duration", str(SECONDS),
+                     (str(ts_config(tmp_path)), "--bus", "socketcan:vcan0", "--duration", str(seconds),
                       "--allow-skip"), tmp_path / "plant.mcap",
-                     timeout=150.0)  # fmt: skip
+                     timeout=150.0 + 2 * seconds)  # fmt: skip
     assert w.pauses is not None
     return r, w.pauses
 
@@ -88,3 +90,22 @@ def test_the_outside_ecu_over_raw_socketcan_at_ts_0_05_passes_with_no_frame_refu
     assert list(judged_) == ["max_abs_y over [8, 10) s <= 0.05"], crit  # the rest lie beyond 10 s
     assert judged_["max_abs_y over [8, 10) s <= 0.05"]["passed"] is True
     assert summary["passed"] is True
+
+
+@pytest.mark.timing
+def test_the_mistuned_outside_ecu_over_raw_socketcan_at_ts_0_05_fails_max_abs_y_once_the_fault_is_on_and_exits_1(
+    ecu, tmp_path
+):
+    # 20 s (400 steps): the windows up to 20 s judged, max |y| over [18, 20) FAILs (a bad
+    # tuning, not a bad bus: nothing refused, every step run), the rest beyond 20 s skipped.
+    r, pauses = vcan_pair(ecu, tmp_path, "--mistune", seconds=MISTUNE_SECONDS)
+    assert r["code"] == 1, r["stdout"] + r["stderr"] + r["ecu_stderr"]
+    summary, crit = judged(r)
+    print("\nvcan0, Ts 0.05, mistuned:", figures(summary, r, pauses))
+    check_clean_loop(summary, r, pauses, round(MISTUNE_SECONDS / TS))
+    judged_ = {name for name, c in crit.items() if not c["skipped"]}
+    assert judged_ == {"max_abs_y over [8, 10) s <= 0.05", "max_abs_fault_error over [18, 20) s <= 0.1"} | MISTUNE_FAILS_BY_20
+    assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS_BY_20
+    assert crit["max_abs_y over [18, 20) s <= 0.05"]["value"] > 0.3  # (0.642 at Ts 0.01 over slcan)
+    assert summary["passed"] is False
+    assert re.search(r"^  FAIL  max_abs_y over \[18, 20\) s ", r["stdout"], re.M), r["stdout"]
