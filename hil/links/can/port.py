@@ -340,7 +340,11 @@ class CanPort:
                 if late > self.DRAIN_AFTER_DEADLINE:
                     return None
             try:
-                msg = self.bus.recv(remaining) if remaining > 0.0 else self._poll()
+                if remaining > 0.0:
+                    msg = self.bus.recv(remaining)
+                else:
+                    msg, dropped = self._poll(self.DRAIN_AFTER_DEADLINE + 1 - late)
+                    late += dropped  # the frames the filter dropped count as frames read late
             except can.CanOperationError as exc:
                 # SocketCAN reports an interface going down once per socket (ENETDOWN), then
                 # recv blocks as usual: go on waiting, frames flow again once it is up. A bus
@@ -391,22 +395,24 @@ class CanPort:
             if res.reject == "stale" and res.kind in self.accepts:
                 return Received(res.kind, None, res.alive, 0, now, duplicate=True)
 
-    def _poll(self) -> can.Message | None:
-        """The next frame already queued that passes the bus's filters, None when there is none.
+    def _poll(self, limit: int) -> tuple[can.Message | None, int]:
+        """The next frame already queued that passes the bus's filters (None: there is none, or
+        ``limit`` frames were dropped before it) and how many the filter dropped.
 
         ``bus.recv(0)`` returns None as soon as python-can's software filter drops a frame,
         whatever is queued behind it: on udp a node's own frames come back to it, so a plant
         that woke late stopped its drain at its own PlantState with the commands that arrived
-        in time still queued behind it, and applied an older one. Here the frames it drops are
-        read past, at most ``DRAIN_AFTER_DEADLINE`` of them (a flood must not hold the node)."""
+        in time still queued behind it, and applied an older one. Here the dropped frames are
+        read past, within the drain's bound (``DRAIN_AFTER_DEADLINE`` frames in all: a flood
+        must not hold the node)."""
         bus = self.bus
         if not self._standard_recv:  # a bus with a recv of its own (a test's, a replay's)
-            return bus.recv(0.0)
-        for _ in range(self.DRAIN_AFTER_DEADLINE + 1):
+            return bus.recv(0.0), 0
+        for dropped in range(max(1, limit)):
             msg, filtered = bus._recv_internal(0.0)
             if msg is None or filtered or bus._matches_filters(msg):
-                return msg
-        return None
+                return msg, dropped
+        return None, max(1, limit)
 
     def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
         """Take only values of ``kind`` that pass ``check`` (``hil.links.can.codec.Decoder.expect``)."""
