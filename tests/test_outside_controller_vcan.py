@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -26,9 +27,10 @@ from tests.test_outside_controller import (
     check_clean_loop,
     figures,
     judged,
+    refused,
     run_pair,
 )
-from tests.witness import Witness
+from tests.witness import Pauses, Witness
 
 SEC52 = ROOT / "hil" / "configs" / "paper_sec5_2.toml"
 VCAN0 = Path("/sys/class/net/vcan0")
@@ -92,6 +94,21 @@ def test_the_outside_ecu_over_raw_socketcan_at_ts_0_05_passes_with_no_frame_refu
     assert summary["passed"] is True
 
 
+def check_loop_to_its_end(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses, steps: int) -> None:
+    """``check_clean_loop``'s conditions, but the plant may miss the ECU's last answer: one
+    held back over Ts/2 at the run's end (the witness's ``half``) reaches the plant after its
+    last step (seen in the guest: 399 of 400 commands, one wake-up 63.6 ms late, none over 2 Ts)."""
+    st = summary["plant"]
+    assert refused(summary) == dict.fromkeys(refused(summary), 0), figures(summary, r, pauses)
+    assert st["steps"] == steps and not summary["diverged"], figures(summary, r, pauses)
+    assert st["safe_after_start"] <= 6 * pauses.long, figures(summary, r, pauses)
+    assert r["ecu_code"] == 0 and r["ecu"]["refused"] == 0 and r["ecu"]["sync"] == 1, r["ecu_stderr"]
+    assert r["ecu"]["steps"] >= steps, r["ecu_stderr"]
+    end = min(1, pauses.half)
+    assert r["ecu"]["commands"] >= st["commands"] >= steps - 6 * pauses.long - end, figures(summary, r, pauses)
+    assert st["statuses"] == st["commands"], figures(summary, r, pauses)
+
+
 @pytest.mark.timing
 def test_the_mistuned_outside_ecu_over_raw_socketcan_at_ts_0_05_fails_max_abs_y_once_the_fault_is_on_and_exits_1(
     ecu, tmp_path
@@ -102,7 +119,7 @@ def test_the_mistuned_outside_ecu_over_raw_socketcan_at_ts_0_05_fails_max_abs_y_
     assert r["code"] == 1, r["stdout"] + r["stderr"] + r["ecu_stderr"]
     summary, crit = judged(r)
     print("\nvcan0, Ts 0.05, mistuned:", figures(summary, r, pauses))
-    check_clean_loop(summary, r, pauses, round(MISTUNE_SECONDS / TS))
+    check_loop_to_its_end(summary, r, pauses, round(MISTUNE_SECONDS / TS))
     judged_ = {name for name, c in crit.items() if not c["skipped"]}
     assert judged_ == {"max_abs_y over [8, 10) s <= 0.05", "max_abs_fault_error over [18, 20) s <= 0.1"} | MISTUNE_FAILS_BY_20
     assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS_BY_20
