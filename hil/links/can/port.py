@@ -203,6 +203,10 @@ class CanPort:
         self._limit = EventLimiter()
         if kernel_filter:
             bus.set_filters(id_filters(ids, self.accepts))
+        # python-can's own recv loop, whose software filter (udp_multicast, virtual, slcan and
+        # every interface without kernel or hardware filters) ends a recv(0) at the first
+        # frame it drops: ``_poll`` reads past those (a late node's drain, ``receive(0)``).
+        self._standard_recv = type(bus).recv is can.BusABC.recv
 
     @property
     def stats(self) -> dict[str, int]:
@@ -240,7 +244,7 @@ class CanPort:
         assert tb is not None
         steps, consistent = self._tb_seen
         self._tb_seen = (tb.steps, tb.consistent)
-        if tb.steps != steps and tb.last_step is not None:
+        if tb.steps != steps and tb.last_step is not None and tb.has_bus_clock:
             self._bus_event(
                 "bus_clock_step",
                 now,
@@ -338,7 +342,11 @@ class CanPort:
                 if late > self.DRAIN_AFTER_DEADLINE:
                     return None
             try:
-                msg = self.bus.recv(max(0.0, remaining))
+                if remaining > 0.0:
+                    msg = self.bus.recv(remaining)
+                else:
+                    msg, dropped = self._poll(self.DRAIN_AFTER_DEADLINE + 1 - late)
+                    late += dropped  # the frames the filter dropped count as frames read late
             except can.CanOperationError as exc:
                 # SocketCAN reports an interface going down once per socket (ENETDOWN), then
                 # recv blocks as usual: go on waiting, frames flow again once it is up. A bus
@@ -388,6 +396,25 @@ class CanPort:
                 return Received(res.kind, res.value, res.alive, res.lost, now)
             if res.reject == "stale" and res.kind in self.accepts:
                 return Received(res.kind, None, res.alive, 0, now, duplicate=True)
+
+    def _poll(self, limit: int) -> tuple[can.Message | None, int]:
+        """The next frame already queued that passes the bus's filters (None: there is none, or
+        ``limit`` frames were dropped before it) and how many the filter dropped.
+
+        ``bus.recv(0)`` returns None as soon as python-can's software filter drops a frame,
+        whatever is queued behind it: on udp a node's own frames come back to it, so a plant
+        that woke late stopped its drain at its own PlantState with the commands that arrived
+        in time still queued behind it, and applied an older one. Here the dropped frames are
+        read past, within the drain's bound (``DRAIN_AFTER_DEADLINE`` frames in all: a flood
+        must not hold the node)."""
+        bus = self.bus
+        if not self._standard_recv:  # a bus with a recv of its own (a test's, a replay's)
+            return bus.recv(0.0), 0
+        for dropped in range(max(1, limit)):
+            msg, filtered = bus._recv_internal(0.0)
+            if msg is None or filtered or bus._matches_filters(msg):
+                return msg, dropped
+        return None, max(1, limit)
 
     def expect(self, kind: str, check: Callable[[Any], bool] | None) -> None:
         """Take only values of ``kind`` that pass ``check`` (``hil.links.can.codec.Decoder.expect``)."""
