@@ -278,7 +278,7 @@ def test_the_mistuned_outside_ecu_over_slcan_fails_max_abs_y_once_the_fault_is_o
     # 20 s: the windows up to 20 s judged, those beyond skipped with their reason
     judged_ = {name for name, c in crit.items() if not c["skipped"]}
     assert judged_ == {"max_abs_y over [8, 10) s <= 0.05", "max_abs_fault_error over [18, 20) s <= 0.1"} | MISTUNE_FAILS_BY_20
-    assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS_BY_20 <= MISTUNE_FAILS
+    assert {name for name, c in crit.items() if c["judged"] and not c["passed"]} == MISTUNE_FAILS_BY_20 <= MISTUNE_FAILS
     assert summary["passed"] is False
     assert crit["max_abs_y over [18, 20) s <= 0.05"]["value"] > 0.3  # 0.642 (30 s runs: rms_y [22, 30) 0.528)
     for name in MISTUNE_FAILS_BY_20:

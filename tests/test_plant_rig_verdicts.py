@@ -123,7 +123,8 @@ def test_hil_plant_exits_3_with_its_notice_when_the_run_covers_no_criterions_win
     assert summary["plant"]["steps"] == summary["plant"]["fresh_steps"] == len(log.plant_steps) == 200
     assert len(summary["criteria"]) == 6
     assert all(c["skipped"] and c["reason"] == SKIP_BEYOND_RUN for c in summary["criteria"])
-    assert summary["passed"] is True  # nothing failed; the exit code says nothing was checked
+    assert summary["passed"] is False  # nothing failed, but nothing was judged: no verdict to pass
+    assert summary["criteria_counts"] == {"total": 6, "judged": 0, "passed": 0, "failed": 0, "not_judged": 6}
     assert r["stdout"].count(f": {SKIP_BEYOND_RUN}") == 6
     assert r["ecu_code"] == 0 and r["ecu"]["steps"] == 200
 
