@@ -4,9 +4,11 @@ arrivals, so every state is used once and none is silently skipped."""
 from __future__ import annotations
 
 import math
+import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -15,9 +17,10 @@ from hil.nodes.options import ControllerOptions
 from tests.conftest import CONFIGS, ROOT
 from tests.fakes import FakeClock, ScriptedPlantPort
 from tests.netns_guard import require_private_netns
-from tests.pauses import SAFE_PER_PAUSE, pauses
+from tests.witness import Pauses, Witness, own_lateness
 
 TS = 0.01
+ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
 def trajectory(k: int) -> tuple[float, float]:
@@ -80,41 +83,85 @@ def test_tracker_period_estimate_converges_to_the_plant_period():
     assert deadline - (2000 * period + 0.25 * TS) == pytest.approx(0.0, abs=1e-9)
 
 
-@pytest.mark.timing
-@pytest.mark.parametrize("ppm", ["2000", "-2000"])
-def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s(ppm):
-    # Twice the +-1000 ppm a crystal may be off, for a third of the time: the phase slides by
-    # one Ts every 5 s, four times in the run, as much as 40 s at 1000 ppm (10-minute runs
-    # at 1000 ppm: benchmarks/bench_clock.py). --realtime (SCHED_FIFO where permitted, as root
-    # in CI): what this checks is the schedule following the plant's clock, not whether a
-    # shared machine lends both processes a core.
+def run_against_drift(ppm: str, script: Path | None = None) -> tuple[subprocess.CompletedProcess[str], Pauses]:
+    """``hil run`` (``python SCRIPT run`` with SCRIPT) for 20 s over udp against a plant clock
+    off by ``ppm``, --realtime (SCHED_FIFO where permitted, as root in CI): what this checks is
+    the schedule following the plant's clock, not whether a shared machine lends both
+    processes a core. Beside it the witness, SCHED_FIFO too."""
     require_private_netns()
-    proc = subprocess.run(
-        [sys.executable, "-m", "hil", "run", str(CONFIGS / "paper_sec5_2.toml"), "--bus", "udp",
-         "--duration", "20", "--plant-clock-ppm", ppm, "--no-log", "--allow-skip", "--realtime"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    m = re.search(r"cycles: (\d+) run, (\d+) with a fresh state, (\d+) overrun \(skipped\), (\d+) in SAFE, "
-                  r"\d+ commands re-sent, (\d+) states skipped", proc.stdout)  # fmt: skip
+    head = [sys.executable, str(script)] if script else [sys.executable, "-m", "hil"]
+    with Witness(TS, realtime=True) as w:
+        proc = subprocess.run(
+            [*head, "run", str(CONFIGS / "paper_sec5_2.toml"), "--bus", "udp", "--duration", "20",
+             "--plant-clock-ppm", ppm, "--no-log", "--allow-skip", "--realtime"],
+            cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+    assert w.pauses is not None
+    return proc, w.pauses
+
+
+CYCLES = re.compile(
+    r"cycles: (\d+) run, (\d+) with a fresh state, (\d+) overrun \(skipped\), (\d+) in SAFE, "
+    r"\d+ commands re-sent, (\d+) states skipped"
+)
+
+
+def drift_losses(proc: subprocess.CompletedProcess[str], pauses: Pauses) -> dict[str, str]:
+    """What the run lost beyond what the witness's pauses excuse, and hil's own lateness beyond
+    the witness's (``Pauses.own_excess``); empty for a run that lost nothing of its own."""
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    m = CYCLES.search(proc.stdout)
     assert m is not None, proc.stdout
     run, fresh, overruns, safe, skipped = map(int, m.groups())
-    out = proc.stdout + proc.stderr
+    assert run + overruns == 2000 and proc.stdout.count("FAIL") == 0, out
     # The drift itself costs nothing (exactly 0 in the simulated-clock tests above). In real
-    # time a step of either process woken over half a period late lands two states in one
-    # period (one skipped), and one held back over 3 Ts puts a few cycles in SAFE: each such
-    # pause is reported (tests/pauses.py), and a quiet run (none) loses nothing. A
-    # stale-command bug (SAFE for good) or a schedule lost for good (hundreds skipped) stays
+    # time a plant step woken over half a period late lands two states in one period (one
+    # skipped), as does a controller cycle that late; a pause of x s costs the plant's loop,
+    # which runs every period it missed, ceil(x / Ts - 1/2) such steps (the witness's
+    # ``periods``) and the controller one (``half``). One held back over 2 Ts can leave the
+    # newest state older than the 3 Ts age limit: its cycles and recover_cycles (5) in SAFE.
+    # A stale-command bug (SAFE for good) or a schedule lost for good (hundreds skipped) stays
     # outside these bounds however many pauses the machine had; the untracked drift's 4 skips
     # show in a quiet run, and the simulated-clock tests above catch them exactly.
-    p = pauses(proc.stdout, proc.stderr)
-    assert skipped <= p + 2 and safe <= SAFE_PER_PAUSE * p, f"{p} pauses\n{out}"
-    # A cycle without a fresh state is one whose state came early (counted as skipped), one in
-    # SAFE, the first, or a rare lost datagram.
-    assert run + overruns == 2000 and run - fresh <= skipped + safe + 5, out
-    assert proc.stdout.count("FAIL") == 0
-    # The plant reports how late its own steps woke (a step over half a period late is what
-    # lands two states in one controller period); most wake on time.
+    bounds = (
+        ("states skipped", skipped, pauses.periods + pauses.half + 2),
+        ("cycles in SAFE", safe, 6 * pauses.long),
+        # A cycle without a fresh state is one whose state came early (counted as skipped), one
+        # in SAFE, the first, or a rare lost datagram.
+        ("cycles without a fresh state", run - fresh, skipped + safe + 5),
+    )
+    lost = {what: f"{n} > {bound}" for what, n, bound in bounds if n > bound}
+    return pauses.own_excess(own_lateness(proc.stdout, proc.stderr)) | lost
+
+
+@pytest.mark.timing
+@pytest.mark.parametrize("ppm", ["2000", "-2000"])
+def test_real_time_over_udp_against_a_plant_clock_off_by_2000_ppm_for_20_s_loses_only_what_the_witness_excuses(ppm):
+    # Twice the +-1000 ppm a crystal may be off, for a third of the time: the phase slides by
+    # one Ts every 5 s, four times in the run, as much as 40 s at 1000 ppm (10-minute runs
+    # at 1000 ppm: benchmarks/bench_clock.py).
+    proc, pauses = run_against_drift(ppm)
+    print(f"\n{ppm} ppm: {CYCLES.search(proc.stdout)[0]}; {own_lateness(proc.stdout, proc.stderr)}; {pauses}")
+    assert drift_losses(proc, pauses) == {}, f"{pauses}\n{proc.stdout}{proc.stderr}"
+    # Most plant steps wake on time: a median, which the machine's pauses (the witness: a few
+    # of 2000 wake-ups) cannot move; a plant loop late by habit (under Ts/2, so never counted
+    # above) moves it.
     late = re.search(r"plant: wake lateness: p50 +([\d.]+) +p99 +([\d.]+) +max +([\d.]+) ms; \d+ over Ts/2", proc.stderr)
     assert late is not None, proc.stderr
     assert float(late.group(1)) < 1.0, late.group(0)
+
+
+@pytest.mark.timing
+def test_a_plant_waking_7_ms_late_every_20th_step_fails_the_real_time_check_with_no_pause_to_excuse_it():
+    # The mutation (issue 26): hil's own plant loop sleeps 7 ms just before it reads its wake-up
+    # every 20th step (tests/late_plant.py), 100 late wake-ups of its own in the run. When the
+    # run excused itself with its own late wake-ups, this passed; the witness's pauses do not
+    # excuse it, and its own late wake-ups beyond them are named.
+    proc, pauses = run_against_drift("2000", script=ROOT / "tests" / "late_plant.py")
+    lost = drift_losses(proc, pauses)
+    print(f"\nthe late plant: {lost}; {own_lateness(proc.stdout, proc.stderr)}; {pauses}")
+    own = own_lateness(proc.stdout, proc.stderr)
+    assert own.plant is not None and own.plant >= 100  # every 20th of 2000 steps, and any pause's
+    # Named twice: its own late wake-ups beyond the witness's, and the states they skipped.
+    assert set(lost) == {"plant", "states skipped"}, lost

@@ -1,23 +1,41 @@
 """A witness of the machine's pauses that is not hil: a bare wake-up loop in a process of its own.
 
-A real-time test starts one beside the run (``with Witness(ts) as w: ...``); the loop wakes
-every Ts on absolute deadlines, as the nodes do (a sleep, then a spin of min(0.5 ms, Ts/5)),
-and counts its own late wake-ups. What the machine did to this loop it did to any loop:
-those pauses, and only those, may excuse what a run lost. hil's own lateness is never an
-excuse (a defect of hil's loop shows as lateness of hil's, not of the witness).
+A real-time test starts one beside the run (``with Witness(ts) as w: ...``, ``realtime=True``
+beside a ``--realtime`` run: the witness then asks for SCHED_FIFO as the run's processes do);
+the loop wakes every Ts on absolute deadlines, as the nodes do (a sleep, then a spin of
+min(0.5 ms, Ts/5)), and counts its own late wake-ups. What the machine did to this loop it did
+to any loop: those pauses, and only those, may excuse what a run lost. hil's own lateness is
+never an excuse (a defect of hil's loop shows as lateness of hil's, not of the witness); it is
+itself bounded by the witness's (``Pauses.own_excess``), and what a run lost is bounded in the
+witness's units (``half``, ``periods``, ``missed``, ``long``), never by hil's own figures.
+
+This module and its loop use nothing of hil. ``own_lateness`` only reads what hil printed.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import re
 import signal
 import subprocess
 import sys
 from dataclasses import dataclass
 
+#: One above the priority hil's loops ask for (hil.nodes.clock.enable_realtime): no busy loop
+#: of hil's can hold the witness back and so excuse itself.
+PRIORITY = 51
+
 _LOOP = r"""
-import json, signal, sys, time
+import json, os, signal, sys, time
 ts = float(sys.argv[1])
+policy = "SCHED_OTHER"
+if sys.argv[2] == "1":
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(sys.argv[3])))
+        policy = "SCHED_FIFO"
+    except (OSError, AttributeError):
+        pass  # not permitted: the run's processes were refused it too
 spin = min(0.0005, ts / 5)
 stop = []
 signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
@@ -38,8 +56,14 @@ while not stop:
     late.append(d)
     if d >= ts:  # a pause: start again from now, as a node's loop skips the periods it missed
         t0, k = now, 0
-print(json.dumps({"wakes": len(late), "late": [x for x in late if x > ts / 2]}), flush=True)
+print(json.dumps({"wakes": len(late), "late": [x for x in late if x > ts / 2], "worst": max(late, default=0.0),
+                  "policy": policy}), flush=True)
 """
+
+#: What hil's own loops may add to the witness's pauses: late wake-ups (and skipped cycles)
+#: the witness did not see, as when the machine held back one core's process and not the other.
+#: The issue's defect (a plant waking 7 ms late every 20th step) adds 100 in a 20 s run.
+OWN_SLACK = 3
 
 
 @dataclass
@@ -49,6 +73,8 @@ class Pauses:
     ts: float
     wakes: int
     late: list[float]
+    worst: float = 0.0  # s, the latest of all its wake-ups
+    policy: str = "SCHED_OTHER"
 
     def over(self, seconds: float) -> int:
         """Wake-ups later than ``seconds``."""
@@ -65,25 +91,53 @@ class Pauses:
         the 3 Ts watchdog (the cause of SAFE cycles and safe steps)."""
         return self.over(2 * self.ts)
 
+    @property
+    def periods(self) -> int:
+        """The wake-ups over Ts/2 late a loop that runs every period it missed (the plant's)
+        would count in the same pauses: ceil(x / Ts - 1/2) for a pause of x s (a pause of 35 ms
+        at Ts 0.01: the steps due 35, 25 and 15 ms before it ended)."""
+        return sum(math.ceil(x / self.ts - 0.5) for x in self.late)
+
+    @property
+    def missed(self) -> int:
+        """The periods a loop that skips the periods it missed (the controller's overruns) would
+        skip in the same pauses: floor(x / Ts) for a pause of x s."""
+        return sum(math.floor(x / self.ts) for x in self.late)
+
+    def own_excess(self, own: OwnLateness) -> dict[str, str]:
+        """Where hil's own lateness exceeds the witness's plus ``OWN_SLACK``: the controller's
+        wake-ups over Ts/2 beyond ``half``, the plant's beyond ``periods``, the overruns beyond
+        ``missed`` (``{"plant": "100 > 2 + 3"}``). A loop of hil's that wakes late by itself is
+        named here, whatever else the run lost; a test asserts it empty."""
+        bounds = {"controller": self.half, "plant": self.periods, "overruns": self.missed}
+        got = {name: getattr(own, name) for name in bounds}
+        return {
+            name: f"{got[name]} > {bound} + {OWN_SLACK}"
+            for name, bound in bounds.items()
+            if got[name] is not None and got[name] > bound + OWN_SLACK
+        }
+
     def __str__(self) -> str:
-        worst = max(self.late, default=0.0)
         return (
-            f"witness: {self.wakes} wake-ups at Ts {self.ts:g} s, {self.half} over Ts/2, {self.long} over 2 Ts, "
-            f"max {worst * 1e3:.2f} ms"
+            f"witness ({self.policy}): {self.wakes} wake-ups at Ts {self.ts:g} s, {self.half} over Ts/2 "
+            f"({self.periods} periods, {self.missed} missed), {self.long} over 2 Ts, max {self.worst * 1e3:.2f} ms"
         )
 
 
 class Witness:
     """``with Witness(ts) as w: <the run>``; then ``w.pauses`` (a ``Pauses``)."""
 
-    def __init__(self, ts: float):
+    def __init__(self, ts: float, realtime: bool = False):
         self.ts = ts
+        self.realtime = realtime
         self.pauses: Pauses | None = None
         self._proc: subprocess.Popen[str] | None = None
 
     def __enter__(self) -> Witness:
         self._proc = subprocess.Popen(
-            [sys.executable, "-c", _LOOP, repr(self.ts)], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-c", _LOOP, repr(self.ts), "1" if self.realtime else "0", str(PRIORITY)],
+            stdout=subprocess.PIPE,
+            text=True,
         )
         assert self._proc.stdout is not None and self._proc.stdout.readline().strip() == "ready"
         return self
@@ -94,4 +148,36 @@ class Witness:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=30)
         data = json.loads(out.strip().splitlines()[-1])
-        self.pauses = Pauses(self.ts, data["wakes"], data["late"])
+        self.pauses = Pauses(self.ts, data["wakes"], data["late"], data["worst"], data["policy"])
+
+
+# --------------------------------------------------------------------------------------
+# what hil says of its own loops: figures to bound by the witness, never an excuse
+
+
+@dataclass
+class OwnLateness:
+    """hil's own count of its late wake-ups (over Ts/2) and of its overruns; None: not reported."""
+
+    controller: int | None = None
+    plant: int | None = None
+    overruns: int | None = None
+
+
+_LATE = r"wake lateness: p50 [\d.]+ +p99 [\d.]+ +max [\d.]+ ms; (\d+) over Ts/2"
+CONTROLLER_LATE = re.compile(r"^" + _LATE, re.M)
+PLANT_LATE = re.compile(r"^plant: " + _LATE, re.M)
+OVERRUNS = re.compile(r"(\d+) overrun \(skipped\)")
+
+
+def own_lateness(stdout: str, stderr: str = "") -> OwnLateness:
+    """The figures of a ``hil run`` (controller on stdout, its plant child on stderr), ``hil
+    control`` or ``hil plant``: each that was printed."""
+    text = stdout + "\n" + stderr
+    found = [
+        m and int(m.group(1))
+        for m in (CONTROLLER_LATE.search(text), PLANT_LATE.search(text), OVERRUNS.search(text))
+    ]
+    own = OwnLateness(*found)
+    assert own != OwnLateness(), "no wake lateness in:\n" + text
+    return own
