@@ -8,7 +8,7 @@ du_rate are rates, judged over the samples between two frames times the senders'
   bit-identical to ``hil sim --codec`` and to a run with the per-sample check of before;
 * Sec. 5.2 at Ts = 0.05 and 0.02: in lockstep (the whole 30 s, criteria as in ``hil sim``, to
   the digit) and in real time over udp (10 s, in the private namespace): 0 genuine frames
-  refused, 0 SAFE in lockstep (in real time SAFE only after a measured overrun: load);
+  refused, 0 SAFE in lockstep (in real time SAFE only in a pause the witness saw);
 * the per-sample keys of before are refused in one line saying what to write;
 * a refused frame's record names signal, value, change and limit, and so does a
   rate-limited ``implausible`` event.
@@ -41,6 +41,7 @@ from hil.scenario.config import load_scenario
 from hil.values import ActuatorCommand, PlantState
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
+from tests.witness import Witness, own_lateness
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -236,20 +237,23 @@ controller = "anneftcs"
 def test_sec52_real_time_over_udp_at_ts_0_05_and_0_02_refuses_no_genuine_frame(tmp_path):
     """10 s real time each, one after the other (one udp group): neither end refuses a frame,
     the criteria pass as in ``hil sim`` of the same file; a SAFE cycle is only one the
-    watchdog started after a measured overrun (a loaded machine), never a refused state."""
+    watchdog started in a pause of the machine (the witness's, over 2 Ts), never a refused
+    state, and hil's own late wake-ups and overruns are within the witness's."""
     require_private_netns()
     for ts in (0.05, 0.02):
         cfg = sec52_at(tmp_path, ts, duration=10.0, criteria=REALTIME_CRITERIA)
         sim = hil("sim", str(cfg), "--codec")
         assert sim.returncode == 0 and criteria_lines(sim.stdout)[0].startswith("PASS")
         log = tmp_path / f"rt{ts}.mcap"
-        start = time.monotonic()
-        run = hil("run", str(cfg), "--bus", "udp", "--log", str(log), timeout=60)
-        took = time.monotonic() - start
-        assert run.returncode == 0, run.stdout + run.stderr
+        with Witness(ts) as w:  # no wall-clock bound on the run: its steps are counted, the call's timeout ends a hang
+            run = hil("run", str(cfg), "--bus", "udp", "--log", str(log), timeout=60)
+        pauses = w.pauses
+        assert pauses is not None
+        out = f"{pauses}\n{run.stdout}{run.stderr}"
+        assert run.returncode == 0, out
         assert all(line.startswith("PASS") for line in criteria_lines(run.stdout)), run.stdout
-        # no wall-clock bound on the run: its steps are counted below, and the call's timeout ends a hang
         assert len(criteria_lines(run.stdout)) == 2
+        assert pauses.own_excess(own_lateness(run.stdout, run.stderr)) == {}, out
         plant = re.search(r"plant: (\d+) steps, .* (\d+) frames rejected", run.stdout + run.stderr)
         assert plant is not None and int(plant[1]) == round(10.0 / ts) and int(plant[2]) == 0, run.stdout
         contents = read_log(log)
@@ -259,9 +263,11 @@ def test_sec52_real_time_over_udp_at_ts_0_05_and_0_02_refuses_no_genuine_frame(t
         assert not [f for f in contents.frames if f.get("reject") == "implausible"]
         timing = contents.summary["timing"]
         entered = [e for e in contents.events if e["kind"] == "mode" and "-> SAFE" in e["message"]]
-        assert timing["safe_cycles"] == 0 or (timing["overruns"] > 0 and all("watchdog" in e["message"] for e in entered))
+        # A pause over 2 Ts can leave the newest state older than the 3 Ts watchdog: its
+        # cycles and recover_cycles (5) in SAFE, entered by the watchdog; a quiet machine, none.
+        assert timing["safe_cycles"] <= 6 * pauses.long and all("watchdog" in e["message"] for e in entered), out
         print(f"ts {ts}: {timing['cycles']} cycles, {timing['safe_cycles']} SAFE, {timing['overruns']} overruns, "
-              f"frames {frames['accepted']} accepted, 0 refused; {took:.1f} s")  # fmt: skip
+              f"frames {frames['accepted']} accepted, 0 refused; {pauses}")  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------
