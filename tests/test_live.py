@@ -26,12 +26,13 @@ import pytest
 from hil.cli import main
 from hil.live.layout import load_layout, message_paths, published_topics, unresolved
 from hil.live.server import SUBPROTOCOL, parse_address, topics_for
-from hil.live.session import LiveSession
+from hil.live.session import HEALTH_PERIOD, LiveSession
 from hil.live.status import StatusLine
 from hil.log.reader import read_log
-from hil.log.recorder import SCHEMA_NAMES, TOPIC_CYCLE, Recorder
+from hil.log.recorder import SCHEMA_NAMES, TOPIC_CYCLE, TOPIC_HEALTH, Recorder
 from tests.conftest import ROOT
 from tests.netns_guard import require_private_netns
+from tests.witness import Witness, own_lateness
 
 pytestmark = pytest.mark.timing  # every test here runs on the wall clock (pyproject.toml: markers)
 
@@ -39,7 +40,6 @@ CLIENT_DIR = ROOT / "tests" / "live"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 DURATION = 10.0
 LATE_AT = 5.0  # s of run time the late client joins at
-MACHINE_OVERRUNS = 3  # of the run's 1000 cycles: what this machine's pauses may cost
 
 
 def free_port() -> int:
@@ -76,25 +76,26 @@ def watched(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("live")
     port = free_port()
     log = tmp / "run.mcap"
-    run = subprocess.Popen(
-        [sys.executable, "-m", "hil", "run", "paper_sec5_2", "--bus", "udp", "--duration", str(DURATION),
-         "--live", f"127.0.0.1:{port}", "--log", str(log), "--allow-skip"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=tmp,
-    )  # fmt: skip
-    normal = client(node, port, tmp / "normal.json")
-    stalled = client(node, port, tmp / "stalled.json", "--stall")
-    first: list[str] = []
-    reader = threading.Thread(target=lambda: first.append(normal.stdout.readline()), daemon=True)
-    reader.start()
-    reader.join(40)
-    late = None
-    if first and first[0].startswith("first-cycle"):
-        time.sleep(LATE_AT)
-        late = client(node, port, tmp / "late.json")
-    try:
-        out, err = run.communicate(timeout=60)
-    finally:
-        run.kill()
+    with Witness(0.01) as witness:  # beside the run and its clients, until the run has ended
+        run = subprocess.Popen(
+            [sys.executable, "-m", "hil", "run", "paper_sec5_2", "--bus", "udp", "--duration", str(DURATION),
+             "--live", f"127.0.0.1:{port}", "--log", str(log), "--allow-skip"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=tmp,
+        )  # fmt: skip
+        normal = client(node, port, tmp / "normal.json")
+        stalled = client(node, port, tmp / "stalled.json", "--stall")
+        first: list[str] = []
+        reader = threading.Thread(target=lambda: first.append(normal.stdout.readline()), daemon=True)
+        reader.start()
+        reader.join(40)
+        late = None
+        if first and first[0].startswith("first-cycle"):
+            time.sleep(LATE_AT)
+            late = client(node, port, tmp / "late.json")
+        try:
+            out, err = run.communicate(timeout=60)
+        finally:
+            run.kill()
     got = {}
     for name, proc in (("normal", normal), ("stalled", stalled), ("late", late)):
         if proc is None:
@@ -108,11 +109,22 @@ def watched(tmp_path_factory):
             proc.kill()
         path = tmp / f"{name}.json"
         got[name] = json.loads(path.read_text()) if path.exists() else None
-    return {"code": run.returncode, "stdout": out, "stderr": err, "log": log, "clients": got, "first": first}
+    return {"code": run.returncode, "stdout": out, "stderr": err, "log": log, "clients": got, "first": first,
+            "pauses": witness.pauses}  # fmt: skip
 
 
 def cycles_of(received: dict) -> dict[int, dict]:
     return {m["data"]["cycle"]: m["data"] for m in received["messages"].get(TOPIC_CYCLE, [])}
+
+
+def health_of(received: dict) -> list[dict]:
+    return [m["data"] for m in received["messages"].get(TOPIC_HEALTH, [])]
+
+
+def in_order(some: list, every: list) -> bool:
+    """``some`` is ``every`` with records left out (a full queue drops one), none changed or moved."""
+    rest = iter(every)
+    return all(any(x == y for y in rest) for x in some)
 
 
 def test_a_foxglove_client_receives_the_logs_records_during_a_real_time_run(watched):
@@ -137,25 +149,37 @@ def test_a_foxglove_client_receives_the_logs_records_during_a_real_time_run(watc
     counts = normal["counts"]
     assert counts.get("/can/frames", 0) > 1000 and counts.get("/hil/fault_truth", 0) > 500
     assert counts.get("/hil/events", 0) >= 1 and counts.get("/hil/summary") == 1
-    assert 30 <= counts.get("/hil/health", 0) <= 60  # 4 Hz over ~10 s
-    assert len(log.health) >= 30  # also in the log
+    # Health at 4 Hz, into the log and served from it: the client's are the log's. A record
+    # due in a pause comes when it ends, one due later on time; only a pause over a health
+    # period (the witness's) skips one. Never one per cycle: at most 5 Hz of the loop's cycles.
+    live_health = health_of(normal)
+    assert in_order(live_health, log.health) and len(live_health) >= 0.95 * len(log.health)
+    lost = watched["pauses"].skipped(HEALTH_PERIOD)
+    assert DURATION / HEALTH_PERIOD - 2 - lost <= len(log.health) <= len(log.cycles) / 20, (len(log.health), lost)
     health = normal["messages"]["/hil/health"][-1]["data"]
     assert health["cycles"] == timing["cycles"] and health["frames_accepted"] > 0
     # The figures, reported here whatever the load of the machine (the issue: 0 and 0).
-    print(f"live run: overruns {timing['overruns']}, SAFE {timing['safe_cycles']}, lateness "
-          f"{timing['lateness_s']}, clients: normal {share:.1%} of cycles")  # fmt: skip
-    # A machine's pause of over Ts costs an overrun whatever the clients do (this machine pauses
-    # even SCHED_FIFO processes for 5-30 ms now and then; clean-clone CI: 0 in four runs, 2 in
-    # one); a client that held the loop back would cost one at every stall, hundreds here.
-    assert timing["overruns"] <= MACHINE_OVERRUNS, f"overruns: {timing['overruns']} ({timing['lateness_s']})"
-    assert timing["safe_cycles"] == 0
+    pauses = watched["pauses"]
+    print(f"live run: overruns {timing['overruns']}, SAFE {timing['safe_cycles']}, "
+          f"{own_lateness(watched['stdout'], watched['stderr'])}, clients: normal {share:.1%} of cycles; {pauses}")  # fmt: skip
+    # A machine's pause costs late wake-ups and overruns whatever the clients do (the witness
+    # sees it too); a client that held the loop back would cost them at every stall, hundreds
+    # here, the witness none: hil's own beyond the witness's fail. SAFE only in a pause over 2 Ts.
+    assert_loop_kept_its_time(watched)
+    assert timing["safe_cycles"] <= 6 * pauses.long, str(pauses)
+
+
+def assert_loop_kept_its_time(watched: dict) -> None:
+    """The watched run's late wake-ups and overruns (both processes) within the witness's."""
+    own = own_lateness(watched["stdout"], watched["stderr"])
+    assert watched["pauses"].own_excess(own) == {}, f"{own}; {watched['pauses']}"
 
 
 def test_a_stalled_client_leaves_the_run_and_the_other_client_alone(watched):
     stalled = watched["clients"]["stalled"]
     assert stalled is not None and len(stalled["channels"]) == len(topics_for(False))
     log = read_log(watched["log"])
-    assert log.summary["timing"]["overruns"] <= MACHINE_OVERRUNS  # see the test above
+    assert_loop_kept_its_time(watched)  # see the test above
     assert len(cycles_of(watched["clients"]["normal"])) >= 0.95 * len(log.cycles)
 
 
@@ -167,12 +191,17 @@ def test_a_client_joining_at_5_s_gets_every_channel_and_the_records_from_then_on
     live = cycles_of(late)
     assert live, "the late client received no cycle"
     first = min(live)
-    t0 = live[first]["t"]
-    assert LATE_AT - 1.0 <= t0 <= LATE_AT + 2.5, f"joined at run time {t0}"
-    logged = {rec["cycle"]: rec for rec in read_log(watched["log"]).cycles if rec["cycle"] >= first}
+    log = read_log(watched["log"])
+    logged = {rec["cycle"]: rec for rec in log.cycles if rec["cycle"] >= first}
+    # Not the run's history (a record made just before it joined may still be served: the log
+    # writer serves the live view in the loop's idle time), all from then on.
+    assert first > min(cycles_of(watched["clients"]["normal"])) == 0, first
     assert len(live.keys() & logged.keys()) >= 0.95 * len(logged)
     assert all(live[k] == logged[k] for k in live.keys() & logged.keys())
-    assert late["counts"].get("/hil/health", 0) >= 8 and late["counts"].get("/hil/summary") == 1
+    live_health = health_of(late)  # its own first: health is made apart from the cycles' batches
+    since = log.health[log.health.index(live_health[0]) :] if live_health and live_health[0] in log.health else []
+    assert since and in_order(live_health, since) and len(live_health) >= 0.95 * len(since), len(live_health)
+    assert late["counts"].get("/hil/summary") == 1
 
 
 # --------------------------------------------------------------------------------------

@@ -102,7 +102,12 @@ class Pauses:
     def missed(self) -> int:
         """The periods a loop that skips the periods it missed (the controller's overruns) would
         skip in the same pauses: floor(x / Ts) for a pause of x s."""
-        return sum(math.floor(x / self.ts) for x in self.late)
+        return self.skipped(self.ts)
+
+    def skipped(self, period: float) -> int:
+        """What a schedule of ``period`` that skips what it missed would skip in the same pauses
+        (a health record every 0.25 s: none in a pause shorter than that)."""
+        return sum(math.floor(x / period) for x in self.late)
 
     def own_excess(self, own: OwnLateness) -> dict[str, str]:
         """Where hil's own lateness exceeds the witness's plus ``OWN_SLACK``: the controller's
