@@ -11,7 +11,7 @@ import socket
 import subprocess
 import sys
 import threading
-import time
+from collections.abc import Iterator
 from dataclasses import replace
 
 import numpy as np
@@ -23,6 +23,7 @@ from hil.links.open import MavlinkSpec
 from hil.nodes.runner import run_hil, summarize
 from hil.scenario.config import Criterion
 from hil.sim.simulate import simulate
+from tests.witness import OwnLateness, Witness
 
 
 def spec(endpoint: str | None = None, gcs: str | None = None) -> MavlinkSpec:
@@ -73,13 +74,19 @@ def test_realtime_over_mavlink_udp_completes_expected_cycles_and_meets_its_windo
             Criterion("max_abs_x2", 0.0, 3.0, max=5.0),
         ),
     )
-    outcome, plant_code = run_hil(sc, spec("udpin:127.0.0.1:14572"), lockstep=False, duration=3.0)
+    with Witness(sc.ts) as w:
+        outcome, plant_code = run_hil(sc, spec("udpin:127.0.0.1:14572"), lockstep=False, duration=3.0)
+    pauses = w.pauses
+    assert pauses is not None
     st = outcome.stats
     assert st.cycles + st.overruns == 300
-    # A pause of this 2-core machine of over 3 Ts puts its cycles and recover_cycles (5) in
-    # SAFE (5 of 300 once in clean-clone CI; pauses of 35 ms seen): counted, and far from a
-    # lost peer or a stale link (SAFE for good).
-    assert st.stepped >= 270 and st.safe_cycles <= 15
+    # What a pause of the machine costs, and only that (the witness's; a lost peer or a stale
+    # link would be SAFE for good); the loop's own late wake-ups and overruns within the witness's.
+    own = OwnLateness(controller=st.lateness.count_over(sc.ts / 2), overruns=st.overruns)
+    figures = f"{st.stepped} stepped, {st.safe_cycles} SAFE, {st.skipped_states} skipped; {own}; {pauses}"
+    print(f"\nmavlink real time: {figures}")
+    assert pauses.own_excess(own) == {}, figures
+    assert pauses.loss_excess(st.skipped_states, st.safe_cycles, st.cycles - st.stepped) == {}, figures
     text, passed, data = summarize(sc, outcome)
     assert passed, text
     assert [c["skipped"] for c in data["criteria"]] == [False, False]
@@ -202,32 +209,49 @@ def test_plant_gone_mid_run_is_peer_lost_then_the_run_ends_with_exit_4(sec52, tm
          "--duration", "30", "--log", str(log)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    gcs = _listen_udp(14579)  # the plant's mirror: its roll is x1, held at x0 until the controller answers
     plant = subprocess.Popen(
         [sys.executable, "-m", "hil", "plant", str(sec52.path), "--bus", "mavlink:udpout:127.0.0.1:14578",
-         "--no-gcs", "--duration", "30", "--no-log"],
+         "--gcs", "udpout:127.0.0.1:14579", "--duration", "30", "--no-log"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
-        time.sleep(4.0)
+        # Killed once the loop is closed (x1 moves: the plant integrates the controller's
+        # commands), however long the two took to start; not after a fixed sleep.
+        rolls = _rolls(gcs)
+        first = next(rolls)
+        next(r for r in rolls if r != first)
         plant.kill()
-        killed = time.monotonic()
         _, err = ctrl.communicate(timeout=60)
-        ended = time.monotonic() - killed
     finally:
+        gcs.close()
         plant.kill()
         ctrl.kill()
     assert ctrl.returncode == 4, err
-    # peer lost after 3 s of silence, the run ends bus_down_timeout (5 s) later: in the node's own
-    # times, and never sooner by the wall clock (a pause only makes it later; communicate's
-    # timeout ends a hang)
-    assert ended >= 7.0
     assert "no MAVLink message from the peer for 3 s" in err
-    events = read_log(log).events
+    contents = read_log(log)
+    events = contents.events
+    said = [f"{e['mono_time']:.3f} {e['kind']}: {e['message']}" for e in events]
     kinds = [e["kind"] for e in events]
-    assert "peer_lost" in kinds and "bus_down_timeout" in kinds
+    assert "peer_lost" in kinds and "bus_down_timeout" in kinds, said
     lost = next(e for e in events if e["kind"] == "peer_lost")
     limit = next(e for e in events if e["kind"] == "bus_down_timeout")
-    assert kinds.index("peer_lost") < kinds.index("bus_down_timeout") and limit["mono_time"] - lost["mono_time"] >= 5.0
-    safe = [e for e in events if e["kind"] == "mode" and "SAFE" in e["message"]]
-    lost = next(e for e in events if e["kind"] == "peer_lost")
-    assert safe and safe[0]["mono_time"] < lost["mono_time"]  # the watchdog went SAFE within 3 Ts, long before
+    heard = max(f["arrival"] for f in contents.mavlink if f["direction"] == "rx")  # the last message
+    safe = [e for e in events if e["kind"] == "mode" and "-> SAFE" in e["message"] and e["mono_time"] > heard]
+    # In order on the node's clock: the last message, SAFE (the watchdog, within 3 Ts), peer
+    # lost, the run's end; a pause only makes each later (communicate's timeout ends a hang).
+    assert safe and heard < safe[0]["mono_time"] < lost["mono_time"] < limit["mono_time"], said
+    # And never early: peer lost after 3 s without a message, the run's end once down_for (the
+    # silence beyond those 3 s) passed bus_down_timeout (5 s), 8 s after the last message. Not
+    # 5 s after the peer_lost event: a cycle may see the silence pass 3 s a little after it did.
+    assert lost["mono_time"] - heard >= 3.0 and limit["mono_time"] - heard >= 8.0, said
+
+
+def _rolls(gcs: socket.socket) -> Iterator[float]:
+    """The roll of each ATTITUDE the plant mirrors to ``gcs`` (pymavlink's decoder)."""
+    parser = mavlink.MAVLink(None, 255, 190)
+    while True:
+        with contextlib.suppress(TimeoutError):
+            for m in parser.parse_buffer(gcs.recv(65535)) or []:
+                if m.get_type() == "ATTITUDE":
+                    yield m.roll

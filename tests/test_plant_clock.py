@@ -115,23 +115,10 @@ def drift_losses(proc: subprocess.CompletedProcess[str], pauses: Pauses) -> dict
     assert m is not None, proc.stdout
     run, fresh, overruns, safe, skipped = map(int, m.groups())
     assert run + overruns == 2000 and proc.stdout.count("FAIL") == 0, out
-    # The drift itself costs nothing (exactly 0 in the simulated-clock tests above). In real
-    # time a plant step woken over half a period late lands two states in one period (one
-    # skipped), as does a controller cycle that late; a pause of x s costs the plant's loop,
-    # which runs every period it missed, ceil(x / Ts - 1/2) such steps (the witness's
-    # ``periods``) and the controller one (``half``). One held back over 2 Ts can leave the
-    # newest state older than the 3 Ts age limit: its cycles and recover_cycles (5) in SAFE.
-    # A stale-command bug (SAFE for good) or a schedule lost for good (hundreds skipped) stays
-    # outside these bounds however many pauses the machine had; the untracked drift's 4 skips
-    # show in a quiet run, and the simulated-clock tests above catch them exactly.
-    bounds = (
-        ("states skipped", skipped, pauses.periods + pauses.half + 2),
-        ("cycles in SAFE", safe, 6 * pauses.long),
-        # A cycle without a fresh state is one whose state came early (counted as skipped), one
-        # in SAFE, the first, or a rare lost datagram.
-        ("cycles without a fresh state", run - fresh, skipped + safe + 5),
-    )
-    lost = {what: f"{n} > {bound}" for what, n, bound in bounds if n > bound}
+    # The drift itself costs nothing (exactly 0 in the simulated-clock tests above); in real
+    # time what the machine's pauses cost (``Pauses.loss_excess``). The untracked drift's 4
+    # skips show in a quiet run, and the simulated-clock tests above catch them exactly.
+    lost = pauses.loss_excess(skipped, safe, run - fresh)
     return pauses.own_excess(own_lateness(proc.stdout, proc.stderr)) | lost
 
 

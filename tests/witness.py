@@ -122,6 +122,26 @@ class Pauses:
             if got[name] is not None and got[name] > bound + OWN_SLACK
         }
 
+    def loss_excess(self, skipped: int, safe: int, unfed: int) -> dict[str, str]:
+        """What a controller's real-time run lost beyond what these pauses excuse, by name
+        (``{"states skipped": "99 > 2"}``); a test asserts it empty.
+
+        A plant step woken over half a period late lands two states in one period (one
+        skipped), as does a controller cycle that late: a pause of x s costs the plant's loop,
+        which runs every period it missed, ``periods`` such steps and the controller one
+        (``half``); 2 more for the phase tracker's catching up with a drifting plant clock. One
+        held back over 2 Ts can leave the newest state older than the 3 Ts age limit: its
+        cycles and recover_cycles (5) in SAFE, 6 per ``long``. A cycle without a fresh state
+        (``unfed``) is one whose state came early (counted as skipped), one in SAFE, the first,
+        or a rare lost datagram (5). A stale-command bug (SAFE for good) or a schedule lost
+        for good (hundreds skipped) stays outside however many pauses the machine had."""
+        bounds = (
+            ("states skipped", skipped, self.periods + self.half + 2),
+            ("cycles in SAFE", safe, 6 * self.long),
+            ("cycles without a fresh state", unfed, skipped + safe + 5),
+        )
+        return {what: f"{n} > {bound}" for what, n, bound in bounds if n > bound}
+
     def __str__(self) -> str:
         return (
             f"witness ({self.policy}): {self.wakes} wake-ups at Ts {self.ts:g} s, {self.half} over Ts/2 "
