@@ -34,6 +34,7 @@ from hil.nodes.plant import PlantNode
 from hil.nodes.runner import controller_options, from_settings, summarize
 from hil.scenario.config import load_scenario
 from hil.sim.simulate import build_plant
+from tests.calls import calls
 from tests.conftest import CONFIGS
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
@@ -173,15 +174,15 @@ def test_host_mode_takes_the_read_time_and_still_estimates():
     assert bc.drift_ppm == pytest.approx(300.0, abs=10.0)
 
 
-@pytest.mark.timing
-def test_the_estimate_costs_a_few_microseconds_per_frame():
+def test_the_estimate_costs_six_calls_per_frame_and_no_more_after_100_000_frames():
+    # The cost in calls (tests/calls.py), which no pause of the machine moves: a few, and no
+    # more for the last frames than for the first (no list that grows, no refit over all of
+    # them). Its time per frame (1-2 µs here) is a benchmark's (benchmarks/bench_bus_timestamps.py).
     bc = BusClock("auto")
-    n = 100_000
-    t = time.perf_counter()
-    for k in range(n):
-        bc.arrival(k * 0.005 * 1.001, k * 0.005 + 2e-4)
-    per = (time.perf_counter() - t) / n
-    assert per < 20e-6  # about 1-2 µs on the machine it was written on; 20 on a loaded one
+    blocks = [calls(lambda b=b: [bc.arrival(k * 0.005 * 1.001, k * 0.005 + 2e-4) for k in range(b, b + 10_000)])
+              for b in range(0, 100_000, 10_000)]  # fmt: skip
+    per_frame = [n / 10_000 for n in blocks]
+    assert max(per_frame) <= 6.1 and per_frame[-1] <= per_frame[1], per_frame
 
 
 def test_a_bad_bus_timestamps_value_is_refused_in_one_line(tmp_path):

@@ -26,12 +26,15 @@ def test_the_cost_asks_for_twice_the_longest_piece_lately_and_forgets_a_spike_sl
 
 
 @pytest.mark.timing
-def test_room_before_the_wake_up_is_given_at_once_and_too_little_waits_for_the_next_idle_period():
+def test_room_before_the_wake_up_is_given_at_once_and_too_little_waits_for_the_next_idle_period(monkeypatch):
     w = IdleWindow(max_hold=10.0)
     w.busy(False, time.monotonic() + 1.0)
-    t = time.monotonic()
-    w.wait_room(0.01)
-    assert time.monotonic() - t < 0.5  # at once (a bound far from any machine's pause)
+    blocked: list[tuple[str, float | None]] = []
+    with monkeypatch.context() as m:  # at once: neither a sleep nor a wait on the loop's idle event
+        m.setattr(time, "sleep", lambda s: blocked.append(("sleep", s)))
+        m.setattr(w._idle, "wait", lambda timeout=None: blocked.append(("wait", timeout)))
+        w.wait_room(0.01)
+    assert blocked == []
 
     wake = time.monotonic() + 0.02
     w.busy(False, wake)

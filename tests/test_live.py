@@ -30,6 +30,7 @@ from hil.live.session import HEALTH_PERIOD, LiveSession
 from hil.live.status import StatusLine
 from hil.log.reader import read_log
 from hil.log.recorder import SCHEMA_NAMES, TOPIC_CYCLE, TOPIC_HEALTH, Recorder
+from tests.calls import calls
 from tests.conftest import ROOT
 from tests.netns_guard import require_private_netns
 from tests.witness import Witness, own_lateness
@@ -332,14 +333,14 @@ def test_a_server_dying_mid_run_is_an_event_not_a_failed_run(tmp_path, capsys):
 
 
 def test_the_hooks_only_append_and_a_full_queue_drops():
+    # The cost in calls (tests/calls.py), which no pause of the machine moves: a hook call
+    # appends while the queue has room (6 calls) and drops when it is full (4); no encoding, no I/O.
     session = LiveSession(FailingServer(), "controller", ts=0.01, queue_size=10)  # type: ignore[arg-type]
     hooks = session.wrap({})
-    t = time.perf_counter()
-    for k in range(1000):
-        hooks["on_cycle"](cycle(k))
-    per_call = (time.perf_counter() - t) / 1000
+    records = [cycle(k) for k in range(1000)]
+    each = [calls(lambda rec=rec: hooks["on_cycle"](rec)) for rec in records]
     assert session.dropped == 990
-    assert per_call < 50e-6, f"{per_call * 1e6:.1f} us per hook call"
+    assert each == [6] * 10 + [4] * 990, sorted(set(each))
 
 
 def test_the_status_line_only_on_a_terminal():
