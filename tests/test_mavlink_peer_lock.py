@@ -258,18 +258,18 @@ def test_lock_moves_to_a_new_address_only_after_the_peer_lost_time(sec52, tmp_pa
         report = newcomer.finish()
     assert report["started"] is not None and report["started"] < killed - 1.0, report
     assert report["received"], err
-    first = report["received"][0] - killed
-    print(
-        f"newcomer sent {report['sent']}, received {len(report['received'])}, the first {first:.3f} s after the kill"
-    )
-    # Nothing while the plant was the peer, nor in the peer-lost time after it went silent;
-    # then its HANDOVER_AFTER packets (10 ms apart) and the controller's next packet.
-    assert PEER_LOST_AFTER <= first <= PEER_LOST_AFTER + 1.5
+    first = report["received"][0]  # time.monotonic() of the newcomer's process: the node's clock too
+    print(f"newcomer sent {report['sent']}, received {len(report['received'])}, "
+          f"the first {first - killed:.3f} s after the kill")  # fmt: skip
+    # Nothing while the plant was the peer, nor in the peer-lost time after it went silent (a
+    # pause only makes the first later); then its HANDOVER_AFTER packets (10 ms apart), the
+    # hand-over, and only after it the controller's next packet: in order, on one clock.
+    assert first - killed >= PEER_LOST_AFTER
     events = read_log(log).events
     changed = [e for e in events if e["kind"] == "peer_changed"]
     assert len(changed) == 1 and f"{HANDOVER_AFTER} accepted packets" in changed[0]["message"], changed
     lost = next(e for e in events if e["kind"] == "peer_lost")
-    assert lost["mono_time"] < changed[0]["mono_time"]
+    assert lost["mono_time"] < changed[0]["mono_time"] <= first
     # Its packets before the hand-over were refused as other_peer, in the summary's frames line.
     frames_line = next(line for line in out.splitlines() if line.startswith("frames:"))
     n = int(frames_line.split("other_peer ")[1].split(",")[0].split(")")[0])

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,10 +16,11 @@ import pytest
 from hil.cli import main
 from hil.diagnose.replay import replay, scenario_from_log
 from hil.links.can.codec import DEFAULT_DBC
-from hil.log.reader import read_log
+from hil.log.reader import LogError, read_log
 from hil.scenario.criteria import metric
 from hil.trace import Trace
 from tests.conftest import CONFIGS
+from tests.witness import Witness
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 
@@ -98,18 +100,29 @@ def test_report_overlays_several_logs(hil_log, tmp_path, capsys):
     assert data[0]["phases"][2]["max_abs_y"] == pytest.approx(data[1]["phases"][2]["max_abs_y"], abs=1e-2)
 
 
+def _logged_cycles(path: Path) -> int:
+    """The cycles of a log being written, as far as it reads now (none while it has no chunk)."""
+    try:
+        return len(read_log(path).cycles)
+    except LogError:  # not there yet, or no whole chunk yet: the reader refuses it
+        return 0
+
+
 @pytest.mark.timing
 def test_sigkilled_controller_leaves_a_log_with_all_cycles_older_than_one_second(tmp_path, capsys):
     log = tmp_path / "killed.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hil", "run", str(SEC52), "--bus", "virtual", "--log", str(log)],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    time.sleep(4.0)
-    killed_at = time.monotonic()
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(5)
+    with Witness(0.01) as w:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "hil", "run", str(SEC52), "--bus", "virtual", "--log", str(log)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        while _logged_cycles(log) < 150:  # killed once the log has some: however long the start took
+            time.sleep(0.2)
+        killed_at = time.monotonic()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(5)
+    assert w.pauses is not None
     contents = read_log(log)
     assert not contents.complete and "unfinished" in contents.warning
     cycles = contents.cycles
@@ -122,8 +135,11 @@ def test_sigkilled_controller_leaves_a_log_with_all_cycles_older_than_one_second
         if e["kind"] == "overrun" and int(e["message"].split()[1]) <= numbers[-1]
     )
     assert numbers[-1] + 1 - len(numbers) == skipped
-    assert cycles[-1]["wake"] >= killed_at - 1.0  # at most the last second is lost
-    assert len(cycles) >= 150
+    assert len(cycles) >= 150  # what it had before the kill
+    # At most the last second is lost (a chunk ends every 0.5 s), and what the machine's pauses
+    # (the witness's) held the writer back.
+    print(f"\nkilled: the last {killed_at - cycles[-1]['wake']:.2f} s lost; {w.pauses}")
+    assert w.pauses.delay_excess("lost before the kill", killed_at - cycles[-1]["wake"], 1.0) == {}, str(w.pauses)
     assert contents.attachments["config.toml"] == SEC52.read_bytes()
 
     assert main(["replay", str(log), "--fast"]) == 0

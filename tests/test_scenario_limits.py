@@ -191,12 +191,13 @@ def time_bound(seconds: float) -> Iterator[None]:
             signal.setitimer(signal.ITIMER_REAL, max(left - (time.monotonic() - started), 1e-3), interval)
 
 
-def sim_in_process(path: Path) -> tuple[int, str, float]:
+def sim_in_process(path: Path) -> tuple[int, str]:
+    """``hil sim PATH`` here: its exit code and stderr; ``Hung`` after ``TIME_BOUND`` s (a hang is
+    a failure, not a wall-clock assert: no case comes near it)."""
     err = io.StringIO()
-    started = time.monotonic()
     with time_bound(TIME_BOUND), contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
         code = main(["sim", str(path)])
-    return code, err.getvalue(), time.monotonic() - started
+    return code, err.getvalue()
 
 
 def assert_run_or_one_line(path: Path, code: int, err: str, what: str) -> str:
@@ -248,9 +249,8 @@ def test_every_mutation_of_every_key_runs_or_is_refused_in_one_line_and_a_bad_va
             what = f"{name}: {'.'.join(map(str, path))} {how}"
             file = tmp_path / f"{name}.toml"
             file.write_text(dumps(mutate(base, path, how)))
-            code, err, took = sim_in_process(file)
+            code, err = sim_in_process(file)
             outcome = assert_run_or_one_line(file, code, err, what)
-            assert took < TIME_BOUND, what
             if how in MUST_REFUSE and outcome != "refused" and (path, how) not in VALID_AFTER_ALL:
                 not_refused.append(f"{what}: {outcome} (exit {code})")
             OUTCOMES[outcome] += 1

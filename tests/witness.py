@@ -104,6 +104,19 @@ class Pauses:
         skip in the same pauses: floor(x / Ts) for a pause of x s."""
         return self.skipped(self.ts)
 
+    @property
+    def held(self) -> float:
+        """s the machine held the witness back in its pauses (its wake-ups over Ts/2, summed)."""
+        return sum(self.late)
+
+    def delay_excess(self, what: str, delay: float, allowed: float) -> dict[str, str]:
+        """A delay of hil's (s) beyond ``allowed`` plus what the machine held the witness back
+        (``held``), by name (``{what: "1.20 > 1.00 + 0.03 s"}``); a test asserts it empty. For
+        a time a loop of hil's promises on the wall clock (a log chunk ended every 0.5 s)."""
+        if delay <= allowed + self.held:
+            return {}
+        return {what: f"{delay:.2f} > {allowed:.2f} + {self.held:.2f} s"}
+
     def skipped(self, period: float) -> int:
         """What a schedule of ``period`` that skips what it missed would skip in the same pauses
         (a health record every 0.25 s: none in a pause shorter than that)."""
