@@ -16,6 +16,7 @@ import os
 import shutil
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -23,6 +24,7 @@ import pytest
 from hil.links.can.layout import REJECT_REASONS
 from hil.log.reader import read_log
 from hil.scenario.config import load_scenario
+from tests.witness import Witness, own_lateness
 
 ROOT = Path(__file__).resolve().parent.parent
 SEC52 = ROOT / "configs" / "paper_sec5_2.toml"
@@ -153,7 +155,8 @@ def test_realtime_over_two_sja1000_controllers_refuses_no_genuine_frame_and_prob
 ) -> None:
     """Real time at Ts = 0.05 s: the change limits are per second, so no genuine state or
     command is refused at the slower rate; ``hil probe`` on can0 (a third listener, sending
-    nothing) names the four ids at 20/s, the card's state and a bus clock near the host's."""
+    nothing) names the four ids with every frame of the run, the card's state and a bus clock
+    near the host's."""
     import json
 
     scenario = _realtime_scenario(tmp_path)
@@ -167,26 +170,36 @@ def test_realtime_over_two_sja1000_controllers_refuses_no_genuine_frame_and_prob
         [sys.executable, "-m", "hil", "probe", "--bus", "socketcan:can0", "--duration", str(REALTIME_S + 40), "--json"],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
-    control = _hil("control", str(scenario), "--bus", "socketcan:can0", "--duration", d, "--log", str(log), cwd=tmp_path)
-    plant = _hil("plant", str(scenario), "--bus", "socketcan:can1", "--duration", d, "--no-log", cwd=tmp_path)
+    with Witness(REALTIME_TS) as w:  # in the guest, beside the run: its pauses are the guest's
+        control = _hil("control", str(scenario), "--bus", "socketcan:can0", "--duration", d, "--log", str(log), cwd=tmp_path)
+        plant = _hil("plant", str(scenario), "--bus", "socketcan:can1", "--duration", d, "--no-log", cwd=tmp_path)
+        try:
+            c_out, c_err = control.communicate(timeout=600)
+            p_out, p_err = plant.communicate(timeout=120)
+        finally:
+            control.kill()
+            plant.kill()
     try:
-        c_out, c_err = control.communicate(timeout=600)
-        p_out, p_err = plant.communicate(timeout=120)
         probe_out, probe_err = probing.communicate(timeout=300)
     finally:
-        control.kill()
-        plant.kill()
         probing.kill()
+    pauses = w.pauses
+    assert pauses is not None
     assert probing.returncode == 0, probe_out + probe_err  # every message of the layout present
     report = json.loads(probe_out)
     seen = {i["id"]: i for i in report["ids"]}
     assert set(IDS) <= set(seen), seen
-    rate = 1 / REALTIME_TS
-    # The plant's states go out on its clock; the controller's frames only for the cycles it
-    # ran (an overrun in the emulated guest skips whole periods).
-    assert abs(seen[0x120]["rate_hz"] - rate) <= 0.15 * rate, seen[0x120]
+    # Every frame on can0 went by the probe (a third listener, from before the run's start to
+    # after its end): each the controller sent, and each it received and more (the plant's x0
+    # before the controller listened). Counts, not rates: how fast they came is the emulated
+    # guest's business (an overrun there skips whole periods).
+    frames_logged = read_log(log).frames
+    sent = Counter(f["id"] for f in frames_logged if f["direction"] == "tx")
+    received = Counter(f["id"] for f in frames_logged if f["direction"] == "rx")
+    probed = {can_id: seen[can_id]["frames"] for can_id in IDS}
+    assert {i: probed[i] for i in (0x121, 0x123)} == {i: sent[i] for i in (0x121, 0x123)}, (probed, sent)
+    assert all(probed[i] >= received[i] > 0 for i in (0x120, 0x122)), (probed, received)
     for can_id in IDS:
-        assert 0.6 * rate <= seen[can_id]["rate_hz"] <= 1.15 * rate, seen[can_id]
         assert report["messages"][seen[can_id]["kind"]]["crc_bad"] == 0
     assert abs(report["clock"]["drift_ppm"]) < 500, report["clock"]  # SocketCAN stamps on the host clock
     link = report["interface"]["ip_link"]
@@ -202,8 +215,15 @@ def test_realtime_over_two_sja1000_controllers_refuses_no_genuine_frame_and_prob
     refused = {k: frames[k] for k in REJECT_REASONS if frames.get(k) and k not in ("sync",)}
     assert refused == {}, frames
     cycles = read_log(log).cycles
+    timing = summary["timing"]
     n = round(REALTIME_S / REALTIME_TS)
-    assert len(cycles) >= n - 5, len(cycles)
-    # Most cycles with a fresh state: the emulated guest on a busy host misses deadlines (a
-    # run beside a benchmark on this host: 297 of 400), which is not what this test is about.
-    assert sum(c["stepped"] for c in cycles) >= 0.6 * n, sum(c["stepped"] for c in cycles)
+    assert len(cycles) == timing["cycles"] and timing["cycles"] + timing["overruns"] == n, timing
+    # The emulated guest on a busy host misses deadlines (a run beside a benchmark on this
+    # host: 297 of 400 with a fresh state), which is not what this test is about: what it
+    # lost is bounded by the guest's pauses (the witness's), and so is hil's own lateness.
+    own = own_lateness(c_out, p_err)
+    figures = f"{timing}; {own}; {pauses}"
+    print(f"\nreal CAN, real time: {figures}")
+    assert pauses.own_excess(own) == {}, figures
+    unfed = timing["cycles"] - timing["stepped"]
+    assert pauses.loss_excess(timing["skipped_states"], timing["safe_cycles"], unfed) == {}, figures
