@@ -94,8 +94,8 @@ class Pauses:
     @property
     def periods(self) -> int:
         """The wake-ups over Ts/2 late a loop that runs every period it missed (the plant's)
-        would count in the same pauses: ceil(x / Ts - 1/2) for a pause of x s (a pause of 35 ms
-        at Ts 0.01: the steps due 35, 25 and 15 ms before it ended)."""
+        would count in the same pauses: ceil(x / Ts - 1/2) for a pause of x s (a pause of 36 ms
+        at Ts 0.01: the steps due 36, 26, 16 and 6 ms before it ended)."""
         return sum(math.ceil(x / self.ts - 0.5) for x in self.late)
 
     @property
