@@ -22,6 +22,7 @@ from hil.log.recorder import Recorder
 from tests.conftest import CONFIGS, ROOT
 from tests.netns_guard import require_private_netns
 from tests.procs import plant_children
+from tests.witness import OwnLateness, Pauses, Witness
 
 SEC52 = CONFIGS / "paper_sec5_2.toml"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -80,12 +81,20 @@ def lockstep_log(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def realtime_log(tmp_path_factory) -> Path:
+def realtime_run(tmp_path_factory) -> tuple[Path, Pauses]:
+    """A 3 s real-time run's log, and what the witness beside it saw."""
     require_private_netns()
     path = tmp_path_factory.mktemp("fr") / "realtime.mcap"
     argv = ["run", str(SEC52), "--bus", "udp", "--duration", "3", "--allow-skip", "--log", str(path)]
-    assert main(argv) == 0
-    return path
+    with Witness(0.01) as w:
+        assert main(argv) == 0
+    assert w.pauses is not None
+    return path, w.pauses
+
+
+@pytest.fixture(scope="module")
+def realtime_log(realtime_run) -> Path:
+    return realtime_run[0]
 
 
 # ------------------------------------------------------------------------- (a) lockstep
@@ -138,9 +147,15 @@ def test_a_log_without_frames_replays_its_cycle_records_with_a_notice(tmp_path, 
 
 
 @pytest.mark.timing
-def test_realtime_udp_log_replays_from_its_frames_byte_identical(realtime_log, capsys):
+def test_realtime_udp_log_replays_from_its_frames_byte_identical(realtime_run, capsys):
+    realtime_log, pauses = realtime_run
     contents = read_log(realtime_log)
-    assert 250 <= len(contents.cycles) <= 300  # 3 s of Ts = 10 ms, less what overruns skipped
+    timing = contents.summary["timing"]
+    # 3 s of Ts = 10 ms: each cycle run (and logged) or skipped by an overrun, and the loop's
+    # overruns and late wake-ups no more than the machine's pauses (the witness's).
+    assert len(contents.cycles) == timing["cycles"] and timing["cycles"] + timing["overruns"] == 300, timing
+    late = sum(c["lateness"] > 0.005 for c in contents.cycles)
+    assert pauses.own_excess(OwnLateness(controller=late, overruns=timing["overruns"])) == {}, f"{timing}; {pauses}"
     ages = [c["state_age"] for c in contents.cycles if c["state_age"] is not None]
     assert max(ages) > 0.001  # the watchdog input of (f) below is real, not logical
     assert main(["replay", str(realtime_log), "--frames"]) == 0

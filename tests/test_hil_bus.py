@@ -13,6 +13,7 @@ from hil.nodes.runner import run_hil, summarize
 from hil.scenario.config import Criterion
 from hil.sim.simulate import simulate
 from tests.netns_guard import require_private_netns
+from tests.witness import Witness
 
 
 @pytest.fixture(scope="module")
@@ -63,10 +64,15 @@ def test_realtime_over_udp_completes_expected_cycles_and_meets_its_window_criter
             Criterion("max_abs_x2", 0.0, 3.0, max=5.0),
         ),
     )
-    outcome, plant_code = run_hil(sc, parse_bus_spec("udp"), lockstep=False, duration=3.0)
+    with Witness(sc.ts) as w:
+        outcome, plant_code = run_hil(sc, parse_bus_spec("udp"), lockstep=False, duration=3.0)
+    pauses = w.pauses
+    assert pauses is not None
     st = outcome.stats
     assert st.cycles + st.overruns == 300
-    assert st.stepped >= 290
+    # What a pause of the machine costs, and only that (the witness's); the loop's own
+    # late wake-ups and overruns within the witness's.
+    assert pauses.stats_excess(st) == {}, f"{st}; {pauses}"
     text, passed, data = summarize(sc, outcome)
     assert passed, text
     assert [c["skipped"] for c in data["criteria"]] == [False, False]

@@ -23,7 +23,7 @@ from hil.links.open import MavlinkSpec
 from hil.nodes.runner import run_hil, summarize
 from hil.scenario.config import Criterion
 from hil.sim.simulate import simulate
-from tests.witness import OwnLateness, Witness
+from tests.witness import Witness
 
 
 def spec(endpoint: str | None = None, gcs: str | None = None) -> MavlinkSpec:
@@ -82,11 +82,7 @@ def test_realtime_over_mavlink_udp_completes_expected_cycles_and_meets_its_windo
     assert st.cycles + st.overruns == 300
     # What a pause of the machine costs, and only that (the witness's; a lost peer or a stale
     # link would be SAFE for good); the loop's own late wake-ups and overruns within the witness's.
-    own = OwnLateness(controller=st.lateness.count_over(sc.ts / 2), overruns=st.overruns)
-    figures = f"{st.stepped} stepped, {st.safe_cycles} SAFE, {st.skipped_states} skipped; {own}; {pauses}"
-    print(f"\nmavlink real time: {figures}")
-    assert pauses.own_excess(own) == {}, figures
-    assert pauses.loss_excess(st.skipped_states, st.safe_cycles, st.cycles - st.stepped) == {}, figures
+    assert pauses.stats_excess(st) == {}, f"{st}; {pauses}"
     text, passed, data = summarize(sc, outcome)
     assert passed, text
     assert [c["skipped"] for c in data["criteria"]] == [False, False]

@@ -21,6 +21,7 @@ import signal
 import subprocess
 import sys
 from dataclasses import dataclass
+from typing import Any
 
 #: One above the priority hil's loops ask for (hil.nodes.clock.enable_realtime): no busy loop
 #: of hil's can hold the witness back and so excuse itself.
@@ -108,6 +109,12 @@ class Pauses:
     def held(self) -> float:
         """s the machine held the witness back in its pauses (its wake-ups over Ts/2, summed)."""
         return sum(self.late)
+
+    def stats_excess(self, st: Any) -> dict[str, str]:
+        """``own_excess`` and ``loss_excess`` of an in-process run's controller statistics
+        (``hil.nodes.controller.ControllerStats``: read, not imported)."""
+        own = OwnLateness(controller=st.lateness.count_over(self.ts / 2), overruns=st.overruns)
+        return self.own_excess(own) | self.loss_excess(st.skipped_states, st.safe_cycles, st.cycles - st.stepped)
 
     def delay_excess(self, what: str, delay: float, allowed: float) -> dict[str, str]:
         """A delay of hil's (s) beyond ``allowed`` plus what the machine held the witness back
