@@ -531,7 +531,7 @@ def test_in_real_time_the_firmware_passes_the_judged_criterion_with_no_frame_ref
     refused = {k: v for k, v in frames.items() if k not in ("sent", "received", "accepted", "lost", "sync",
                                                              "babbling_onsets")}  # fmt: skip
     assert refused == dict.fromkeys(refused, 0), frames
-    assert plant["safe_after_start"] <= 6 * pauses.long, (plant, str(pauses))
+    assert pauses.plant_excess(plant) == {}, (plant, str(pauses))  # the plant's lateness and safe steps: the machine's
     assert m is not None and m["refused"] == "0" and m["bad_lines"] == "0", r.stderr
     assert gone(firmware_pid(r.stderr))
 

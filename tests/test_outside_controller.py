@@ -156,11 +156,12 @@ def figures(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses | None) -
 
 def check_clean_loop(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses, steps: int) -> None:
     """What every run of the outside ECU must show, tuned or not: no frame refused by either side,
-    every step run, the plant's safe steps only where the machine paused a process (the witness)."""
+    every step run, the plant's late steps and safe steps only where the machine paused a process
+    (the witness)."""
     st = summary["plant"]
     assert refused(summary) == dict.fromkeys(refused(summary), 0), figures(summary, r, pauses)
     assert st["steps"] == steps, figures(summary, r, pauses)
-    assert st["safe_after_start"] <= 6 * pauses.long, figures(summary, r, pauses)
+    assert pauses.plant_excess(st) == {}, figures(summary, r, pauses)
     assert not summary["diverged"], figures(summary, r, pauses)
     # the ECU refused nothing and stepped on every state the plant published once started
     assert r["ecu_code"] == 0, r["ecu_stderr"]

@@ -116,6 +116,15 @@ class Pauses:
         own = OwnLateness(controller=st.lateness.count_over(self.ts / 2), overruns=st.overruns)
         return self.own_excess(own) | self.loss_excess(st.skipped_states, st.safe_cycles, st.cycles - st.stepped)
 
+    def plant_excess(self, plant: dict[str, Any]) -> dict[str, str]:
+        """A real-time plant's own lateness and safe steps beyond these pauses, from its log
+        summary (``summary["plant"]``): its steps decided over Ts/2 late within ``periods`` (plus
+        ``OWN_SLACK``), its safe steps once started within 6 per ``long`` (the 3 Ts command age
+        limit passed, then the controller's recovery)."""
+        safe = plant["safe_after_start"]
+        lost = {"safe steps": f"{safe} > {6 * self.long}"} if safe > 6 * self.long else {}
+        return self.own_excess(OwnLateness(plant=plant["late_steps"])) | lost
+
     def delay_excess(self, what: str, delay: float, allowed: float) -> dict[str, str]:
         """A delay of hil's (s) beyond ``allowed`` plus what the machine held the witness back
         (``held``), by name (``{what: "1.20 > 1.00 + 0.03 s"}``); a test asserts it empty. For
