@@ -151,11 +151,11 @@ def test_realtime_udp_log_replays_from_its_frames_byte_identical(realtime_run, c
     realtime_log, pauses = realtime_run
     contents = read_log(realtime_log)
     timing = contents.summary["timing"]
-    # 3 s of Ts = 10 ms: each cycle run (and logged) or skipped by an overrun, and the loop's
-    # overruns and late wake-ups no more than the machine's pauses (the witness's).
+    # 3 s of Ts = 10 ms: each cycle run (and logged) or skipped by an overrun; what the run lost,
+    # the loop's overruns and its late wake-ups no more than the machine's pauses (the witness's).
     assert len(contents.cycles) == timing["cycles"] and timing["cycles"] + timing["overruns"] == 300, timing
-    late = sum(c["lateness"] > 0.005 for c in contents.cycles)
-    assert pauses.own_excess(OwnLateness(controller=late, overruns=timing["overruns"])) == {}, f"{timing}; {pauses}"
+    late = OwnLateness(controller=sum(c["lateness"] > 0.005 for c in contents.cycles))
+    assert pauses.timing_excess(timing) | pauses.own_excess(late) == {}, f"{timing}; {late}; {pauses}"
     ages = [c["state_age"] for c in contents.cycles if c["state_age"] is not None]
     assert max(ages) > 0.001  # the watchdog input of (f) below is real, not logical
     assert main(["replay", str(realtime_log), "--frames"]) == 0

@@ -224,6 +224,4 @@ def test_realtime_over_two_sja1000_controllers_refuses_no_genuine_frame_and_prob
     own = own_lateness(c_out, p_err)
     figures = f"{timing}; {own}; {pauses}"
     print(f"\nreal CAN, real time: {figures}")
-    assert pauses.own_excess(own) == {}, figures
-    unfed = timing["cycles"] - timing["stepped"]
-    assert pauses.loss_excess(timing["skipped_states"], timing["safe_cycles"], unfed) == {}, figures
+    assert pauses.own_excess(own) | pauses.timing_excess(timing) == {}, figures

@@ -116,6 +116,14 @@ class Pauses:
         own = OwnLateness(controller=st.lateness.count_over(self.ts / 2), overruns=st.overruns)
         return self.own_excess(own) | self.loss_excess(st.skipped_states, st.safe_cycles, st.cycles - st.stepped)
 
+    def timing_excess(self, timing: dict[str, Any]) -> dict[str, str]:
+        """``loss_excess`` of a controller's log summary (``summary["timing"]``), and its
+        overruns within ``missed`` (its late wake-ups are not in it: ``own_excess`` of what the
+        run printed, or of its cycle records)."""
+        unfed = timing["cycles"] - timing["stepped"]
+        lost = self.loss_excess(timing["skipped_states"], timing["safe_cycles"], unfed)
+        return self.own_excess(OwnLateness(overruns=timing["overruns"])) | lost
+
     def plant_excess(self, plant: dict[str, Any]) -> dict[str, str]:
         """A real-time plant's own lateness and safe steps beyond these pauses, from its log
         summary (``summary["plant"]``): its steps decided over Ts/2 late within ``periods`` (plus
