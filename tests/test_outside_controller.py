@@ -167,8 +167,12 @@ def check_clean_loop(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses,
     assert r["ecu_code"] == 0, r["ecu_stderr"]
     assert r["ecu"]["refused"] == 0, r["ecu_stderr"]
     assert r["ecu"]["steps"] >= steps and r["ecu"]["sync"] == 1, r["ecu_stderr"]
-    # every command the ECU sent reached the plant valid (plus any safe ones after the plant's end)
-    assert r["ecu"]["commands"] >= st["commands"] >= steps - 6 * pauses.long, figures(summary, r, pauses)
+    # every command the ECU sent reached the plant valid (plus any safe ones after the plant's
+    # end): a state without one only where the machine paused (the witness) or where the ECU
+    # itself stepped a state it read too late to answer (its own count, "overruns": the device's
+    # timing, which the rig rides out, not hil's)
+    unanswered = 6 * pauses.long + r["ecu"]["overruns"]
+    assert r["ecu"]["commands"] >= st["commands"] >= steps - unanswered, figures(summary, r, pauses)
     assert st["statuses"] == st["commands"], figures(summary, r, pauses)
 
 

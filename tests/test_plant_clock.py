@@ -147,8 +147,8 @@ def test_a_plant_waking_7_ms_late_every_20th_step_fails_the_real_time_check_with
     # excuse it, and its own late wake-ups beyond them are named.
     proc, pauses = run_against_drift("2000", script=ROOT / "tests" / "late_plant.py")
     lost = drift_losses(proc, pauses)
-    print(f"\nthe late plant: {lost}; {own_lateness(proc.stdout, proc.stderr)}; {pauses}")
     own = own_lateness(proc.stdout, proc.stderr)
+    print(f"\nthe late plant: {lost}; {own}; {pauses}")
     assert own.plant is not None and own.plant >= 100  # every 20th of 2000 steps, and any pause's
     # Named twice: its own late wake-ups beyond the witness's, and the states they skipped.
     assert set(lost) == {"plant", "states skipped"}, lost

@@ -52,7 +52,10 @@ def test_hils_figures_are_read_from_a_runs_output_each_where_printed():
     )
     stderr = "plant: wake lateness: p50 0.088  p99 7.191  max 7.636 ms; 100 over Ts/2\n"
     assert own_lateness(stdout, stderr) == OwnLateness(controller=1, plant=100, overruns=4)
-    assert own_lateness("", stderr) == OwnLateness(plant=100)  # hil plant alone
+    assert own_lateness("", stderr) == OwnLateness(plant=100)
+    alone = "steps: 500 run, ...\nwake lateness: p50 0.088  p99 7.191  max 7.636 ms; 25 over Ts/2\n"
+    assert own_lateness("", plant=alone) == OwnLateness(plant=25)  # hil plant's own summary
+    assert own_lateness(stdout, plant=alone) == OwnLateness(controller=1, plant=25, overruns=4)
     with pytest.raises(AssertionError, match="no wake lateness"):
         own_lateness("nothing here", "")
 

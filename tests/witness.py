@@ -232,14 +232,14 @@ PLANT_LATE = re.compile(r"^plant: " + _LATE, re.M)
 OVERRUNS = re.compile(r"(\d+) overrun \(skipped\)")
 
 
-def own_lateness(stdout: str, stderr: str = "") -> OwnLateness:
-    """The figures of a ``hil run`` (controller on stdout, its plant child on stderr), ``hil
-    control`` or ``hil plant``: each that was printed."""
+def own_lateness(stdout: str, stderr: str = "", plant: str = "") -> OwnLateness:
+    """The figures of a ``hil run`` (controller on stdout, its plant child's ``plant: wake
+    lateness`` on stderr) or of a ``hil control``, and of a ``hil plant`` run on its own
+    (``plant``: its summary, whose wake lateness has no prefix): each that was printed."""
     text = stdout + "\n" + stderr
-    found = [
-        m and int(m.group(1))
-        for m in (CONTROLLER_LATE.search(text), PLANT_LATE.search(text), OVERRUNS.search(text))
-    ]
-    own = OwnLateness(*found)
-    assert own != OwnLateness(), "no wake lateness in:\n" + text
+    late = CONTROLLER_LATE.search(text)
+    plant_late = PLANT_LATE.search(text) or CONTROLLER_LATE.search(plant)
+    overruns = OVERRUNS.search(text)
+    own = OwnLateness(*(m and int(m.group(1)) for m in (late, plant_late, overruns)))
+    assert own != OwnLateness(), "no wake lateness in:\n" + text + plant
     return own
