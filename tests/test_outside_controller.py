@@ -156,18 +156,23 @@ def figures(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses | None) -
 
 def check_clean_loop(summary: dict[str, Any], r: dict[str, Any], pauses: Pauses, steps: int) -> None:
     """What every run of the outside ECU must show, tuned or not: no frame refused by either side,
-    every step run, the plant's safe steps only where the machine paused a process (the witness)."""
+    every step run, the plant's late steps and safe steps only where the machine paused a process
+    (the witness)."""
     st = summary["plant"]
     assert refused(summary) == dict.fromkeys(refused(summary), 0), figures(summary, r, pauses)
     assert st["steps"] == steps, figures(summary, r, pauses)
-    assert st["safe_after_start"] <= 6 * pauses.long, figures(summary, r, pauses)
+    assert pauses.plant_excess(st) == {}, figures(summary, r, pauses)
     assert not summary["diverged"], figures(summary, r, pauses)
     # the ECU refused nothing and stepped on every state the plant published once started
     assert r["ecu_code"] == 0, r["ecu_stderr"]
     assert r["ecu"]["refused"] == 0, r["ecu_stderr"]
     assert r["ecu"]["steps"] >= steps and r["ecu"]["sync"] == 1, r["ecu_stderr"]
-    # every command the ECU sent reached the plant valid (plus any safe ones after the plant's end)
-    assert r["ecu"]["commands"] >= st["commands"] >= steps - 6 * pauses.long, figures(summary, r, pauses)
+    # every command the ECU sent reached the plant valid (plus any safe ones after the plant's
+    # end): a state without one only where the machine paused (the witness) or where the ECU
+    # itself stepped a state it read too late to answer (its own count, "overruns": the device's
+    # timing, which the rig rides out, not hil's)
+    unanswered = 6 * pauses.long + r["ecu"]["overruns"]
+    assert r["ecu"]["commands"] >= st["commands"] >= steps - unanswered, figures(summary, r, pauses)
     assert st["statuses"] == st["commands"], figures(summary, r, pauses)
 
 
