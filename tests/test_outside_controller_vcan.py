@@ -122,7 +122,7 @@ def test_the_mistuned_outside_ecu_over_raw_socketcan_at_ts_0_05_fails_max_abs_y_
     check_loop_to_its_end(summary, r, pauses, round(MISTUNE_SECONDS / TS))
     judged_ = {name for name, c in crit.items() if not c["skipped"]}
     assert judged_ == {"max_abs_y over [8, 10) s <= 0.05", "max_abs_fault_error over [18, 20) s <= 0.1"} | MISTUNE_FAILS_BY_20
-    assert {name for name, c in crit.items() if not c["passed"]} == MISTUNE_FAILS_BY_20
+    assert {name for name, c in crit.items() if c["judged"] and not c["passed"]} == MISTUNE_FAILS_BY_20
     assert crit["max_abs_y over [18, 20) s <= 0.05"]["value"] > 0.3  # (0.642 at Ts 0.01 over slcan)
     assert summary["passed"] is False
     assert re.search(r"^  FAIL  max_abs_y over \[18, 20\) s ", r["stdout"], re.M), r["stdout"]
