@@ -404,7 +404,9 @@ def test_hil_run_with_log_split_writes_self_contained_files_whose_cycles_concate
         assert log.attachments["hil.dbc"] == DEFAULT_DBC.read_bytes()
         assert log.metadata["log_split"] == "1s" and log.metadata["bus"] == "virtual:long-split"
     assert [len(log.cycles) for log in logs] == [100, 100, 100, 0]
-    assert logs[-1].summary["timing"]["cycles"] == 300 and logs[-1].summary["passed"] is True
+    assert logs[-1].summary["timing"]["cycles"] == 300
+    # 3 s of Sec. 5.2: none of its windows ends by then, so nothing was judged, so no pass
+    assert logs[-1].summary["criteria_counts"]["judged"] == 0 and logs[-1].summary["passed"] is False
 
 
 @pytest.mark.timing

@@ -282,7 +282,11 @@ def test_the_start_line_says_the_plant_waited_at_least_as_long_as_the_controller
     st = read_log(log).summary["plant"]
     waited = st["waited_s"]
     assert waited >= delay - ts, (waited, out)
-    assert st["start_states"] == round(waited / ts) + 1
+    contents = read_log(log)
+    states = sum(1 for f in contents.frames if f["direction"] == "tx" and f["kind"] == "plant_state")
+    # one x0 state a period held (the last of them the one answered: step 0's), then one after each
+    # step but the last: counted in the log, not derived from the wait's length
+    assert states == st["start_states"] + st["steps"] - 1 and len(contents.plant_steps) == st["steps"]
     assert st["steps"] == 100
     assert f"start: waited {waited:.3f} s for the controller ({st['start_states']} states published at t = 0 " \
            "before the first answer)" in out  # fmt: skip

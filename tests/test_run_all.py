@@ -47,8 +47,8 @@ def test_a_host_with_vcan0_runs_the_socketcan_tests_there_and_none_of_them_skips
     # No real vcan0 behind the entry: every SocketCAN test fails, none skips, the command is red.
     assert proc.returncode != 0, out
     summary = proc.stdout.strip().splitlines()[-1]
-    # the vcan0 fixtures fail each of the 10 tests of test_socketcan.py and the outside ECU's on vcan0
-    assert re.search(r"^11 errors\b", summary), summary
+    # the vcan0 fixtures fail each of the 10 tests of test_socketcan.py and the outside ECU's 2 on vcan0
+    assert re.search(r"^12 errors\b", summary), summary
     assert "skipped" not in summary and "passed" not in summary, summary
     assert "HIL_REQUIRE_SOCKETCAN=1 but there is no vcan0 interface here" in proc.stdout
     assert "== the suite but its timing tests" not in proc.stdout  # the suite does not run after a red SocketCAN stage
