@@ -56,8 +56,11 @@ def test_the_plant_log_attaches_the_dbc_and_the_scenario_it_ran(run):
     # the attached layout decodes the logged frames: the 200 states the plant sent, x1 to the frame's scale
     dbc = cantools.database.load_string(log.attachments["hil.dbc"].decode(), "dbc")
     states = [f for f in log.frames if f["direction"] == "tx" and f["kind"] == "plant_state"]
-    assert len(states) == SHORT_STEPS + 1  # and the first one's copy, which confirms the sequence
-    x1 = [dbc.decode_message(0x120, bytes.fromhex(f["data"]))["X1"] for f in states[1:]]
+    # and the first one's copy, which confirms the sequence, and a copy for each state re-sent in
+    # lockstep (one not answered within resend_interval: a loaded machine)
+    assert len(states) == SHORT_STEPS + 1 + log.summary["plant"]["resends"]
+    distinct = [f for i, f in enumerate(states) if i == 0 or f["data"] != states[i - 1]["data"]]
+    x1 = [dbc.decode_message(0x120, bytes.fromhex(f["data"]))["X1"] for f in distinct]
     assert x1 == pytest.approx([s["x1"] for s in log.plant_steps], abs=0.5e-5 + 1e-12)
 
 
@@ -118,7 +121,8 @@ def test_hil_export_asc_of_a_plant_log_writes_every_frame_it_sent_and_received(r
     assert r.returncode == 0, r.stderr
     frames = run["contents"].summary["frames"]
     n = frames["sent"] + frames["received"]
-    assert n == len(run["contents"].frames) == 2 * SHORT_STEPS + 1 + 2 * SHORT_STEPS + 2
+    resends = run["contents"].summary["plant"]["resends"]  # states sent again in lockstep
+    assert n == len(run["contents"].frames) == 2 * SHORT_STEPS + 1 + resends + 2 * SHORT_STEPS + 2
     assert r.stdout.strip() == f"wrote {out} ({n} frames)"
     assert sum(" Rx " in line or " Tx " in line for line in out.read_text().splitlines()) == n
 
@@ -142,5 +146,6 @@ def test_the_plant_logs_schemas_are_json_schemas_foxglove_can_parse(run):
     log = run["contents"]
     assert used == {"/can/frames": len(log.frames), "/hil/events": len(log.events), "/hil/summary": 1,
                     TOPIC_PLANT_STEP: SHORT_STEPS}  # fmt: skip
-    assert len(log.frames) == 803 and len(log.events) == 2  # 401 sent, 402 received; the two e2e_sync
+    # 401 sent (and the states sent again in lockstep), 402 received; the two e2e_sync
+    assert len(log.frames) == 803 + log.summary["plant"]["resends"] and len(log.events) == 2
     assert {a.name for a in summary.attachment_indexes} == {"config.toml", "hil.dbc"}
