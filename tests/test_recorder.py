@@ -633,12 +633,12 @@ _json_values = st.recursive(
 def test_the_fast_encoder_writes_what_the_standard_librarys_json_writes(rec, strict):
     # orjson where it can; the values (NaN, infinity, None, huge integers included) are those
     # the standard library's encoding gives, which the log has always written.
-    from hil.log.recorder import _encode, _json_encode
+    from hil.log.encoding import encode_json, encode_record
 
     def no_constants(name):  # NaN, Infinity: not JSON, and Foxglove's JSON.parse refuses them
         raise AssertionError(f"{name} written")
 
-    assert json.loads(_encode(rec, strict), parse_constant=no_constants) == json.loads(_json_encode(rec, strict))
+    assert json.loads(encode_record(rec, strict), parse_constant=no_constants) == json.loads(encode_json(rec, strict))
 
 
 def test_drain_returns_once_every_record_passed_so_far_is_written_and_false_after_close(tmp_path):

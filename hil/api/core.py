@@ -325,7 +325,7 @@ def _execute_firmware(
             log = Path(log)
             log.parent.mkdir(parents=True, exist_ok=True)
             rec = open_run_log(config, log, run_kind="lockstep" if lockstep else "realtime", bus=fw.describe(),
-                               lockstep=str(lockstep), node="plant", firmware=target)  # fmt: skip
+                               offload=lockstep, lockstep=str(lockstep), node="plant", firmware=target)  # fmt: skip
         with _naming_file(config):
             def rig(hooks: dict[str, Any]) -> Any:
                 return run_plant_rig(config, fw.spec, lockstep, steps, hooks=hooks, fault_truth=fw.takes_fault_truth)

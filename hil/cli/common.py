@@ -202,7 +202,7 @@ def add_clock_arg(p: argparse.ArgumentParser, flag: str) -> None:
     )
 
 
-def open_log(args: argparse.Namespace, sc, kind: str, **extra):
+def open_log(args: argparse.Namespace, sc, kind: str, offload: bool = False, **extra):
     from hil.log.sets import parse_log_split
 
     split = parse_log_split(args.log_split) if args.log_split is not None else None
@@ -215,7 +215,7 @@ def open_log(args: argparse.Namespace, sc, kind: str, **extra):
     path = Path(args.log) if args.log else default_log_path(sc, kind)
     writable_file("--log", path, [args.config])
     run_kind = "lockstep" if getattr(args, "lockstep", False) else "realtime"
-    return open_run_log(sc, path, split, run_kind=run_kind, **extra)
+    return open_run_log(sc, path, split, run_kind=run_kind, offload=offload, **extra)
 
 
 def logged(rec, sc, work, total: int | None = None, live=None, plant: bool = False):

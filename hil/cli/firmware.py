@@ -51,8 +51,9 @@ def run(args: argparse.Namespace, sc: Scenario) -> int:
     with firmware_for(target, name, lockstep) as fw:
         server = start_live(args, plant=True)
         rec = open_log(
-            args, sc, target, bus=fw.describe(), lockstep=str(lockstep), node="plant", firmware=target
-        )
+            args, sc, target, offload=lockstep and server is None,  # a live view reads the log's bytes here
+            bus=fw.describe(), lockstep=str(lockstep), node="plant", firmware=target,
+        )  # fmt: skip
         live = live_session(args, sc, rec, server, node="plant")
         outcome = logged(
             rec,

@@ -34,6 +34,7 @@ from hil.idle import Cost, IdleWindow
 from hil.live.health import Health
 from hil.live.server import LiveServer
 from hil.live.status import StatusLine, status_text
+from hil.log.encoding import encode_record
 from hil.log.recorder import (
     TOPIC_CYCLE,
     TOPIC_EVENTS,
@@ -43,7 +44,6 @@ from hil.log.recorder import (
     TOPIC_MAVLINK,
     TOPIC_SUMMARY,
     Recorder,
-    _encode,
 )
 
 HEALTH_PERIOD: Final = 0.25
@@ -204,7 +204,7 @@ class LiveSession:
             return
         try:
             if data is None:
-                data = _encode(shaped, strict=topic != TOPIC_SUMMARY)
+                data = encode_record(shaped, strict=topic != TOPIC_SUMMARY)
             server.log(topic, data, log_time)
             self.published += 1
         except Exception as exc:

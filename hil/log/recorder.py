@@ -47,20 +47,15 @@ from __future__ import annotations
 import atexit
 import collections
 import contextlib
-import json
 import math
-import platform
-import socket
-import subprocess
 import sys
 import threading
 import time
 import uuid
-from collections.abc import Callable, Mapping
-from importlib import metadata as _importlib_metadata
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Final
+from typing import Any, Final, Self
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType
@@ -68,7 +63,9 @@ from mcap.writer import CompressionType
 import hil
 from hil.errors import UserError
 from hil.idle import Cost, IdleWindow
+from hil.log.encoding import encode_record
 from hil.log.mcapwriter import FittedWriter, end_chunk
+from hil.log.metadata import run_metadata
 from hil.log.schemas import (
     CAN_FRAME_FIELDS,
     CONFIG_ATTACHMENT,
@@ -149,85 +146,6 @@ _LAZY: Final = (TOPIC_MAVLINK, TOPIC_HEALTH, TOPIC_PLANT_STEP)  # registered wit
 TIME_BASES: Final = ("wall", "run")
 """``Recorder(time_base=...)``: logTime from the wall clock (real time) or ``start + t``."""
 
-# ---------------------------------------------------------------------------------------
-# JSON encoding (writer thread only)
-
-
-def _jsonable(o: Any) -> Any:
-    """``default`` hook of the encoder: numpy values, bytes, sets, paths, anything else."""
-    for attr in ("tolist", "item"):  # numpy arrays and scalars
-        fn = getattr(o, attr, None)
-        if callable(fn):
-            with contextlib.suppress(Exception):  # not convertible: try the next way
-                return fn()
-    if isinstance(o, bytes | bytearray | memoryview):
-        return bytes(o).hex()
-    if isinstance(o, set | frozenset | tuple):
-        return list(o)
-    return str(o)
-
-
-def _finite(o: Any, strict: bool, depth: int = 0) -> Any:
-    """Copy of ``o`` with NaN/inf replaced by None. ``strict`` (a record with a schema): a
-    mapping's None or non-finite values are left out, as a schema types each field with one
-    type (no "null") so a field without a finite value must be absent; inside a list a
-    position cannot be left out, None stays there. Not strict: the free-form summary, which
-    may hold null."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if o is None or isinstance(o, str | int):
-        return o
-    if depth > 50:
-        return str(o)
-    if isinstance(o, Mapping):
-        items = ((str(k), _finite(v, strict, depth + 1)) for k, v in o.items())
-        return {k: v for k, v in items if v is not None or not strict}
-    if isinstance(o, list | tuple | set | frozenset):
-        return [_finite(v, strict, depth + 1) for v in o]
-    converted = _jsonable(o)
-    return converted if isinstance(converted, str) else _finite(converted, strict, depth + 1)
-
-
-_fast_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=_jsonable).encode
-_safe_encode = json.JSONEncoder(allow_nan=False, separators=(",", ":"), default=str).encode
-
-
-def _json_encode(rec: Any, strict: bool = True) -> bytes:
-    """JSON of ``rec`` by the standard library; ``strict``: None already left out by the
-    caller, non-finite too here."""
-    try:
-        return _fast_encode(rec).encode()
-    except (ValueError, TypeError, RecursionError):  # NaN/inf somewhere, or odd objects
-        return _safe_encode(_finite(rec, strict)).encode()
-
-
-try:
-    import orjson
-except ImportError:  # pragma: no cover - a dependency of hil; the standard library does the same
-    orjson = None  # type: ignore[assignment]
-
-
-def _encode(rec: Any, strict: bool = True) -> bytes:
-    """JSON of ``rec``: orjson (native, 5-8x faster: 1.7 against 11 us for a cycle record),
-    the standard library for every record orjson would write otherwise.
-
-    orjson writes NaN and infinity as ``null`` where the schemas need the field left out
-    (``_finite``), so any output holding ``null`` (a NaN, a None, or the word inside a
-    string: rare, and then merely slower) is encoded again the standard way; so is whatever
-    orjson refuses (non-string keys, integers beyond 64 bits). The values are the same either
-    way (floats in their shortest round-trip form); only the spelling may differ (``1e-7``
-    for ``1e-07``, UTF-8 for ``\\u`` escapes), which no JSON reader sees.
-    """
-    if orjson is not None:
-        try:
-            data = orjson.dumps(rec, default=_jsonable)
-        except (TypeError, ValueError):  # orjson.JSONEncodeError is a TypeError
-            return _json_encode(rec, strict)
-        if b"null" not in data:
-            return data
-    return _json_encode(rec, strict)
-
-
 def _run_time(v: Any) -> float | None:
     """``v`` as a finite float (numpy scalars too), else None: a record's own ``t``."""
     if type(v) is float:  # the common case, first
@@ -256,64 +174,75 @@ _EVENT_OWN: Final = frozenset(FOXGLOVE_LOG_SCHEMA["properties"])
 
 
 # ---------------------------------------------------------------------------------------
-# run metadata
-
-
-def _version(dist: str) -> str:
-    try:
-        return _importlib_metadata.version(dist)
-    except Exception:
-        return "unknown"
-
-
-def _git_commit() -> str:
-    """HEAD of the source tree the ``hil`` package was imported from, else "unknown"."""
-    pkg = Path(hil.__file__).resolve().parent
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--show-toplevel", "HEAD"],
-            cwd=pkg,
-            capture_output=True,
-            text=True,
-            timeout=2,
-            check=True,
-        ).stdout.split()
-        top, commit = Path(out[0]), out[1]
-        # An installed package may sit inside some unrelated repository: only trust a
-        # repository whose hil/ is this very package.
-        if (top / "hil" / "__init__.py").resolve() != Path(hil.__file__).resolve():
-            return "unknown"
-        return commit
-    except Exception:
-        return "unknown"
-
-
-def run_metadata(extra: Mapping[str, object] | None = None) -> dict[str, str]:
-    """Versions and origin of this run, for the recorder's ``metadata``; ``extra`` wins.
-
-    Keys: ``hil_version, git_commit, python, numpy, python_can, mcap, host`` plus ``extra``
-    (the caller adds seed, bus, controller ...). Every value is a string.
-    """
-    meta = {
-        "hil_version": hil.__version__,
-        "git_commit": _git_commit(),
-        "python": platform.python_version(),
-        "numpy": _version("numpy"),
-        "python_can": _version("python-can"),
-        "mcap": _version("mcap"),
-        "host": socket.gethostname(),
-    }
-    meta.update({str(k): str(v) for k, v in (extra or {}).items()})
-    return meta
-
-
-# ---------------------------------------------------------------------------------------
 # the recorder
 
 _STOP: Final = object()
+INLINE_BATCH: Final = 256  # records an inline recorder holds at most before it writes them
 
 
-class Recorder:
+def _at_once(fn: Callable[[], Any], cost: Cost) -> Any:
+    return fn()
+
+
+class RecordSink:
+    """What a run hands its log: ``Recorder`` and ``hil.log.offload.OffloadedRecorder`` alike.
+    Each record method passes ``(topic, record)`` to ``_put``; ``close(summary)`` ends the log."""
+
+    def _put(self, topic: str, rec: Any) -> None:
+        raise NotImplementedError
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        raise NotImplementedError
+
+    def frame(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/can/frames`` record (every frame seen or sent), or a ``/mavlink/frames``
+        one (a record with a ``msgid``: the transport's port says which it is)."""
+        self._put(TOPIC_MAVLINK if "msgid" in rec else TOPIC_FRAMES, rec)
+
+    def cycle(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/cycle`` record."""
+        self._put(TOPIC_CYCLE, rec)
+
+    def fault_truth(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/fault_truth`` record."""
+        self._put(TOPIC_FAULT_TRUTH, rec)
+
+    def health(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/health`` record (``hil.live``, a few a second)."""
+        self._put(TOPIC_HEALTH, rec)
+
+    def plant_step(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/plant_step`` record (the plant's own log)."""
+        self._put(TOPIC_PLANT_STEP, rec)
+
+    def event(self, rec: Mapping[str, Any]) -> None:
+        """Enqueue a ``/hil/events`` record."""
+        self._put(TOPIC_EVENTS, rec)
+
+    def _close_at_exit(self) -> None:
+        with contextlib.suppress(Exception):
+            self.close({"log_closed_at_exit": True})
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        # Do not let a log problem hide the exception that is already propagating.
+        try:
+            self.close({"log_aborted_by": f"{exc_type.__name__}: {exc}"})
+        except LogError as log_exc:
+            print(f"hil: WARNING: {log_exc}", file=sys.stderr, flush=True)
+
+
+class Recorder(RecordSink):
     """Writes one MCAP log; ``frame``/``cycle``/``fault_truth``/``event`` never block or raise.
 
     ``Recorder(path, attachments={"config.toml": b"..."}, metadata=run_metadata({...}))``
@@ -343,6 +272,12 @@ class Recorder:
     the record), ``"run"`` for lockstep runs and simulations (logTime = the wall clock at
     ``Recorder(...)`` + the record's run time ``t``), so that Foxglove's timeline is the
     run's. ``ts`` (the plant period, s) gives a fault-truth sample its step's time.
+
+    ``inline``: no writer thread; the records are written in the caller's thread when its loop
+    says it is idle (``loop_busy(False)``), or once ``INLINE_BATCH`` are queued, and at
+    ``close``. For a loop with no deadline (lockstep, a simulation): a writer thread there
+    only takes the interpreter lock from the loop at every wake (in a SIL lockstep run, 0.3 s
+    of a 1.2 s loop), while the loop's own wait for its peer is the natural time to write.
     """
 
     def __init__(
@@ -358,6 +293,7 @@ class Recorder:
         split_bytes: int | None = None,
         time_base: str = "wall",
         ts: float | None = None,
+        inline: bool = False,
     ):
         if time_base not in TIME_BASES:
             raise ValueError(f"time_base must be one of {TIME_BASES}, not {time_base!r}")
@@ -388,7 +324,11 @@ class Recorder:
         # the loop wakes.
         self._window = IdleWindow()
         self._costs = {"record": Cost(), "chunk": Cost(CHUNK_COST), "file": Cost(FILE_COST)}
-        self._chunk_bytes = 0  # bytes of messages in the chunk in progress (ended by _run)
+        self._chunk_bytes = 0  # bytes of messages in the chunk in progress (ended by _write_queued)
+        self._chunk_started: float | None = None  # monotonic time of the chunk's first message
+        self.inline = inline
+        self._write_at = INLINE_BATCH if inline else math.inf
+        self._inline_lock = threading.Lock()
         self._split_after: int | None = None  # the cycle after which the next file is due
         self._last_warning = -math.inf
         self._closed = False
@@ -414,8 +354,10 @@ class Recorder:
         # time slice (5 ms by default): with it, a node reading a flood recorded every frame
         # at one frame per slice, and its genuine frames queued behind the flood.
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
-        self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if not inline:
+            self._thread = threading.Thread(target=self._run, name=f"hil-recorder:{self.path.name}", daemon=True)
+            self._thread.start()
         atexit.register(self._close_at_exit)
 
     @property
@@ -476,48 +418,23 @@ class Recorder:
 
     # --- hot path (caller's thread) ----------------------------------------------------
 
-    def frame(self, rec: Mapping[str, Any]) -> None:
-        """Enqueue a ``/can/frames`` record (every frame seen or sent), or a ``/mavlink/frames``
-        one (a record with a ``msgid``: the transport's port says which it is)."""
-        if len(self._queue) < self._capacity:
-            self._queue.append((TOPIC_MAVLINK if "msgid" in rec else TOPIC_FRAMES, time.time_ns(), rec))
+    def _put(self, topic: str, rec: Any) -> None:
+        queue = self._queue
+        if len(queue) < self._capacity:
+            queue.append((topic, time.time_ns(), rec))
+            if len(queue) >= self._write_at:  # inline: a batch is due whatever the loop says
+                self._write_inline()
         else:
             self._overflow()
 
-    def cycle(self, rec: Mapping[str, Any]) -> None:
-        """Enqueue a ``/hil/cycle`` record."""
-        if len(self._queue) < self._capacity:
-            self._queue.append((TOPIC_CYCLE, time.time_ns(), rec))
-        else:
-            self._overflow()
-
-    def fault_truth(self, rec: Mapping[str, Any]) -> None:
-        """Enqueue a ``/hil/fault_truth`` record."""
-        if len(self._queue) < self._capacity:
-            self._queue.append((TOPIC_FAULT_TRUTH, time.time_ns(), rec))
-        else:
-            self._overflow()
-
-    def health(self, rec: Mapping[str, Any]) -> None:
-        """Enqueue a ``/hil/health`` record (``hil.live``, a few a second)."""
-        if len(self._queue) < self._capacity:
-            self._queue.append((TOPIC_HEALTH, time.time_ns(), rec))
-        else:
-            self._overflow()
-
-    def plant_step(self, rec: Mapping[str, Any]) -> None:
-        """Enqueue a ``/hil/plant_step`` record (the plant's own log)."""
-        if len(self._queue) < self._capacity:
-            self._queue.append((TOPIC_PLANT_STEP, time.time_ns(), rec))
-        else:
-            self._overflow()
-
-    def event(self, rec: Mapping[str, Any]) -> None:
-        """Enqueue a ``/hil/events`` record."""
-        if len(self._queue) < self._capacity:
-            self._queue.append((TOPIC_EVENTS, time.time_ns(), rec))
-        else:
-            self._overflow()
+    def write_stamped(self, items: Iterable[tuple[str, int, Any]]) -> None:
+        """Records stamped elsewhere, each ``(topic, time.time_ns() at the record, record)``: an
+        ``OffloadedRecorder``'s (``hil.log.offload``), which this one writes in its child."""
+        if self._closed:
+            return
+        self._queue.extend(items)
+        if self._thread is None:
+            self._write_inline()
 
     def _overflow(self) -> None:
         if self._closed:
@@ -587,7 +504,7 @@ class Recorder:
         topic, wall_ns, rec = item
         try:
             rec, log_time = self._logged(topic, wall_ns, rec)
-            data = _encode(rec, strict=topic != TOPIC_SUMMARY)
+            data = encode_record(rec, strict=topic != TOPIC_SUMMARY)
         except Exception:
             self.encode_errors += 1
             return
@@ -665,6 +582,8 @@ class Recorder:
             return False
         written = threading.Event()
         self._queue.append(written)  # not counted against queue_size: one marker at a time
+        if self._thread is None:
+            self._write_inline()
         return written.wait(timeout)
 
     def loop_busy(self, busy: bool, until: float | None = None) -> None:
@@ -672,8 +591,13 @@ class Recorder:
         (``time.monotonic()``; None: until a frame comes, as in lockstep).
 
         The writer thread then encodes and writes only inside the loop's idle time
-        (``hil.idle``), so that it does not hold the interpreter lock when the loop wakes.
+        (``hil.idle``), so that it does not hold the interpreter lock when the loop wakes. An
+        inline recorder writes what is queued now, when the loop goes idle, in its thread.
         """
+        if self._thread is None:
+            if not busy:
+                self._write_inline()
+            return
         self._window.busy(busy, until)
 
     def _end_chunk_now(self) -> None:
@@ -681,51 +605,69 @@ class Recorder:
         self._fh.flush()  # older mcap's fallback does not flush
         self._chunk_bytes = 0
 
+    def _write_queued(self, run: Callable[[Callable[[], Any], Cost], Any], pause: bool) -> bool:
+        """Write what is queued, each piece through ``run(fn, cost)`` (the thread's: inside the
+        loop's idle window; inline: at once), ending chunks on size or age; ``pause``: leave the
+        interpreter lock to the loop every few records. True once the stop marker is written."""
+        queue, costs = self._queue, self._costs
+        n = 0
+        while queue:
+            item = queue.popleft()
+            if item is _STOP:
+                self._finish()
+                return True
+            if isinstance(item, threading.Event):  # drain(): all before it is written
+                item.set()
+                continue
+            run(lambda item=item: self._write(item), costs["record"])
+            if self._split_after is not None:
+                run(self._next_file, costs["file"])
+                self._chunk_started = None
+            if self._chunk_started is None:
+                self._chunk_started = time.monotonic()
+            n += 1
+            if pause and n % 32 == 0:
+                time.sleep(0)  # let the real-time thread have the GIL
+            if self._chunk_bytes >= self._chunk_size or self._chunk_aged():
+                run(self._end_chunk_now, costs["chunk"])
+                self._chunk_started = None
+        if self._chunk_aged():
+            run(self._end_chunk_now, costs["chunk"])
+            self._chunk_started = None
+        return False
+
+    def _chunk_aged(self) -> bool:
+        started = self._chunk_started
+        return started is not None and time.monotonic() - started >= self._chunk_seconds
+
     def _run(self) -> None:
-        queue, chunk_seconds, window = self._queue, self._chunk_seconds, self._window
-        record_cost, chunk_cost = self._costs["record"], self._costs["chunk"]
-        chunk_started: float | None = None  # monotonic time of the first message in the chunk
         try:
-            while True:
-                n = 0
-                while queue:
-                    item = queue.popleft()
-                    if item is _STOP:
-                        self._finish()
-                        return
-                    if isinstance(item, threading.Event):  # drain(): all before it is written
-                        item.set()
-                        continue
-                    window.run(lambda item=item: self._write(item), record_cost)
-                    if self._split_after is not None:
-                        window.run(self._next_file, self._costs["file"])
-                        chunk_started = None
-                    if chunk_started is None:
-                        chunk_started = time.monotonic()
-                    n += 1
-                    if n % 32 == 0:
-                        time.sleep(0)  # let the real-time thread have the GIL
-                    if self._chunk_bytes >= self._chunk_size or (
-                        chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds
-                    ):
-                        window.run(self._end_chunk_now, chunk_cost)
-                        chunk_started = None
-                if chunk_started is not None and time.monotonic() - chunk_started >= chunk_seconds:
-                    window.run(self._end_chunk_now, chunk_cost)
-                    chunk_started = None
+            while not self._write_queued(self._window.run, pause=True):
                 self._stop.wait(self._poll)
         except BaseException as exc:
-            self._error = exc
-            self._capacity = -1  # the hot path now drops (and warns) instead of queueing
-            queue.clear()
-            with contextlib.suppress(Exception):
-                print(
-                    f"hil: WARNING: log writer failed, {self.path} stops here: {exc!r}",
-                    file=sys.stderr,
-                    flush=True,
-                )
-            with contextlib.suppress(Exception):
-                self._fh.close()
+            self._failed(exc)
+
+    def _write_inline(self) -> None:
+        """Inline: write what is queued in the caller's thread. A failure is the writer's, as
+        in the thread: said once, the file stops there, the caller's loop goes on."""
+        if self._error is not None:
+            return
+        with self._inline_lock:
+            try:
+                self._write_queued(_at_once, pause=False)
+            except BaseException as exc:
+                self._failed(exc)
+                if not isinstance(exc, Exception):
+                    raise
+
+    def _failed(self, exc: BaseException) -> None:
+        self._error = exc
+        self._capacity = -1  # the hot path now drops (and warns) instead of queueing
+        self._queue.clear()
+        with contextlib.suppress(Exception):
+            print(f"hil: WARNING: log writer failed, {self.path} stops here: {exc!r}", file=sys.stderr, flush=True)
+        with contextlib.suppress(Exception):
+            self._fh.close()
 
     def _finish(self) -> None:
         self._finish_file(self._summary or {}, last=True)
@@ -745,34 +687,15 @@ class Recorder:
             self._closed = True
             self._capacity = -1  # later records are ignored
             self._queue.append(_STOP)
-            self._stop.set()
-            self._thread.join()
+            if self._thread is None:
+                self._write_inline()
+            else:
+                self._stop.set()
+                self._thread.join()
             atexit.unregister(self._close_at_exit)
         if self._error is not None:
             raise LogError(f"writing log {self.path} failed: {self._error}") from None
 
-    def _close_at_exit(self) -> None:
-        with contextlib.suppress(Exception):
-            self.close({"log_closed_at_exit": True})
-
     @property
     def closed(self) -> bool:
         return self._closed
-
-    def __enter__(self) -> Recorder:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-            return
-        # Do not let a log problem hide the exception that is already propagating.
-        try:
-            self.close({"log_aborted_by": f"{exc_type.__name__}: {exc}"})
-        except LogError as log_exc:
-            print(f"hil: WARNING: {log_exc}", file=sys.stderr, flush=True)

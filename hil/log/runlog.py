@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from hil.errors import UserError
-from hil.log.recorder import CONFIG_ATTACHMENT, DBC_ATTACHMENT, Recorder, run_metadata
+from hil.log.offload import OffloadedRecorder
+from hil.log.recorder import CONFIG_ATTACHMENT, DBC_ATTACHMENT, Recorder, RecordSink, run_metadata
 from hil.log.sets import LogSplit
 from hil.scenario.config import Scenario
 
@@ -26,13 +27,20 @@ RUN_KINDS: dict[str, str] = {"sim": "run", "lockstep": "run", "realtime": "wall"
 
 
 def open_run_log(
-    scenario: Scenario, path: Path, split: LogSplit | None = None, *, run_kind: str, **extra: object
-) -> Recorder:
+    scenario: Scenario,
+    path: Path,
+    split: LogSplit | None = None,
+    *,
+    run_kind: str,
+    offload: bool = False,
+    **extra: object,
+) -> Recorder | OffloadedRecorder:
     """A recorder with the config and DBC attached and the run's metadata.
 
     ``run_kind`` (a key of ``RUN_KINDS``: ``sim``, ``lockstep``, ``realtime``) sets the log's
     time base, and is kept in the metadata (``run_kind``). ``split`` (``--log-split``): a set
-    of files; a duration counts the scenario's cycles.
+    of files; a duration counts the scenario's cycles. ``offload``: written by a process of its
+    own (``hil.log.offload``: a lockstep loop bound by its own interpreter, with no live view).
     """
     if run_kind not in RUN_KINDS:
         raise ValueError(f"run_kind must be one of {sorted(RUN_KINDS)}, not {run_kind!r}")
@@ -41,22 +49,24 @@ def open_run_log(
     if split is not None:
         extra = {**extra, "log_split": split.text}
     meta = run_metadata({"scenario": str(scenario.path), "seed": seed, "run_kind": run_kind, **extra})
-    return Recorder(
-        path,
-        attachments={CONFIG_ATTACHMENT: scenario.text, DBC_ATTACHMENT: scenario.hil.dbc_path.read_bytes()},
-        metadata=meta,
-        split_cycles=split.cycles(scenario.ts) if split is not None else None,
-        split_bytes=split.size if split is not None else None,
-        time_base=RUN_KINDS[run_kind],
-        ts=scenario.ts,
-    )
+    args: dict[str, Any] = {
+        "attachments": {CONFIG_ATTACHMENT: scenario.text, DBC_ATTACHMENT: scenario.hil.dbc_path.read_bytes()},
+        "metadata": meta,
+        "split_cycles": split.cycles(scenario.ts) if split is not None else None,
+        "split_bytes": split.size if split is not None else None,
+        "time_base": RUN_KINDS[run_kind],
+        "ts": scenario.ts,
+    }
+    if offload:
+        return OffloadedRecorder(path, **args)
+    return Recorder(path, inline=RUN_KINDS[run_kind] == "run", **args)  # inline: no deadline, written in its waits
 
 
-def recorder_hooks(rec: Recorder, frames: bool = True, plant: bool = False) -> dict[str, Any]:
+def recorder_hooks(rec: RecordSink, frames: bool = True, plant: bool = False) -> dict[str, Any]:
     """The hooks that feed ``rec``: a controller's run's, or (``plant``) a plant's (``hil plant``:
     its steps, frames and events)."""
     if plant:
-        return {"on_frame": rec.frame, "on_event": rec.event, "on_step": rec.plant_step}
+        return {"on_frame": rec.frame, "on_event": rec.event, "on_step": rec.plant_step, "on_busy": rec.loop_busy}
     hooks: dict[str, Any] = {
         "on_cycle": rec.cycle,
         "on_event": rec.event,
@@ -69,7 +79,7 @@ def recorder_hooks(rec: Recorder, frames: bool = True, plant: bool = False) -> d
 
 
 def logged_run(
-    rec: Recorder | None,
+    rec: RecordSink | None,
     work: Callable[[dict[str, Any]], T],
     on_cycle: Callable[[dict[str, Any]], None] | None = None,
     plant: bool = False,
@@ -101,7 +111,7 @@ def logged_run(
         raise
 
 
-def close_run_log(rec: Recorder, summary: dict[str, Any]) -> None:
+def close_run_log(rec: Recorder | OffloadedRecorder, summary: dict[str, Any]) -> None:
     """Close the log with the run's summary; dropped records are said loudly."""
     rec.close(summary)
     if rec.dropped:

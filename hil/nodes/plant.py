@@ -37,6 +37,7 @@ from __future__ import annotations
 import collections
 import os
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,6 +54,7 @@ from hil.values import ActuatorCommand, FaultTruth, PlantState
 
 APPLIED_KEPT = 10_000  # commands ``PlantNode.applied`` remembers
 StepHook = Callable[[dict[str, Any]], None]
+BusyHook = Callable[..., None]  # on_busy(busy, until=None): as the controller's (hil.idle)
 
 
 class ControllerAbsent(PeerLost):
@@ -108,6 +110,7 @@ class PlantNode:
         clock: MonotonicClock | None = None,
         stop: threading.Event | None = None,
         on_step: StepHook | None = None,
+        on_busy: BusyHook | None = None,
     ):
         self.plant = plant
         self.port = port
@@ -115,6 +118,9 @@ class PlantNode:
         self.clock = clock or MonotonicClock()
         self.stop = stop or threading.Event()
         self.on_step = on_step
+        # Told when the loop waits (False, until its next deadline; lockstep: until the answer)
+        # and when it works again: the log writes inside the waits (hil.idle, or inline).
+        self.on_busy = on_busy
         self.stats = PlantStats()
         self._cmd: _Pending | None = None  # the command of the last decision
         self._pending: collections.deque[_Pending] = collections.deque()  # read, not yet due
@@ -265,6 +271,7 @@ class PlantNode:
                 self.port.resend(frame)
             patience = opt.start_timeout if k == 0 else opt.resend_interval * opt.max_resends
             waited = 0.0
+            self._busy(False)  # while the controller computes, the log writes the last step
             while True:
                 if self.stop.is_set() or self._parent_gone():
                     return
@@ -286,6 +293,7 @@ class PlantNode:
                 # frame again (same counter), so the controller answers it or repeats its answer.
                 self.port.resend(frame)
                 self.stats.resends += 1
+            self._busy(True)
             answer = self._pending.pop()
             self._pending.clear()  # the repeats and old answers before it
             now = self.clock.now()
@@ -298,12 +306,18 @@ class PlantNode:
         """The u a command asks for: a safe-flagged one asks for this plant's own safe command."""
         return self.opt.safe_command if cmd.safe else cmd.u
 
+    def _busy(self, busy: bool, until: float | None = None) -> None:
+        if self.on_busy is not None:
+            self.on_busy(busy, until)
+
     def _receive_until(self, deadline: float) -> None:
+        self._busy(False, time.monotonic() + (deadline - self.clock.now()))  # on the host's clock
         while not self.stop.is_set():
             remaining = deadline - self.clock.now()
             if remaining <= 0:
-                return
+                break
             self._take(remaining)
+        self._busy(True)
 
     def _run_realtime(self) -> None:
         opt = self.opt

@@ -109,7 +109,8 @@ def plant_node(
     hooks: dict[str, Any] | None = None,
     fault_truth: bool = True,
 ) -> PlantNode:
-    """``hooks`` (``hil plant --live``): ``on_frame``, ``on_event`` (after the warning), ``on_port``;
+    """``hooks`` (``hil plant --live``): ``on_frame``, ``on_event`` (after the warning), ``on_port``,
+    ``on_busy`` (the log's, ``PlantNode.on_busy``);
     ``fault_truth``: ``PlantOptions.fault_truth``."""
     h = scenario.hil
     plant = build_plant(scenario)  # as hil sim's, [plant.realism] included
@@ -136,7 +137,7 @@ def plant_node(
             "bus_down_timeout": h.bus_down_timeout + (PARENT_BUS_GRACE if parent_pid is not None else 0.0),
         },
     )
-    return PlantNode(plant, port, opts, stop=stop)
+    return PlantNode(plant, port, opts, stop=stop, on_busy=hooks.get("on_busy"))
 
 
 def install_stop_signals(stop: threading.Event) -> dict[int, Any]:

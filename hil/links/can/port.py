@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -427,16 +426,11 @@ class CanPort:
             self.resend(frame)
         return frame
 
-    @contextlib.contextmanager
-    def batch(self) -> Iterator[None]:
+    def batch(self) -> _Batch:
         """Frames sent inside go out together where the bus can (an slcan socket: one write, the
         device woken once); a write that fails then is a bus fault as in ``resend`` (the frames
         were counted sent: the receiver's E2E counters tell it what was lost)."""
-        try:
-            with batched(self.bus):
-                yield
-        except can.CanOperationError as exc:
-            self._failed(f"send failed: {exc}")
+        return _Batch(self)
 
     def resend(self, frame: EncodedFrame) -> None:
         """Send ``frame``; on a bus fault it is dropped (counted, not retried: the E2E counter
@@ -456,3 +450,27 @@ class CanPort:
 
     def close(self) -> None:
         self.bus.shutdown()
+
+
+class _Batch:
+    """``CanPort.batch()``: a plain context manager, as it runs once a state (a generator's
+    costs a few us)."""
+
+    __slots__ = ("_inner", "_port")
+
+    def __init__(self, port: CanPort) -> None:
+        self._port = port
+        self._inner = batched(port.bus)
+
+    def __enter__(self) -> None:
+        self._inner.__enter__()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: Any) -> bool:
+        try:
+            self._inner.__exit__(exc_type, exc, tb)
+        except can.CanOperationError as failed:  # the batch's one write
+            exc = failed
+        if isinstance(exc, can.CanOperationError):
+            self._port._failed(f"send failed: {exc}")
+            return True
+        return False

@@ -20,7 +20,6 @@ import contextlib
 import select
 import socket
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import can
@@ -80,25 +79,34 @@ class LinePort:
         if self._held is not None:
             self._held.extend(data)
             return len(data)
-        return self._port.write(data)
+        self.send_all(data)
+        return len(data)
 
-    @contextlib.contextmanager
-    def held(self) -> Iterator[None]:
+    def send_all(self, data: bytes) -> None:
+        """``data`` on the socket: pyserial's write without its writability ``select`` after every
+        send (python-can sets no write timeout, so pyserial waits on one each time); a full send
+        buffer is waited for, up to the port's write timeout, with pyserial's errors."""
+        import serial
+
+        port = self._port
+        sock = port._socket
+        if sock is None:
+            raise serial.PortNotOpenError()
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[sock.send(view) :]
+            except BlockingIOError:
+                pass
+            except OSError as exc:
+                raise serial.SerialException(f"write failed: {exc}") from exc
+            if view and not select.select([], [sock], [], port._write_timeout)[0]:
+                raise serial.SerialTimeoutException("Write timeout")
+
+    def held(self) -> _Held:
         """Writes inside go out as one when it ends (nested: the outermost's end)."""
-        if self._held is not None:
-            yield
-            return
-        object.__setattr__(self, "_held", bytearray())
-        try:
-            yield
-        finally:
-            data = bytes(self._held)
-            object.__setattr__(self, "_held", None)
-            if data:
-                from can.exceptions import error_check
+        return _Held(self)
 
-                with error_check("Could not write to serial device"):  # as python-can's own write
-                    self._port.write(data)
 
     def reset_input_buffer(self) -> None:
         self._buf.clear()
@@ -116,21 +124,53 @@ class LinePort:
         port.is_open = False
 
 
+class _Held:
+    """``LinePort.held()``: a plain context manager (a generator's costs a few us a state)."""
+
+    __slots__ = ("_line", "_outer")
+
+    def __init__(self, line: LinePort) -> None:
+        self._line = line
+        self._outer = False
+
+    def __enter__(self) -> None:
+        line = self._line
+        if line._held is None:
+            object.__setattr__(line, "_held", bytearray())
+            self._outer = True
+
+    def __exit__(self, *exc: object) -> None:
+        if not self._outer:
+            return
+        line = self._line
+        data = bytes(line._held)
+        object.__setattr__(line, "_held", None)
+        if data:
+            try:
+                line.send_all(data)
+            except Exception as error:  # as python-can's own write words it
+                raise can.CanOperationError("Could not write to serial device") from error
+
+
 def _read_lines(bus: can.BusABC, port: LinePort) -> None:
     """python-can's slcan bus reading whole lines from ``port`` (``_read(timeout)``: a line, or
     None once ``timeout`` s passed without one), its errors as python-can words them."""
-    from can.exceptions import error_check
 
     def read_line(timeout: float | None) -> str | None:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        with error_check("Could not read from serial device"):
+        try:  # python-can's error_check, without a generator's context manager on every line
+            line = port.take_line()  # the common case: the line is already here
+            if line is not None:
+                return line.decode()
+            deadline = None if timeout is None else time.monotonic() + timeout
             while True:
-                line = port.take_line()
-                if line is not None:
-                    return line.decode()
                 left = None if deadline is None else max(0.0, deadline - time.monotonic())
                 if not port.fill(left) and left is not None and time.monotonic() >= deadline:  # type: ignore[operator]
                     return None
+                line = port.take_line()
+                if line is not None:
+                    return line.decode()
+        except Exception as error:
+            raise can.CanOperationError("Could not read from serial device") from error
 
     bus._read = read_line  # type: ignore[attr-defined]
 
