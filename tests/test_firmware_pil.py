@@ -314,7 +314,7 @@ def test_a_flood_on_the_state_id_and_a_malformed_stream_through_the_uart_are_ref
             bad[-1] += malformed[(i // 10) % 3]
     with PilFirmware("paper_sec5_2", True, image) as fw:
         relay = Injector(fw.port, every=3, bad=bad)  # after every 3rd state: 333 frames, 33 malformed lines
-        spec = BusSpec("slcan", f"socket://127.0.0.1:{relay.port}", origin="relay", settings={"sleep_after_open": 0})
+        spec = BusSpec("slcan", f"socket://127.0.0.1:{relay.port}", origin="relay")
         frames: list[dict[str, Any]] = []
         outcome = run_plant_rig(sc, spec, True, steps, hooks={"on_frame": frames.append})
         fw.stop()
@@ -354,7 +354,7 @@ def test_a_plant_silent_for_30_states_sends_the_board_to_safe_within_its_watchdo
     silent = range(301, 331)  # states 301..330 (steps 300..329): 0.3 s from t = 3 s, in real time at Ts 0.01
     with Witness(sc.ts) as w, PilFirmware("paper_sec5_2", False, image) as fw:
         relay = Injector(fw.port, every=0, bad=[], silent=silent)
-        spec = BusSpec("slcan", f"socket://127.0.0.1:{relay.port}", origin="relay", settings={"sleep_after_open": 0})
+        spec = BusSpec("slcan", f"socket://127.0.0.1:{relay.port}", origin="relay")
         steps: list[dict[str, Any]] = []
         outcome = run_plant_rig(sc, spec, False, 600, hooks={"on_step": steps.append})
         fw.stop()

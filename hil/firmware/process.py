@@ -101,12 +101,9 @@ class FirmwareProcess(abc.ABC):
 
     @property
     def spec(self) -> BusSpec:
-        """The plant's bus: python-can's slcan on the firmware's socket, without python-can's 2 s
-        wait after opening a serial port (``sleep_after_open``: a socket needs none)."""
-        text = f"slcan:socket://127.0.0.1:{self.port}"
-        return BusSpec(
-            "slcan", f"socket://127.0.0.1:{self.port}", origin=text, settings={"sleep_after_open": 0}
-        )
+        """The plant's bus: python-can's slcan on the firmware's socket (``bus_keywords``: without
+        python-can's 2 s wait after opening a serial port)."""
+        return BusSpec("slcan", f"socket://127.0.0.1:{self.port}", origin=f"slcan:socket://127.0.0.1:{self.port}")
 
     def describe(self) -> str:
         pid = self.proc.pid if self.proc is not None else None

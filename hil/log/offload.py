@@ -5,15 +5,15 @@ For a loop with no deadline that is bound by its own interpreter (SIL in lockste
 answers in microseconds, the plant's Python is the whole step), the writer's work in the loop's
 process, thread or inline, is a quarter of the loop whatever its timing: a frame record costs
 10-25 us to shape, encode and add to the MCAP chunk, four records a step. Here the loop only
-collects the records and, when it goes idle (``loop_busy(False)``: waiting for the firmware's
-answer) or every ``BATCH`` records, hands them over in one ``marshal`` blob on a pipe (a few us
-a step); the child writes them with an inline ``Recorder``, the same code and the same bytes.
+collects the records and every ``BATCH`` of them hands them over in one pickle on a pipe (a few
+us a step); the child writes them with an inline ``Recorder``: the same code, the same messages.
 
-Nothing is dropped: the pipe is the queue (1 MiB), and a child that falls behind makes the
-loop wait on the write. The file's own errors (cannot create it, a disk full) come back as
-``LogError`` naming it: creating it is checked here at once, writing at ``close``. The child
-ignores SIGINT (the run's parent stops the run and closes the log) and ends when its pipe
-ends: a parent killed outright still leaves a finished file, its summary saying so.
+Nothing is dropped: the pipe is the queue (1 MiB), and a child that falls behind makes the loop
+wait on the write. The file's own errors (cannot create it, a disk full) come back as
+``LogError`` naming it: creating it is checked here at once, writing at ``close``. The child is
+in a session of its own and ignores SIGINT (the run's process stops the run and closes the log);
+it ends when its pipe ends: a parent killed outright still leaves a finished file, its summary
+saying so.
 
 Not for a live view (``tap``): its publisher reads the log's bytes in the loop's process.
 """
@@ -23,7 +23,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import fcntl
-import marshal
+import json
 import os
 import pickle
 import signal
@@ -32,11 +32,12 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Final
 
 import hil
+from hil.log.encoding import encode_record
 from hil.log.recorder import LogError, Recorder, RecordSink
 from hil.log.sets import describe_files, segment_path
 
@@ -44,8 +45,18 @@ BATCH: Final = 256  # records collected at most before they go to the writer, id
 PIPE_SIZE: Final = 1 << 20  # bytes the pipe holds: ~1800 SIL steps, a child's start-up and then some
 CLOSE_TIMEOUT: Final = 120.0  # s the child may take to write what is left and finish the file
 _HEADER: Final = struct.Struct("<cI")  # tag, length of what follows
-_RECORDS, _PICKLED, _CLOSE = b"m", b"p", b"c"
+_ARGS, _RECORDS, _CLOSE = b"a", b"r", b"c"
 _HIL_ROOT: Final = str(Path(hil.__file__).resolve().parent.parent)  # the child imports this very hil
+
+
+def _picklable(item: tuple[str, int, Any]) -> tuple[str, int, Any]:
+    """A record pickle refuses (an object of the run's own), made of what its JSON would say."""
+    topic, stamp, rec = item
+    try:
+        pickle.dumps(rec)
+        return item
+    except Exception:
+        return topic, stamp, json.loads(encode_record(rec, strict=False))
 
 
 def _blob(tag: bytes, data: bytes) -> bytes:
@@ -94,12 +105,13 @@ class OffloadedRecorder(RecordSink):
             [sys.executable, "-m", "hil.log.offload"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
+            start_new_session=True,  # a Ctrl-C is the run's to handle: it closes the log
             env={**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (_HIL_ROOT, os.environ.get("PYTHONPATH"))))},
         )
         self._fd = self._proc.stdin.fileno()  # type: ignore[union-attr]
         with contextlib.suppress(OSError):  # Linux: a deeper queue than the default 64 KiB
             fcntl.fcntl(self._fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_SIZE)
-        self._send(_blob(_PICKLED, pickle.dumps(args)))
+        self._send(_blob(_ARGS, pickle.dumps(args)))
         atexit.register(self._close_at_exit)
 
     # --- the loop's side --------------------------------------------------------------
@@ -132,14 +144,10 @@ class OffloadedRecorder(RecordSink):
         batch, self._batch = self._batch, []
         if not batch:
             return
-        try:
-            blob = _blob(_RECORDS, marshal.dumps(batch))
-        except ValueError:  # an object marshal does not know (a numpy value): pickle takes it
-            try:
-                blob = _blob(_PICKLED, pickle.dumps(batch))
-            except Exception:  # unpicklable: counted as the writer counts what it cannot encode
-                self.encode_errors += len(batch)
-                return
+        try:  # pickle, not marshal: marshal writes a numpy value as its raw bytes, silently
+            blob = _blob(_RECORDS, pickle.dumps(batch, pickle.HIGHEST_PROTOCOL))
+        except Exception:  # unpicklable: each record as the writer would write it, or counted
+            blob = _blob(_RECORDS, pickle.dumps([_picklable(item) for item in batch], pickle.HIGHEST_PROTOCOL))
         if not self._send(blob):
             self.dropped += len(batch)
 
@@ -223,7 +231,6 @@ def _serve(stdin: Any, stdout: Any) -> int:
         stdout.write(pickle.dumps({"paths": [], "counts": {}, "encode_errors": 0, "dropped": 0, "error": str(exc)}))
         return 1
     summary: dict[str, Any] = {"log_closed_at_exit": True, "log_writer": "the run ended without closing its log"}
-    loads: dict[bytes, Callable[[bytes], Any]] = {_RECORDS: marshal.loads, _PICKLED: pickle.loads}
     while (header := _read_exactly(stdin, _HEADER.size)) is not None:
         tag, n = _HEADER.unpack(header)
         data = _read_exactly(stdin, n)
@@ -232,7 +239,7 @@ def _serve(stdin: Any, stdout: Any) -> int:
         if tag == _CLOSE:
             summary = pickle.loads(data)
             break
-        rec.write_stamped(loads[tag](data))
+        rec.write_stamped(pickle.loads(data))
     error = None
     try:
         rec.close(summary)

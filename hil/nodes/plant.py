@@ -311,7 +311,9 @@ class PlantNode:
             self.on_busy(busy, until)
 
     def _receive_until(self, deadline: float) -> None:
-        self._busy(False, time.monotonic() + (deadline - self.clock.now()))  # on the host's clock
+        # until the deadline on the host's clock (the log's): this plant's own, unless a test's
+        on_host = type(self.clock) is MonotonicClock
+        self._busy(False, deadline if on_host else time.monotonic() + (deadline - self.clock.now()))
         while not self.stop.is_set():
             remaining = deadline - self.clock.now()
             if remaining <= 0:

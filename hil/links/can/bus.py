@@ -274,7 +274,8 @@ def _channel_keywords(interface: str, channel: str) -> dict[str, Any]:
 def bus_keywords(spec: BusSpec) -> dict[str, Any]:
     """The keyword arguments ``can.Bus`` gets for ``spec``.
 
-    The channel; what the configuration gave; hil's fixed settings; and ``bitrate``, ``fd``,
+    The channel; what the configuration gave; hil's fixed settings (slcan on ``socket://``: no
+    ``sleep_after_open`` unless configured); and ``bitrate``, ``fd``,
     ``data_bitrate`` only when given, so that interfaces which refuse them still open.
     """
     if spec.origin:
@@ -282,6 +283,10 @@ def bus_keywords(spec: BusSpec) -> dict[str, Any]:
     else:
         kwargs = _channel_keywords(spec.interface, spec.channel)
     kwargs.update(FIXED_SETTINGS.get(spec.interface, {}))
+    if spec.interface == "slcan" and str(spec.channel).startswith("socket://"):
+        # python-can waits 2 s after opening for a serial adapter to reset; a device on a TCP
+        # socket (the firmware, QEMU's UART, an ECU's gateway) has nothing to reset.
+        kwargs.setdefault("sleep_after_open", 0)
     if spec.bitrate is not None:
         kwargs["bitrate"] = spec.bitrate
     if spec.fd:
