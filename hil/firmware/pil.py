@@ -34,7 +34,7 @@ from hil.firmware.process import FirmwareProcess, die_with_us
 
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an500"
-ICOUNT_SHIFT = 6  # one instruction per 64 ns of the board's time: SysTick (40 ns) resolves each one
+ICOUNT_SHIFT = 7  # 128 ns an instruction: more than twice SysTick's 40 ns, so each count is exact (docs/firmware.md)
 START_TIMEOUT = 30.0  # s for the board to say its UART listens
 PROG = "hil-fw-pil"
 READY = f"{PROG}: slcan device on UART0"
