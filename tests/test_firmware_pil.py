@@ -115,7 +115,7 @@ def test_in_lockstep_the_board_sends_byte_for_byte_the_commands_of_hil_sim_codec
         assert m is not None, err
         assert (int(m["steps"]), int(m["safe_entries"]), m["bad_lines"]) == (steps, 0, "0"), err
         fw = summary["firmware"]
-        assert fw["target"] == "pil" and fw["exit"] == 0 and fw["icount_shift"] == 6
+        assert fw["target"] == "pil" and fw["exit"] == 0 and fw["icount_shift"] == 7  # 128 ns: more than two 40 ns ticks, exact counts
         assert fw["instructions"]["steps"] == steps
         assert 10001 <= fw["meter_check"]["counted"] <= 10001 + 4, fw  # the meter's own instructions
         assert fw["uart_overruns"] == 0 and 0 < fw["stack_used"] < fw["stack_size"]
