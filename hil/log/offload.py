@@ -21,6 +21,7 @@ Not for a live view (``tap``): its publisher reads the log's bytes in the loop's
 from __future__ import annotations
 
 import atexit
+import collections
 import contextlib
 import fcntl
 import json
@@ -92,7 +93,8 @@ class OffloadedRecorder(RecordSink):
         self.counts: dict[str, int] = {}
         self.dropped = 0
         self.encode_errors = 0
-        self._batch: list[tuple[str, int, Any]] = []
+        # A deque: a record appended from another thread while a batch goes is in this one or the next.
+        self._batch: collections.deque[tuple[str, int, Any]] = collections.deque()
         self._closed = False
         self._error: str | None = None
         self._close_lock = threading.Lock()
@@ -119,9 +121,8 @@ class OffloadedRecorder(RecordSink):
     def _put(self, topic: str, rec: Any) -> None:
         if self._closed:
             return
-        batch = self._batch
-        batch.append((topic, time.time_ns(), rec))
-        if len(batch) >= BATCH:
+        self._batch.append((topic, time.time_ns(), rec))
+        if len(self._batch) >= BATCH:
             self._flush()
 
     def loop_busy(self, busy: bool, until: float | None = None) -> None:
@@ -141,12 +142,13 @@ class OffloadedRecorder(RecordSink):
         return None  # the bytes are written in the child: no live view here
 
     def _flush(self) -> None:
-        batch, self._batch = self._batch, []
+        queue = self._batch
+        batch = [queue.popleft() for _ in range(len(queue))]
         if not batch:
             return
         try:  # pickle, not marshal: marshal writes a numpy value as its raw bytes, silently
             blob = _blob(_RECORDS, pickle.dumps(batch, pickle.HIGHEST_PROTOCOL))
-        except Exception:  # unpicklable: each record as the writer would write it, or counted
+        except Exception:  # unpicklable: each record as the writer would write it
             blob = _blob(_RECORDS, pickle.dumps([_picklable(item) for item in batch], pickle.HIGHEST_PROTOCOL))
         if not self._send(blob):
             self.dropped += len(batch)
@@ -172,20 +174,16 @@ class OffloadedRecorder(RecordSink):
         with self._close_lock:
             if self._closed:
                 return
+            self._closed = True  # what comes later is ignored, as by Recorder
             self._flush()
-            self._closed = True
             self._send(_blob(_CLOSE, pickle.dumps(dict(summary or {}))))
             proc = self._proc
-            with contextlib.suppress(OSError):
-                proc.stdin.close()  # type: ignore[union-attr]
-            try:
-                out = proc.stdout.read()  # type: ignore[union-attr]
-                proc.wait(CLOSE_TIMEOUT)
+            try:  # the end of its pipe, then its result on stdout as it exits
+                out, _ = proc.communicate(timeout=CLOSE_TIMEOUT)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                proc.wait()
+                proc.communicate()
                 out = b""
-            proc.stdout.close()  # type: ignore[union-attr]
             atexit.unregister(self._close_at_exit)
         result = pickle.loads(out) if out else None
         if result is None:
