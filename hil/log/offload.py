@@ -23,7 +23,6 @@ from __future__ import annotations
 import atexit
 import collections
 import contextlib
-import fcntl
 import json
 import os
 import pickle
@@ -111,7 +110,9 @@ class OffloadedRecorder(RecordSink):
             env={**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, (_HIL_ROOT, os.environ.get("PYTHONPATH"))))},
         )
         self._fd = self._proc.stdin.fileno()  # type: ignore[union-attr]
-        with contextlib.suppress(OSError):  # Linux: a deeper queue than the default 64 KiB
+        with contextlib.suppress(ImportError, OSError):  # Linux: a deeper queue than the default 64 KiB
+            import fcntl
+
             fcntl.fcntl(self._fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_SIZE)
         self._send(_blob(_ARGS, pickle.dumps(args)))
         atexit.register(self._close_at_exit)
