@@ -51,6 +51,15 @@ def cut_scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
+def phase_spans(out: str) -> list[str]:
+    """The phase column of the printed phase table; a row of NaN fails here."""
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.strip().startswith("phase [s]")) + 2
+    rows = [line.split() for line in lines[start : lines.index("criteria:")]]
+    assert all("nan" not in row for row in rows), rows
+    return [row[0] for row in rows]
+
+
 def criteria_table(out: str) -> list[str]:
     """The printed criteria lines (status and subject, the measured value left out) and the counts line."""
     lines = out.splitlines()
@@ -127,7 +136,10 @@ def test_hil_sim_and_hil_run_lockstep_cut_to_15_s_print_the_same_criteria_and_co
     sim = criteria_table(capsys.readouterr().out)
     run = ["run", str(SEC52), "--bus", "virtual:judged-run", "--lockstep", "--duration", str(CUT_S), "--no-log"]
     assert main(run) == 0
-    assert criteria_table(capsys.readouterr().out) == sim
+    out = capsys.readouterr().out
+    assert criteria_table(out) == sim
+    # the 30 s scenario's phases the run reached: [10, 20) cut at 15 s, no row for [20, 30)
+    assert phase_spans(out) == ["0-10", "10-15"]
     # the scenario file cut to 15 s runs alike in the loop
     assert main(["run", str(cut_scenario), "--bus", "virtual:judged-file", "--lockstep", "--no-log"]) == 0
     assert criteria_table(capsys.readouterr().out) == sim
@@ -173,6 +185,7 @@ def test_hil_plant_and_hil_control_in_lockstep_cut_to_15_s_say_1_of_6_judged(tmp
     assert control.returncode == 0, c_out + c_err
     assert criteria_table(p_out) == criteria_table(c_out)
     assert criteria_table(p_out)[-1] == CUT_LINE
+    assert phase_spans(p_out) == phase_spans(c_out) == ["0-10", "10-15"]
     summary = read_log(log).summary
     assert summary["criteria_counts"] == CUT_COUNTS and summary["passed"] is True
 
@@ -189,6 +202,7 @@ def test_hil_report_of_the_15_s_sim_and_run_logs_counts_1_of_6_judged(cut_scenar
         assert main(["report", str(log), "-o", str(out)]) == 0
         [m] = json.loads((out / "metrics.json").read_text())
         assert m["criteria_counts"] == CUT_COUNTS and m["passed"] is True
+        assert [(p["start"], p["end"]) for p in m["phases"]] == [(0.0, 10.0), (10.0, 15.0)]
         assert [c["status"] for c in m["criteria"]] == CUT_STATUS
         assert f"\n{CUT_LINE}.\n" in (out / "metrics.md").read_text()
     capsys.readouterr()

@@ -474,7 +474,7 @@ def sim(
             tr = simulate(config, name, codec=codec)
     results = evaluate_sim(config, name, tr)
     counts = CriteriaCounts.of(results)
-    phases = [row.__dict__ for row in phase_table(tr, config.fault.phases(config.duration))]
+    phases = [row.__dict__ for row in phase_table(tr, config.fault.phases(config.duration), end=len(tr) * config.ts)]
     passed = counts.passes and len(tr) > 0
     return Run(
         scenario=sc,

@@ -43,6 +43,7 @@ def command(args: argparse.Namespace) -> int:
     from hil.diagnose.report import NEEDS, ReportLog, log_start_ns, write_report
     from hil.log.reader import check_cycles
     from hil.log.sets import read_in_order
+    from hil.scenario.criteria import clip_phases
 
     logs = []
     for logset in log_sets(args.logs):
@@ -67,7 +68,10 @@ def command(args: argparse.Namespace) -> int:
         sc = None
         try:
             sc = scenario_from_log(first.attachments, logset.paths[0])
+            # the phases the run reached (a --duration run ends before the scenario does)
             phases = sc.fault.phases(sc.duration)
+            if cycles:
+                phases = clip_phases(phases, cycles[-1]["t"] + sc.ts)
         except UserError as exc:
             print(f"hil: warning: {exc}; reporting the whole run as one phase", file=sys.stderr)
         label = logset.label + ("" if complete and not problems else " (unfinished)")

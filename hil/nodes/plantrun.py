@@ -194,7 +194,7 @@ def summarize_plant(
     """The printed summary of a plant run, its verdict (as ``hil.nodes.runner.summarize``'s:
     at least one criterion judged, none failed, and the run went to its end), and the same as data."""
     st = outcome.stats
-    phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration))
+    phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration), end=plant_figures(outcome).end)
     if results is None:
         results = evaluate_plant(scenario, outcome)
     counts = CriteriaCounts.of(results)

@@ -367,7 +367,8 @@ def summarize(
     ``evaluate_run`` when the caller has them already.
     """
     st = outcome.stats
-    phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration))
+    end = run_figures(scenario, outcome).end
+    phases = phase_table(outcome.windows, scenario.fault.phases(scenario.duration), end=end)
     lines = [format_phase_table(phases, f"== {outcome.label}")]
     if results is None:
         results = evaluate_run(scenario, outcome)

@@ -93,9 +93,25 @@ class PhaseRow:
 PHASE_METRICS = ("max_abs_y", "rms_y", "rms_fault_error", "total_variation_u")  # PhaseRow's figures
 
 
-def phase_table(run: WindowSource | Trace, phases: Iterable[tuple[float, float]]) -> list[PhaseRow]:
+def clip_phases(phases: Iterable[tuple[float, float]], end: float) -> list[tuple[float, float]]:
+    """The phases of a run that ended at ``end`` (s): those that begin before it, the last cut there."""
+    return [(a, min(b, end)) for a, b in phases if a < end - 1e-9]
+
+
+def phase_table(
+    run: WindowSource | Trace, phases: Iterable[tuple[float, float]], end: float | None = None
+) -> list[PhaseRow]:
+    """A row of figures per fault phase; ``end`` (s): where the run ended, as the criteria's
+    ``SKIP_BEYOND_RUN`` takes it: a phase that begins there or later has no row (it had no
+    sample: a row of NaN), one the run ends inside is cut there (``10-15``, not ``10-20``)."""
     source = _source(run)
-    return [PhaseRow(a, b, *(source.window(a, b).value(m) for m in PHASE_METRICS)) for a, b in phases]
+    rows = []
+    for a, b in phases:  # the figures of the phase as registered (a run's windows are), its end cut
+        if end is not None and a >= end - 1e-9:
+            continue
+        w = source.window(a, b)
+        rows.append(PhaseRow(a, b if end is None else min(b, end), *(w.value(m) for m in PHASE_METRICS)))
+    return rows
 
 
 def format_phase_table(rows: Sequence[PhaseRow], title: str = "") -> str:
@@ -310,5 +326,6 @@ def criteria_lines(results: Sequence[CriterionResult]) -> list[str]:
 
 def sim_summary(scenario: Scenario, trace: Trace, results: Sequence[CriterionResult]) -> str:
     """What ``hil sim`` prints of one simulation: its phase table and its criteria."""
-    table = format_phase_table(phase_table(trace, scenario.fault.phases(scenario.duration)), f"== {trace.label}")
+    rows = phase_table(trace, scenario.fault.phases(scenario.duration), end=len(trace) * scenario.ts)
+    table = format_phase_table(rows, f"== {trace.label}")
     return "\n".join([table, *criteria_lines(results)])
