@@ -94,6 +94,7 @@ def test_grid_gives_one_row_per_point_with_its_parameters(grid_run):
         assert r["pass:max_abs_x2@0-3<=5"] == (r["max_abs_x2@0-3"] <= 5)
         assert r["pass:rms_y@2.2-3<=0.08"] == (r["rms_y@2.2-3"] <= 0.08)
         assert r["passed"] == (r["pass:max_abs_x2@0-3<=5"] and r["pass:rms_y@2.2-3<=0.08"])
+        assert (r["judged"], r["not_judged"]) == (2, 0)
     # a high learning rate overshoots x2; only k=14 with it settles the sine fault within 0.08
     assert [(r[K], r[LR]) for r in rows if not r["pass:max_abs_x2@0-3<=5"]] == [
         (5, 5.0),
@@ -114,6 +115,22 @@ def test_grid_gives_one_row_per_point_with_its_parameters(grid_run):
     figures = sorted(p.name for p in grid_run.glob("*.png"))
     assert figures == ["sweep_rms_y_2.2-3_heatmap.png", "sweep_rms_y_2.2-3_lines.png"]
     assert all((grid_run / f).stat().st_size > 20_000 for f in figures)
+
+
+def test_a_run_swept_shorter_than_its_windows_judges_none_of_them_and_the_table_and_the_line_say_so(
+    short, tmp_path, capsys
+):
+    out = tmp_path / "cut"
+    assert main(["sweep", str(short), "--set", "run.duration=[2.5, 3.0]", "--workers", "1", "--no-plot",
+                 "-o", str(out)]) == 0  # fmt: skip
+    rows = {r["run.duration"]: r for r in _table(out)}
+    # both windows end at 3 s: beyond a 2.5 s run, not judged, so it passes nothing
+    assert (rows[2.5]["judged"], rows[2.5]["not_judged"], rows[2.5]["passed"]) == (0, 2, False)
+    assert (rows[3.0]["judged"], rows[3.0]["not_judged"]) == (2, 0)
+    assert "pass:rms_y@2.2-3<=0.08" not in {k for k, v in rows[2.5].items() if v is not None and v == v}
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("ran 2 in "))
+    assert line.endswith(f"; {int(rows[3.0]['passed'])}/2 passed every criterion judged; 1 judged on only some "
+                         "of their criteria (columns judged, not_judged)")  # fmt: skip
 
 
 def test_a_row_is_reproduced_bit_for_bit_by_simulate(grid_run, short):

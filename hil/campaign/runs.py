@@ -24,7 +24,7 @@ if TYPE_CHECKING:  # a worker imports the criteria (numpy) with its first run, n
 
 #: Columns every row has, before its parameters; ``elapsed``/``elapsed_simulate`` come last.
 HEAD = ("run_id", "seed")
-STATUS = ("error", "passed")
+STATUS = ("error", "passed", "judged", "not_judged")  # the verdict and its criteria counts
 TIMING = ("elapsed", "elapsed_simulate")
 
 
@@ -60,8 +60,8 @@ def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
 
     Columns: ``<metric>@<start>-<end>`` (e.g. ``max_abs_y@10-20``; a criterion over a fault
     phase shares its column, as it is the same number), ``pass:<metric>@<window><limit>``
-    per criterion, and ``passed`` (at least one judged and all judged held,
-    ``CriteriaCounts.passes``). Criteria a simulation cannot judge (bus and timing metrics,
+    per criterion, ``passed`` (at least one judged and all judged held,
+    ``CriteriaCounts.passes``), ``judged`` and ``not_judged`` (the criteria counted). Criteria a simulation cannot judge (bus and timing metrics,
     windows beyond a swept-short ``run.duration``) get no columns, as ``hil sim`` skips them.
     """
     from hil.scenario.criteria import CriteriaCounts, evaluate_sim, phase_table
@@ -69,8 +69,14 @@ def measure(scenario: Scenario, trace: Any) -> dict[str, Any]:
     row = _phase_columns(ph.__dict__ for ph in phase_table(trace, scenario.fault.phases(scenario.duration)))
     results = evaluate_sim(scenario, scenario.controller, trace)
     _criteria_columns(row, results)
-    row["passed"] = CriteriaCounts.of(results).passes
+    row.update(_verdict(CriteriaCounts.of(results)))
     return row
+
+
+def _verdict(counts: Any) -> dict[str, Any]:
+    """``passed`` (at least one judged, all judged held) and how many were judged and not: a
+    run judged on 1 of 6 criteria passes as one judged on all 6, and the table says which."""
+    return {"passed": counts.passes, "judged": counts.judged, "not_judged": counts.not_judged}
 
 
 def _phase_columns(phases: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
@@ -96,8 +102,10 @@ def measure_run(done: Any) -> dict[str, Any]:
     """``measure``'s columns from a run in the loop (``hil.api.Run``: its phase table and the
     criteria it judged), plus a PIL run's instructions per step."""
     row = _phase_columns(done.figures)
+    from hil.scenario.criteria import CriteriaCounts
+
     _criteria_columns(row, done.results)
-    row["passed"] = bool(done.passed)
+    row.update(_verdict(CriteriaCounts.of(done.results)), passed=bool(done.passed))
     cost = (done.firmware or {}).get("instructions")
     if cost is not None:
         row.update({f"instructions_{k}": cost[k] for k in ("min", "median", "max")})

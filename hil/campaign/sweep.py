@@ -181,7 +181,9 @@ def main(args: argparse.Namespace, on_row: Callable[[dict[str, Any]], None] | No
     errors = [r for r in study if r.get("error")]
     passed = sum(1 for r in study if r.get("passed"))
     rate = f", {len(tasks) / wall:.2f} runs/s" if tasks and wall > 0 else ""
-    print(f"ran {len(tasks)} in {wall:.2f} s{rate}; {passed}/{len(study)} passed every criterion")
+    partial = sum(1 for r in study if r.get("not_judged"))
+    some = f"; {partial} judged on only some of their criteria (columns judged, not_judged)" if partial else ""
+    print(f"ran {len(tasks)} in {wall:.2f} s{rate}; {passed}/{len(study)} passed every criterion judged{some}")
     if errors:
         print(f"{len(errors)} runs raised an error, e.g. run {errors[0]['run_id']}: {errors[0]['error']}")
     print(f"wrote {csv_path} and {pq_path.name} ({len(table)} rows)")

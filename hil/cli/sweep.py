@@ -11,7 +11,8 @@ from hil.cli.common import CONFIG_HELP
 DESCRIPTION = """\
 Run a scenario many times offline (as 'hil sim' does) with scenario keys set to other
 values, in parallel, and collect one row per run into DIR/results.parquet and
-DIR/results.csv: run_id, the parameters, seed, error, passed, every phase-table metric
+DIR/results.csv: run_id, the parameters, seed, error, passed, judged and not_judged (the
+criteria counts: a run judged on 1 of 6 passes as one on all 6), every phase-table metric
 per fault phase (max_abs_y@10-20, rms_y@..., rms_fault_error@..., total_variation_u@...),
 every criterion's measured value (max_abs_y@8-10, rms_y@22-30, ...) and verdict
 (pass:rms_y@22-30<=0.08), and the time taken (elapsed, elapsed_simulate).
