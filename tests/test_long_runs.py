@@ -465,6 +465,7 @@ def test_report_takes_the_set_as_one_run(split_run, tmp_path, capsys):
     whole = []
     for p in sorted(split_run.parent.glob("base-*.mcap")):
         whole += read_log(p).cycles
-    expected = phase_table(WholeRun.of_records(whole), [(r["start"], r["end"]) for r in m["phases"]])
-    assert len(expected) == 3
+    # 3 s of Sec. 5.2: only its first fault phase, [0, 10), reached, cut at the run's end
+    assert [(r["start"], r["end"]) for r in m["phases"]] == [(0.0, 3.0)]
+    expected = phase_table(WholeRun.of_records(whole), [(0.0, 10.0)])
     np.testing.assert_array_equal([r["max_abs_y"] for r in m["phases"]], [e.max_abs_y for e in expected])
