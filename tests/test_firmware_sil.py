@@ -465,6 +465,8 @@ def gone(pid: int, program: bytes = b"hil-fw-sil") -> bool:
 def test_in_lockstep_the_firmware_sends_byte_for_byte_the_commands_and_statuses_of_hil_sim_codec(
     program: Path, tmp_path: Path, scenario: str, steps: int, criteria: int
 ) -> None:
+    from tests.test_log_schema import _assert_strict, validate
+
     log_path = tmp_path / "sil.mcap"
     r = hil_run(scenario, "--firmware", "sil", "--lockstep", "--log", str(log_path))
     assert r.returncode == 0, r.stdout + r.stderr
@@ -472,6 +474,8 @@ def test_in_lockstep_the_firmware_sends_byte_for_byte_the_commands_and_statuses_
     log = read_log(log_path)
     summary = log.summary
     assert log.complete and summary is not None and log.metadata["node"] == "plant"
+    # written by the log's own process (hil.log.offload): every message valid for jsonschema
+    _assert_strict(validate(log_path), {"/hil/plant_step": steps, "/can/frames": 3 * steps, "/hil/summary": 1})
     assert len(summary["criteria"]) == criteria
     assert all(c["passed"] and not c["skipped"] for c in summary["criteria"]), summary["criteria"]
     ref = reference(tmp_path, scenario)

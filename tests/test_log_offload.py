@@ -122,9 +122,7 @@ def test_an_offloaded_log_that_cannot_be_created_is_refused_at_once_naming_the_f
 
 
 def test_a_disk_full_in_the_writer_process_is_a_log_error_naming_the_file_at_close():
-    if not os.path.exists("/dev/full"):
-        pytest.skip("no /dev/full on this system")
-    rec = OffloadedRecorder("/dev/full", time_base="run")
+    rec = OffloadedRecorder("/dev/full", time_base="run")  # Linux's device whose every write is ENOSPC
     feed(rec, 10)
     with pytest.raises(LogError, match="/dev/full"):
         rec.close()

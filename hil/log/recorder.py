@@ -44,6 +44,7 @@ the OS each time, so a killed process loses at most the last chunk.
 
 from __future__ import annotations
 
+import abc
 import atexit
 import collections
 import contextlib
@@ -184,15 +185,17 @@ def _at_once(fn: Callable[[], Any], cost: Cost) -> Any:
     return fn()
 
 
-class RecordSink:
+class RecordSink(abc.ABC):
     """What a run hands its log: ``Recorder`` and ``hil.log.offload.OffloadedRecorder`` alike.
     Each record method passes ``(topic, record)`` to ``_put``; ``close(summary)`` ends the log."""
 
+    @abc.abstractmethod
     def _put(self, topic: str, rec: Any) -> None:
-        raise NotImplementedError
+        """Take one record of ``topic``: never block the loop for long, never raise."""
 
+    @abc.abstractmethod
     def close(self, summary: Mapping[str, Any] | None = None) -> None:
-        raise NotImplementedError
+        """Write ``summary`` and finish the log; idempotent."""
 
     def frame(self, rec: Mapping[str, Any]) -> None:
         """Enqueue a ``/can/frames`` record (every frame seen or sent), or a ``/mavlink/frames``

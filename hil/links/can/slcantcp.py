@@ -95,11 +95,12 @@ class LinePort:
         view = memoryview(data)
         while view:
             try:
-                view = view[sock.send(view) :]
-            except BlockingIOError:
-                pass
+                sent = sock.send(view)
+            except BlockingIOError:  # the send buffer is full: wait for room below
+                sent = 0
             except OSError as exc:
                 raise serial.SerialException(f"write failed: {exc}") from exc
+            view = view[sent:]
             if view and not select.select([], [sock], [], port._write_timeout)[0]:
                 raise serial.SerialTimeoutException("Write timeout")
 
